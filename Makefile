@@ -1,0 +1,48 @@
+# The two commands: `make demo` (build the venv, install, run the demo, save a recording) and
+# `make test` (the same venv plus test tools, then lint and the test suite).
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PIP := $(PY) -m pip
+CORE := $(VENV)/.core-installed
+DEV := $(VENV)/.dev-installed
+PYTEST_ARGS ?=
+
+.PHONY: demo test lint format bench clean
+
+$(CORE): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PIP) install --quiet --upgrade pip
+	$(PIP) install --quiet -e .
+	touch $@
+
+# torch only for the learned-tracker adapter tests: the CPU build, pinned, installed first so
+# nothing pulls a CUDA build.
+$(DEV): $(CORE)
+	$(PIP) install --quiet torch==2.13.0
+	$(PIP) install --quiet -e ".[dev,browser]"
+	touch $@
+
+demo: $(CORE)
+	$(VENV)/bin/tt-viz demo --out out/demo --save recordings/demo.rrd
+	@echo
+	@echo "Open the recording:  $(VENV)/bin/tt-viz replay recordings/demo.rrd"
+	@echo "Headless machine:    $(VENV)/bin/tt-viz replay recordings/demo.rrd --web"
+
+lint: $(DEV)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+test: lint
+	$(PY) -m pytest $(PYTEST_ARGS); rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing" >&2; exit 1; fi; exit $$rc
+
+format: $(DEV)
+	$(VENV)/bin/ruff format .
+	$(VENV)/bin/ruff check --fix .
+
+bench: $(DEV)
+	for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+clean:
+	rm -rf $(VENV) out .pytest_cache .ruff_cache

@@ -1,0 +1,390 @@
+"""The ``tt-viz`` command line (click). The only module that reads argv."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import click
+import numpy as np
+
+from tt_viz.interaction import ToolTissueModel
+from tt_viz.io.errors import InputError
+from tt_viz.io.outputs import prediction_rows, write_metrics, write_predictions
+from tt_viz.io.tracks import write_tracks
+from tt_viz.pipeline import Observer, RunResult, SessionInput, Settings, run_pipeline
+
+
+class _Echo:
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+
+    def __call__(self, message: str = "") -> None:
+        if not self.quiet:
+            click.echo(message, err=True)
+
+
+def _recording_options(f):
+    f = click.option(
+        "--connect",
+        metavar="URL",
+        default=None,
+        help="Stream to a viewer already running (e.g. rerun+http://127.0.0.1:9876/proxy).",
+    )(f)
+    f = click.option("--spawn", is_flag=True, help="Open a viewer and stream while computing.")(f)
+    f = click.option(
+        "--save",
+        type=click.Path(dir_okay=False, path_type=Path),
+        default=None,
+        help="Also save the recording here (e.g. recordings/run.rrd).",
+    )(f)
+    return f
+
+
+def _model_options(f):
+    f = click.option(
+        "--components",
+        "n_components",
+        type=click.IntRange(1, 200),
+        default=8,
+        show_default=True,
+        help="TP-GMM components.",
+    )(f)
+    f = click.option(
+        "--frames",
+        "frame_kinds",
+        default="tissue,image",
+        show_default=True,
+        help="Task frames, comma-separated from: tissue, image.",
+    )(f)
+    f = click.option(
+        "--clusters",
+        "n_clusters",
+        type=click.IntRange(1, 100),
+        default=None,
+        help="Automatic regions for tissue landmarks that have no expert 'cluster'.",
+    )(f)
+    f = click.option("--quiet", "-q", is_flag=True, help="No status output.")(f)
+    return f
+
+
+def _parse_frames(value: str) -> tuple[str, ...]:
+    kinds = tuple(k.strip() for k in value.split(",") if k.strip())
+    allowed = {"tissue", "image"}
+    if not kinds or not set(kinds) <= allowed or len(set(kinds)) != len(kinds):
+        raise click.BadParameter(
+            f"expected distinct names from tissue, image; got {value!r}", param_hint="--frames"
+        )
+    return kinds
+
+
+class _Outputs:
+    """Collects the run's files in a temporary folder and moves them into OUT at the end."""
+
+    def __init__(self, out: Path) -> None:
+        self.out = out
+        out.mkdir(parents=True, exist_ok=True)
+        self.tmp = Path(tempfile.mkdtemp(prefix=".tt-viz-run.", dir=out))
+
+    def commit(self) -> None:
+        for item in sorted(self.tmp.rglob("*")):
+            if item.is_file():
+                dest = self.out / item.relative_to(self.tmp)
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                item.replace(dest)
+        shutil.rmtree(self.tmp, ignore_errors=True)
+
+    def discard(self) -> None:
+        shutil.rmtree(self.tmp, ignore_errors=True)
+
+
+def _open_observer(
+    rrd: Path, save: Path | None, spawn: bool, connect: str | None, names: Sequence[str]
+) -> Observer:
+    from tt_viz.viz import open_recording
+
+    return open_recording(save=rrd, also_save=save, spawn=spawn, connect=connect, sessions=names)
+
+
+def _write_outputs(tmp: Path, result: RunResult) -> None:
+    rows = []
+    for r in result.sessions:
+        d = r.demonstration
+        rows.extend(
+            prediction_rows(
+                r.name,
+                d.frame,
+                d.t,
+                r.test,
+                r.prediction.xy,
+                r.prediction.angle,
+                r.prediction.xy_std,
+            )
+        )
+        write_tracks(tmp / "tracks" / f"{r.name}.npz", r.tracks)
+    write_predictions(tmp / "predictions.csv", rows)
+    write_metrics(tmp / "metrics.json", result.metrics)
+
+
+def _fmt(v: object, unit: str) -> str:
+    return "-" if v is None else f"{v:.2f}{unit}"
+
+
+def _summary(result: RunResult, out: Path, extra_rrd: Path | None) -> str:
+    m = result.metrics
+    lines = ["", "tt-viz: done", ""]
+    lines.append(f"  {'split':<8}{'frames':>8}{'position':>12}{'angle':>10}")
+    for split in ("train", "test"):
+        s = m[split]
+        lines.append(
+            f"  {split:<8}{s['frames']:>8}{_fmt(s['position_px'], ' px'):>12}"
+            f"{_fmt(s['angle_deg'], '°'):>10}"
+        )
+    ratio = m["test"].get("position_ratio")
+    if ratio is not None:
+        lines.append(f"  test/train position error: {ratio:.2f}x")
+    lines += [
+        "",
+        f"  predictions  {out / 'predictions.csv'}",
+        f"  metrics      {out / 'metrics.json'}",
+        f"  tracks       {out / 'tracks'}/",
+        f"  recording    {out / 'recording.rrd'}",
+    ]
+    if extra_rrd is not None:
+        lines.append(f"               {extra_rrd}")
+    lines += [
+        "",
+        f"  open it with:  tt-viz replay {out / 'recording.rrd'}   (add --web headless)",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _execute(
+    sessions: list[SessionInput],
+    model: ToolTissueModel,
+    settings: Settings,
+    out: Path,
+    save: Path | None,
+    spawn: bool,
+    connect: str | None,
+    echo: _Echo,
+    tracker=None,
+) -> RunResult:
+    outputs = _Outputs(out)
+    observer = None
+    try:
+        observer = _open_observer(
+            outputs.tmp / "recording.rrd", save, spawn, connect, [s.name for s in sessions]
+        )
+        result = run_pipeline(sessions, model, settings, observer=observer, tracker=tracker)
+        observer.close()
+        observer = None
+        _write_outputs(outputs.tmp, result)
+        outputs.commit()
+    except BaseException:
+        if observer is not None:
+            observer.close()
+        outputs.discard()
+        raise
+    echo(_summary(result, out, save))
+    return result
+
+
+def _fail_on_input(err: Exception) -> None:
+    click.echo(f"Error: {err}", err=True)
+    sys.exit(2)
+
+
+@click.group()
+@click.version_option(package_name="tt-viz")
+def main() -> None:
+    """tt-viz: visual debugger for learning tool-tissue interaction from surgical video."""
+
+
+@main.command()
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("out/demo"),
+    show_default=True,
+    help="Output folder.",
+)
+@click.option("--sessions", "n_sessions", type=click.IntRange(2, 20), default=5, show_default=True)
+@click.option("--frames", "n_frames", type=click.IntRange(10, 2000), default=156, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option(
+    "--components", "n_components", type=click.IntRange(1, 200), default=8, show_default=True
+)
+@click.option("--quiet", "-q", is_flag=True, help="No status output.")
+@_recording_options
+def demo(
+    out: Path,
+    n_sessions: int,
+    n_frames: int,
+    seed: int,
+    n_components: int,
+    quiet: bool,
+    save: Path | None,
+    spawn: bool,
+    connect: str | None,
+) -> None:
+    """Run the whole pipeline on synthetic sessions made on the fly (the last one held out)."""
+    from tt_viz.synthetic import make_demonstrations
+
+    echo = _Echo(quiet)
+    echo(f"tt-viz demo: {n_sessions} synthetic sessions x {n_frames} frames (seed {seed})")
+    scenes = make_demonstrations(n_sessions, n_frames=n_frames, seed=seed)
+    sessions = [
+        SessionInput(
+            name=s.name,
+            annotation=s.annotation,
+            tracks=s.tracks,
+            image_size=(s.config.width, s.config.height),
+            held_out=i == n_sessions - 1,
+            iter_frames=lambda s=s: (rgb for rgb, _ in s.iter_frames()),
+            iter_masks=lambda s=s: (mask for _, mask in s.iter_frames()),
+        )
+        for i, s in enumerate(scenes)
+    ]
+    model = ToolTissueModel(n_components=n_components)
+    _execute(sessions, model, Settings(), out, save, spawn, connect, echo)
+
+
+@main.command()
+@click.argument(
+    "sessions",
+    nargs=-1,
+    required=True,
+    type=click.Path(exists=False, file_okay=False, path_type=Path),
+)
+@click.option(
+    "--test",
+    "test_sessions",
+    multiple=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="A held-out session (repeatable).",
+)
+@click.option(
+    "--test-frames",
+    type=click.IntRange(1, None),
+    default=None,
+    help="Hold out the last N frames of each training session (the paper: 28 of 156).",
+)
+@click.option("--use-tracks", is_flag=True, help="Use each session's tracks.npz, not tracking.")
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("out/run"),
+    show_default=True,
+    help="Output folder.",
+)
+@_model_options
+@_recording_options
+def run(
+    sessions: tuple[Path, ...],
+    test_sessions: tuple[Path, ...],
+    test_frames: int | None,
+    use_tracks: bool,
+    out: Path,
+    n_components: int,
+    frame_kinds: str,
+    n_clusters: int | None,
+    quiet: bool,
+    save: Path | None,
+    spawn: bool,
+    connect: str | None,
+) -> None:
+    """Fit on SESSION folders and predict every frame; write predictions, metrics, recording."""
+    from tt_viz.io.session import load_session
+
+    echo = _Echo(quiet)
+    kinds = _parse_frames(frame_kinds)
+    if not test_sessions and test_frames is None:
+        raise click.UsageError("nothing to test: give --test SESSION or --test-frames N")
+    inputs: list[SessionInput] = []
+    try:
+        for path, held_out in [(p, False) for p in sessions] + [(p, True) for p in test_sessions]:
+            s = load_session(path)
+            tracks = s.read_tracks() if use_tracks else None
+            if test_frames is not None and not held_out and test_frames >= s.n_frames:
+                raise InputError(
+                    f"{path}: --test-frames {test_frames} needs more frames than the "
+                    f"session's {s.n_frames}"
+                )
+            inputs.append(
+                SessionInput(
+                    name=s.name,
+                    annotation=s.annotation,
+                    tracks=tracks,
+                    image_size=s.size,
+                    held_out=held_out,
+                    iter_frames=s.iter_frames,
+                    iter_masks=s.iter_masks if s.mask_paths is not None else None,
+                )
+            )
+        if not use_tracks:
+            raise InputError("tracking from landmarks.json is not available yet; use --use-tracks")
+        settings = Settings(test_frames=test_frames, n_clusters=n_clusters)
+        model = ToolTissueModel(n_components=n_components, frames=kinds)
+        _execute(inputs, model, settings, out, save, spawn, connect, echo)
+    except InputError as err:
+        _fail_on_input(err)
+    except ValueError as err:
+        raise click.ClickException(str(err)) from None
+
+
+@main.command()
+@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--web", is_flag=True, help="Serve the web viewer on 127.0.0.1 instead.")
+@click.option(
+    "--port",
+    "web_port",
+    type=click.IntRange(1, 65535),
+    default=9090,
+    show_default=True,
+    help="Web viewer port (with --web).",
+)
+def replay(file: Path, web: bool, web_port: int) -> None:
+    """Open a saved recording in the rerun viewer."""
+    from tt_viz.viz import RecordingError
+    from tt_viz.viz import replay as replay_recording
+
+    try:
+        replay_recording(file, web=web, web_port=web_port, echo=lambda m: click.echo(m, err=True))
+    except RecordingError as err:
+        _fail_on_input(err)
+
+
+@main.command()
+@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
+def inspect(file: Path, as_json: bool) -> None:
+    """Headless summary of a recording: entities, row counts, timelines, metrics."""
+    from tt_viz.viz import RecordingError, format_summary, inspect_recording
+
+    try:
+        summary = inspect_recording(file)
+    except RecordingError as err:
+        click.echo(f"Error: {err}", err=True)
+        sys.exit(1)
+    if as_json:
+        click.echo(json.dumps(summary, indent=2, default=_json_default))
+    else:
+        click.echo(format_summary(summary))
+
+
+def _json_default(obj: object) -> object:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,147 @@
+"""Frame sources: a folder of images (EndoNeRF or plain names) or a video file, read lazily."""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from tt_viz.io.errors import InputError
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+_NUMBER = re.compile(r"(\d+)")
+
+
+def frame_number(path: Path) -> int:
+    """Frame number of an image file: the first run of digits in its name.
+
+    ``frame-000012.color.png`` and ``000012.png`` both give 12.
+    """
+    match = _NUMBER.search(path.name)
+    if match is None:
+        raise InputError(f"{path}: file name holds no frame number")
+    return int(match.group(1))
+
+
+def numbered_images(folder: Path) -> dict[int, Path]:
+    """Images in ``folder`` keyed by frame number (error on two files with one number)."""
+    if not folder.is_dir():
+        raise InputError(f"{folder}: folder not found")
+    found: dict[int, Path] = {}
+    for path in sorted(folder.iterdir()):
+        if path.suffix.lower() not in IMAGE_SUFFIXES or path.name.startswith("."):
+            continue
+        k = frame_number(path)
+        if k in found:
+            raise InputError(f"{folder}: frame {k} appears twice ({found[k].name}, {path.name})")
+        found[k] = path
+    return dict(sorted(found.items()))
+
+
+@dataclass(frozen=True)
+class ImageFolder:
+    """Frames stored one image per file; ``paths`` sorted by frame number."""
+
+    paths: tuple[Path, ...]
+    numbers: tuple[int, ...]
+    size: tuple[int, int]  # (width, height)
+
+    @classmethod
+    def open(cls, folder: str | Path) -> ImageFolder:
+        folder = Path(folder)
+        images = numbered_images(folder)
+        if not images:
+            raise InputError(f"{folder}: no frames (expected .png or .jpg files)")
+        first = next(iter(images.values()))
+        size = _image_size(first)
+        return cls(paths=tuple(images.values()), numbers=tuple(images), size=size)
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.paths)
+
+    def read(self, index: int) -> NDArray[np.uint8]:
+        """Frame ``index`` (0-based position in the sequence) as RGB uint8 (H, W, 3)."""
+        path = self.paths[index]
+        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise InputError(f"{path}: unreadable image")
+        h, w = bgr.shape[:2]
+        if (w, h) != self.size:
+            raise InputError(
+                f"{path}: frame is {w}x{h}, but the first frame is {self.size[0]}x{self.size[1]}"
+            )
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+    def __iter__(self) -> Iterator[NDArray[np.uint8]]:
+        for i in range(self.n_frames):
+            yield self.read(i)
+
+
+@dataclass(frozen=True)
+class VideoFile:
+    """Frames decoded from a video file with OpenCV, one at a time (never all in memory)."""
+
+    path: Path
+    n_frames: int
+    size: tuple[int, int]
+    fps: float
+
+    @classmethod
+    def open(cls, path: str | Path) -> VideoFile:
+        path = Path(path)
+        if not path.is_file():
+            raise InputError(f"{path}: video file not found")
+        cap = cv2.VideoCapture(str(path))
+        try:
+            if not cap.isOpened():
+                raise InputError(f"{path}: not a readable video")
+            n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+            w = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
+            h = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+            fps = float(cap.get(cv2.CAP_PROP_FPS)) or 25.0
+            ok, _ = cap.read()
+            if not ok or w <= 0 or h <= 0:
+                raise InputError(f"{path}: video has no decodable frame")
+        finally:
+            cap.release()
+        return cls(path=path, n_frames=n, size=(w, h), fps=fps)
+
+    @property
+    def numbers(self) -> tuple[int, ...]:
+        return tuple(range(self.n_frames))
+
+    def __iter__(self) -> Iterator[NDArray[np.uint8]]:
+        cap = cv2.VideoCapture(str(self.path))
+        try:
+            for _ in range(self.n_frames):
+                ok, bgr = cap.read()
+                if not ok:
+                    break
+                yield cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        finally:
+            cap.release()
+
+
+def _image_size(path: Path) -> tuple[int, int]:
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError(f"{path}: unreadable image")
+    return int(img.shape[1]), int(img.shape[0])
+
+
+def read_mask(path: Path, size: tuple[int, int]) -> NDArray[np.bool_]:
+    """Tool mask (H, W) bool, True = tool (EndoNeRF: 255 = tool, 0 = tissue)."""
+    m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if m is None:
+        raise InputError(f"{path}: unreadable mask")
+    if (m.shape[1], m.shape[0]) != size:
+        raise InputError(
+            f"{path}: mask is {m.shape[1]}x{m.shape[0]}, frames are {size[0]}x{size[1]}"
+        )
+    return m > 127

@@ -1,0 +1,112 @@
+"""A session: one demonstration folder laid out like an EndoNeRF sequence (see DESIGN.md)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tt_viz.io.errors import InputError
+from tt_viz.io.frames import ImageFolder, VideoFile, numbered_images, read_mask
+from tt_viz.io.landmarks import Annotation, read_landmarks
+from tt_viz.io.tracks import Tracks, read_tracks
+
+
+@dataclass(frozen=True)
+class Session:
+    """A session on disk; frames and masks are read lazily.
+
+    Attributes
+    ----------
+    name : the folder's name (used in predictions.csv).
+    frames : the frame source (image folder or video file).
+    annotation : the validated ``landmarks.json``.
+    mask_paths : tool mask per frame (same order as frames), or None without masks.
+    tracks_path : ``tracks.npz`` if present.
+    """
+
+    name: str
+    path: Path
+    frames: ImageFolder | VideoFile
+    annotation: Annotation
+    mask_paths: tuple[Path, ...] | None
+    tracks_path: Path | None
+
+    @property
+    def n_frames(self) -> int:
+        return self.frames.n_frames
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """Frame size (width, height) in pixels."""
+        return self.frames.size
+
+    def iter_frames(self) -> Iterator[NDArray[np.uint8]]:
+        """RGB frames (H, W, 3) uint8, one at a time."""
+        return iter(self.frames)
+
+    def iter_masks(self) -> Iterator[NDArray[np.bool_]]:
+        """Tool masks (H, W) bool, one at a time; raises if the session has none."""
+        if self.mask_paths is None:
+            raise InputError(f"{self.path}: session has no masks/ folder")
+        for p in self.mask_paths:
+            yield read_mask(p, self.size)
+
+    def read_tracks(self) -> Tracks:
+        """``tracks.npz`` ordered like the landmarks, checked against them and the frames."""
+        if self.tracks_path is None:
+            raise InputError(f"{self.path / 'tracks.npz'}: file not found (needed by --use-tracks)")
+        source = str(self.tracks_path)
+        tracks = read_tracks(self.tracks_path).select(self.annotation.ids, source)
+        if tracks.n_frames != self.n_frames:
+            raise InputError(
+                f"{source}: tracks have {tracks.n_frames} frames, the session has {self.n_frames}"
+            )
+        return tracks
+
+
+def load_session(path: str | Path, video: str | Path | None = None) -> Session:
+    """Open a session folder (validating landmarks.json against the frames).
+
+    Parameters
+    ----------
+    path : the session folder (``images/`` or ``video``, ``landmarks.json``, optional ``masks/``
+        and ``tracks.npz``).
+    video : a video file to take the frames from instead of ``images/``.
+    """
+    path = Path(path)
+    if not path.is_dir():
+        raise InputError(f"{path}: session folder not found")
+    if video is not None:
+        frames: ImageFolder | VideoFile = VideoFile.open(video)
+    else:
+        images = path / "images"
+        if not images.is_dir():
+            raise InputError(f"{images}: folder not found (or give a video file)")
+        frames = ImageFolder.open(images)
+    annotation = read_landmarks(path / "landmarks.json", image_size=frames.size)
+    if annotation.frame >= frames.n_frames:
+        raise InputError(
+            f"{path / 'landmarks.json'}: annotated frame {annotation.frame} is past the last "
+            f"frame ({frames.n_frames - 1})"
+        )
+    mask_paths = None
+    masks_dir = path / "masks"
+    if masks_dir.is_dir():
+        masks = numbered_images(masks_dir)
+        missing = [k for k in frames.numbers if k not in masks]
+        if missing:
+            raise InputError(f"{masks_dir}: no mask for frame(s) {missing[:5]}")
+        mask_paths = tuple(masks[k] for k in frames.numbers)
+    tracks_path = path / "tracks.npz"
+    return Session(
+        name=path.resolve().name,
+        path=path,
+        frames=frames,
+        annotation=annotation,
+        mask_paths=mask_paths,
+        tracks_path=tracks_path if tracks_path.is_file() else None,
+    )

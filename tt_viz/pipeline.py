@@ -1,0 +1,306 @@
+"""The stages wired together: tracks -> regions -> Gaussians -> reference frames -> tool poses ->
+TP-GMM -> GMR prediction -> errors.
+
+The pipeline hands each stage's result to an :class:`Observer` (the rerun logger, or
+:class:`NullObserver` to log nothing); it never imports the logging layer itself.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tt_viz.evaluate import Errors, holdout_last, session_errors, summarise
+from tt_viz.frames import (
+    ReferenceFrames,
+    RegionGaussians,
+    Regions,
+    assign_regions,
+    reference_frames,
+    region_gaussians,
+    relative_pose,
+    tool_pose,
+)
+from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel
+from tt_viz.io.landmarks import Annotation
+from tt_viz.io.tracks import Tracks
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class SessionInput:
+    """One session handed to the pipeline.
+
+    Attributes
+    ----------
+    name : session name.
+    annotation : its landmarks.json.
+    tracks : tracks ordered like ``annotation.ids``, or None to track them with ``tracker``.
+    image_size : (width, height) in pixels.
+    held_out : True for a cross-session test session.
+    iter_frames : returns an iterator over the RGB frames (H, W, 3) uint8, in order, or None.
+    iter_masks : returns an iterator over the tool masks (H, W) bool, or None without masks.
+    fps : frame rate of the video, for the recording's time axis.
+    """
+
+    name: str
+    annotation: Annotation
+    tracks: Tracks | None
+    image_size: tuple[int, int]
+    held_out: bool = False
+    iter_frames: Callable[[], Iterator[NDArray[np.uint8]]] | None = None
+    iter_masks: Callable[[], Iterator[NDArray[np.bool_]]] | None = None
+    fps: float = 25.0
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Pipeline settings (the model's own are in :class:`ToolTissueModel`).
+
+    Attributes
+    ----------
+    test_frames : hold out the last N frames of each training session (paper protocol), or None.
+    n_clusters : automatic regions for tissue landmarks without an expert cluster.
+    min_region_points : fewest visible points for a region's Gaussian at a frame.
+    """
+
+    test_frames: int | None = None
+    n_clusters: int | None = None
+    min_region_points: int = 3
+    model: dict[str, object] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class SessionResult:
+    """Everything computed for one session."""
+
+    name: str
+    held_out: bool
+    tracks: Tracks
+    regions: Regions
+    gaussians: RegionGaussians
+    frames: ReferenceFrames
+    demonstration: Demonstration
+    relative_xy: Array
+    relative_angle: Array
+    test: NDArray[np.bool_]
+    prediction: PosePrediction
+    errors: Errors
+
+
+@dataclass(frozen=True)
+class RunResult:
+    sessions: tuple[SessionResult, ...]
+    model: ToolTissueModel
+    metrics: dict[str, object]
+
+
+class Observer(Protocol):
+    """Receives each stage's result as it is computed."""
+
+    def session_started(self, session: SessionInput) -> None: ...
+    def tracks_ready(self, session: SessionInput, tracks: Tracks) -> None: ...
+    def tissue_ready(
+        self,
+        session: SessionInput,
+        regions: Regions,
+        gaussians: RegionGaussians,
+        frames: ReferenceFrames,
+    ) -> None: ...
+    def tool_ready(
+        self,
+        session: SessionInput,
+        demonstration: Demonstration,
+        relative_xy: Array,
+        relative_angle: Array,
+    ) -> None: ...
+    def model_fitted(self, model: ToolTissueModel, training: Sequence[Demonstration]) -> None: ...
+    def prediction_ready(self, result: SessionResult) -> None: ...
+    def run_finished(self, result: RunResult) -> None: ...
+
+
+class NullObserver:
+    """Logs nothing."""
+
+    def session_started(self, session: SessionInput) -> None:
+        pass
+
+    def tracks_ready(self, session: SessionInput, tracks: Tracks) -> None:
+        pass
+
+    def tissue_ready(self, session, regions, gaussians, frames) -> None:
+        pass
+
+    def tool_ready(self, session, demonstration, relative_xy, relative_angle) -> None:
+        pass
+
+    def model_fitted(self, model, training) -> None:
+        pass
+
+    def prediction_ready(self, result: SessionResult) -> None:
+        pass
+
+    def run_finished(self, result: RunResult) -> None:
+        pass
+
+
+Tracker = Callable[[SessionInput], Tracks]
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    session: SessionInput
+    tracks: Tracks
+    regions: Regions
+    gaussians: RegionGaussians
+    frames: ReferenceFrames
+    demonstration: Demonstration
+    relative_xy: Array
+    relative_angle: Array
+    test: NDArray[np.bool_]
+
+
+def tissue_stage(
+    annotation: Annotation, tracks: Tracks, settings: Settings
+) -> tuple[Regions, RegionGaussians, ReferenceFrames]:
+    """Regions, per-region Gaussians and the PCA reference frame of one session's tracks."""
+    regions = assign_regions(annotation, settings.n_clusters)
+    idx = regions.landmark_index
+    gaussians = region_gaussians(
+        tracks.xy[:, idx],
+        tracks.visible[:, idx],
+        regions.labels,
+        regions.n_regions,
+        min_points=settings.min_region_points,
+    )
+    frames = reference_frames(gaussians.means, gaussians.covariances)
+    return regions, gaussians, frames
+
+
+def tool_stage(name: str, annotation: Annotation, tracks: Tracks, frames: ReferenceFrames):
+    """The observed tool pose per frame and the same pose relative to the tissue frame."""
+    tip = annotation.indices("tool_tip")[0]
+    shaft = annotation.indices("tool_shaft")
+    xy, angle = tool_pose(tracks.xy[:, tip], tracks.xy[:, shaft])
+    T = tracks.n_frames
+    k = np.arange(T)
+    demo = Demonstration(
+        name=name, frame=k, t=k / max(T - 1, 1), tool_xy=xy, tool_angle=angle, frames=frames
+    )
+    rel_xy, rel_angle = relative_pose(xy, angle, frames)
+    return demo, rel_xy, rel_angle
+
+
+def run_pipeline(
+    sessions: Sequence[SessionInput],
+    model: ToolTissueModel,
+    settings: Settings = Settings(),
+    *,
+    observer: Observer | None = None,
+    tracker: Tracker | None = None,
+) -> RunResult:
+    """Run every stage on the sessions, fit on the training frames, predict all frames.
+
+    Training frames are all frames of the sessions not ``held_out``, less the last
+    ``settings.test_frames`` of each when that is set. Predictions are made for every frame of
+    every session from that session's own tissue frames.
+    """
+    obs: Observer = observer if observer is not None else NullObserver()
+    if not sessions:
+        raise ValueError("no sessions given")
+    names = [s.name for s in sessions]
+    if len(set(names)) != len(names):
+        raise ValueError(f"session names must be distinct, got {names}")
+    prepared: list[_Prepared] = []
+    for s in sessions:
+        obs.session_started(s)
+        tracks = s.tracks
+        if tracks is None:
+            if tracker is None:
+                raise ValueError(f"session {s.name!r} has no tracks and no tracker was given")
+            tracks = tracker(s)
+        obs.tracks_ready(s, tracks)
+        regions, gaussians, frames = tissue_stage(s.annotation, tracks, settings)
+        obs.tissue_ready(s, regions, gaussians, frames)
+        demo, rel_xy, rel_angle = tool_stage(s.name, s.annotation, tracks, frames)
+        obs.tool_ready(s, demo, rel_xy, rel_angle)
+        T = tracks.n_frames
+        if s.held_out:
+            test = np.ones(T, dtype=bool)
+        elif settings.test_frames:
+            test = holdout_last(T, settings.test_frames)
+        else:
+            test = np.zeros(T, dtype=bool)
+        prepared.append(
+            _Prepared(s, tracks, regions, gaussians, frames, demo, rel_xy, rel_angle, test)
+        )
+    n_regions = {p.regions.n_regions for p in prepared}
+    if len(n_regions) != 1:
+        raise ValueError(f"sessions disagree on the number of tissue regions: {sorted(n_regions)}")
+    training = [p.demonstration.subset(~p.test) for p in prepared if (~p.test).any()]
+    if not training:
+        raise ValueError("no training frames: every session is held out")
+    model.fit(training)
+    obs.model_fitted(model, training)
+    results = []
+    for p in prepared:
+        pred = model.predict(p.demonstration)
+        errors = session_errors(
+            pred.xy, pred.angle, p.demonstration.tool_xy, p.demonstration.tool_angle, p.test
+        )
+        result = SessionResult(
+            name=p.session.name,
+            held_out=p.session.held_out,
+            tracks=p.tracks,
+            regions=p.regions,
+            gaussians=p.gaussians,
+            frames=p.frames,
+            demonstration=p.demonstration,
+            relative_xy=p.relative_xy,
+            relative_angle=p.relative_angle,
+            test=p.test,
+            prediction=pred,
+            errors=errors,
+        )
+        obs.prediction_ready(result)
+        results.append(result)
+    summary = summarise({r.name: r.errors for r in results})
+    metrics: dict[str, object] = {
+        **summary,
+        "sessions": {
+            r.name: {
+                "held_out": r.held_out,
+                "frames": int(r.test.size),
+                "test_frames": int(r.test.sum()),
+                **{
+                    f"{split}_{key}": (float(v[mask].mean()) if mask.any() else None)
+                    for split, mask in (("train", ~r.test), ("test", r.test))
+                    for key, v in (
+                        ("position_px", r.errors.position_px),
+                        ("angle_deg", r.errors.angle_deg),
+                    )
+                },
+            }
+            for r in results
+        },
+        "model": {
+            **model.get_params(),
+            "n_iter": int(model.tpgmm_.n_iter_),
+            "converged": bool(model.tpgmm_.converged_),
+            "training_frames": model.n_training_frames_,
+        },
+        "settings": {
+            "test_frames": settings.test_frames,
+            "n_clusters": settings.n_clusters,
+            "min_region_points": settings.min_region_points,
+            "regions": list(prepared[0].regions.names),
+        },
+    }
+    run = RunResult(sessions=tuple(results), model=model, metrics=metrics)
+    obs.run_finished(run)
+    return run
