@@ -113,11 +113,21 @@ def compose(A2B: ArrayLike, B2C: ArrayLike) -> Array:
 
 
 def apply_transform(T: ArrayLike, points: ArrayLike) -> Array:
-    """Map points ``(..., N, 2)`` (or ``(..., 2)``) by transforms ``(..., 3, 3)``."""
+    """Map point sets by transforms.
+
+    Parameters
+    ----------
+    T : array-like, shape (..., 3, 3)
+    points : array-like, shape (..., N, 2)
+        Leading axes broadcast against ``T``'s; the point axis N is always present (use
+        ``(..., 1, 2)`` for one point per transform).
+
+    Returns
+    -------
+    ndarray, shape (..., N, 2)
+    """
     T = check_transform(T)
     p = np.asarray(points, dtype=np.float64)
-    if p.shape[-1] != 2:
-        raise ValueError(f"Expected points of shape (..., 2), got {p.shape}")
-    if p.ndim == T.ndim - 1:  # one point per transform
-        return np.einsum("...ij,...j->...i", T[..., :2, :2], p) + T[..., :2, 2]
+    if p.ndim < 2 or p.shape[-1] != 2:
+        raise ValueError(f"Expected points of shape (..., N, 2), got {p.shape}")
     return np.einsum("...ij,...nj->...ni", T[..., :2, :2], p) + T[..., None, :2, 2]
