@@ -1,0 +1,245 @@
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from tt_viz.io import InputError, Tracks, read_landmarks, read_tracks, write_landmarks, write_tracks
+from tt_viz.io.frames import ImageFolder, frame_number
+from tt_viz.io.landmarks import Annotation, Landmark
+from tt_viz.io.outputs import PREDICTION_COLUMNS, prediction_rows, write_predictions
+from tt_viz.io.session import load_session
+
+DOC = {
+    "version": 1,
+    "frame": 0,
+    "landmarks": [
+        {"id": "tissue_0_0", "role": "tissue", "cluster": "region_0", "xy": [312.5, 201.0]},
+        {"id": "tissue_0_1", "role": "tissue", "cluster": "region_0", "xy": [320.0, 210.0]},
+        {"id": "tool_tip", "role": "tool_tip", "xy": [180.2, 266.9]},
+        {"id": "tool_shaft_0", "role": "tool_shaft", "xy": [150.1, 240.3]},
+    ],
+}
+
+
+def _write(tmp_path, doc):
+    p = tmp_path / "landmarks.json"
+    p.write_text(json.dumps(doc))
+    return p
+
+
+def test_landmarks_round_trip(tmp_path):
+    ann = read_landmarks(_write(tmp_path, DOC), image_size=(640, 512))
+    assert ann.frame == 0 and len(ann.landmarks) == 4
+    np.testing.assert_array_equal(ann.indices("tool_shaft"), [3])
+    np.testing.assert_allclose(ann.xy[2], [180.2, 266.9])
+    assert ann.clusters == ["region_0", "region_0", None, None]
+    out = tmp_path / "again.json"
+    write_landmarks(out, ann)
+    assert read_landmarks(out) == ann
+    assert json.loads(out.read_text()) == DOC
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda d: d["landmarks"].pop(2), "exactly one 'tool_tip'"),
+        (lambda d: d["landmarks"].pop(3), "at least one 'tool_shaft'"),
+        (lambda d: d["landmarks"][0].update(role="organ"), "'tissue_0_0' has role 'organ'"),
+        (lambda d: d["landmarks"][0].update(xy=[1.0]), "'tissue_0_0' needs 'xy'"),
+        (lambda d: d["landmarks"][1].update(id="tissue_0_0"), "appears twice"),
+        (lambda d: d["landmarks"][1].update(cluster="region_1"), "'region_0' has 1 landmark"),
+        (lambda d: d["landmarks"][2].update(xy=[700.0, 10.0]), "'tool_tip' at .* outside"),
+        (lambda d: d["landmarks"][2].update(cluster="a"), "only tissue"),
+        (lambda d: d.update(version=2), "unsupported version 2"),
+    ],
+)
+def test_landmarks_errors_name_file_landmark_and_problem(tmp_path, edit, message):
+    doc = json.loads(json.dumps(DOC))
+    edit(doc)
+    path = _write(tmp_path, doc)
+    with pytest.raises(InputError, match=message) as info:
+        read_landmarks(path, image_size=(640, 512))
+    assert str(path) in str(info.value)
+
+
+def test_landmarks_not_json(tmp_path):
+    p = tmp_path / "landmarks.json"
+    p.write_text("{nope")
+    with pytest.raises(InputError, match="not valid JSON"):
+        read_landmarks(p)
+    with pytest.raises(InputError, match="file not found"):
+        read_landmarks(tmp_path / "missing.json")
+
+
+def _tracks(T=4, N=3):
+    rng = np.random.default_rng(0)
+    return Tracks(
+        xy=rng.uniform(0, 500, size=(T, N, 2)),
+        visible=rng.random((T, N)) > 0.3,
+        ids=np.array([f"p{i}" for i in range(N)]),
+    )
+
+
+def test_tracks_round_trip_and_select(tmp_path):
+    tr = _tracks()
+    write_tracks(tmp_path / "t.npz", tr)
+    back = read_tracks(tmp_path / "t.npz")
+    np.testing.assert_array_equal(back.xy, tr.xy)
+    np.testing.assert_array_equal(back.visible, tr.visible)
+    np.testing.assert_array_equal(back.ids, tr.ids)
+    sel = back.select(["p2", "p0"])
+    np.testing.assert_array_equal(sel.xy, tr.xy[:, [2, 0]])
+    with pytest.raises(InputError, match=r"no track for landmark id\(s\) \['zz'\]"):
+        back.select(["zz"])
+    assert not list(tmp_path.glob(".*"))  # no temporary file left
+
+
+@pytest.mark.parametrize(
+    ("arrays", "message"),
+    [
+        ({"xy": np.zeros((4, 3)), "visible": np.ones((4, 3), bool)}, "missing"),
+        (
+            {"xy": np.zeros((4, 3)), "visible": np.ones((4, 3), bool), "ids": np.array(["a"] * 3)},
+            r"shape \(T, N, 2\)",
+        ),
+        (
+            {
+                "xy": np.full((4, 3, 2), np.nan),
+                "visible": np.ones((4, 3), bool),
+                "ids": np.array(["a", "b", "c"]),
+            },
+            "non-finite",
+        ),
+        (
+            {
+                "xy": np.zeros((4, 3, 2)),
+                "visible": np.ones((4, 2), bool),
+                "ids": np.array(["a", "b", "c"]),
+            },
+            "'visible' must have shape",
+        ),
+        (
+            {
+                "xy": np.zeros((4, 3, 2)),
+                "visible": np.ones((4, 3), bool),
+                "ids": np.array(["a", "a", "c"]),
+            },
+            "duplicates",
+        ),
+    ],
+)
+def test_tracks_errors(tmp_path, arrays, message):
+    if "ids" not in arrays and message != "missing":
+        arrays["ids"] = np.array(["a", "b", "c"])
+    path = tmp_path / "tracks.npz"
+    np.savez(path, **arrays)
+    with pytest.raises(InputError, match=message):
+        read_tracks(path)
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    with pytest.raises(InputError, match="not a readable"):
+        read_tracks(tmp_path / "bad.npz")
+
+
+def test_frame_numbers():
+    from pathlib import Path
+
+    assert frame_number(Path("frame-000012.color.png")) == 12
+    assert frame_number(Path("000007.png")) == 7
+    with pytest.raises(InputError, match="no frame number"):
+        frame_number(Path("cover.png"))
+
+
+def _session(tmp_path, names, mask_names=None, size=(64, 48)):
+    (tmp_path / "images").mkdir(parents=True)
+    for i, n in enumerate(names):
+        img = np.full((size[1], size[0], 3), 10 * i, np.uint8)
+        cv2.imwrite(str(tmp_path / "images" / n), img)
+    if mask_names:
+        (tmp_path / "masks").mkdir()
+        for n in mask_names:
+            cv2.imwrite(str(tmp_path / "masks" / n), np.zeros((size[1], size[0]), np.uint8))
+    doc = json.loads(json.dumps(DOC))
+    for lm in doc["landmarks"]:
+        lm["xy"] = [lm["xy"][0] / 10, lm["xy"][1] / 10]
+    _write(tmp_path, doc)
+    return tmp_path
+
+
+def test_session_endonerf_and_plain_layouts(tmp_path):
+    endo = _session(
+        tmp_path / "endo",
+        [f"frame-{k:06d}.color.png" for k in (2, 0, 1)],
+        [f"frame-{k:06d}.mask.png" for k in (0, 1, 2)],
+    )
+    (endo / "poses_bounds.npy").write_bytes(b"ignored")
+    (endo / "depth").mkdir()
+    s = load_session(endo)
+    assert s.n_frames == 3 and s.size == (64, 48) and s.name == "endo"
+    assert [p.name for p in s.mask_paths] == [f"frame-{k:06d}.mask.png" for k in (0, 1, 2)]
+    firsts = [int(f[0, 0, 0]) for f in s.iter_frames()]
+    assert firsts == [10, 20, 0]  # sorted by frame number, not by file listing
+    assert all(m.shape == (48, 64) and not m.any() for m in s.iter_masks())
+    plain = _session(tmp_path / "plain", ["000000.png", "000001.jpg"])
+    s2 = load_session(plain)
+    assert s2.n_frames == 2 and s2.mask_paths is None and s2.tracks_path is None
+
+
+def test_session_errors(tmp_path):
+    with pytest.raises(InputError, match="session folder not found"):
+        load_session(tmp_path / "nope")
+    empty = tmp_path / "empty"
+    (empty / "images").mkdir(parents=True)
+    with pytest.raises(InputError, match="no frames"):
+        load_session(empty)
+    mixed = _session(tmp_path / "mixed", ["000000.png", "000001.png"])
+    cv2.imwrite(str(mixed / "images" / "000001.png"), np.zeros((10, 10, 3), np.uint8))
+    folder = ImageFolder.open(mixed / "images")
+    with pytest.raises(InputError, match="frame is 10x10, but the first frame is 64x48"):
+        list(folder)
+    nomask = _session(tmp_path / "nomask", ["000000.png", "000001.png"], ["000000.png"])
+    with pytest.raises(InputError, match=r"no mask for frame\(s\) \[1\]"):
+        load_session(nomask)
+    (mixed / "images" / "000001.png").write_bytes(b"garbage")
+    with pytest.raises(InputError, match="unreadable image"):
+        list(ImageFolder.open(mixed / "images"))
+
+
+def test_prediction_csv(tmp_path):
+    rows = prediction_rows(
+        "s",
+        np.arange(2),
+        np.array([0.0, 1.0]),
+        np.array([False, True]),
+        np.array([[1.0, 2.0], [3.0, 4.0]]),
+        np.array([0.0, np.pi / 2]),
+        np.array([[0.5, 0.25], [1.0, 2.0]]),
+    )
+    write_predictions(tmp_path / "p.csv", rows)
+    lines = (tmp_path / "p.csv").read_text().splitlines()
+    assert lines[0] == ",".join(PREDICTION_COLUMNS)
+    assert lines[2].split(",") == [
+        "s",
+        "1",
+        "1.000000",
+        "test",
+        "3.0000",
+        "4.0000",
+        "90.0000",
+        "1.0000",
+        "2.0000",
+    ]
+
+
+def test_annotation_validate_image_size():
+    ann = Annotation(
+        frame=0,
+        landmarks=(
+            Landmark("a", "tissue", (1.0, 1.0), "r"),
+            Landmark("b", "tissue", (2.0, 2.0), "r"),
+            Landmark("tip", "tool_tip", (64.0, 1.0)),
+            Landmark("s", "tool_shaft", (3.0, 3.0)),
+        ),
+    )
+    with pytest.raises(InputError, match="'tip' at \\(64, 1\\) lies outside the 64x48 image"):
+        ann.validate((64, 48))
