@@ -1,0 +1,132 @@
+"""Accuracy of the tool-pose prediction on synthetic sessions with exact ground truth.
+
+Run by hand: ``python benchmarks/bench_accuracy.py [--tracks gt|lk] [--sessions 5]``.
+
+1. Cross-session protocol, leave one session out (train on the others, test on the unseen one),
+   for every choice of held-out session: the TP-GMM in tissue + image frames beside the same model
+   fit in image coordinates only. Targets: test position <= 10 px, angle <= 3°, test/train <= 2,
+   and the TP-GMM at least 3x better on test position than image-only.
+2. The paper's single-session protocol (156 frames, the last 28 held out), beside the paper's
+   figures (12.97 / 67.69 px, 1.93 / 5.48°).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from tt_viz.interaction import ToolTissueModel
+from tt_viz.pipeline import SessionInput, Settings, run_pipeline
+from tt_viz.synthetic import make_demonstrations
+
+PAPER = {"train": (12.97, 1.93), "test": (67.69, 5.48)}
+
+
+def _inputs(scenes, held_out: int | None, tracks: dict) -> list[SessionInput]:
+    return [
+        SessionInput(
+            name=s.name,
+            annotation=s.annotation,
+            tracks=tracks[s.name],
+            image_size=(s.config.width, s.config.height),
+            held_out=i == held_out,
+        )
+        for i, s in enumerate(scenes)
+    ]
+
+
+def _lk_tracks(scenes) -> dict:
+    from tt_viz.tracking import track_landmarks
+
+    out = {}
+    for s in scenes:
+        out[s.name] = track_landmarks(
+            s.annotation,
+            lambda s=s: (rgb for rgb, _ in s.iter_frames()),
+            s.config.n_frames,
+            masks=lambda s=s: (m for _, m in s.iter_frames()),
+        )
+    return out
+
+
+def cross_session(scenes, tracks, n_components: int) -> None:
+    print(f"\n== Cross-session protocol: leave one of {len(scenes)} sessions out")
+    print(
+        f"{'held out':<14}{'model':<16}{'train px':>10}{'test px':>10}{'train °':>9}"
+        f"{'test °':>8}{'ratio':>7}"
+    )
+    rows = {"tissue+image": [], "image only": []}
+    for h in range(len(scenes)):
+        for label, kinds in (("tissue+image", ("tissue", "image")), ("image only", ("image",))):
+            model = ToolTissueModel(n_components=n_components, frames=kinds)
+            m = run_pipeline(_inputs(scenes, h, tracks), model).metrics
+            tr, te = m["train"], m["test"]
+            rows[label].append(
+                (tr["position_px"], te["position_px"], tr["angle_deg"], te["angle_deg"])
+            )
+            print(
+                f"{scenes[h].name:<14}{label:<16}{tr['position_px']:>10.2f}"
+                f"{te['position_px']:>10.2f}{tr['angle_deg']:>9.2f}{te['angle_deg']:>8.2f}"
+                f"{te['position_px'] / tr['position_px']:>7.2f}"
+            )
+    tp = np.mean(rows["tissue+image"], axis=0)
+    im = np.mean(rows["image only"], axis=0)
+    print(
+        f"\nmean over held-out choices, TP-GMM (tissue+image): train {tp[0]:.2f} px / "
+        f"{tp[2]:.2f}°, test {tp[1]:.2f} px / {tp[3]:.2f}°, test/train {tp[1] / tp[0]:.2f}"
+    )
+    print(
+        f"mean over held-out choices, image only:            train {im[0]:.2f} px / "
+        f"{im[2]:.2f}°, test {im[1]:.2f} px / {im[3]:.2f}°"
+    )
+    print(f"image-only / TP-GMM test position error: {im[1] / tp[1]:.2f}x")
+    checks = {
+        "test position <= 10 px": tp[1] <= 10,
+        "test angle <= 3°": tp[3] <= 3,
+        "test/train <= 2": tp[1] / tp[0] <= 2,
+        "TP-GMM >= 3x better than image only": im[1] / tp[1] >= 3,
+    }
+    for name, ok in checks.items():
+        print(f"  [{'ok' if ok else 'MISSED'}] {name}")
+
+
+def single_session(scene, tracks, n_components: int) -> None:
+    print(f"\n== Paper protocol: one session ({scene.config.n_frames} frames), last 28 held out")
+    model = ToolTissueModel(n_components=n_components)
+    m = run_pipeline(_inputs([scene], None, tracks), model, Settings(test_frames=28)).metrics
+    print(f"{'':<10}{'ours px':>9}{'paper px':>10}{'ours °':>8}{'paper °':>9}")
+    for split in ("train", "test"):
+        s = m[split]
+        print(
+            f"{split:<10}{s['position_px']:>9.2f}{PAPER[split][0]:>10.2f}"
+            f"{s['angle_deg']:>8.2f}{PAPER[split][1]:>9.2f}"
+        )
+    print(
+        f"test/train position ratio: ours {m['test']['position_ratio']:.2f}x, paper 5.2x "
+        "(the held-out frames lie beyond the training times: GMR extrapolates)"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tracks", choices=("gt", "lk"), default="gt")
+    parser.add_argument("--sessions", type=int, default=5)
+    parser.add_argument("--components", type=int, default=8)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    t0 = time.perf_counter()
+    scenes = make_demonstrations(args.sessions, n_frames=156, seed=args.seed)
+    tracks = {s.name: s.tracks for s in scenes} if args.tracks == "gt" else _lk_tracks(scenes)
+    print(
+        f"{args.sessions} synthetic sessions x 156 frames, tracks: {args.tracks} "
+        f"({time.perf_counter() - t0:.1f} s to make)"
+    )
+    cross_session(scenes, tracks, args.components)
+    single_session(scenes[0], tracks, args.components)
+    print(f"\ntotal {time.perf_counter() - t0:.1f} s")
+
+
+if __name__ == "__main__":
+    main()
