@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import re
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from PIL import Image as PILImage
 
 from tt_viz.io.errors import InputError
 
@@ -59,6 +60,7 @@ class ImageFolder:
             raise InputError(f"{folder}: no frames (expected .png or .jpg files)")
         first = next(iter(images.values()))
         size = _image_size(first)
+        _check_headers(images.values(), size)
         return cls(paths=tuple(images.values()), numbers=tuple(images), size=size)
 
     @property
@@ -133,6 +135,20 @@ def _image_size(path: Path) -> tuple[int, int]:
     if img is None:
         raise InputError(f"{path}: unreadable image")
     return int(img.shape[1]), int(img.shape[0])
+
+
+def _check_headers(paths: Iterable[Path], size: tuple[int, int]) -> None:
+    """Check every image's size from its header (no decoding), so bad frames fail up front."""
+    for path in paths:
+        try:
+            with PILImage.open(path) as im:
+                got = im.size
+        except (OSError, PILImage.DecompressionBombError) as err:
+            raise InputError(f"{path}: unreadable image ({err.__class__.__name__})") from None
+        if got != size:
+            raise InputError(
+                f"{path}: frame is {got[0]}x{got[1]}, but the first frame is {size[0]}x{size[1]}"
+            )
 
 
 def read_mask(path: Path, size: tuple[int, int]) -> NDArray[np.bool_]:
