@@ -47,7 +47,7 @@ def test_compose_adds_angles_and_maps_points(x1, y1, a1, x2, y2, a2):
     A2B = transform_from_pose([x1, y1], a1)
     B2C = transform_from_pose([x2, y2], a2)
     A2C = compose(A2B, B2C)
-    xy, angle, scale = pose_from_transform(A2C)
+    _, angle, scale = pose_from_transform(A2C)
     assert np.isclose(np.cos(angle - (a1 + a2)), 1.0)
     assert np.isclose(scale, 1.0)
     p = np.array([[3.0, -4.0], [0.5, 7.0]])

@@ -195,14 +195,14 @@ def test_session_errors(tmp_path):
     mixed = _session(tmp_path / "mixed", ["000000.png", "000001.png"])
     cv2.imwrite(str(mixed / "images" / "000001.png"), np.zeros((10, 10, 3), np.uint8))
     with pytest.raises(
-        InputError, match="000001.png: frame is 10x10, but the first frame is 64x48"
+        InputError, match=r"000001\.png: frame is 10x10, but the first frame is 64x48"
     ):
         ImageFolder.open(mixed / "images")
     nomask = _session(tmp_path / "nomask", ["000000.png", "000001.png"], ["000000.png"])
     with pytest.raises(InputError, match=r"no mask for frame\(s\) \[1\]"):
         load_session(nomask)
     (mixed / "images" / "000001.png").write_bytes(b"garbage")
-    with pytest.raises(InputError, match="000001.png: unreadable image"):
+    with pytest.raises(InputError, match=r"000001\.png: unreadable image"):
         load_session(mixed)
 
 

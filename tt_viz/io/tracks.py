@@ -119,6 +119,9 @@ def write_tracks(path: str | Path, tracks: Tracks) -> None:
             visible=np.asarray(tracks.visible, dtype=bool),
             ids=np.asarray(tracks.ids, dtype=str),
         )
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
