@@ -3,9 +3,10 @@
 Run by hand: ``python benchmarks/bench_accuracy.py [--tracks gt|lk] [--sessions 5]``.
 
 1. Cross-session protocol, leave one session out (train on the others, test on the unseen one),
-   for every choice of held-out session: the TP-GMM in tissue + image frames beside the same model
-   fit in image coordinates only. Targets: test position <= 10 px, angle <= 3°, test/train <= 2,
-   and the TP-GMM at least 3x better on test position than image-only.
+   for every choice of held-out session: the TP-GMM in the tissue frame (the default), in tissue +
+   image frames, and the same model fit in image coordinates only. Targets: test position
+   <= 10 px, angle <= 3°, test/train <= 2, and the TP-GMM at least 3x better on test position
+   than image-only.
 2. The paper's single-session protocol (156 frames, the last 28 held out), beside the paper's
    figures (12.97 / 67.69 px, 1.93 / 5.48°).
 """
@@ -57,9 +58,14 @@ def cross_session(scenes, tracks, n_components: int) -> None:
         f"{'held out':<14}{'model':<16}{'train px':>10}{'test px':>10}{'train °':>9}"
         f"{'test °':>8}{'ratio':>7}"
     )
-    rows = {"tissue+image": [], "image only": []}
+    variants = {
+        "tissue": ("tissue",),
+        "tissue+image": ("tissue", "image"),
+        "image only": ("image",),
+    }
+    rows: dict[str, list] = {label: [] for label in variants}
     for h in range(len(scenes)):
-        for label, kinds in (("tissue+image", ("tissue", "image")), ("image only", ("image",))):
+        for label, kinds in variants.items():
             model = ToolTissueModel(n_components=n_components, frames=kinds)
             m = run_pipeline(_inputs(scenes, h, tracks), model).metrics
             tr, te = m["train"], m["test"]
@@ -71,17 +77,17 @@ def cross_session(scenes, tracks, n_components: int) -> None:
                 f"{te['position_px']:>10.2f}{tr['angle_deg']:>9.2f}{te['angle_deg']:>8.2f}"
                 f"{te['position_px'] / tr['position_px']:>7.2f}"
             )
-    tp = np.mean(rows["tissue+image"], axis=0)
+    print("\nmean over held-out choices:")
+    for label in variants:
+        r = np.mean(rows[label], axis=0)
+        print(
+            f"  {label:<14} train {r[0]:6.2f} px / {r[2]:5.2f}°   test {r[1]:6.2f} px / "
+            f"{r[3]:5.2f}°   test/train {r[1] / r[0]:.2f}   "
+            f"worst test {np.max(rows[label], 0)[1]:.2f} px"
+        )
+    tp = np.mean(rows["tissue"], axis=0)
     im = np.mean(rows["image only"], axis=0)
-    print(
-        f"\nmean over held-out choices, TP-GMM (tissue+image): train {tp[0]:.2f} px / "
-        f"{tp[2]:.2f}°, test {tp[1]:.2f} px / {tp[3]:.2f}°, test/train {tp[1] / tp[0]:.2f}"
-    )
-    print(
-        f"mean over held-out choices, image only:            train {im[0]:.2f} px / "
-        f"{im[2]:.2f}°, test {im[1]:.2f} px / {im[3]:.2f}°"
-    )
-    print(f"image-only / TP-GMM test position error: {im[1] / tp[1]:.2f}x")
+    print(f"image-only / TP-GMM (tissue frame) test position error: {im[1] / tp[1]:.2f}x")
     checks = {
         "test position <= 10 px": tp[1] <= 10,
         "test angle <= 3°": tp[3] <= 3,

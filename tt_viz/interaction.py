@@ -138,7 +138,11 @@ class ToolTissueModel:
     Parameters
     ----------
     n_components : number of Gaussian components.
-    frames : task frames, a subset of ``("tissue", "image")`` in any order.
+    frames : task frames, a subset of ``("tissue", "image")`` in any order. The default is the
+        paper's: the tissue frame alone. Adding the image frame makes the reproduction a product
+        of both frames' Gaussians (Calinon's TP-GMM); with only a few demonstrations the image
+        frame's covariances are underestimated and pull the fused prediction towards the
+        training sessions' image positions (see ``benchmarks/bench_accuracy.py``).
     init : TP-GMM initialisation, ``"time"`` (equal time bins) or ``"kmeans"``.
     reg_covar : diagonal regularisation added to each covariance in EM.
     output_reg : regularisation added to each frame's GMR output covariance.
@@ -150,7 +154,7 @@ class ToolTissueModel:
         self,
         n_components: int = 8,
         *,
-        frames: Sequence[str] = ("tissue", "image"),
+        frames: Sequence[str] = ("tissue",),
         init: str = "time",
         reg_covar: float = 1e-4,
         output_reg: float = 1e-4,
