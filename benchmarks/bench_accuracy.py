@@ -59,14 +59,15 @@ def cross_session(scenes, tracks, n_components: int) -> None:
         f"{'test °':>8}{'ratio':>7}"
     )
     variants = {
-        "tissue": ("tissue",),
-        "tissue+image": ("tissue", "image"),
-        "image only": ("image",),
+        "tissue": {"frames": ("tissue",)},
+        "tissue scaled": {"frames": ("tissue",), "scale": True},
+        "tissue+image": {"frames": ("tissue", "image")},
+        "image only": {"frames": ("image",)},
     }
     rows: dict[str, list] = {label: [] for label in variants}
     for h in range(len(scenes)):
-        for label, kinds in variants.items():
-            model = ToolTissueModel(n_components=n_components, frames=kinds)
+        for label, params in variants.items():
+            model = ToolTissueModel(n_components=n_components, **params)
             m = run_pipeline(_inputs(scenes, h, tracks), model).metrics
             tr, te = m["train"], m["test"]
             rows[label].append(

@@ -68,6 +68,12 @@ def _model_options(f):
         default=None,
         help="Automatic regions for tissue landmarks that have no expert 'cluster'.",
     )(f)
+    f = click.option(
+        "--scale/--no-scale",
+        default=False,
+        show_default=True,
+        help="Scale the tissue frame with the tissue's spread (similarity, not SE(2)).",
+    )(f)
     f = click.option("--quiet", "-q", is_flag=True, help="No status output.")(f)
     return f
 
@@ -247,7 +253,7 @@ def demo(
             image_size=(s.config.width, s.config.height),
             held_out=i == n_sessions - 1,
             iter_frames=lambda s=s: (rgb for rgb, _ in s.iter_frames()),
-            iter_masks=lambda s=s: (mask for _, mask in s.iter_frames()),
+            iter_masks=s.iter_masks,
         )
         for i, s in enumerate(scenes)
     ]
@@ -294,6 +300,7 @@ def run(
     n_components: int,
     frame_kinds: str,
     n_clusters: int | None,
+    scale: bool,
     quiet: bool,
     save: Path | None,
     spawn: bool,
@@ -330,7 +337,7 @@ def run(
         if not use_tracks:
             raise InputError("tracking from landmarks.json is not available yet; use --use-tracks")
         settings = Settings(test_frames=test_frames, n_clusters=n_clusters)
-        model = ToolTissueModel(n_components=n_components, frames=kinds)
+        model = ToolTissueModel(n_components=n_components, frames=kinds, scale=scale)
         _execute(inputs, model, settings, out, save, spawn, connect, echo)
     except InputError as err:
         _fail_on_input(err)

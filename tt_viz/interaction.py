@@ -31,6 +31,7 @@ Array = NDArray[np.float64]
 FRAME_KINDS = ("tissue", "image")
 _D = 5  # t, x, y, cos, sin
 _OUT = (1, 2, 3, 4)
+SCALE_REF = 100.0  # px: with scale=True, local positions are in units of (tissue spread / 100)
 
 
 @dataclass(frozen=True)
@@ -109,8 +110,9 @@ def task_parameters(
 ) -> tuple[Array, Array]:
     """Task frames of a demonstration: ``A`` (T, P, 5, 5) and ``b`` (T, P, 5), local -> image.
 
-    With ``scale``, the tissue frame's position block is scaled by the geometric mean of the
-    tissue's principal spreads, relative to the demonstration's first frame.
+    With ``scale``, the tissue frame's position block is also scaled by the geometric mean of the
+    tissue's principal spreads divided by ``SCALE_REF`` pixels, so local positions are measured in
+    units of the tissue's own size and a tissue seen closer or farther gives the same local path.
     """
     T = len(demo)
     A = np.zeros((T, len(kinds), _D, _D))
@@ -125,7 +127,7 @@ def task_parameters(
         s = np.ones(T)
         if scale:
             g = np.sqrt(np.prod(demo.frames.spread, axis=-1))
-            s = g / g[0]
+            s = g / SCALE_REF
         A[:, m, 1:3, 1:3] = R * s[:, None, None]
         A[:, m, 3:5, 3:5] = R
         b[:, m, 1:3] = demo.frames.origin
@@ -146,7 +148,8 @@ class ToolTissueModel:
     init : TP-GMM initialisation, ``"time"`` (equal time bins) or ``"kmeans"``.
     reg_covar : diagonal regularisation added to each covariance in EM.
     output_reg : regularisation added to each frame's GMR output covariance.
-    scale : whether the tissue frame scales with the tissue (similarity instead of SE(2)).
+    scale : whether the tissue frame scales with the tissue's spread (a similarity instead of the
+        paper's SE(2) frame): absorbs zoom and tissue stretch between demonstrations.
     max_iter, tol, random_state : EM settings.
     """
 
