@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import sys
 import tempfile
@@ -109,11 +110,28 @@ class _Outputs:
 
 
 def _open_observer(
-    rrd: Path, save: Path | None, spawn: bool, connect: str | None, names: Sequence[str]
+    rrd: Path, spawn: bool, connect: str | None, names: Sequence[str], kinds: Sequence[str]
 ) -> Observer:
-    from tt_viz.viz import open_recording
+    from tt_viz.viz import ViewerError, open_recording
 
-    return open_recording(save=rrd, also_save=save, spawn=spawn, connect=connect, sessions=names)
+    try:
+        return open_recording(
+            save=rrd, spawn=spawn, connect=connect, sessions=names, frame_kinds=tuple(kinds)
+        )
+    except ViewerError as err:
+        raise click.ClickException(str(err)) from None
+
+
+def _copy_atomic(src: Path, dest: Path) -> None:
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".part", dir=dest.parent)
+    os.close(fd)
+    try:
+        shutil.copyfile(src, tmp)
+        os.replace(tmp, dest)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def _write_outputs(tmp: Path, result: RunResult) -> None:
@@ -185,13 +203,19 @@ def _execute(
     observer = None
     try:
         observer = _open_observer(
-            outputs.tmp / "recording.rrd", save, spawn, connect, [s.name for s in sessions]
+            outputs.tmp / "recording.rrd",
+            spawn,
+            connect,
+            [s.name for s in sessions],
+            model.frames,
         )
         result = run_pipeline(sessions, model, settings, observer=observer, tracker=tracker)
         observer.close()
         observer = None
         _write_outputs(outputs.tmp, result)
         outputs.commit()
+        if save is not None:
+            _copy_atomic(out / "recording.rrd", save)
     except BaseException:
         if observer is not None:
             observer.close()

@@ -1,0 +1,184 @@
+"""Recording the demo: ``send_columns`` against one ``rr.log`` per frame, and the file size.
+
+    .venv/bin/python benchmarks/bench_recording.py [--sessions 5] [--frames 156]
+
+1. The pipeline runs once on the demo (5 synthetic sessions x 156 frames of 640x512, the last
+   held out) and every observer call is kept, so logging is timed apart from computing.
+2. Non-image data (everything but the video): the same observer calls are replayed into two
+   recordings written to files, once with one ``send_columns`` per entity (what tt-viz does) and
+   once with one ``rr.log`` per frame and entity, side by side. Reported: the whole observer
+   (drawing geometry included, identical in both) and the sending alone (the same prepared
+   columns sent both ways), best of ``--repeat`` runs. Target: send_columns at least 20x faster.
+3. The full recording with the video as H.264 (PyAV) is written and its size per session
+   reported (target: at most 3 MB per 156-frame session), beside JPEG frames for comparison.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import rerun as rr
+
+from tt_viz.interaction import ToolTissueModel
+from tt_viz.pipeline import SessionInput, run_pipeline
+from tt_viz.synthetic import make_demonstrations
+from tt_viz.viz import RecordingObserver, inspect_recording
+from tt_viz.viz.columns import Columns, log_rows, send
+
+HOOKS = (
+    "session_started",
+    "tracks_ready",
+    "tissue_ready",
+    "tool_ready",
+    "model_fitted",
+    "prediction_ready",
+    "run_finished",
+)
+
+
+class Tape:
+    """An observer that keeps every call, to replay it into other observers."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, tuple[Any, ...]]] = []
+
+    def __getattr__(self, name: str) -> Callable[..., None]:
+        if name not in HOOKS:
+            raise AttributeError(name)
+        return lambda *args: self.calls.append((name, args))
+
+    def replay(self, observer: Any) -> None:
+        for name, args in self.calls:
+            getattr(observer, name)(*args)
+
+
+def demo_sessions(n_sessions: int, n_frames: int) -> list[SessionInput]:
+    scenes = make_demonstrations(n_sessions, n_frames=n_frames, seed=0)
+    return [
+        SessionInput(
+            name=s.name,
+            annotation=s.annotation,
+            tracks=s.tracks,
+            image_size=(640, 512),
+            held_out=(i == n_sessions - 1),
+            iter_frames=lambda s=s: (rgb for rgb, _ in s.iter_frames()),
+        )
+        for i, s in enumerate(scenes)
+    ]
+
+
+def recording(path: Path, recording_id: str) -> rr.RecordingStream:
+    rec = rr.RecordingStream(application_id="tt-viz-bench", recording_id=recording_id)
+    rec.save(path)
+    return rec
+
+
+def time_observer(tape: Tape, path: Path, **kwargs: Any) -> tuple[float, RecordingObserver]:
+    """Seconds to replay the tape into a RecordingObserver writing to ``path`` (flush included)."""
+    obs = RecordingObserver(recording(path, path.stem), blueprint_sent=True, **kwargs)
+    t0 = time.perf_counter()
+    tape.replay(obs)
+    obs.close()
+    return time.perf_counter() - t0, obs
+
+
+class _Collect(RecordingObserver):
+    """Keeps the prepared columns instead of sending them."""
+
+    def __init__(self, rec: rr.RecordingStream) -> None:
+        super().__init__(rec, blueprint_sent=True, video="none")
+        self.collected: list[Columns] = []
+
+    def _send(self, cols: Columns) -> None:
+        self.collected.append(cols)
+
+
+def time_sending(columns: list[Columns], path: Path, sender: Callable[..., None]) -> float:
+    rec = recording(path, path.stem)
+    t0 = time.perf_counter()
+    for cols in columns:
+        sender(rec, cols)
+    rec.flush()
+    rec.disconnect()
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sessions", type=int, default=5)
+    parser.add_argument("--frames", type=int, default=156)
+    parser.add_argument("--repeat", type=int, default=3, help="timings: best of N runs")
+    parser.add_argument("--no-jpeg", action="store_true", help="skip the JPEG comparison")
+    args = parser.parse_args()
+    n_s, n_f = args.sessions, args.frames
+
+    print(f"demo: {n_s} sessions x {n_f} frames of 640x512")
+    sessions = demo_sessions(n_s, n_f)
+    tape = Tape()
+    t0 = time.perf_counter()
+    run_pipeline(sessions, ToolTissueModel(n_components=8), observer=tape)
+    print(f"pipeline (not timed below): {time.perf_counter() - t0:.1f} s\n")
+
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        r = args.repeat
+        t_cols = min(time_observer(tape, d / f"columns{i}.rrd", video="none")[0] for i in range(r))
+        t_rows = min(
+            time_observer(tape, d / f"rows{i}.rrd", columnar=False, video="none")[0]
+            for i in range(r)
+        )
+        collect = _Collect(recording(d / "dry.rrd", "dry"))
+        tape.replay(collect)
+        collect.close()
+        cols = collect.collected
+        n_rows = sum(c.n_rows for c in cols)
+        s_cols = min(time_sending(cols, d / f"send_columns{i}.rrd", send) for i in range(r))
+        s_rows = min(time_sending(cols, d / f"log_rows{i}.rrd", log_rows) for i in range(r))
+        size_cols = (d / "columns0.rrd").stat().st_size
+        size_rows = (d / "rows0.rrd").stat().st_size
+
+        print(f"non-image data (no video), written to .rrd files; best of {r} runs")
+        print(f"  {len(cols)} per-frame entities, {n_rows} rows in all")
+        print(f"  {'':<34}{'send_columns':>14}{'rr.log / frame':>16}{'ratio':>9}")
+        print(
+            f"  {'whole observer (geometry incl.)':<34}{t_cols:>12.2f} s{t_rows:>14.2f} s"
+            f"{t_rows / t_cols:>8.1f}x"
+        )
+        print(
+            f"  {'sending alone (same columns)':<34}{s_cols:>12.3f} s{s_rows:>14.2f} s"
+            f"{s_rows / s_cols:>8.1f}x"
+        )
+        print(f"  {'file size':<34}{size_cols / 1e6:>11.2f} MB{size_rows / 1e6:>13.2f} MB\n")
+
+        t_video, obs = time_observer(tape, d / "full.rrd", video="h264")
+        full = d / "full.rrd"
+        summary = inspect_recording(full)
+        size = full.stat().st_size
+        video = sum(obs.video_bytes.values())
+        print("full recording with H.264 video (PyAV, crf 23, yuv420p, no B-frames)")
+        print(f"  written in {t_video:.1f} s (encoding included), {summary['chunks']} chunks")
+        print(f"  total {size / 1e6:.2f} MB = {size / 1e6 / n_s:.2f} MB per {n_f}-frame session")
+        print(f"  of which video {video / 1e6 / n_s:.2f} MB per session")
+        raw = 640 * 512 * 3 * n_f
+        print(f"  (raw frames would be {raw / 1e6:.0f} MB per session)")
+        if not args.no_jpeg:
+            t_jpeg, _ = time_observer(tape, d / "jpeg.rrd", video="jpeg")
+            size_j = (d / "jpeg.rrd").stat().st_size
+            print(
+                f"  JPEG (quality 75) instead: {size_j / 1e6 / n_s:.2f} MB per session "
+                f"({t_jpeg:.1f} s)"
+            )
+        ok_speed = s_rows / s_cols >= 20
+        ok_size = size / n_s <= 3e6
+        print()
+        print(f"target send_columns >= 20x faster: {'met' if ok_speed else 'NOT met'}")
+        print(f"target <= 3 MB per session:        {'met' if ok_size else 'NOT met'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,588 @@
+"""The rerun recording read back: per entity, the archetype, the row count and the values.
+
+One small run (3 synthetic sessions x 24 frames of 640x512, the last held out) is recorded once
+per module; every test reads the ``.rrd`` back with ``rerun.chunk.RrdReader`` and compares what
+it holds with the stage results the pipeline returned.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import av
+import numpy as np
+import pytest
+from av.video.frame import PictureType
+from scipy.spatial.transform import Rotation
+
+from tt_viz.interaction import ToolTissueModel
+from tt_viz.model import gmr
+from tt_viz.pipeline import NullObserver, RunResult, SessionInput, run_pipeline
+from tt_viz.synthetic import make_demonstrations
+from tt_viz.viz import (
+    RecordingError,
+    RecordingObserver,
+    format_summary,
+    inspect_recording,
+    make_blueprint,
+    open_recording,
+    paths,
+    read_metrics,
+    shapes,
+    verify_recording,
+)
+from tt_viz.viz.columns import t_permille
+from tt_viz.viz.inspect import read_columns
+from tt_viz.viz.recorder import (
+    CLASS_REGION,
+    CLASS_TOOL_SHAFT,
+    CLASS_TOOL_TIP,
+    HIDDEN,
+    TIME_SCALE_PX,
+    TOOL_ARROW_PX,
+    model_space,
+    model_space_covariance,
+)
+
+N_SESSIONS, N_FRAMES = 3, 24
+F32 = {"rtol": 0.0, "atol": 2e-3}  # positions are stored as float32: ~6e-5 px at 640 px
+
+
+KINDS = ("tissue", "image")  # both task frames, so both model views are checked
+
+
+def _model() -> ToolTissueModel:
+    return ToolTissueModel(n_components=5, frames=KINDS)
+
+
+def _inputs(scenes) -> list[SessionInput]:
+    last = len(scenes) - 1
+    return [
+        SessionInput(
+            name=s.name,
+            annotation=s.annotation,
+            tracks=s.tracks,
+            image_size=(640, 512),
+            held_out=(i == last),
+            iter_frames=lambda s=s: (rgb for rgb, _ in s.iter_frames()),
+        )
+        for i, s in enumerate(scenes)
+    ]
+
+
+@dataclass(frozen=True)
+class Recorded:
+    path: Path
+    result: RunResult
+    sessions: list[SessionInput]
+    recording_id: str
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory) -> Recorded:
+    scenes = make_demonstrations(N_SESSIONS, n_frames=N_FRAMES, seed=0)
+    sessions = _inputs(scenes)
+    path = tmp_path_factory.mktemp("rec") / "run.rrd"
+    obs = open_recording(
+        save=path,
+        sessions=[s.name for s in sessions],
+        frame_kinds=KINDS,
+        recording_id="test-run",
+    )
+    result = run_pipeline(sessions, _model(), observer=obs)
+    obs.close()
+    return Recorded(path, result, sessions, "test-run")
+
+
+@pytest.fixture(scope="module")
+def summary(recorded) -> dict:
+    return inspect_recording(recorded.path)
+
+
+def _arr(rows) -> np.ndarray:
+    return np.asarray(rows, dtype=np.float64)
+
+
+# --- the whole file ----------------------------------------------------------------------------
+
+
+def test_recording_ids_and_blueprint(recorded, summary):
+    assert summary["application_id"] == "tt-viz"
+    assert summary["recording_id"] == recorded.recording_id
+    assert summary["blueprints"] == 1  # the default blueprint went out with the sinks
+
+
+def test_blueprint_lays_out_every_view(recorded, summary):
+    views = {(v["kind"], v["origin"]) for v in summary["views"]}
+    expected = {("TextDocument", paths.SUMMARY), ("TextDocument", paths.README)}
+    for s in recorded.sessions:
+        expected |= {("2D", paths.video(s.name)), ("3D", paths.session(s.name))}
+        expected |= {("TimeSeries", f"{paths.plots(s.name)}/{q}") for q in paths.QUANTITIES}
+        expected.add(("TimeSeries", f"{paths.plots(s.name)}/error"))
+    expected |= {("3D", paths.model(kind)) for kind in KINDS}
+    assert views == expected
+
+
+def test_rrd_verify_passes(recorded):
+    report = verify_recording(recorded.path)
+    assert "without error" in report
+
+
+def test_timelines(summary):
+    assert summary["timelines"]["frame"]["min"] == 0
+    assert summary["timelines"]["frame"]["max"] == N_FRAMES - 1
+    assert summary["timelines"]["t"]["min"] == 0
+    assert summary["timelines"]["t"]["max"] == 1000
+
+
+def test_metrics_embedded(recorded, summary):
+    expected = json.loads(json.dumps(recorded.result.metrics))
+    assert summary["metrics"] == expected
+    assert read_metrics(recorded.path) == expected
+    text = format_summary(summary)
+    assert "sessions/synthetic_00/video" in text and "metrics" in text
+
+
+def test_entities_archetypes_and_row_counts(recorded, summary):
+    ents = summary["entities"]
+    T = N_FRAMES
+    for r in recorded.result.sessions:
+        n = r.name
+        expect = {
+            paths.video(n): ({"AssetVideo", "VideoFrameReference"}, T),
+            paths.landmarks(n): ({"Points2D"}, T),
+            paths.trails(n): ({"LineStrips2D"}, T),
+            paths.reference_frame(n): ({"Arrows2D"}, T),
+            paths.tool(n, "observed"): ({"Arrows2D", "Points2D"}, T),
+            paths.tool(n, "predicted"): ({"Arrows2D", "Points2D"}, T),
+            f"{paths.tool(n, 'predicted')}/covariance": ({"LineStrips2D"}, T),
+            f"{paths.tool(n, 'predicted')}/frames": ({"Points2D"}, T),
+            f"{paths.tool(n, 'observed')}/path": ({"LineStrips2D"}, 0),
+            paths.tissue_frame(n): ({"Transform3D", "TransformAxes3D"}, T),
+            paths.tool_3d(n, "observed"): ({"Transform3D", "Arrows3D"}, T),
+            paths.tool_3d(n, "predicted"): ({"Transform3D", "Arrows3D"}, T),
+            paths.region_means_3d(n): ({"Points3D"}, T),
+            paths.session(n): ({"AnnotationContext", "ViewCoordinates"}, 0),
+        }
+        for region in r.regions.names:
+            expect[paths.region(n, region)] = ({"LineStrips2D"}, T)
+            expect[paths.region_mean(n, region)] = ({"Points2D"}, T)
+        for q in paths.QUANTITIES:
+            for series in ("observed", *paths.GMR_SERIES):
+                expect[paths.plot(n, q, series)] = ({"Scalars", "SeriesLines"}, T)
+        for kind in ("position_px", "angle_deg"):
+            for split, mask in (("train", ~r.test), ("test", r.test)):
+                if mask.any():
+                    expect[paths.error_plot(n, kind, split)] = (
+                        {"Scalars", "SeriesLines"},
+                        int(mask.sum()),
+                    )
+                else:
+                    assert "/" + paths.error_plot(n, kind, split) not in ents
+        for ep, (archetypes, rows) in expect.items():
+            e = ents["/" + ep]
+            assert archetypes <= set(e["archetypes"]), ep
+            assert e["rows"] == rows, ep
+            if rows:
+                assert e["timelines"]["frame"][1] <= T - 1, ep
+    assert tuple(recorded.result.model.frame_kinds_) == KINDS
+    for kind in KINDS:
+        for child in ("components", "orientation", "data", "gmr"):
+            assert ents[f"/{paths.model(kind)}/{child}"]["static_rows"] >= 1
+    for doc in (paths.README, paths.SUMMARY, paths.METRICS):
+        assert "TextDocument" in ents["/" + doc]["archetypes"]
+
+
+# --- values per entity -------------------------------------------------------------------------
+
+
+def test_video_is_h264_with_one_reference_per_frame(recorded):
+    for s in recorded.sessions:
+        static = read_columns(recorded.path, paths.video(s.name), static=True)
+        blob = bytes(static["AssetVideo:blob"][0][0])
+        assert static["AssetVideo:media_type"][0] == ["video/mp4"]
+        with av.open(io.BytesIO(blob)) as container:
+            stream = container.streams.video[0]
+            assert stream.codec_context.name == "h264"
+            assert (stream.width, stream.height) == (640, 512)
+            frames = list(container.decode(stream))
+        assert len(frames) == N_FRAMES
+        assert all(f.format.name == "yuv420p" for f in frames)
+        assert PictureType.B not in {PictureType(f.pict_type) for f in frames}
+        rows = read_columns(recorded.path, paths.video(s.name))
+        assert rows["frame"] == list(range(N_FRAMES))
+        ts = np.array([r[0] for r in rows["VideoFrameReference:timestamp"]])
+        np.testing.assert_array_equal(ts, np.round(np.arange(N_FRAMES) / s.fps * 1e9))
+        assert rows["t"] == t_permille(np.arange(N_FRAMES), N_FRAMES).tolist()
+
+
+def test_landmarks_positions_classes_visibility(recorded):
+    for r in recorded.result.sessions:
+        rows = read_columns(recorded.path, paths.landmarks(r.name))
+        np.testing.assert_allclose(_arr(rows["Points2D:positions"]), r.tracks.xy, **F32)
+        cls = np.asarray(rows["Points2D:class_ids"])
+        roles = next(s for s in recorded.sessions if s.name == r.name).annotation.roles
+        base = np.zeros(len(roles), dtype=int)
+        base[roles == "tool_tip"] = CLASS_TOOL_TIP
+        base[roles == "tool_shaft"] = CLASS_TOOL_SHAFT
+        base[r.regions.landmark_index] = CLASS_REGION + r.regions.labels
+        np.testing.assert_array_equal(cls, np.where(r.tracks.visible, base, base + HIDDEN))
+        static = read_columns(recorded.path, paths.landmarks(r.name), static=True)
+        assert static["Points2D:labels"][0] == r.tracks.ids.tolist()
+        trails = read_columns(recorded.path, paths.trails(r.name))
+        strips = _arr(trails["LineStrips2D:strips"])  # (T, N, L + 1, 2)
+        np.testing.assert_allclose(strips[:, :, -1], r.tracks.xy, **F32)
+        np.testing.assert_allclose(strips[5, :, -2], r.tracks.xy[4], **F32)
+
+
+def test_region_ellipses_equal_mean_plus_cholesky_circle(recorded):
+    theta = np.linspace(0.0, 2.0 * np.pi, shapes.ELLIPSE_POINTS + 1)
+    circle = np.stack([np.cos(theta), np.sin(theta)])  # (2, P)
+    for r in recorded.result.sessions:
+        for j, region in enumerate(r.regions.names):
+            rows = read_columns(recorded.path, paths.region(r.name, region))
+            strips = _arr(rows["LineStrips2D:strips"])  # (T, 2 sigmas, P, 2)
+            assert strips.shape == (N_FRAMES, 2, shapes.ELLIPSE_POINTS + 1, 2)
+            for k in range(N_FRAMES):
+                mean = r.gaussians.means[k, j]
+                L = np.linalg.cholesky(r.gaussians.covariances[k, j])
+                for i, n_sigma in enumerate((1.0, 2.0)):
+                    expected = (mean[:, None] + n_sigma * L @ circle).T
+                    np.testing.assert_allclose(strips[k, i], expected, **F32)
+            mean_rows = read_columns(recorded.path, paths.region_mean(r.name, region))
+            np.testing.assert_allclose(
+                _arr(mean_rows["Points2D:positions"])[:, 0], r.gaussians.means[:, j], **F32
+            )
+
+
+def test_reference_frame_arrows_equal_axes_times_spread(recorded):
+    for r in recorded.result.sessions:
+        rows = read_columns(recorded.path, paths.reference_frame(r.name))
+        vectors = _arr(rows["Arrows2D:vectors"])  # (T, 2, 2): e1 * s1, e2 * s2
+        origins = _arr(rows["Arrows2D:origins"])
+        f = r.frames
+        np.testing.assert_allclose(vectors[:, 0], f.axes[:, :, 0] * f.spread[:, :1], **F32)
+        np.testing.assert_allclose(vectors[:, 1], f.axes[:, :, 1] * f.spread[:, 1:], **F32)
+        np.testing.assert_allclose(origins[:, 0], f.origin, **F32)
+        np.testing.assert_allclose(origins[:, 1], f.origin, **F32)
+
+
+def test_tool_poses_observed_and_predicted(recorded):
+    for r in recorded.result.sessions:
+        d, p = r.demonstration, r.prediction
+        for which, xy, angle in (
+            ("observed", d.tool_xy, d.tool_angle),
+            ("predicted", p.xy, p.angle),
+        ):
+            rows = read_columns(recorded.path, paths.tool(r.name, which))
+            np.testing.assert_allclose(_arr(rows["Points2D:positions"])[:, 0], xy, **F32)
+            direction = np.column_stack([np.cos(angle), np.sin(angle)])
+            vectors = _arr(rows["Arrows2D:vectors"])[:, 0]
+            np.testing.assert_allclose(vectors, TOOL_ARROW_PX * direction, **F32)
+            # The arrow ends at the tip.
+            ends = _arr(rows["Arrows2D:origins"])[:, 0] + vectors
+            np.testing.assert_allclose(ends, xy, **F32)
+            path = read_columns(recorded.path, f"{paths.tool(r.name, which)}/path", static=True)
+            np.testing.assert_allclose(_arr(path["LineStrips2D:strips"][0][0]), xy, **F32)
+        cov = read_columns(recorded.path, f"{paths.tool(r.name, 'predicted')}/covariance")
+        strips = _arr(cov["LineStrips2D:strips"])
+        L = np.linalg.cholesky(p.xy_covariance)
+        theta = np.linspace(0.0, 2.0 * np.pi, shapes.ELLIPSE_POINTS + 1)
+        circle = np.stack([np.cos(theta), np.sin(theta)])
+        expected = p.xy[:, None, :] + 2.0 * np.einsum("tij,jp->tpi", L, circle)
+        np.testing.assert_allclose(strips[:, 1], expected, **F32)
+        frames = read_columns(recorded.path, f"{paths.tool(r.name, 'predicted')}/frames")
+        got = _arr(frames["Points2D:positions"])  # (T, P, 2)
+        np.testing.assert_allclose(got, np.swapaxes(p.frame_xy, 0, 1), **F32)
+
+
+def _rotation_rows(rows) -> np.ndarray:
+    """Transform3D:quaternion rows (x, y, z, w) as (T, 3, 3) matrices."""
+    return Rotation.from_quat(_arr(rows["Transform3D:quaternion"])[:, 0]).as_matrix()
+
+
+def test_transform_hierarchy_image_tissue_tool(recorded):
+    for r in recorded.result.sessions:
+        f = r.frames
+        rows = read_columns(recorded.path, paths.tissue_frame(r.name))
+        t = _arr(rows["Transform3D:translation"])[:, 0]
+        np.testing.assert_allclose(t[:, :2], f.origin, **F32)
+        np.testing.assert_array_equal(t[:, 2], 0.0)
+        R = _rotation_rows(rows)
+        np.testing.assert_allclose(R[:, :2, :2], f.axes, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(R[:, 2], np.tile([0.0, 0.0, 1.0], (N_FRAMES, 1)), atol=1e-6)
+        tool = read_columns(recorded.path, paths.tool_3d(r.name, "observed"))
+        np.testing.assert_allclose(
+            _arr(tool["Transform3D:translation"])[:, 0, :2], r.relative_xy, **F32
+        )
+        Rt = _rotation_rows(tool)
+        np.testing.assert_allclose(
+            np.arctan2(Rt[:, 1, 0], Rt[:, 0, 0]), r.relative_angle, rtol=0, atol=1e-6
+        )
+        # Composing the hierarchy gives the observed tool pose in the image back.
+        tip = np.einsum("tij,tj->ti", R[:, :2, :2], _arr(tool["Transform3D:translation"])[:, 0, :2])
+        np.testing.assert_allclose(tip + t[:, :2], r.demonstration.tool_xy, **F32)
+
+
+def test_model_components_and_training_data(recorded):
+    model = recorded.result.model
+    tp = model.tpgmm_
+    train = [r for r in recorded.result.sessions if (~r.test).any()]
+    for m, kind in enumerate(model.frame_kinds_):
+        comp = read_columns(recorded.path, f"{paths.model(kind)}/components", static=True)
+        centers = _arr(comp["Ellipsoids3D:centers"][0])
+        mu = tp.means_[:, m]
+        expected_centers = np.column_stack([mu[:, 1], mu[:, 2], TIME_SCALE_PX * mu[:, 0]])
+        np.testing.assert_allclose(centers, expected_centers, **F32)
+        half = _arr(comp["Ellipsoids3D:half_sizes"][0])
+        quat = _arr(comp["Ellipsoids3D:quaternions"][0])
+        R = Rotation.from_quat(quat).as_matrix()
+        rebuilt = R @ (half[:, :, None] ** 2 * np.swapaxes(R, 1, 2))
+        target = model_space_covariance(tp.covariances_[:, m, :3, :3])
+        np.testing.assert_allclose(rebuilt, target, rtol=1e-4, atol=1e-3)
+        data = _arr(
+            read_columns(recorded.path, f"{paths.model(kind)}/data", static=True)[
+                "Points3D:positions"
+            ][0]
+        )
+        expected = []
+        for r in train:
+            d = r.demonstration.subset(~r.test)
+            if kind == "image":
+                local = d.tool_xy
+            else:
+                local = np.einsum("tji,tj->ti", d.frames.axes, d.tool_xy - d.frames.origin)
+            expected.append(np.column_stack([local, TIME_SCALE_PX * d.t]))
+        np.testing.assert_allclose(data, np.concatenate(expected), rtol=0, atol=5e-3)
+        assert data.shape[0] == model.n_training_frames_
+        curve = _arr(
+            read_columns(recorded.path, f"{paths.model(kind)}/gmr", static=True)[
+                "LineStrips3D:strips"
+            ][0][0]
+        )
+        t = np.linspace(0.0, 1.0, 101)
+        mean, _, _ = gmr(tp.weights_, mu, tp.covariances_[:, m], t, in_idx=(0,), out_idx=(1, 2))
+        np.testing.assert_allclose(curve, np.column_stack([mean, TIME_SCALE_PX * t]), **F32)
+
+
+def test_series_equal_gmr_and_observations(recorded):
+    for r in recorded.result.sessions:
+        d, p = r.demonstration, r.prediction
+        std = p.xy_std
+        expected = {
+            "x": (d.tool_xy[:, 0], p.xy[:, 0], std[:, 0]),
+            "y": (d.tool_xy[:, 1], p.xy[:, 1], std[:, 1]),
+            "angle": (np.degrees(d.tool_angle), np.degrees(p.angle), np.degrees(p.angle_std)),
+        }
+        for q, (obs, mean, sd) in expected.items():
+
+            def series(name, q=q, r=r):
+                rows = read_columns(recorded.path, paths.plot(r.name, q, name))
+                assert rows["frame"] == list(range(N_FRAMES))
+                return _arr(rows["Scalars:scalars"])[:, 0]
+
+            np.testing.assert_array_equal(series("observed"), obs)
+            np.testing.assert_array_equal(series("gmr_mean"), mean)
+            np.testing.assert_allclose(series("gmr_upper"), mean + 2 * sd, rtol=1e-12)
+            np.testing.assert_allclose(series("gmr_lower"), mean - 2 * sd, rtol=1e-12)
+
+
+def test_errors_train_and_test_marked(recorded):
+    for r in recorded.result.sessions:
+        for kind, values in (
+            ("position_px", r.errors.position_px),
+            ("angle_deg", r.errors.angle_deg),
+        ):
+            for split, mask in (("train", ~r.test), ("test", r.test)):
+                if not mask.any():
+                    continue
+                rows = read_columns(recorded.path, paths.error_plot(r.name, kind, split))
+                assert rows["frame"] == np.flatnonzero(mask).tolist()
+                np.testing.assert_array_equal(_arr(rows["Scalars:scalars"])[:, 0], values[mask])
+
+
+def test_logging_changes_no_numbers(recorded):
+    scenes = make_demonstrations(N_SESSIONS, n_frames=N_FRAMES, seed=0)
+    plain = run_pipeline(_inputs(scenes), _model(), observer=NullObserver())
+    assert plain.metrics == recorded.result.metrics
+    for a, b in zip(plain.sessions, recorded.result.sessions, strict=True):
+        np.testing.assert_array_equal(a.prediction.xy, b.prediction.xy)
+        np.testing.assert_array_equal(a.prediction.xy_covariance, b.prediction.xy_covariance)
+        np.testing.assert_array_equal(a.prediction.angle, b.prediction.angle)
+        np.testing.assert_array_equal(a.frames.axes, b.frames.axes)
+    np.testing.assert_array_equal(plain.model.tpgmm_.means_, recorded.result.model.tpgmm_.means_)
+
+
+# --- broken files ------------------------------------------------------------------------------
+
+
+def test_inspect_rejects_missing_truncated_and_foreign_files(recorded, tmp_path):
+    with pytest.raises(RecordingError, match="not found"):
+        inspect_recording(tmp_path / "missing.rrd")
+    truncated = tmp_path / "truncated.rrd"
+    data = recorded.path.read_bytes()
+    truncated.write_bytes(data[: len(data) // 2])
+    with pytest.raises(RecordingError, match="truncated"):
+        inspect_recording(truncated)
+    with pytest.raises(RecordingError):
+        verify_recording(truncated)
+    foreign = tmp_path / "notes.rrd"
+    foreign.write_text("hello, not a recording\n")
+    with pytest.raises(RecordingError, match="not a rerun"):
+        inspect_recording(foreign)
+    empty = tmp_path / "empty.rrd"
+    empty.write_bytes(b"")
+    with pytest.raises(RecordingError):
+        inspect_recording(empty)
+    assert issubclass(RecordingError, ValueError)
+
+
+# --- sinks, several recordings, fallbacks ------------------------------------------------------
+
+
+def _tiny_session(
+    name: str, annotation, n: int = 5, size: tuple[int, int] = (64, 48)
+) -> SessionInput:
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 255, (size[1], size[0], 3), dtype=np.uint8) for _ in range(n)]
+    return SessionInput(
+        name=name,
+        annotation=annotation,
+        tracks=None,
+        image_size=size,
+        iter_frames=lambda: iter(frames),
+    )
+
+
+def test_jpeg_fallback_when_h264_fails(recorded, tmp_path, monkeypatch):
+    from tt_viz.viz import recorder, video
+
+    def broken(*args, **kwargs):
+        raise video.EncodingError("no encoder here")
+
+    monkeypatch.setattr(recorder, "encode_h264", broken)
+    path = tmp_path / "jpeg.rrd"
+    obs = open_recording(save=path)
+    obs.session_started(_tiny_session("tiny one", recorded.sessions[0].annotation))
+    obs.close()
+    rows = read_columns(path, paths.video("tiny one"))
+    assert rows["frame"] == list(range(5))
+    assert all(m == ["image/jpeg"] for m in rows["EncodedImage:media_type"])
+    assert bytes(rows["EncodedImage:blob"][0][0])[:2] == b"\xff\xd8"  # JPEG start marker
+    assert "/sessions/tiny\\ one/video" in inspect_recording(path)["entities"]
+
+
+def test_several_recordings_and_files_at_once(recorded, tmp_path):
+    a, b, c = tmp_path / "a.rrd", tmp_path / "sub" / "b.rrd", tmp_path / "c.rrd"
+    first = open_recording(save=a, also_save=b, recording_id="first")
+    second = open_recording(save=c, recording_id="second")
+    first.session_started(_tiny_session("one", recorded.sessions[0].annotation))
+    second.session_started(_tiny_session("two", recorded.sessions[0].annotation))
+    first.close()
+    first.close()  # idempotent
+    second.close()
+    for path, rid, name in ((a, "first", "one"), (b, "first", "one"), (c, "second", "two")):
+        s = inspect_recording(path)
+        assert s["recording_id"] == rid
+        assert s["entities"][f"/{paths.video(name)}"]["rows"] == 5
+        assert not any(
+            ep.startswith("/sessions/two" if rid == "first" else "/sessions/one")
+            for ep in s["entities"]
+        )
+        assert s["blueprints"] == 0 and s["metrics"] is None  # sessions not given, run unfinished
+
+
+def test_odd_frame_sizes_are_cropped_to_even(tmp_path):
+    from tt_viz.viz.video import encode_h264
+
+    frames = [np.full((47, 63, 3), 100 + k, dtype=np.uint8) for k in range(4)]
+    enc = encode_h264(iter(frames), fps=10.0)
+    assert (enc.width, enc.height, enc.n_frames) == (62, 46, 4)
+
+
+def test_observer_without_sinks_sends_blueprint_at_the_end(recorded, tmp_path):
+    import rerun as rr
+
+    rec = rr.RecordingStream(application_id="tt-viz", recording_id="late-blueprint")
+    path = tmp_path / "late.rrd"
+    rec.save(path)
+    obs = RecordingObserver(rec)
+    obs.run_finished(recorded.result)
+    obs.close()
+    s = inspect_recording(path)
+    assert s["blueprints"] == 1
+    assert s["metrics"] == json.loads(json.dumps(recorded.result.metrics))
+
+
+def test_blueprint_for_one_and_several_sessions():
+    import rerun.blueprint as rrb
+
+    assert isinstance(make_blueprint(["a"]), rrb.Blueprint)
+    assert isinstance(make_blueprint(["a", "b c"], frame_kinds=("tissue",)), rrb.Blueprint)
+    with pytest.raises(ValueError, match="at least one"):
+        make_blueprint([])
+
+
+# --- drawing helpers ---------------------------------------------------------------------------
+
+
+def test_cholesky_2x2_matches_numpy_and_handles_degenerate():
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(50, 2, 2))
+    cov = A @ np.swapaxes(A, 1, 2) + 1e-3 * np.eye(2)
+    np.testing.assert_allclose(shapes.cholesky_2x2(cov), np.linalg.cholesky(cov), atol=1e-12)
+    flat = np.array([[4.0, 2.0], [2.0, 1.0]])  # rank 1
+    L = shapes.cholesky_2x2(flat)
+    np.testing.assert_allclose(L @ L.T, flat, atol=1e-12)
+    zero = shapes.cholesky_2x2(np.zeros((2, 2)))
+    assert np.all(np.isfinite(zero))
+
+
+def test_ellipse_points_lie_on_the_contour():
+    rng = np.random.default_rng(1)
+    A = rng.normal(size=(10, 2, 2))
+    cov = A @ np.swapaxes(A, 1, 2) + 0.1 * np.eye(2)
+    mean = rng.normal(size=(10, 2)) * 100
+    pts = shapes.ellipse_polylines(mean, cov, 2.0)
+    d = pts - mean[:, None]
+    m2 = np.einsum("kpi,kij,kpj->kp", d, np.linalg.inv(cov), d)
+    np.testing.assert_allclose(m2, 4.0, rtol=1e-10)
+    np.testing.assert_array_equal(pts[:, 0], pts[:, -1])  # closed
+
+
+def test_ellipsoids_rebuild_covariance():
+    rng = np.random.default_rng(2)
+    A = rng.normal(size=(6, 3, 3))
+    cov = A @ np.swapaxes(A, 1, 2) + 0.1 * np.eye(3)
+    half, quat = shapes.ellipsoids(cov)
+    R = Rotation.from_quat(quat).as_matrix()
+    np.testing.assert_allclose(R @ (half[:, :, None] ** 2 * np.swapaxes(R, 1, 2)), cov, atol=1e-10)
+
+
+def test_model_space_maps_t_x_y_to_x_y_scaled_t():
+    tz = np.array([[0.5, 10.0, 20.0]])
+    np.testing.assert_array_equal(model_space(tz), [[10.0, 20.0, 0.5 * TIME_SCALE_PX]])
+    cov = np.diag([0.01, 4.0, 9.0])
+    np.testing.assert_allclose(
+        np.diag(model_space_covariance(cov)), [4.0, 9.0, 0.01 * TIME_SCALE_PX**2]
+    )
+
+
+def test_trails_and_normalised_time():
+    xy = np.arange(5 * 2 * 2, dtype=float).reshape(5, 2, 2)
+    tr = shapes.trails(xy, 3)
+    assert tr.shape == (5, 2, 4, 2)
+    np.testing.assert_array_equal(tr[4, 1], xy[1:5, 1])
+    np.testing.assert_array_equal(tr[1, 0], xy[[0, 0, 0, 1], 0])
+    np.testing.assert_array_equal(t_permille(np.arange(3), 3), [0, 500, 1000])
+    np.testing.assert_array_equal(t_permille(np.array([0]), 1), [0])
+
+
+def test_copy_of_recording_is_still_readable(recorded, tmp_path):
+    copy = tmp_path / "copy.rrd"
+    shutil.copy(recorded.path, copy)
+    assert inspect_recording(copy)["recording_id"] == recorded.recording_id

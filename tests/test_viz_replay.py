@@ -1,0 +1,258 @@
+"""``replay`` / ``serve_web``: the web viewer bound to 127.0.0.1 only, stopped with nothing left.
+
+Each test starts the real ``rerun --serve-web`` binary on free ports and checks, from
+``/proc/net/tcp*``, that it listens on loopback only and that, after Ctrl-C / SIGTERM or leaving
+the context manager, neither the ports nor any process serving the file remain.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+from rerun.chunk import RrdReader
+
+from tt_viz.viz import (
+    RecordingError,
+    ViewerError,
+    inspect_recording,
+    open_recording,
+    replay,
+    serve_web,
+)
+from tt_viz.viz.inspect import validate_recording
+from tt_viz.viz.replay import WebServer, free_port, rerun_binary, stop_process_group, web_url
+
+pytestmark = pytest.mark.skipif(
+    not sys.platform.startswith("linux"), reason="reads /proc/net/tcp (Linux)"
+)
+
+
+@pytest.fixture(scope="module")
+def small_rrd(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("replay") / "small.rrd"
+    rec = rr.RecordingStream(application_id="tt-viz", recording_id="small")
+    rec.save(path)
+    rec.send_columns(
+        "points",
+        indexes=[rr.TimeColumn("frame", sequence=np.arange(3))],
+        columns=rr.Points2D.columns(positions=np.arange(6.0).reshape(3, 2)),
+    )
+    rec.flush()
+    rec.disconnect()
+    return path
+
+
+def _listeners(port: int) -> set[str]:
+    """Local addresses (hex, as in /proc/net/tcp*) listening on ``port``."""
+    found = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        if not os.path.exists(table):
+            continue
+        with open(table) as f:
+            next(f)
+            for line in f:
+                fields = line.split()
+                addr, state = fields[1], fields[3]
+                host, hex_port = addr.rsplit(":", 1)
+                if state == "0A" and int(hex_port, 16) == port:
+                    found.add(host)
+    return found
+
+
+def _serving(path: Path) -> list[int]:
+    """PIDs of processes whose command line names ``path`` (the viewer serving it)."""
+    pids = []
+    needle = str(path).encode()
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit() or int(entry) == os.getpid():
+            continue
+        try:
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                cmd = f.read()
+        except OSError:
+            continue
+        if needle in cmd:
+            pids.append(int(entry))
+    return pids
+
+
+def _wait_gone(path: Path, ports: tuple[int, ...], timeout_s: float = 15.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if not _serving(path) and not any(_listeners(p) for p in ports):
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"still running: pids {_serving(path)}, ports {ports}")
+
+
+def test_web_url_points_at_the_loopback_proxy():
+    assert web_url(9090, 9876) == (
+        "http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy"
+    )
+
+
+def test_serve_web_on_loopback_only_and_stopped_after(small_rrd):
+    web, grpc = free_port(), free_port()
+    with serve_web(small_rrd, web_port=web, grpc_port=grpc) as url:
+        assert url == web_url(web, grpc)
+        for port in (web, grpc):
+            assert _listeners(port) == {"0100007F"}  # 127.0.0.1, and nothing else
+        with urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=10) as resp:
+            assert resp.status == 200
+            assert b"<html" in resp.read(4096).lower()
+        assert _serving(small_rrd)
+    _wait_gone(small_rrd, (web, grpc), timeout_s=1.0)
+
+
+def test_serve_web_stops_when_the_body_raises(small_rrd):
+    web, grpc = free_port(), free_port()
+    with (
+        pytest.raises(RuntimeError, match="boom"),
+        serve_web(small_rrd, web_port=web, grpc_port=grpc),
+    ):
+        raise RuntimeError("boom")
+    _wait_gone(small_rrd, (web, grpc), timeout_s=1.0)
+
+
+def test_port_in_use_is_a_clear_error(small_rrd):
+    web, grpc = free_port(), free_port()
+    server = WebServer(small_rrd, web_port=web, grpc_port=grpc)
+    server.start()
+    try:
+        with (
+            pytest.raises(OSError, match="already in use"),
+            serve_web(small_rrd, web_port=web, grpc_port=free_port()),
+        ):
+            pass
+    finally:
+        server.close()
+    assert server.proc is not None and server.proc.poll() is not None
+    _wait_gone(small_rrd, (web, grpc), timeout_s=1.0)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_replay_web_stops_cleanly_on_signal(small_rrd, sig):
+    web, grpc = free_port(), free_port()
+    code = (
+        "import sys; from tt_viz.viz import replay; "
+        f"sys.exit(replay({str(small_rrd)!r}, web=True, web_port={web}, grpc_port={grpc}))"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code], stderr=subprocess.PIPE, text=True, env=env
+    )
+    try:
+        lines = []
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            line = proc.stderr.readline()
+            lines.append(line)
+            if "open http://127.0.0.1:" in line or not line:
+                break
+        assert any(web_url(web, grpc) in x for x in lines), lines
+        assert _listeners(web) == {"0100007F"} and _listeners(grpc) == {"0100007F"}
+        proc.send_signal(sig)
+        assert proc.wait(timeout=20) == 0
+        assert "stopping" in proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    _wait_gone(small_rrd, (web, grpc))
+
+
+def test_replay_without_display_falls_back_to_web(small_rrd, monkeypatch):
+    web, grpc = free_port(), free_port()
+    code = (
+        "import sys; from tt_viz.viz import replay; "
+        f"sys.exit(replay({str(small_rrd)!r}, web_port={web}, grpc_port={grpc}))"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code], stderr=subprocess.PIPE, text=True, env=env
+    )
+    try:
+        first = proc.stderr.readline()
+        assert "no display" in first
+        while "open http" not in (line := proc.stderr.readline()):
+            assert line, "replay ended early"
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    _wait_gone(small_rrd, (web, grpc))
+
+
+def test_replay_rejects_broken_files_before_starting(small_rrd, tmp_path):
+    with pytest.raises(RecordingError, match="not found"):
+        replay(tmp_path / "missing.rrd", web=True)
+    truncated = tmp_path / "truncated.rrd"
+    data = small_rrd.read_bytes()
+    truncated.write_bytes(data[: len(data) - 40])
+    with pytest.raises(RecordingError, match="truncated"):
+        replay(truncated, web=True)
+    text = tmp_path / "text.rrd"
+    text.write_text("not a recording")
+    with pytest.raises(RecordingError, match="not a rerun"):
+        replay(text, web=True)
+    assert not _serving(truncated) and not _serving(text)
+
+
+def test_open_recording_streams_to_a_running_server(tmp_path):
+    """--connect: the recording (and its blueprint) reaches a rerun server over gRPC."""
+    port = free_port()
+    received = tmp_path / "received.rrd"
+    server = subprocess.Popen(
+        [str(rerun_binary()), "--bind", "127.0.0.1", "--port", str(port), "--save", str(received)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    try:
+        deadline = time.monotonic() + 30
+        while not _listeners(port):
+            assert time.monotonic() < deadline and server.poll() is None
+            time.sleep(0.1)
+        obs = open_recording(
+            connect=f"rerun+http://127.0.0.1:{port}/proxy",
+            save=tmp_path / "local.rrd",
+            sessions=["one"],
+            recording_id="streamed",
+        )
+        obs.rec.log("probe", rr.Points2D([[1.0, 2.0]]))
+        obs.close()
+        time.sleep(1.0)
+        os.killpg(server.pid, signal.SIGINT)  # the saver finishes its file on Ctrl-C
+        server.wait(timeout=20)
+    finally:
+        stop_process_group(server)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a viewer's --save writes no footer
+        reader = RrdReader(received)
+        assert [r.recording_id for r in reader.recordings()] == ["streamed"]
+        assert len(reader.blueprints()) == 1
+        entities = {c.entity_path for c in reader.stream()}
+    assert {"/probe", "/run/readme"} <= entities
+    # A viewer's file without a footer replays, but is not a finished tt-viz recording.
+    with pytest.raises(RecordingError, match="truncated or unfinished"):
+        inspect_recording(received)
+    validate_recording(received, require_footer=False)
+
+
+def test_spawn_without_display_is_a_clear_error(monkeypatch, tmp_path):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(ViewerError, match="no display"):
+        open_recording(spawn=True, save=tmp_path / "x.rrd")

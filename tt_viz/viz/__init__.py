@@ -1,0 +1,34 @@
+"""The logging layer: the only code that imports rerun.
+
+- :class:`RecordingObserver` / :func:`open_recording`: every pipeline stage into a recording.
+- :func:`make_blueprint`: the viewer layout stored in the ``.rrd``.
+- :func:`inspect_recording`, :func:`format_summary`, :func:`verify_recording`: headless reading.
+- :func:`replay`, :func:`serve_web`: the native viewer, or the web viewer on 127.0.0.1 only.
+"""
+
+from tt_viz.viz.blueprint import make_blueprint
+from tt_viz.viz.inspect import (
+    RecordingError,
+    format_summary,
+    inspect_recording,
+    read_metrics,
+    validate_recording,
+    verify_recording,
+)
+from tt_viz.viz.recorder import RecordingObserver, open_recording
+from tt_viz.viz.replay import ViewerError, replay, serve_web
+
+__all__ = [
+    "RecordingError",
+    "RecordingObserver",
+    "ViewerError",
+    "format_summary",
+    "inspect_recording",
+    "make_blueprint",
+    "open_recording",
+    "read_metrics",
+    "replay",
+    "serve_web",
+    "validate_recording",
+    "verify_recording",
+]

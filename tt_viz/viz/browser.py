@@ -1,0 +1,165 @@
+"""Headless-Chromium screenshots of the web viewer, and a check that its frame view is drawn.
+
+For the browser test and ``scripts/screenshot.py``; needs the optional ``playwright`` package
+(``pip install tt-viz[browser]``) and a Chromium binary (Debian: ``apt-get install chromium``).
+Playwright drives the system Chromium (``executable_path``); ``playwright install`` is not needed.
+
+The web viewer renders with software WebGL in a headless browser and needs tens of seconds of
+real time before the video is decoded and drawn, so :func:`capture_viewer` polls screenshots
+until the frame view shows the tissue, instead of relying on Chromium's virtual time.
+"""
+
+from __future__ import annotations
+
+import io
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = (
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+)
+VIEWPORT = (1600, 1000)
+FRAME_VIEW_BOX = (0.02, 0.08, 0.58, 0.50)
+"""Where the default blueprint puts the frame view: (left, top, right, bottom) as fractions of
+the viewport (left column, upper part, inside its tab bar)."""
+MIN_TISSUE_FRACTION = 0.10
+MIN_DISTINCT_COLOURS = 2000
+
+
+@dataclass(frozen=True)
+class ViewStats:
+    """Pixel statistics of a screenshot region.
+
+    Attributes
+    ----------
+    tissue_fraction : share of pixels with a tissue-like red hue (R > 100, R exceeding G and B
+        by 40).
+    distinct_colours : number of distinct RGB values.
+    std : standard deviation of the grey levels.
+    """
+
+    tissue_fraction: float
+    distinct_colours: int
+    std: float
+
+    @property
+    def rendered(self) -> bool:
+        """Whether the region shows a video frame (tissue colours, rich texture)."""
+        return (
+            self.tissue_fraction >= MIN_TISSUE_FRACTION
+            and self.distinct_colours >= MIN_DISTINCT_COLOURS
+        )
+
+
+def region_stats(
+    rgb: NDArray[np.uint8], box: tuple[float, float, float, float] = FRAME_VIEW_BOX
+) -> ViewStats:
+    """:class:`ViewStats` of ``box`` (fractions of the image) in an RGB screenshot (H, W, 3)."""
+    h, w = rgb.shape[:2]
+    x0, y0, x1, y1 = (round(f * s) for f, s in zip(box, (w, h, w, h), strict=True))
+    a = np.asarray(rgb[y0:y1, x0:x1, :3], dtype=np.int32)
+    r, g, b = a[..., 0], a[..., 1], a[..., 2]
+    tissue = (r > 100) & (r > g + 40) & (r > b + 40)
+    packed = (r << 16) | (g << 8) | b
+    return ViewStats(
+        tissue_fraction=float(tissue.mean()),
+        distinct_colours=int(np.unique(packed).size),
+        std=float(a.mean(axis=-1).std()),
+    )
+
+
+def png_to_rgb(data: bytes) -> NDArray[np.uint8]:
+    """Decode a PNG screenshot to RGB (H, W, 3)."""
+    from PIL import Image
+
+    with Image.open(io.BytesIO(data)) as im:
+        return np.asarray(im.convert("RGB"))
+
+
+@dataclass
+class Capture:
+    """What :func:`capture_viewer` saw.
+
+    Attributes
+    ----------
+    path : the final screenshot (PNG).
+    stats : its frame-view statistics.
+    first : the statistics of the first screenshot (taken right after the page opened: the
+        loading screen).
+    first_png : that first screenshot's bytes.
+    seconds : real time until the frame view was drawn (or until the timeout).
+    history : (seconds, stats) of every poll.
+    """
+
+    path: Path
+    stats: ViewStats
+    first: ViewStats
+    first_png: bytes
+    seconds: float
+    history: list[tuple[float, ViewStats]] = field(default_factory=list)
+
+
+def capture_viewer(
+    url: str,
+    out: str | Path,
+    *,
+    timeout_s: float = 150.0,
+    poll_s: float = 3.0,
+    settle_s: float = 3.0,
+    viewport: tuple[int, int] = VIEWPORT,
+    chromium: str = CHROMIUM,
+) -> Capture:
+    """Open ``url`` in headless Chromium, wait in real time until the frame view is drawn, and
+    save a screenshot to ``out``.
+
+    Polls a screenshot every ``poll_s`` seconds until :attr:`ViewStats.rendered` (or
+    ``timeout_s``), waits ``settle_s`` more and takes the final one. A fresh user-data directory
+    is used and removed afterwards; the browser is always closed.
+    """
+    from playwright.sync_api import sync_playwright
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    history: list[tuple[float, ViewStats]] = []
+    with tempfile.TemporaryDirectory(prefix="tt-viz-chromium-") as profile, sync_playwright() as p:
+        ctx = p.chromium.launch_persistent_context(
+            profile,
+            executable_path=chromium,
+            headless=True,
+            args=list(CHROMIUM_ARGS),
+            viewport={"width": viewport[0], "height": viewport[1]},
+        )
+        try:
+            page = ctx.new_page()
+            t0 = time.monotonic()
+            page.goto(url, wait_until="load")
+            first_png = page.screenshot()
+            first = region_stats(png_to_rgb(first_png))
+            stats = first
+            while time.monotonic() - t0 < timeout_s:
+                time.sleep(poll_s)
+                stats = region_stats(png_to_rgb(page.screenshot()))
+                history.append((time.monotonic() - t0, stats))
+                if stats.rendered:
+                    break
+            seconds = time.monotonic() - t0
+            if stats.rendered:
+                time.sleep(settle_s)
+            png = page.screenshot()
+            stats = region_stats(png_to_rgb(png))
+            out.write_bytes(png)
+        finally:
+            ctx.close()
+    return Capture(out, stats, first, first_png, seconds, history)

@@ -1,0 +1,111 @@
+"""Per-frame data as columns: one ``send_columns`` call per entity, or (benchmarks) one log per row.
+
+A :class:`Columns` holds one entity's rows: the frame numbers, the session's frame count (for
+normalised time) and, per archetype, its fields as flat arrays (``lengths`` instances per row, or
+one per row). Several archetypes on one entity (e.g. a tool's arrow and its tip point) share the
+rows, so the entity has one row per frame.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import rerun as rr
+from numpy.typing import NDArray
+
+FRAME = "frame"
+"""Sequence timeline: the frame number k (0-based)."""
+TIME = "t"
+"""Sequence timeline: normalised time t = k / (T - 1) in per-mille (0..1000), rounded."""
+
+
+def t_permille(frames: NDArray[np.integer], n_frames: int) -> NDArray[np.int64]:
+    """Normalised time of frame numbers in per-mille: ``round(1000 k / (T - 1))``, shape (R,)."""
+    k = np.asarray(frames, dtype=np.float64)
+    return np.rint(1000.0 * k / max(n_frames - 1, 1)).astype(np.int64)
+
+
+def time_indexes(frames: NDArray[np.integer], n_frames: int) -> list[rr.TimeColumn]:
+    """The ``frame`` and ``t`` time columns of rows at frame numbers ``frames`` (R,)."""
+    return [
+        rr.TimeColumn(FRAME, sequence=np.asarray(frames, dtype=np.int64)),
+        rr.TimeColumn(TIME, sequence=t_permille(frames, n_frames)),
+    ]
+
+
+Part = tuple[Any, Mapping[str, Any]]
+"""An archetype class (e.g. ``rr.Points2D``) and the keyword arguments of its ``columns``."""
+
+
+@dataclass(frozen=True)
+class Columns:
+    """One entity's per-frame rows.
+
+    Attributes
+    ----------
+    entity : entity path.
+    parts : (archetype class, fields) pairs; each field's first axis runs over all instances of
+        all rows (``sum(lengths)``) or, without ``lengths``, over the rows.
+    frames : shape (R,), frame numbers.
+    n_frames : the session's frame count T (for normalised time).
+    lengths : shape (R,), instances per row, or None for one per row.
+    """
+
+    entity: str
+    parts: Sequence[Part]
+    frames: NDArray[np.integer]
+    n_frames: int
+    lengths: NDArray[np.integer] | None = None
+
+    @classmethod
+    def of(
+        cls,
+        entity: str,
+        archetype: Any,
+        fields: Mapping[str, Any],
+        frames: NDArray[np.integer],
+        n_frames: int,
+        lengths: NDArray[np.integer] | None = None,
+    ) -> Columns:
+        """Rows of a single archetype."""
+        return cls(entity, ((archetype, fields),), frames, n_frames, lengths)
+
+    @property
+    def n_rows(self) -> int:
+        return len(self.frames)
+
+
+def send(rec: rr.RecordingStream, cols: Columns) -> None:
+    """All rows in one ``send_columns`` call."""
+    if cols.n_rows == 0:
+        return
+    batches: list[Any] = []
+    for archetype, fields in cols.parts:
+        batch = archetype.columns(**fields)
+        if cols.lengths is not None:
+            batch = batch.partition(np.asarray(cols.lengths, dtype=np.int64))
+        batches.extend(batch)
+    rec.send_columns(cols.entity, indexes=time_indexes(cols.frames, cols.n_frames), columns=batches)
+
+
+def log_rows(rec: rr.RecordingStream, cols: Columns) -> None:
+    """The same rows as :func:`send`, one ``rr.log`` per row (slow: for benchmarks only)."""
+    tpm = t_permille(cols.frames, cols.n_frames)
+    if cols.lengths is not None:
+        ends = np.cumsum(cols.lengths)
+        starts = ends - np.asarray(cols.lengths)
+    for i, k in enumerate(cols.frames):
+        rec.set_time(FRAME, sequence=int(k))
+        rec.set_time(TIME, sequence=int(tpm[i]))
+        archetypes = []
+        for archetype, fields in cols.parts:
+            if cols.lengths is not None:
+                row = {name: v[starts[i] : ends[i]] for name, v in fields.items()}
+            else:
+                row = {name: v[i] for name, v in fields.items()}
+            archetypes.append(archetype(**row))
+        rec.log(cols.entity, *archetypes)
+    rec.reset_time()

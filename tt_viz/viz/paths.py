@@ -1,0 +1,112 @@
+"""Entity paths of a tt-viz recording, in one place (the recorder, blueprint and tests share them).
+
+The tree (``<s>`` a session, ``<r>`` a region, ``<q>`` a quantity, ``<kind>`` a task frame)::
+
+    run/readme, run/summary, run/metrics            text: what is where, the run, metrics (JSON)
+    sessions/<s>                                     3D root = the image plane (x right, y down)
+    sessions/<s>/video                               H.264 asset + one frame reference per frame
+    sessions/<s>/video/landmarks                     tracked landmarks (class = region / tool part)
+    sessions/<s>/video/landmarks/trails              each landmark's last frames
+    sessions/<s>/video/regions/<r>                   the region's 1σ and 2σ ellipses
+    sessions/<s>/video/regions/<r>/mean              the region's mean
+    sessions/<s>/video/reference_frame               PCA frame: e1, e2 scaled by the spreads
+    sessions/<s>/video/tool/observed                 tracked tool pose (arrow along the shaft, tip)
+    sessions/<s>/video/tool/observed/path            its whole trajectory (static)
+    sessions/<s>/video/tool/predicted                GMR tool pose (arrow, tip)
+    sessions/<s>/video/tool/predicted/covariance     1σ and 2σ of the predicted position
+    sessions/<s>/video/tool/predicted/frames         each task frame's prediction before fusion
+    sessions/<s>/video/tool/predicted/path           the whole predicted trajectory (static)
+    sessions/<s>/region_means                        region means in 3D (z = 0)
+    sessions/<s>/tissue_frame                        Transform3D image -> tissue reference frame
+    sessions/<s>/tissue_frame/tool                   Transform3D tissue frame -> observed tool
+    sessions/<s>/tissue_frame/tool_predicted         Transform3D tissue frame -> predicted tool
+    model/<kind>/components                          TP-GMM components over (x, y, t)
+    model/<kind>/orientation                         each component's mean direction
+    model/<kind>/data                                training samples in that task frame
+    model/<kind>/gmr                                 GMR mean trajectory in that task frame
+    plots/<s>/<q>/observed|gmr_mean|gmr_upper|gmr_lower    q in x, y, angle (px, px, degrees)
+    plots/<s>/error/position_px/train|test, plots/<s>/error/angle_deg/train|test
+"""
+
+from __future__ import annotations
+
+import rerun as rr
+
+RUN = "run"
+README = "run/readme"
+SUMMARY = "run/summary"
+METRICS = "run/metrics"
+MODEL = "model"
+PLOTS = "plots"
+SESSIONS = "sessions"
+QUANTITIES = ("x", "y", "angle")
+GMR_SERIES = ("gmr_mean", "gmr_upper", "gmr_lower")
+
+
+def part(name: str) -> str:
+    """One entity-path part, escaped (session and region names may hold spaces or slashes)."""
+    return rr.escape_entity_path_part(name)
+
+
+def session(name: str) -> str:
+    return f"{SESSIONS}/{part(name)}"
+
+
+def video(name: str) -> str:
+    return f"{session(name)}/video"
+
+
+def landmarks(name: str) -> str:
+    return f"{video(name)}/landmarks"
+
+
+def trails(name: str) -> str:
+    return f"{landmarks(name)}/trails"
+
+
+def region(name: str, region_name: str) -> str:
+    return f"{video(name)}/regions/{part(region_name)}"
+
+
+def region_mean(name: str, region_name: str) -> str:
+    return f"{region(name, region_name)}/mean"
+
+
+def reference_frame(name: str) -> str:
+    return f"{video(name)}/reference_frame"
+
+
+def tool(name: str, which: str) -> str:
+    """``which`` is ``observed`` or ``predicted``."""
+    return f"{video(name)}/tool/{which}"
+
+
+def region_means_3d(name: str) -> str:
+    return f"{session(name)}/region_means"
+
+
+def tissue_frame(name: str) -> str:
+    return f"{session(name)}/tissue_frame"
+
+
+def tool_3d(name: str, which: str) -> str:
+    """The tool's 3D frame under the tissue frame: ``tool`` (observed) or ``tool_predicted``."""
+    return f"{tissue_frame(name)}/{'tool' if which == 'observed' else 'tool_predicted'}"
+
+
+def model(kind: str) -> str:
+    return f"{MODEL}/{part(kind)}"
+
+
+def plots(name: str) -> str:
+    return f"{PLOTS}/{part(name)}"
+
+
+def plot(name: str, quantity: str, series: str) -> str:
+    """``plots/<s>/<quantity>/<series>``; quantity ``x``, ``y``, ``angle``."""
+    return f"{plots(name)}/{quantity}/{series}"
+
+
+def error_plot(name: str, kind: str, split: str) -> str:
+    """``plots/<s>/error/<kind>/<split>``; kind ``position_px`` or ``angle_deg``."""
+    return f"{plots(name)}/error/{kind}/{split}"

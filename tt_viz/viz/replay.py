@@ -1,0 +1,308 @@
+"""Opening a saved recording: the native viewer, or the web viewer served on 127.0.0.1 only.
+
+The viewer is the ``rerun`` binary shipped in the rerun-sdk wheel, started directly (the ``rerun``
+script on a venv's PATH is a Python wrapper: killing it would leave the binary running) in its own
+process group. Stopping sends SIGTERM to that group (``rerun --serve-web`` does not stop on SIGINT
+within seconds), then SIGKILL if it is still there after a grace period, and waits for it, so no
+process is left behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import webbrowser
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from types import FrameType
+from urllib.parse import quote
+
+from tt_viz.viz.inspect import RecordingError, validate_recording
+
+LOOPBACK = "127.0.0.1"
+
+
+class ViewerError(RuntimeError):
+    """A viewer cannot be started here (e.g. no display for a native window)."""
+
+
+STOP_GRACE_S = 10.0
+
+
+def rerun_binary() -> Path:
+    """The viewer binary of the installed rerun-sdk (``rerun_cli/rerun``), else ``rerun`` on PATH.
+
+    Raises
+    ------
+    FileNotFoundError
+        If neither exists.
+    """
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is not None and spec.origin is not None:
+        exe = Path(spec.origin).parent / (
+            "rerun.exe" if sys.platform.startswith("win") else "rerun"
+        )
+        if exe.is_file():
+            return exe
+    found = shutil.which("rerun")
+    if found is None:
+        raise FileNotFoundError("the rerun viewer binary was not found (is rerun-sdk installed?)")
+    return Path(found)
+
+
+def web_url(web_port: int, grpc_port: int, host: str = LOOPBACK) -> str:
+    """The web viewer's address with the recording's gRPC proxy as its ``url`` parameter."""
+    proxy = quote(f"rerun+http://{host}:{grpc_port}/proxy", safe="")
+    return f"http://{host}:{web_port}/?url={proxy}"
+
+
+def has_display() -> bool:
+    """Whether a native window can open (X11 / Wayland on Linux; always on macOS / Windows)."""
+    if sys.platform.startswith("linux"):
+        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return True
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind((LOOPBACK, port))
+        except OSError:
+            return False
+    return True
+
+
+def _port_open(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.settimeout(0.5)
+        return s.connect_ex((LOOPBACK, port)) == 0
+
+
+def free_port() -> int:
+    """A port on 127.0.0.1 that is free right now (for tests)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((LOOPBACK, 0))
+        return int(s.getsockname()[1])
+
+
+def stop_process_group(proc: subprocess.Popen, grace_s: float = STOP_GRACE_S) -> int:
+    """SIGTERM the process's group (it leads one), SIGKILL after ``grace_s``; wait; return code."""
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    # Anything the viewer started in its group goes with it.
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(proc.pid, signal.SIGKILL)
+    return int(proc.returncode)
+
+
+class WebServer:
+    """``rerun --serve-web --bind 127.0.0.1`` on a file, as a child process group.
+
+    Use :func:`serve_web` (a context manager) unless the process itself is needed.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        web_port: int = 9090,
+        grpc_port: int = 9876,
+        startup_timeout_s: float = 60.0,
+    ) -> None:
+        self.path = Path(path)
+        self.web_port = web_port
+        self.grpc_port = grpc_port
+        self.startup_timeout_s = startup_timeout_s
+        self.url = web_url(web_port, grpc_port)
+        self.proc: subprocess.Popen | None = None
+        self._log = tempfile.TemporaryFile(mode="w+b")
+
+    def start(self) -> str:
+        """Start the server and wait until both ports accept connections; return the URL.
+
+        Raises
+        ------
+        RecordingError
+            If the file is not a readable recording.
+        OSError
+            If a port is taken or the server does not come up.
+        """
+        validate_recording(self.path, require_footer=False)
+        for port in (self.web_port, self.grpc_port):
+            if not _port_free(port):
+                raise OSError(f"port {port} on {LOOPBACK} is already in use; choose another")
+        cmd = [
+            str(rerun_binary()),
+            "--serve-web",
+            "--bind",
+            LOOPBACK,
+            "--web-viewer-port",
+            str(self.web_port),
+            "--port",
+            str(self.grpc_port),
+            str(self.path),
+        ]
+        self.proc = subprocess.Popen(
+            cmd,
+            stdin=subprocess.DEVNULL,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+        deadline = time.monotonic() + self.startup_timeout_s
+        while not (_port_open(self.web_port) and _port_open(self.grpc_port)):
+            if self.proc.poll() is not None:
+                out = self.output()
+                self.stop()
+                raise OSError(f"rerun --serve-web exited with code {self.proc.returncode}:\n{out}")
+            if time.monotonic() > deadline:
+                out = self.output()
+                self.stop()
+                raise OSError(
+                    f"rerun --serve-web did not start in {self.startup_timeout_s:g} s:\n{out}"
+                )
+            time.sleep(0.2)
+        return self.url
+
+    def output(self, tail: int = 20) -> str:
+        """The server's last output lines."""
+        self._log.flush()
+        self._log.seek(0)
+        lines = self._log.read().decode(errors="replace").splitlines()
+        self._log.seek(0, os.SEEK_END)
+        return "\n".join(lines[-tail:])
+
+    def stop(self) -> None:
+        """Stop the server's process group (idempotent)."""
+        if self.proc is not None:
+            stop_process_group(self.proc)
+
+    def close(self) -> None:
+        self.stop()
+        self._log.close()
+
+
+@contextlib.contextmanager
+def serve_web(
+    path: str | Path,
+    *,
+    web_port: int = 9090,
+    grpc_port: int = 9876,
+    startup_timeout_s: float = 60.0,
+) -> Iterator[str]:
+    """Serve the web viewer on 127.0.0.1 with ``path`` loaded; yield its URL; always stop it."""
+    server = WebServer(
+        path, web_port=web_port, grpc_port=grpc_port, startup_timeout_s=startup_timeout_s
+    )
+    try:
+        yield server.start()
+    finally:
+        server.close()
+
+
+class _Terminated(Exception):
+    """SIGTERM received."""
+
+
+def _on_sigterm(signum: int, frame: FrameType | None) -> None:
+    raise _Terminated
+
+
+def _echo_stderr(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def replay(
+    path: str | Path,
+    *,
+    web: bool = False,
+    web_port: int = 9090,
+    grpc_port: int = 9876,
+    open_browser: bool = False,
+    echo: Callable[[str], None] = _echo_stderr,
+) -> int:
+    """Open a saved recording: the native viewer if a display exists, else (or with ``web``) the
+    web viewer on 127.0.0.1, until the viewer exits or Ctrl-C / SIGTERM stops it.
+
+    Returns the viewer's exit code (0 when stopped by Ctrl-C / SIGTERM).
+
+    Raises
+    ------
+    RecordingError
+        For a missing, truncated or non-rrd file (checked before anything starts).
+    OSError
+        If a port is taken or the viewer does not start.
+    """
+    p = Path(path)
+    validate_recording(p, require_footer=False)
+    previous = None
+    if _in_main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    proc: subprocess.Popen | None = None
+    server: WebServer | None = None
+    try:
+        if not web and has_display():
+            echo(f"opening {p} in the rerun viewer (close its window or press Ctrl-C to stop)")
+            proc = subprocess.Popen(
+                [str(rerun_binary()), str(p)], stdin=subprocess.DEVNULL, start_new_session=True
+            )
+        else:
+            if not web:
+                echo("no display found: serving the web viewer instead")
+            server = WebServer(p, web_port=web_port, grpc_port=grpc_port)
+            url = server.start()
+            proc = server.proc
+            echo(f"serving {p} on {LOOPBACK} only; open {url}")
+            echo("press Ctrl-C to stop")
+            if open_browser:
+                webbrowser.open(url)
+        assert proc is not None
+        return int(proc.wait())
+    except (KeyboardInterrupt, _Terminated):
+        echo("stopping the viewer")
+        return 0
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)  # no second interrupt mid-cleanup
+        if server is not None:
+            server.close()
+        elif proc is not None:
+            stop_process_group(proc)
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _in_main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+__all__ = [
+    "LOOPBACK",
+    "RecordingError",
+    "ViewerError",
+    "WebServer",
+    "free_port",
+    "has_display",
+    "replay",
+    "rerun_binary",
+    "serve_web",
+    "stop_process_group",
+    "web_url",
+]

@@ -1,0 +1,157 @@
+"""Pure numpy geometry for drawing: ellipses, ellipsoids, arrows, trails (no rerun here).
+
+Everything is vectorised over leading axes, so the recorder turns whole sessions into columns at
+once and the tests recompute the same arrays to compare with what a recording holds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+Array = NDArray[np.float64]
+
+ELLIPSE_POINTS = 48  # vertices of a drawn ellipse (the polyline repeats the first: 49 points)
+
+
+def unit_circle(n_points: int = ELLIPSE_POINTS) -> Array:
+    """Closed unit circle, shape (n_points + 1, 2); the last point repeats the first."""
+    theta = np.linspace(0.0, 2.0 * np.pi, n_points + 1)
+    circle = np.column_stack([np.cos(theta), np.sin(theta)])
+    circle[-1] = circle[0]
+    return circle
+
+
+def cholesky_2x2(covariance: Array) -> Array:
+    """Lower Cholesky factor of 2x2 covariances, shape (..., 2, 2).
+
+    Closed form, equal to ``np.linalg.cholesky`` for positive-definite input; a semi-definite
+    (degenerate) covariance gives a factor with a zero where the square root would be imaginary,
+    so a flat ellipse is drawn instead of an error.
+    """
+    c = np.asarray(covariance, dtype=np.float64)
+    a, b, d = c[..., 0, 0], c[..., 1, 0], c[..., 1, 1]
+    l11 = np.sqrt(np.maximum(a, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        l21 = np.where(l11 > 0.0, b / np.where(l11 > 0.0, l11, 1.0), 0.0)
+    l22 = np.sqrt(np.maximum(d - l21 * l21, 0.0))
+    L = np.zeros(c.shape)
+    L[..., 0, 0] = l11
+    L[..., 1, 0] = l21
+    L[..., 1, 1] = l22
+    return L
+
+
+def ellipse_polylines(
+    mean: Array, covariance: Array, n_sigma: float, n_points: int = ELLIPSE_POINTS
+) -> Array:
+    """The ``n_sigma`` contour of 2D Gaussians as closed polylines.
+
+    ``points = mean + n_sigma * L @ circle`` with ``L`` the Cholesky factor of the covariance.
+
+    Parameters
+    ----------
+    mean : shape (..., 2), pixels.
+    covariance : shape (..., 2, 2), pixels^2.
+    n_sigma : contour level in standard deviations (1 and 2 are drawn).
+
+    Returns
+    -------
+    shape (..., n_points + 1, 2), pixels.
+    """
+    L = cholesky_2x2(covariance)
+    circle = unit_circle(n_points)
+    return np.asarray(mean)[..., None, :] + n_sigma * np.swapaxes(L @ circle.T, -1, -2)
+
+
+def pose_arrows(xy: Array, angle: Array, length: float) -> tuple[Array, Array]:
+    """Arrows of fixed ``length`` along the tool angle that end at the tip.
+
+    Parameters
+    ----------
+    xy : shape (T, 2), tool tip in pixels.
+    angle : shape (T,), radians.
+
+    Returns
+    -------
+    origins : shape (T, 2), ``xy - vectors``.
+    vectors : shape (T, 2), ``length * (cos, sin)``.
+    """
+    vectors = length * np.column_stack([np.cos(angle), np.sin(angle)])
+    return np.asarray(xy) - vectors, vectors
+
+
+def frame_arrows(origin: Array, axes: Array, spread: Array) -> tuple[Array, Array]:
+    """The PCA reference frame's two axes as arrows from its centre, scaled by the spreads.
+
+    Parameters
+    ----------
+    origin : shape (T, 2).
+    axes : shape (T, 2, 2), columns e1, e2.
+    spread : shape (T, 2), pixels.
+
+    Returns
+    -------
+    origins : shape (T, 2, 2), the centre twice per frame.
+    vectors : shape (T, 2, 2), ``[spread_1 e1, spread_2 e2]`` per frame.
+    """
+    vectors = np.swapaxes(axes, -1, -2) * np.asarray(spread)[..., None]
+    origins = np.repeat(np.asarray(origin)[:, None, :], 2, axis=1)
+    return origins, vectors
+
+
+def trails(xy: Array, length: int) -> Array:
+    """Each point's last ``length`` steps, shape (T, N, length + 1, 2).
+
+    The trail of point n at frame k is ``xy[k - length : k + 1, n]``; before frame ``length`` it
+    starts with copies of the first position, so every trail has the same number of points.
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    T = xy.shape[0]
+    idx = np.clip(np.arange(T)[:, None] - length + np.arange(length + 1)[None, :], 0, None)
+    return np.swapaxes(xy[idx], 1, 2)
+
+
+def quaternions_about_z(angle: Array) -> Array:
+    """Rotations about z by ``angle`` (radians, shape (T,)) as quaternions (x, y, z, w), (T, 4).
+
+    The 2D rotation ``[[cos, -sin], [sin, cos]]`` of the image plane, extended to 3D.
+    """
+    half = 0.5 * np.asarray(angle, dtype=np.float64)
+    zero = np.zeros_like(half)
+    return np.stack([zero, zero, np.sin(half), np.cos(half)], axis=-1)
+
+
+def ellipsoids(covariance: Array) -> tuple[Array, Array]:
+    """Principal half sizes (1σ) and orientations of 3D Gaussians.
+
+    Parameters
+    ----------
+    covariance : shape (K, 3, 3).
+
+    Returns
+    -------
+    half_sizes : shape (K, 3), square roots of the eigenvalues.
+    quaternions : shape (K, 4), ``(x, y, z, w)``, rotating the axes onto the eigenvectors.
+    """
+    evals, evecs = np.linalg.eigh(np.asarray(covariance, dtype=np.float64))
+    # A proper rotation: flip the last eigenvector where the basis is left-handed.
+    det = np.linalg.det(evecs)
+    evecs[..., :, 2] *= np.where(det < 0, -1.0, 1.0)[..., None]
+    return np.sqrt(np.maximum(evals, 0.0)), Rotation.from_matrix(evecs).as_quat()
+
+
+def scale_time(values: Array, time_scale: float) -> Array:
+    """Scale the first coordinate (normalised time) of (..., D) points by ``time_scale``."""
+    out = np.array(values, dtype=np.float64, copy=True)
+    out[..., 0] *= time_scale
+    return out
+
+
+def scale_time_covariance(covariance: Array, time_scale: float) -> Array:
+    """Covariances of (..., D, D) with the time row and column scaled by ``time_scale``."""
+    c = np.asarray(covariance, dtype=np.float64)
+    s = np.ones(c.shape[-1])
+    s[0] = time_scale
+    return c * s[:, None] * s[None, :]
