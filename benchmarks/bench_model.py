@@ -113,6 +113,9 @@ def bench_gmr(model: TPGMM, X: np.ndarray) -> None:
             t = fastest(
                 {
                     "ours": lambda: gmr(w, mu, S, x_in, in_idx, out_idx),
+                    "ours_means": lambda: gmr(
+                        w, mu, S, x_in, in_idx, out_idx, return_covariance=False
+                    ),
                     "predict": lambda: ref.predict(in_idx, x_in),
                 },
                 ROUNDS_GMR,
@@ -122,6 +125,10 @@ def bench_gmr(model: TPGMM, X: np.ndarray) -> None:
             f"  [{label:20s}] tt_viz gmr (means + covariances) {t['ours'] * 1e3:7.2f} ms | "
             f"gmr.GMM.predict (means only) {t['predict'] * 1e3:7.2f} ms | "
             f"predict / ours {t['predict'] / t['ours']:5.1f}x"
+        )
+        print(
+            f"  [{label:20s}] tt_viz gmr (means only)          {t['ours_means'] * 1e3:7.2f} ms | "
+            f"like for like: predict / ours {t['predict'] / t['ours_means']:5.1f}x"
         )
     # gmr's only covariance path: condition() then to_mvn(), one query at a time.
     step = N_QUERIES // N_QUERIES_COV

@@ -146,3 +146,18 @@ def test_zero_weight_component_is_ignored():
     np.testing.assert_allclose(resp[:, 0], 0.0)
     np.testing.assert_allclose(mean, mean1, rtol=1e-12)
     np.testing.assert_allclose(cov, cov1, rtol=1e-12, atol=1e-14)
+
+
+def test_means_only_path_equals_full_path():
+    rng = np.random.default_rng(5)
+    K, D = 4, 3
+    A = rng.normal(size=(K, D, D))
+    covs = A @ np.swapaxes(A, 1, 2) + 0.5 * np.eye(D)
+    means = rng.normal(size=(K, D))
+    w = rng.uniform(0.1, 1, K)
+    x = rng.normal(size=(3000, 1))
+    mean, cov, resp = gmr(w, means, covs, x, [0], [2, 1])
+    mean2, cov2, resp2 = gmr(w, means, covs, x, [0], [2, 1], return_covariance=False)
+    assert cov2 is None and cov.shape == (3000, 2, 2)
+    np.testing.assert_allclose(mean2, mean, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(resp2, resp, rtol=0, atol=1e-15)

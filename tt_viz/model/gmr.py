@@ -84,7 +84,9 @@ def gmr(
     in_idx: Sequence[int] | ArrayLike,
     out_idx: Sequence[int] | ArrayLike,
     reg: float = 0.0,
-) -> tuple[Array, Array, Array]:
+    *,
+    return_covariance: bool = True,
+) -> tuple[Array, Array | None, Array]:
     """Gaussian mixture regression of ``out_idx`` on ``in_idx`` for all queries at once.
 
     For each query ``x``, the mixture is conditioned on ``x[in] = x``: the responsibilities
@@ -113,12 +115,14 @@ def gmr(
         Output dimensions, in the order of the returned columns.
     reg : float, optional
         Added to the diagonal of every output covariance.
+    return_covariance : bool, optional
+        With False, only means (and responsibilities) are computed; ``covariance`` is None.
 
     Returns
     -------
     mean : ndarray, shape (Q, O)
         Conditional means.
-    covariance : ndarray, shape (Q, O, O)
+    covariance : ndarray, shape (Q, O, O), or None
         Conditional covariances (symmetric).
     responsibilities : ndarray, shape (Q, K)
         ``h_k(x)`` for each query.
@@ -168,8 +172,10 @@ def gmr(
     io, jo = _upper_pairs(n_out)
 
     Q = x_in.shape[0]
+    if not return_covariance:
+        M = M[:n_out]  # first moments only
     mean = np.empty((Q, n_out))
-    cov = np.empty((Q, n_out, n_out))
+    cov = np.empty((Q, n_out, n_out)) if return_covariance else None
     resp = np.zeros((Q, K))
     for start in range(0, Q, _BLOCK):  # blocks of queries, each fully vectorised
         block = slice(start, start + _BLOCK)
@@ -183,13 +189,14 @@ def gmr(
         moments = M @ (e[:, None, :] * phi).reshape(-1, phi.shape[1])  # (O + T, B)
         moments /= total
         m = moments[:n_out]
-        second = moments[n_out:]
-        second -= m[io] * m[jo]
         mean[block] = m.T + y0
-        cov[block, io, jo] = second.T
-        cov[block, jo, io] = second.T
+        if cov is not None:
+            second = moments[n_out:]
+            second -= m[io] * m[jo]
+            cov[block, io, jo] = second.T
+            cov[block, jo, io] = second.T
         resp[block, active] = e.T / total[:, None]
-    if reg:
+    if cov is not None and reg:
         cov[:, np.arange(n_out), np.arange(n_out)] += reg
     return mean, cov, resp
 
