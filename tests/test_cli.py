@@ -14,7 +14,7 @@ from tt_viz.cli import main
 from tt_viz.evaluate import angle_errors_deg, position_errors
 from tt_viz.io import read_tracks
 from tt_viz.io.outputs import PREDICTION_COLUMNS
-from tt_viz.synthetic import make_demonstrations, write_session
+from tt_viz.synthetic import SceneConfig, make_demonstrations, make_session, write_session
 
 N_FRAMES = 40
 
@@ -155,3 +155,152 @@ def test_demo_runs_end_to_end(tmp_path):
     assert save.stat().st_size > 0 and (out / "recording.rrd").stat().st_size > 0
     assert "tt-viz replay" in res.output
 
+
+# --- bad input: one clear line naming the file and the problem, exit code 2 -------------------
+
+
+@pytest.fixture
+def one_session(tmp_path):
+    """A fresh copy of a small session that a test may break."""
+    s = make_session(11, name="broken", config=SceneConfig(n_frames=12))
+    return write_session(s, tmp_path / "broken", layout="plain", image_format="png")
+
+
+def _edit_landmarks(folder: Path, edit) -> Path:
+    path = folder / "landmarks.json"
+    doc = json.loads(path.read_text())
+    edit(doc)
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def _expect_input_error(args, *needles):
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 2, res.output
+    lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, res.output
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+    assert "Traceback" not in res.output
+
+
+def _run_args(folder, tmp_path, *extra):
+    return [
+        "run",
+        str(folder),
+        "--test-frames",
+        "3",
+        "--use-tracks",
+        "--out",
+        str(tmp_path / "out"),
+        "-q",
+        *extra,
+    ]
+
+
+def test_bad_missing_images_folder(one_session, tmp_path):
+    import shutil
+
+    shutil.rmtree(one_session / "images")
+    _expect_input_error(
+        _run_args(one_session, tmp_path), str(one_session / "images"), "folder not found"
+    )
+    assert not (tmp_path / "out" / "predictions.csv").exists()
+
+
+def test_bad_empty_images_folder(one_session, tmp_path):
+    for p in (one_session / "images").iterdir():
+        p.unlink()
+    _expect_input_error(_run_args(one_session, tmp_path), "images", "no frames")
+
+
+def test_bad_frames_of_different_sizes(one_session, tmp_path):
+    import cv2
+
+    cv2.imwrite(str(one_session / "images" / "000005.png"), np.zeros((20, 30, 3), np.uint8))
+    _expect_input_error(_run_args(one_session, tmp_path), "000005.png", "frame is 30x20")
+
+
+def test_bad_unreadable_frame(one_session, tmp_path):
+    (one_session / "images" / "000004.png").write_bytes(b"\x89PNG broken")
+    _expect_input_error(_run_args(one_session, tmp_path), "000004.png", "unreadable image")
+
+
+def test_bad_no_tool_tip(one_session, tmp_path):
+    path = _edit_landmarks(
+        one_session,
+        lambda d: d.update(landmarks=[lm for lm in d["landmarks"] if lm["role"] != "tool_tip"]),
+    )
+    _expect_input_error(_run_args(one_session, tmp_path), str(path), "exactly one 'tool_tip'")
+
+
+def test_bad_landmark_outside_image(one_session, tmp_path):
+    def edit(d):
+        d["landmarks"][0]["xy"] = [900.0, 10.0]
+
+    path = _edit_landmarks(one_session, edit)
+    _expect_input_error(_run_args(one_session, tmp_path), str(path), "outside the 640x512 image")
+
+
+def test_bad_cluster_with_one_point(one_session, tmp_path):
+    def edit(d):
+        d["landmarks"][0]["cluster"] = "lonely"
+
+    path = _edit_landmarks(one_session, edit)
+    _expect_input_error(_run_args(one_session, tmp_path), str(path), "'lonely' has 1 landmark")
+
+
+def _rewrite_tracks(folder: Path, **changes):
+    path = folder / "tracks.npz"
+    with np.load(path) as data:
+        arrays = {k: data[k] for k in data}
+    arrays.update(changes)
+    np.savez(path, **arrays)
+    return path
+
+
+def test_bad_nan_tracks(one_session, tmp_path):
+    with np.load(one_session / "tracks.npz") as d:
+        xy = d["xy"].copy()
+    xy[3, 2] = np.nan
+    path = _rewrite_tracks(one_session, xy=xy)
+    _expect_input_error(_run_args(one_session, tmp_path), str(path), "non-finite", "first: frame 3")
+
+
+def test_bad_wrong_shaped_tracks(one_session, tmp_path):
+    with np.load(one_session / "tracks.npz") as d:
+        xy = d["xy"][..., 0]
+    path = _rewrite_tracks(one_session, xy=xy)
+    _expect_input_error(_run_args(one_session, tmp_path), str(path), "shape (T, N, 2)")
+
+
+def test_bad_track_ids_do_not_match(one_session, tmp_path):
+    with np.load(one_session / "tracks.npz") as d:
+        ids = d["ids"].copy()
+    ids[0] = "someone_else"
+    path = _rewrite_tracks(one_session, ids=ids)
+    _expect_input_error(_run_args(one_session, tmp_path), str(path), "no track for landmark id")
+
+
+def test_bad_tracks_with_other_frame_count(one_session, tmp_path):
+    with np.load(one_session / "tracks.npz") as d:
+        xy, vis = d["xy"][:-2], d["visible"][:-2]
+    path = _rewrite_tracks(one_session, xy=xy, visible=vis)
+    _expect_input_error(_run_args(one_session, tmp_path), str(path), "tracks have 10 frames")
+
+
+def test_bad_fewer_frames_than_test_frames(one_session, tmp_path):
+    args = [
+        "run",
+        str(one_session),
+        "--test-frames",
+        "12",
+        "--use-tracks",
+        "--out",
+        str(tmp_path / "out"),
+    ]
+    _expect_input_error(args, str(one_session), "--test-frames 12", "12")
+
+
+def test_bad_missing_session_folder(tmp_path):
+    _expect_input_error(_run_args(tmp_path / "nowhere", tmp_path), "session folder not found")
