@@ -359,6 +359,8 @@ def import_tracks(
         q_order = (1, 2)  # (t, x, y)
     else:
         occ = _get(data, "occlusion")
+        if occ is None and path.suffix.lower() == ".npy":
+            occ = np.zeros(np.shape(tr)[:-1], bool)  # tracks alone: every point visible
         if occ is None:
             vis = _get(data, "visibles")
             if vis is None:

@@ -1,0 +1,257 @@
+"""Converters and the file importer for LocoTrack / TAPIR / CoTracker output."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tt_viz.io.errors import InputError
+from tt_viz.io.importers import (
+    import_tracks,
+    tracks_from_cotracker,
+    tracks_from_locotrack,
+    tracks_from_tapir,
+)
+from tt_viz.io.landmarks import Annotation, Landmark
+
+T, N = 12, 5
+FRAME = (640, 512)
+
+
+@pytest.fixture
+def truth():
+    rng = np.random.default_rng(0)
+    xy = rng.uniform([20, 20], [600, 480], (N, 2))
+    motion = np.cumsum(rng.normal(0, 1.0, (T, N, 2)), axis=0)
+    motion[0] = 0.0
+    tracks = xy[None] + motion  # (T, N, 2), positions on the 640x512 frames
+    visible = rng.random((T, N)) > 0.3
+    visible[0] = True
+    return tracks, visible
+
+
+def _annotation(xy0: np.ndarray, frame: int = 0) -> Annotation:
+    roles = ["tissue", "tissue", "tissue", "tool_tip", "tool_shaft"]
+    lms = tuple(
+        Landmark(
+            id=f"lm_{i}",
+            role=roles[i],
+            xy=(float(p[0]), float(p[1])),
+            cluster="r" if roles[i] == "tissue" else None,
+        )
+        for i, p in enumerate(xy0)
+    )
+    return Annotation(frame=frame, landmarks=lms)
+
+
+def _logits(visible: np.ndarray) -> np.ndarray:
+    return np.where(visible, -6.0, 6.0)
+
+
+def test_locotrack_arrays_round_trip(truth):
+    tracks, visible = truth
+    ids = [f"p{i}" for i in range(N)]
+    lt = tracks.transpose(1, 0, 2)[None]  # (1, N, T, 2)
+    occ = _logits(visible).T[None]  # (1, N, T)
+    dist = np.full_like(occ, -6.0)
+    out = tracks_from_locotrack(lt, occ, dist, ids)
+    np.testing.assert_allclose(out.xy, tracks)
+    np.testing.assert_array_equal(out.visible, visible)
+    np.testing.assert_array_equal(out.ids, ids)
+    # Unbatched, no expected_dist, boolean occlusion: the same.
+    out2 = tracks_from_locotrack(lt[0], ~visible.T, None, ids)
+    np.testing.assert_allclose(out2.xy, tracks)
+    np.testing.assert_array_equal(out2.visible, visible)
+    out3 = tracks_from_tapir(lt[0], occ[0], dist[0], ids)
+    np.testing.assert_array_equal(out3.visible, visible)
+
+
+def test_locotrack_visibility_combines_occlusion_and_distance():
+    lt = np.zeros((4, 1, 2))  # N = 4 points, T = 1 frame
+    # (1 - sigmoid(occ)) * (1 - sigmoid(dist)) > 0.5
+    occ = np.array([[-2.0], [-1.0], [0.0], [3.0]])
+    dist = np.array([[-2.0], [-0.5], [-20.0], [-20.0]])
+    vis = tracks_from_locotrack(lt, occ, dist).visible[0]
+    # 0.88*0.88 = 0.78 yes; 0.73*0.62 = 0.45 no (though each alone would pass); 0.5*1 = 0.5 no.
+    np.testing.assert_array_equal(vis, [True, False, False, False])
+    np.testing.assert_array_equal(tracks_from_locotrack(lt, occ).visible[0], [1, 1, 0, 0])
+
+
+def test_cotracker_arrays_and_scale(truth):
+    tracks, visible = truth
+    ct = tracks[None]  # (1, T, N, 2)
+    out = tracks_from_cotracker(ct, visible[None].astype(np.float32) * 0.9)
+    np.testing.assert_allclose(out.xy, tracks)
+    np.testing.assert_array_equal(out.visible, visible)
+    assert out.ids[0] == "point_0"
+    scaled = tracks_from_cotracker(tracks / [2.5, 2.0], visible, scale=(2.5, 2.0))
+    np.testing.assert_allclose(scaled.xy, tracks)
+    assert tracks_from_cotracker(tracks).visible.all()
+
+
+@pytest.mark.parametrize(
+    ("call", "match"),
+    [
+        (lambda: tracks_from_locotrack(np.zeros((N, T, 3)), np.zeros((N, T))), "shape"),
+        (lambda: tracks_from_locotrack(np.zeros((2, N, T, 2)), np.zeros((N, T))), "batch"),
+        (lambda: tracks_from_locotrack(np.zeros((N, T, 2)), np.zeros((T, N))), "occlusion"),
+        (lambda: tracks_from_locotrack(np.full((N, T, 2), np.nan), np.zeros((N, T))), "non-finite"),
+        (lambda: tracks_from_locotrack(np.zeros((N, T, 2)), np.zeros((N, T)), ids=["a"]), "ids"),
+        (lambda: tracks_from_cotracker(np.zeros((T, N, 2)), np.zeros((N, T))), "visibility"),
+        (lambda: tracks_from_cotracker(np.array([["a", "b"]])), "numeric"),
+    ],
+)
+def test_converters_reject_bad_arrays(call, match):
+    with pytest.raises(InputError, match=match):
+        call()
+
+
+def _save(tmp_path, name, **arrays):
+    path = tmp_path / name
+    np.savez(path, **arrays)
+    return path
+
+
+def test_import_locotrack_by_order(tmp_path, truth):
+    tracks, visible = truth
+    path = _save(
+        tmp_path,
+        "loco.npz",
+        tracks=tracks.transpose(1, 0, 2)[None],
+        occlusion=_logits(visible).T[None],
+        expected_dist=np.full((1, N, T), -6.0),
+    )
+    ann = _annotation(tracks[0])
+    out = import_tracks(path, "locotrack", ann, n_frames=T)
+    np.testing.assert_array_equal(out.ids, ann.ids)
+    np.testing.assert_allclose(out.xy, tracks)
+    np.testing.assert_array_equal(out.visible, visible)
+
+
+def test_import_matches_queries_in_each_convention(tmp_path, truth):
+    tracks, visible = truth
+    ann = _annotation(tracks[3], frame=3)
+    # The model's points come in another order, with an extra point nobody annotated.
+    perm = np.array([2, 4, 0, 3, 1])
+    extra = tracks[:, :1] + 100.0
+    model_tracks = np.concatenate([tracks[:, perm], extra], axis=1)  # (T, N + 1, 2)
+    model_vis = np.concatenate([visible[:, perm], np.ones((T, 1), bool)], axis=1)
+    qxy = model_tracks[3]
+    t = np.full((N + 1, 1), 3.0)
+    loco = _save(
+        tmp_path,
+        "loco.npz",
+        tracks=model_tracks.transpose(1, 0, 2),
+        occlusion=_logits(model_vis).T,
+        queries=np.concatenate([t, qxy[:, ::-1]], axis=1),  # (t, y, x)
+    )
+    co = _save(
+        tmp_path,
+        "co.npz",
+        pred_tracks=model_tracks[None],
+        pred_visibility=model_vis[None],
+        queries=np.concatenate([t, qxy], axis=1)[None],  # (t, x, y)
+    )
+    for path, fmt in ((loco, "locotrack"), (loco, "tapir"), (co, "cotracker")):
+        out = import_tracks(path, fmt, ann)
+        np.testing.assert_array_equal(out.ids, ann.ids)
+        np.testing.assert_allclose(out.xy, tracks)
+        np.testing.assert_array_equal(out.visible, visible)
+    # Reading LocoTrack queries as CoTracker's (x and y swapped) finds no match: a clear error.
+    swapped = _save(
+        tmp_path,
+        "swapped.npz",
+        tracks=model_tracks,
+        visibility=model_vis,
+        queries=np.concatenate([t, qxy[:, ::-1]], axis=1),
+    )
+    with pytest.raises(InputError, match=r"swapped\.npz.*no imported point.*\(t, x, y\)"):
+        import_tracks(swapped, "cotracker", ann)
+
+
+def test_import_queries_off_the_annotated_frame_use_the_tracks(tmp_path, truth):
+    tracks, visible = truth
+    ann = _annotation(tracks[5], frame=5)
+    q = np.concatenate([np.zeros((N, 1)), tracks[0]], axis=1)  # queried on frame 0, (t, x, y)
+    path = _save(tmp_path, "co.npz", tracks=tracks, visibility=visible, queries=q)
+    out = import_tracks(path, "cotracker", ann, match="queries")
+    np.testing.assert_allclose(out.xy, tracks)
+
+
+def test_import_rescales_from_the_model_video_size(tmp_path, truth):
+    tracks, visible = truth
+    small = tracks * [256 / 640, 256 / 512]
+    q = np.concatenate([np.zeros((N, 1)), small[0][:, ::-1]], axis=1)  # (t, y, x) at 256x256
+    ann = _annotation(tracks[0])
+    path = _save(
+        tmp_path,
+        "loco.npz",
+        tracks=small.transpose(1, 0, 2),
+        occlusion=_logits(visible).T,
+        queries=q,
+        video_size=np.array([256, 256]),
+    )
+    out = import_tracks(path, "locotrack", ann, frame_size=FRAME)
+    np.testing.assert_allclose(out.xy, tracks)
+    with pytest.raises(InputError, match="frame_size"):
+        import_tracks(path, "locotrack", ann)
+    # An explicit video_size overrides the file's.
+    out2 = import_tracks(path, "locotrack", ann, video_size=(256, 256), frame_size=FRAME)
+    np.testing.assert_allclose(out2.xy, tracks)
+
+
+def test_import_by_ids_and_npy(tmp_path, truth):
+    tracks, visible = truth
+    ann = _annotation(tracks[0])
+    ids = ann.ids[::-1]
+    path = _save(tmp_path, "co.npz", tracks=tracks[:, ::-1], visibility=visible[:, ::-1], ids=ids)
+    out = import_tracks(path, "cotracker", ann)
+    np.testing.assert_allclose(out.xy, tracks)
+    np.testing.assert_array_equal(out.visible, visible)
+    npy = tmp_path / "tracks.npy"
+    np.save(npy, tracks.transpose(1, 0, 2))
+    out = import_tracks(npy, "locotrack", ann)
+    np.testing.assert_allclose(out.xy, tracks)
+    assert out.visible.all()
+
+
+def test_import_errors_name_the_file(tmp_path, truth):
+    tracks, visible = truth
+    ann = _annotation(tracks[0])
+    good = dict(tracks=tracks.transpose(1, 0, 2), occlusion=_logits(visible).T)
+    cases = [
+        (_save(tmp_path, "a.npz", **good), "cotrackr", r"a\.npz: unknown format"),
+        (tmp_path / "missing.npz", "locotrack", r"missing\.npz: file not found"),
+        (_save(tmp_path, "b.npz", occlusion=good["occlusion"]), "locotrack", r"b\.npz: no tracks"),
+        (_save(tmp_path, "c.npz", tracks=good["tracks"]), "locotrack", r"c\.npz: no occlusion"),
+        (
+            _save(tmp_path, "d.npz", tracks=good["tracks"][:, :, :1], occlusion=good["occlusion"]),
+            "locotrack",
+            r"d\.npz: 'tracks' must have shape",
+        ),
+        (
+            _save(
+                tmp_path,
+                "e.npz",
+                tracks=np.full_like(good["tracks"], np.nan),
+                occlusion=good["occlusion"],
+            ),
+            "locotrack",
+            r"e\.npz: 'tracks' has \d+ non-finite",
+        ),
+        (
+            _save(tmp_path, "f.npz", tracks=good["tracks"][:3], occlusion=good["occlusion"][:3]),
+            "locotrack",
+            r"f\.npz: 3 tracked points but 5 landmarks",
+        ),
+    ]
+    for path, fmt, match in cases:
+        with pytest.raises(InputError, match=match):
+            import_tracks(path, fmt, ann)
+    (tmp_path / "junk.npz").write_text("not a zip")
+    with pytest.raises(InputError, match=r"junk\.npz: not a readable"):
+        import_tracks(tmp_path / "junk.npz", "locotrack", ann)
+    with pytest.raises(InputError, match="session has 99"):
+        import_tracks(_save(tmp_path, "g.npz", **good), "locotrack", ann, n_frames=99)
+    with pytest.raises(InputError, match="no 'queries'"):
+        import_tracks(_save(tmp_path, "h.npz", **good), "locotrack", ann, match="queries")

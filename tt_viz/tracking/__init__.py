@@ -1,0 +1,151 @@
+"""Point tracking: landmarks from the annotated frame through the video.
+
+- :class:`PointTracker` is the interface; :class:`LKTracker` the default CPU tracker (OpenCV
+  Lucas–Kanade, made robust for tissue); :class:`TorchPointTracker` runs a LocoTrack- or
+  CoTracker-style model from a local checkpoint (torch is imported only when it is used).
+- :func:`tool_pose_from_mask` and :func:`fuse_tool_landmarks` place the tool landmarks from the
+  tool masks, independent of the shiny instrument's texture.
+- :func:`track_landmarks` is what the pipeline calls: tissue landmarks by the point tracker, tool
+  landmarks by the masks when there are masks (by the point tracker otherwise).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tt_viz.io.landmarks import Annotation
+from tt_viz.io.tracks import Tracks
+from tt_viz.tracking.base import (
+    FrameSource,
+    MaskSource,
+    PointTracker,
+    Progress,
+    TrackResult,
+)
+from tt_viz.tracking.learned import TorchPointTracker
+from tt_viz.tracking.lk import LKTracker
+from tt_viz.tracking.tool import (
+    MaskPoses,
+    ToolLandmarks,
+    fuse_tool_landmarks,
+    tool_pose_from_mask,
+    tool_poses_from_masks,
+)
+
+__all__ = [
+    "FrameSource",
+    "LKTracker",
+    "MaskPoses",
+    "MaskSource",
+    "PointTracker",
+    "ToolLandmarks",
+    "TorchPointTracker",
+    "TrackResult",
+    "fuse_tool_landmarks",
+    "tool_pose_from_mask",
+    "tool_poses_from_masks",
+    "track_landmarks",
+]
+
+
+class _PoseRecorder:
+    """A mask source that also computes the tool pose of each mask as the tracker reads it, so the
+    masks are decoded once for both; :meth:`poses` fills in any frames the tracker did not read."""
+
+    def __init__(self, masks: MaskSource, n_frames: int) -> None:
+        self._masks = masks
+        self._n = n_frames
+        self._tip = np.full((n_frames, 2), np.nan)
+        self._angle = np.full(n_frames, np.nan)
+        self._ok = np.zeros(n_frames, bool)
+        self._done = np.zeros(n_frames, bool)
+        self.size: tuple[int, int] | None = None
+
+    def _record(self, k: int, mask: NDArray[np.bool_], hint: float | None) -> float | None:
+        if k < self._n and not self._done[k]:
+            tip, angle, ok = tool_pose_from_mask(mask, hint_angle=hint)
+            self._tip[k], self._angle[k], self._ok[k] = tip, angle, ok
+            self._done[k] = True
+            if self.size is None:
+                self.size = (int(mask.shape[1]), int(mask.shape[0]))
+        if k < self._n and self._ok[k]:
+            return float(self._angle[k])
+        return hint
+
+    def __call__(self) -> Iterator[NDArray[np.bool_]]:
+        hint: float | None = None
+        for k, mask in enumerate(self._masks()):
+            mask = np.asarray(mask, dtype=bool)
+            hint = self._record(k, mask, hint)
+            yield mask
+
+    def poses(self) -> MaskPoses:
+        if not self._done.all():
+            for _ in zip(range(self._n), self(), strict=False):
+                pass
+        if not self._done.all():
+            missing = int(np.flatnonzero(~self._done)[0])
+            raise ValueError(f"the mask source ended before frame {missing}")
+        return MaskPoses(tip=self._tip.copy(), angle=self._angle.copy(), ok=self._ok.copy())
+
+
+def track_landmarks(
+    annotation: Annotation,
+    frames: FrameSource,
+    n_frames: int,
+    masks: MaskSource | None = None,
+    *,
+    tracker: PointTracker | None = None,
+    progress: Progress | None = None,
+) -> Tracks:
+    """Track every landmark of ``annotation`` through the video.
+
+    With masks, tissue landmarks are tracked by ``tracker`` with the masks marking the tool that
+    hides them, and the tool landmarks are placed from the masks (:func:`fuse_tool_landmarks`);
+    without masks, all landmarks are tracked by ``tracker``.
+
+    Parameters
+    ----------
+    annotation : the landmarks, annotated on frame ``annotation.frame``.
+    frames : callable returning a fresh iterator over the RGB frames (H, W, 3) uint8 from frame 0.
+    n_frames : number of frames T.
+    masks : callable returning a fresh iterator over the tool masks (H, W) bool, or None.
+    tracker : the point tracker (default :class:`LKTracker` with its default settings).
+    progress : callable(n_done) or tqdm-like object, told of the frames tracked (T in all).
+
+    Returns
+    -------
+    Tracks
+        ``xy`` (T, N, 2), ``visible`` (T, N), ``ids`` (N,) in the annotation's order.
+    """
+    tracker = tracker if tracker is not None else LKTracker()
+    ids = annotation.ids
+    all_xy = annotation.xy
+    n = all_xy.shape[0]
+    if masks is None:
+        if isinstance(tracker, LKTracker):
+            # Tissue and tool move independently: keep them apart in the neighbour fits.
+            groups = (annotation.roles != "tissue").astype(np.intp)
+            res = tracker.track(
+                frames, n_frames, all_xy, annotation.frame, None, progress, groups=groups
+            )
+        else:
+            res = tracker.track(frames, n_frames, all_xy, annotation.frame, None, progress)
+        return Tracks(xy=res.xy, visible=res.visible, ids=ids).validate("tracking")
+
+    tissue = annotation.indices("tissue")
+    recorder = _PoseRecorder(masks, n_frames)
+    res = tracker.track(frames, n_frames, all_xy[tissue], annotation.frame, recorder, progress)
+    poses = recorder.poses()
+    assert recorder.size is not None
+    tool = fuse_tool_landmarks(annotation, poses, recorder.size)
+    xy = np.empty((n_frames, n, 2))
+    visible = np.zeros((n_frames, n), bool)
+    xy[:, tissue] = res.xy
+    visible[:, tissue] = res.visible
+    xy[:, tool.index] = tool.xy
+    visible[:, tool.index] = tool.visible
+    return Tracks(xy=xy, visible=visible, ids=ids).validate("tracking")
