@@ -7,7 +7,7 @@ import os
 import shutil
 import sys
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import click
@@ -16,7 +16,7 @@ import numpy as np
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.io.errors import InputError
 from tt_viz.io.outputs import prediction_rows, write_metrics, write_predictions
-from tt_viz.io.tracks import write_tracks
+from tt_viz.io.tracks import Tracks, write_tracks
 from tt_viz.pipeline import Observer, RunResult, SessionInput, Settings, run_pipeline
 
 
@@ -197,7 +197,7 @@ def _execute(
     spawn: bool,
     connect: str | None,
     echo: _Echo,
-    tracker=None,
+    track: bool = False,
 ) -> RunResult:
     outputs = _Outputs(out)
     observer = None
@@ -209,7 +209,14 @@ def _execute(
             [s.name for s in sessions],
             model.frames,
         )
-        result = run_pipeline(sessions, model, settings, observer=observer, tracker=tracker)
+        result = run_pipeline(
+            sessions,
+            model,
+            settings,
+            observer=observer,
+            tracker=_tracker(echo.quiet) if track else None,
+            progress=_progress_factory(echo.quiet),
+        )
         observer.close()
         observer = None
         _write_outputs(outputs.tmp, result)
@@ -223,6 +230,45 @@ def _execute(
         raise
     echo(_summary(result, out, save))
     return result
+
+
+def _progress_factory(quiet: bool) -> Callable[[str, int], object]:
+    from tqdm import tqdm
+
+    def make(description: str, total: int) -> tqdm:
+        return tqdm(
+            total=total, desc=description, unit="it", file=sys.stderr, disable=quiet, leave=False
+        )
+
+    return make
+
+
+def _tracker(quiet: bool) -> Callable[[SessionInput], Tracks]:
+    """Track landmarks from landmarks.json through the frames, with a progress bar."""
+    from tqdm import tqdm
+
+    from tt_viz.tracking import track_landmarks
+
+    def track(session: SessionInput) -> Tracks:
+        if session.iter_frames is None or session.n_frames is None:
+            raise ValueError(f"session {session.name!r} has no frames to track")
+        with tqdm(
+            total=session.n_frames,
+            desc=f"tracking {session.name}",
+            unit="frame",
+            file=sys.stderr,
+            disable=quiet,
+            leave=False,
+        ) as bar:
+            return track_landmarks(
+                session.annotation,
+                session.iter_frames,
+                session.n_frames,
+                session.iter_masks,
+                progress=bar,
+            )
+
+    return track
 
 
 def _fail_on_input(err: Exception) -> None:
@@ -250,6 +296,9 @@ def main() -> None:
 @click.option(
     "--components", "n_components", type=click.IntRange(1, 200), default=8, show_default=True
 )
+@click.option(
+    "--gt-tracks", is_flag=True, help="Use the scenes' exact tracks instead of tracking them."
+)
 @click.option("--quiet", "-q", is_flag=True, help="No status output.")
 @_recording_options
 def demo(
@@ -258,12 +307,17 @@ def demo(
     n_frames: int,
     seed: int,
     n_components: int,
+    gt_tracks: bool,
     quiet: bool,
     save: Path | None,
     spawn: bool,
     connect: str | None,
 ) -> None:
-    """Run the whole pipeline on synthetic sessions made on the fly (the last one held out)."""
+    """Run the whole pipeline on synthetic sessions made on the fly (the last one held out).
+
+    The landmarks are tracked through the rendered frames (Lucas-Kanade with the tool masks),
+    as for a real session, unless --gt-tracks is given.
+    """
     from tt_viz.synthetic import make_demonstrations
 
     echo = _Echo(quiet)
@@ -273,16 +327,17 @@ def demo(
         SessionInput(
             name=s.name,
             annotation=s.annotation,
-            tracks=s.tracks,
+            tracks=s.tracks if gt_tracks else None,
             image_size=(s.config.width, s.config.height),
             held_out=i == n_sessions - 1,
             iter_frames=lambda s=s: (rgb for rgb, _ in s.iter_frames()),
             iter_masks=s.iter_masks,
+            n_frames=s.n_frames,
         )
         for i, s in enumerate(scenes)
     ]
     model = ToolTissueModel(n_components=n_components)
-    _execute(sessions, model, Settings(), out, save, spawn, connect, echo)
+    _execute(sessions, model, Settings(), out, save, spawn, connect, echo, track=not gt_tracks)
 
 
 @main.command()
@@ -307,6 +362,12 @@ def demo(
 )
 @click.option("--use-tracks", is_flag=True, help="Use each session's tracks.npz, not tracking.")
 @click.option(
+    "--video",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Take the (single) session's frames from this video file instead of images/.",
+)
+@click.option(
     "--out",
     type=click.Path(file_okay=False, path_type=Path),
     default=Path("out/run"),
@@ -320,6 +381,7 @@ def run(
     test_sessions: tuple[Path, ...],
     test_frames: int | None,
     use_tracks: bool,
+    video: Path | None,
     out: Path,
     n_components: int,
     frame_kinds: str,
@@ -337,10 +399,12 @@ def run(
     kinds = _parse_frames(frame_kinds)
     if not test_sessions and test_frames is None:
         raise click.UsageError("nothing to test: give --test SESSION or --test-frames N")
+    if video is not None and len(sessions) + len(test_sessions) != 1:
+        raise click.UsageError("--video takes the frames of a single session")
     inputs: list[SessionInput] = []
     try:
         for path, held_out in [(p, False) for p in sessions] + [(p, True) for p in test_sessions]:
-            s = load_session(path)
+            s = load_session(path, video=video)
             tracks = s.read_tracks() if use_tracks else None
             if test_frames is not None and not held_out and test_frames >= s.n_frames:
                 raise InputError(
@@ -356,17 +420,106 @@ def run(
                     held_out=held_out,
                     iter_frames=s.iter_frames,
                     iter_masks=s.iter_masks if s.mask_paths is not None else None,
+                    fps=s.fps,
+                    n_frames=s.n_frames,
                 )
             )
-        if not use_tracks:
-            raise InputError("tracking from landmarks.json is not available yet; use --use-tracks")
         settings = Settings(test_frames=test_frames, n_clusters=n_clusters)
         model = ToolTissueModel(n_components=n_components, frames=kinds, scale=scale)
-        _execute(inputs, model, settings, out, save, spawn, connect, echo)
+        _execute(inputs, model, settings, out, save, spawn, connect, echo, track=not use_tracks)
     except InputError as err:
         _fail_on_input(err)
     except ValueError as err:
         raise click.ClickException(str(err)) from None
+
+
+@main.command("import-tracks")
+@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(["locotrack", "tapir", "cotracker"]),
+    required=True,
+    help="The tracker that wrote FILE (its array layout and query convention).",
+)
+@click.option(
+    "--session",
+    "session_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="The session whose landmarks.json the points belong to.",
+)
+@click.option(
+    "--match",
+    type=click.Choice(["auto", "ids", "queries", "order"]),
+    default="auto",
+    show_default=True,
+    help="How imported points are matched to the landmarks.",
+)
+@click.option(
+    "--tolerance",
+    type=click.FloatRange(0, None, min_open=True),
+    default=3.0,
+    show_default=True,
+    help="Largest query-to-landmark distance (px) when matching by queries.",
+)
+@click.option(
+    "--video-size",
+    default=None,
+    metavar="WxH",
+    help="Size of the video the tracker saw (e.g. 256x256), to rescale to the frames.",
+)
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Where to write tracks.npz (default: SESSION/tracks.npz).",
+)
+@click.option("--quiet", "-q", is_flag=True, help="No status output.")
+def import_tracks_command(
+    file: Path,
+    fmt: str,
+    session_dir: Path,
+    match: str,
+    tolerance: float,
+    video_size: str | None,
+    out: Path | None,
+    quiet: bool,
+) -> None:
+    """Bring LocoTrack / TAPIR / CoTracker output in as a session's tracks.npz."""
+    from tt_viz.io.importers import import_tracks
+    from tt_viz.io.session import load_session
+
+    size = None
+    if video_size is not None:
+        try:
+            w, h = (float(v) for v in video_size.lower().split("x"))
+        except ValueError:
+            raise click.BadParameter(
+                f"expected WxH such as 256x256, got {video_size!r}", param_hint="--video-size"
+            ) from None
+        size = (w, h)
+    try:
+        s = load_session(session_dir)
+        tracks = import_tracks(
+            file,
+            fmt,
+            s.annotation,
+            match=match,
+            tolerance=tolerance,
+            video_size=size,
+            frame_size=s.size,
+            n_frames=s.n_frames,
+        )
+        dest = out if out is not None else session_dir / "tracks.npz"
+        write_tracks(dest, tracks)
+    except InputError as err:
+        _fail_on_input(err)
+    n_vis = float(tracks.visible.mean())
+    _Echo(quiet)(
+        f"wrote {dest}: {tracks.xy.shape[1]} landmarks x {tracks.n_frames} frames "
+        f"({100 * n_vis:.1f}% visible); use it with: tt-viz run {session_dir} --use-tracks ..."
+    )
 
 
 @main.command()

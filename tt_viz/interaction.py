@@ -18,7 +18,7 @@ chordal mean on SO(2); its standard deviation comes from the direction's covaria
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -204,8 +204,17 @@ class ToolTissueModel:
             Z.append(to_local(samples(demo), A, b))
         return np.concatenate(Z, axis=0)
 
-    def fit(self, demos: Sequence[Demonstration]) -> ToolTissueModel:
-        """Fit the TP-GMM with EM on the demonstrations' frame-relative samples."""
+    def fit(
+        self,
+        demos: Sequence[Demonstration],
+        *,
+        progress: Callable[[int, float], object] | None = None,
+    ) -> ToolTissueModel:
+        """Fit the TP-GMM with EM on the demonstrations' frame-relative samples.
+
+        ``progress``, if given, is called with ``(iteration, mean log-likelihood)`` after each EM
+        iteration.
+        """
         if not demos:
             raise ValueError("fit needs at least one demonstration")
         Z = self._local(demos)
@@ -220,7 +229,7 @@ class ToolTissueModel:
             max_iter=self.max_iter,
             tol=self.tol,
             random_state=self.random_state,
-        ).fit(Z)
+        ).fit(Z, progress=progress)
         self.frame_kinds_ = self._check_frames()
         self.n_training_frames_ = int(Z.shape[0])
         return self

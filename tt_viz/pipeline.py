@@ -46,6 +46,7 @@ class SessionInput:
     iter_frames : returns an iterator over the RGB frames (H, W, 3) uint8, in order, or None.
     iter_masks : returns an iterator over the tool masks (H, W) bool, or None without masks.
     fps : frame rate of the video, for the recording's time axis.
+    n_frames : number of frames (needed by a tracker when ``tracks`` is None).
     """
 
     name: str
@@ -56,6 +57,7 @@ class SessionInput:
     iter_frames: Callable[[], Iterator[NDArray[np.uint8]]] | None = None
     iter_masks: Callable[[], Iterator[NDArray[np.bool_]]] | None = None
     fps: float = 25.0
+    n_frames: int | None = None
 
 
 @dataclass(frozen=True)
@@ -152,6 +154,16 @@ class NullObserver:
 Tracker = Callable[[SessionInput], Tracks]
 
 
+class ProgressBar(Protocol):
+    """What :func:`run_pipeline` needs of a progress bar (tqdm has it)."""
+
+    def update(self, n: int = 1) -> object: ...
+    def close(self) -> None: ...
+
+
+ProgressFactory = Callable[[str, int], ProgressBar]
+
+
 @dataclass(frozen=True)
 class _Prepared:
     session: SessionInput
@@ -203,12 +215,14 @@ def run_pipeline(
     *,
     observer: Observer | None = None,
     tracker: Tracker | None = None,
+    progress: ProgressFactory | None = None,
 ) -> RunResult:
     """Run every stage on the sessions, fit on the training frames, predict all frames.
 
     Training frames are all frames of the sessions not ``held_out``, less the last
     ``settings.test_frames`` of each when that is set. Predictions are made for every frame of
-    every session from that session's own tissue frames.
+    every session from that session's own tissue frames. ``progress(description, total)``, if
+    given, makes a progress bar for the EM iterations (trackers report their own).
     """
     obs: Observer = observer if observer is not None else NullObserver()
     if not sessions:
@@ -245,7 +259,14 @@ def run_pipeline(
     training = [p.demonstration.subset(~p.test) for p in prepared if (~p.test).any()]
     if not training:
         raise ValueError("no training frames: every session is held out")
-    model.fit(training)
+    if progress is None:
+        model.fit(training)
+    else:
+        bar = progress("fitting TP-GMM (EM iterations)", int(getattr(model, "max_iter", 0)))
+        try:
+            model.fit(training, progress=lambda i, ll: bar.update(1))
+        finally:
+            bar.close()
     obs.model_fitted(model, training)
     results = []
     for p in prepared:

@@ -14,6 +14,8 @@ from tt_viz.io.frames import ImageFolder, VideoFile, numbered_images, read_mask
 from tt_viz.io.landmarks import Annotation, read_landmarks
 from tt_viz.io.tracks import Tracks, read_tracks
 
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v")
+
 
 @dataclass(frozen=True)
 class Session:
@@ -38,6 +40,11 @@ class Session:
     @property
     def n_frames(self) -> int:
         return self.frames.n_frames
+
+    @property
+    def fps(self) -> float:
+        """Frame rate: the video's, or 25 for a folder of images."""
+        return float(getattr(self.frames, "fps", 25.0))
 
     @property
     def size(self) -> tuple[int, int]:
@@ -80,10 +87,16 @@ def load_session(path: str | Path, video: str | Path | None = None) -> Session:
     path = Path(path)
     if not path.is_dir():
         raise InputError(f"{path}: session folder not found")
+    images = path / "images"
+    if video is None and not images.is_dir():
+        videos = sorted(p for p in path.iterdir() if p.suffix.lower() in VIDEO_SUFFIXES)
+        if len(videos) == 1:
+            video = videos[0]
+        elif len(videos) > 1:
+            raise InputError(f"{path}: no images/ folder and several videos; name one with --video")
     if video is not None:
         frames: ImageFolder | VideoFile = VideoFile.open(video)
     else:
-        images = path / "images"
         if not images.is_dir():
             raise InputError(f"{images}: folder not found (or give a video file)")
         frames = ImageFolder.open(images)

@@ -15,7 +15,7 @@ Intelligent Service Robotics 9(1), 2016.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from numbers import Integral, Real
 from typing import Any
@@ -318,7 +318,13 @@ class TPGMM(BaseEstimator):
         L = cholesky(np.swapaxes(covariances, 0, 1), "(frame, component) covariance", _REG_HINT)
         return triangular_inverse(L), log_det_from_cholesky(L)
 
-    def fit(self, Z: ArrayLike, y: None = None) -> TPGMM:
+    def fit(
+        self,
+        Z: ArrayLike,
+        y: None = None,
+        *,
+        progress: Callable[[int, float], object] | None = None,
+    ) -> TPGMM:
         """Fit the model to local observations by EM.
 
         Parameters
@@ -327,6 +333,8 @@ class TPGMM(BaseEstimator):
             Sample n observed in frame m (see :func:`to_local`).
         y : None
             Ignored.
+        progress : optional callable ``(iteration, mean log-likelihood)``, called after each
+            EM iteration (for a progress bar; it must not change anything).
 
         Returns
         -------
@@ -367,6 +375,8 @@ class TPGMM(BaseEstimator):
             means, covariances = _weighted_moments(Z, resp, nk, self.reg_covar)
             L_inv, log_det = self._factorise(covariances)
             # PbDlib's EM_tensorGMM rule: test only once more than min_iter iterations ran.
+            if progress is not None:
+                progress(n_iter, history[-1])
             if n_iter > self.min_iter and history[-1] - history[-2] < self.tol:
                 converged = True
                 break
