@@ -15,6 +15,7 @@ import logging
 import math
 import uuid
 from collections.abc import Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -219,6 +220,10 @@ class RecordingObserver:
         self._frame_kinds: tuple[str, ...] = ()
         self.video_bytes: dict[str, int] = {}
         """Encoded video size per session (bytes), for reports and benchmarks."""
+        # Videos are decoded and encoded on a worker thread while the pipeline tracks and
+        # models (PyAV and OpenCV release the GIL): the two stages overlap on two cores.
+        self._video_pool: ThreadPoolExecutor | None = None
+        self._video_jobs: list[Future[None]] = []
         self._log_readme()
 
     # -- plumbing ---------------------------------------------------------------------------
@@ -242,12 +247,25 @@ class RecordingObserver:
             self._sessions[name] = _Session(name=name)
         return self._sessions[name]
 
+    def wait_for_video(self) -> None:
+        """Block until every session's video is logged; re-raise the first encoding error."""
+        jobs, self._video_jobs = self._video_jobs, []
+        errors = [err for err in (job.exception() for job in jobs) if err is not None]
+        if errors:
+            raise errors[0]
+
     def close(self) -> None:
-        """Flush everything to the sinks and disconnect them (safe to call twice)."""
+        """Wait for the videos, flush everything to the sinks and disconnect (safe twice)."""
         if self._closed:
             return
         self._closed = True
         try:
+            try:
+                self.wait_for_video()
+            except Exception as err:  # already reported by run_finished on the normal path
+                log.warning("rerun: a video could not be logged: %s", err)
+            if self._video_pool is not None:
+                self._video_pool.shutdown(wait=True, cancel_futures=True)
             self.rec.flush()
         except RuntimeError as err:  # e.g. a gRPC sink whose viewer went away; files are kept
             log.warning("rerun: not every sink could be flushed: %s", err)
@@ -268,7 +286,9 @@ class RecordingObserver:
         st.roles = tuple(session.annotation.roles.tolist())
         self._static(paths.session(session.name), rr.ViewCoordinates.RDF)
         if session.iter_frames is not None and self.video != "none":
-            self._log_video(session)
+            if self._video_pool is None:
+                self._video_pool = ThreadPoolExecutor(1, thread_name_prefix="tt-viz-video")
+            self._video_jobs.append(self._video_pool.submit(self._log_video, session))
 
     def tracks_ready(self, session: SessionInput, tracks: Tracks) -> None:
         """Keep the tracks: they are drawn with their regions when the tissue stage is done."""
@@ -324,6 +344,7 @@ class RecordingObserver:
 
     def run_finished(self, result: RunResult) -> None:
         """Summary and metrics documents; the blueprint if it did not go out with the sinks."""
+        self.wait_for_video()
         self._log_summary(result)
         self._static(
             paths.METRICS,
