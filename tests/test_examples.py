@@ -1,0 +1,69 @@
+"""The example scripts run as a user would run them, and say what they did."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def _run(script: str, *args: str, cwd: Path) -> str:
+    proc = subprocess.run(
+        [sys.executable, str(EXAMPLES / script), *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout
+
+
+def _number_after(text: str, marker: str) -> float:
+    return float(text.split(marker, 1)[1].split()[0])
+
+
+def test_library_on_arrays(tmp_path):
+    out = _run("library_on_arrays.py", cwd=tmp_path)
+    test_line = next(ln for ln in out.splitlines() if "(test )" in ln)
+    assert _number_after(test_line, "position") < 3.0
+    assert not list(tmp_path.iterdir())  # no files, no recording
+
+
+def test_endonerf_session(tmp_path):
+    out = _run("endonerf_session.py", "--out", str(tmp_path / "out"), cwd=tmp_path)
+    assert "test: 60 frames" in out
+    assert (tmp_path / "out" / "recording.rrd").stat().st_size > 100_000
+
+
+def test_import_locotrack(tmp_path):
+    from tt_viz.io import read_tracks
+
+    out = _run("import_locotrack.py", "--out", str(tmp_path), cwd=tmp_path)
+    tracks = read_tracks(tmp_path / "tracks.npz")
+    assert tracks.xy.shape[:2] == (40, 35)
+    assert _number_after(out, "against the ground truth: median") < 0.5
+    assert "visibility agrees 100.0%" in out
+
+
+def test_video_file(tmp_path):
+    out = _run("video_file.py", cwd=tmp_path)
+    assert _number_after(out, "median error") < 1.0
+    if "skipping the real clip" not in out:
+        assert _number_after(out, "forward-backward error median") < 0.5
+
+
+@pytest.mark.parametrize("n", [2])
+def test_make_synthetic_sessions(tmp_path, n):
+    sys.path.insert(0, str(EXAMPLES))
+    try:
+        import make_synthetic_sessions
+    finally:
+        sys.path.remove(str(EXAMPLES))
+    written = make_synthetic_sessions.main(tmp_path / "s", n)
+    assert len(written) == n
+    assert all((p / "landmarks.json").is_file() and (p / "tracks.npz").is_file() for p in written)
