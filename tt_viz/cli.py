@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import sys
 import tempfile
@@ -14,6 +13,7 @@ import click
 import numpy as np
 
 from tt_viz.interaction import ToolTissueModel
+from tt_viz.io.atomic import atomic_copy
 from tt_viz.io.errors import InputError
 from tt_viz.io.outputs import prediction_rows, write_metrics, write_predictions
 from tt_viz.io.tracks import Tracks, write_tracks
@@ -122,21 +122,6 @@ def _open_observer(
         raise click.ClickException(str(err)) from None
 
 
-def _copy_atomic(src: Path, dest: Path) -> None:
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".part", dir=dest.parent)
-    os.close(fd)
-    try:
-        shutil.copyfile(src, tmp)
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)
-        os.replace(tmp, dest)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _write_outputs(tmp: Path, result: RunResult) -> None:
     rows = []
     for r in result.sessions:
@@ -225,7 +210,7 @@ def _execute(
         _write_outputs(outputs.tmp, result)
         outputs.commit()
         if save is not None:
-            _copy_atomic(out / "recording.rrd", save)
+            atomic_copy(out / "recording.rrd", save)
     except BaseException:
         if observer is not None:
             observer.close()

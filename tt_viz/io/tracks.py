@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,6 +9,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from tt_viz.io.atomic import atomic_destination
 from tt_viz.io.errors import InputError
 
 
@@ -108,21 +107,10 @@ def read_tracks(path: str | Path) -> Tracks:
 def write_tracks(path: str | Path, tracks: Tracks) -> None:
     """Write ``tracks.npz`` atomically (temporary file, then rename)."""
     tracks.validate(str(path))
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_destination(path, suffix=".npz") as tmp:
         np.savez_compressed(
             tmp,
             xy=np.asarray(tracks.xy, dtype=np.float64),
             visible=np.asarray(tracks.visible, dtype=bool),
             ids=np.asarray(tracks.ids, dtype=str),
         )
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
