@@ -135,13 +135,25 @@ class NullObserver:
     def tracks_ready(self, session: SessionInput, tracks: Tracks) -> None:
         pass
 
-    def tissue_ready(self, session, regions, gaussians, frames) -> None:
+    def tissue_ready(
+        self,
+        session: SessionInput,
+        regions: Regions,
+        gaussians: RegionGaussians,
+        frames: ReferenceFrames,
+    ) -> None:
         pass
 
-    def tool_ready(self, session, demonstration, relative_xy, relative_angle) -> None:
+    def tool_ready(
+        self,
+        session: SessionInput,
+        demonstration: Demonstration,
+        relative_xy: Array,
+        relative_angle: Array,
+    ) -> None:
         pass
 
-    def model_fitted(self, model, training) -> None:
+    def model_fitted(self, model: ToolTissueModel, training: Sequence[Demonstration]) -> None:
         pass
 
     def prediction_ready(self, result: SessionResult) -> None:
@@ -194,8 +206,14 @@ def tissue_stage(
     return regions, gaussians, frames
 
 
-def tool_stage(name: str, annotation: Annotation, tracks: Tracks, frames: ReferenceFrames):
-    """The observed tool pose per frame and the same pose relative to the tissue frame."""
+def tool_stage(
+    name: str, annotation: Annotation, tracks: Tracks, frames: ReferenceFrames
+) -> tuple[Demonstration, Array, Array]:
+    """The observed tool pose per frame and the same pose relative to the tissue frame.
+
+    Returns the demonstration (times, tool pose, frames), the tool position in the tissue frame
+    (T, 2) and its angle there (T,), radians.
+    """
     tip = annotation.indices("tool_tip")[0]
     shaft = annotation.indices("tool_shaft")
     xy, angle = tool_pose(tracks.xy[:, tip], tracks.xy[:, shaft])
