@@ -67,3 +67,18 @@ def test_make_synthetic_sessions(tmp_path, n):
     written = make_synthetic_sessions.main(tmp_path / "s", n)
     assert len(written) == n
     assert all((p / "landmarks.json").is_file() and (p / "tracks.npz").is_file() for p in written)
+
+
+def test_real_clip_recording(tmp_path):
+    from tt_viz.viz import inspect_recording
+
+    clip = EXAMPLES.parents[1] / "shared" / "data" / "real" / "surgt_in_vivo_stereo_10f.mp4"
+    if not clip.is_file():
+        pytest.skip("../shared/data/real is absent")
+    out = _run("real_clip.py", "--out", str(tmp_path / "real.rrd"), cwd=tmp_path)
+    assert "10 frames, 45 points in 3 regions" in out
+    summary = inspect_recording(tmp_path / "real.rrd")
+    entities = summary["entities"]
+    video = entities["/sessions/surgt_in_vivo/video"]
+    assert "VideoFrameReference" in video["archetypes"] and video["rows"] == 10
+    assert entities["/sessions/surgt_in_vivo/video/regions/auto_2"]["rows"] == 10
