@@ -96,7 +96,7 @@ def test_run_cross_session_writes_design_outputs(scenes, session_dirs, tmp_path)
         np.testing.assert_array_equal(tr.ids, s.tracks.ids)
     assert metrics["test"]["frames"] == N_FRAMES and metrics["train"]["frames"] == 3 * N_FRAMES
     assert metrics["model"]["n_components"] == 5
-    assert metrics["model"]["frames"] == ["tissue", "image"]
+    assert metrics["model"]["frames"] == ["tissue"]  # the paper's task frame is the default
     assert (out / "recording.rrd").stat().st_size > 0
     assert not [p for p in out.iterdir() if p.name.startswith(".")]
 
@@ -114,6 +114,9 @@ def test_run_paper_protocol_single_session(session_dirs, tmp_path):
             str(out),
             "--components",
             "4",
+            "--frames",
+            "tissue,image",
+            "--scale",
         ]
     )
     assert res.exit_code == 0, res.output
@@ -122,7 +125,10 @@ def test_run_paper_protocol_single_session(session_dirs, tmp_path):
     assert splits == ["train"] * (N_FRAMES - 8) + ["test"] * 8
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["test"]["frames"] == 8 and metrics["settings"]["test_frames"] == 8
+    assert metrics["model"]["frames"] == ["tissue", "image"] and metrics["model"]["scale"]
     assert "test/train position error" in res.output
+    bad = _run(["run", str(session_dirs[0]), "--test-frames", "8", "--frames", "tissue,organ"])
+    assert bad.exit_code == 2 and "--frames" in bad.output
 
 
 def test_run_needs_a_test_split(session_dirs, tmp_path):

@@ -58,7 +58,7 @@ def _model_options(f):
     f = click.option(
         "--frames",
         "frame_kinds",
-        default="tissue,image",
+        default="tissue",
         show_default=True,
         help="Task frames, comma-separated from: tissue, image.",
     )(f)
