@@ -98,6 +98,11 @@ class _Outputs:
         self.tmp = Path(tempfile.mkdtemp(prefix=".tt-viz-run.", dir=out))
 
     def commit(self) -> None:
+        # tracks/ holds exactly this run's sessions: drop those an earlier run left there.
+        if (self.tmp / "tracks").is_dir() and (self.out / "tracks").is_dir():
+            for stale in (self.out / "tracks").glob("*.npz"):
+                if not (self.tmp / "tracks" / stale.name).exists():
+                    stale.unlink()
         for item in sorted(self.tmp.rglob("*")):
             if item.is_file():
                 dest = self.out / item.relative_to(self.tmp)
