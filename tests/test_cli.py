@@ -90,6 +90,9 @@ def test_run_cross_session_writes_design_outputs(scenes, session_dirs, tmp_path)
         key = "test" if s.name == scenes[3].name else "train"
         assert m[f"{key}_position_px"] == pytest.approx(pos, abs=1e-3)
         assert m[f"{key}_angle_deg"] == pytest.approx(ang, abs=1e-3)
+        tissue = s.annotation.indices("tissue")
+        assert m["tracking"]["tissue_visible"] == pytest.approx(s.tracks.visible[:, tissue].mean())
+        assert set(m["tracking"]["region_frames_carried"]) == {f"region_{i}" for i in range(4)}
         # The files' tracks are what the session was modelled from: here its tracks.npz.
         tr = read_tracks(out / "tracks" / f"{s.name}.npz")
         np.testing.assert_allclose(tr.xy, s.tracks.xy)

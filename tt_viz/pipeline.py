@@ -226,6 +226,22 @@ def tool_stage(
     return demo, rel_xy, rel_angle
 
 
+def _tracking_summary(r: SessionResult) -> dict[str, object]:
+    """How much of the session was seen: visible fractions and frames whose region Gaussian was
+    carried from another frame (too few visible points), per region."""
+    vis = r.tracks.visible
+    tissue = r.regions.landmark_index
+    tool = np.setdiff1d(np.arange(vis.shape[1]), tissue)
+    carried = (~r.gaussians.valid).sum(axis=0)
+    return {
+        "tissue_visible": float(vis[:, tissue].mean()),
+        "tool_visible": float(vis[:, tool].mean()) if tool.size else None,
+        "region_frames_carried": {
+            name: int(n) for name, n in zip(r.regions.names, carried, strict=True)
+        },
+    }
+
+
 def run_pipeline(
     sessions: Sequence[SessionInput],
     model: ToolTissueModel,
@@ -324,6 +340,7 @@ def run_pipeline(
                         ("angle_deg", r.errors.angle_deg),
                     )
                 },
+                "tracking": _tracking_summary(r),
             }
             for r in results
         },
