@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -27,13 +28,7 @@ PAPER = {"train": (12.97, 1.93), "test": (67.69, 5.48)}
 
 def _inputs(scenes, held_out: int | None, tracks: dict) -> list[SessionInput]:
     return [
-        SessionInput(
-            name=s.name,
-            annotation=s.annotation,
-            tracks=tracks[s.name],
-            image_size=(s.config.width, s.config.height),
-            held_out=i == held_out,
-        )
+        replace(SessionInput.from_scene(s, held_out=i == held_out), tracks=tracks[s.name])
         for i, s in enumerate(scenes)
     ]
 

@@ -59,17 +59,7 @@ class Tape:
 
 def demo_sessions(n_sessions: int, n_frames: int) -> list[SessionInput]:
     scenes = make_demonstrations(n_sessions, n_frames=n_frames, seed=0)
-    return [
-        SessionInput(
-            name=s.name,
-            annotation=s.annotation,
-            tracks=s.tracks,
-            image_size=(640, 512),
-            held_out=(i == n_sessions - 1),
-            iter_frames=lambda s=s: (rgb for rgb, _ in s.iter_frames()),
-        )
-        for i, s in enumerate(scenes)
-    ]
+    return [SessionInput.from_scene(s, held_out=i == n_sessions - 1) for i, s in enumerate(scenes)]
 
 
 def recording(path: Path, recording_id: str) -> rr.RecordingStream:

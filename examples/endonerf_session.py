@@ -17,25 +17,11 @@ import tempfile
 from pathlib import Path
 
 from tt_viz.interaction import ToolTissueModel
-from tt_viz.io.session import Session, load_session
+from tt_viz.io.session import load_session
 from tt_viz.io.tracks import Tracks
 from tt_viz.pipeline import SessionInput, run_pipeline
 from tt_viz.tracking import track_landmarks
 from tt_viz.viz import open_recording
-
-
-def session_input(s: Session, held_out: bool) -> SessionInput:
-    return SessionInput(
-        name=s.name,
-        annotation=s.annotation,
-        tracks=None,  # tracked below, by the pipeline's tracker
-        image_size=s.size,
-        held_out=held_out,
-        iter_frames=s.iter_frames,
-        iter_masks=s.iter_masks if s.mask_paths is not None else None,
-        fps=s.fps,
-        n_frames=s.n_frames,
-    )
 
 
 def track(s: SessionInput) -> Tracks:
@@ -58,7 +44,10 @@ def main() -> None:
     if len(folders) < 2:
         raise SystemExit("give at least two sessions: the last one is held out")
     sessions = [load_session(f) for f in folders]
-    inputs = [session_input(s, held_out=i == len(sessions) - 1) for i, s in enumerate(sessions)]
+    inputs = [
+        SessionInput.from_session(s, held_out=i == len(sessions) - 1)
+        for i, s in enumerate(sessions)
+    ]
     args.out.mkdir(parents=True, exist_ok=True)
     observer = open_recording(save=args.out / "recording.rrd", sessions=[s.name for s in inputs])
     try:

@@ -26,15 +26,7 @@ def demo_recording(path: Path, n_sessions: int = 5, n_frames: int = 156) -> None
     """Run the pipeline on synthetic sessions and save the recording to ``path``."""
     scenes = make_demonstrations(n_sessions, n_frames=n_frames, seed=0)
     sessions = [
-        SessionInput(
-            name=s.name,
-            annotation=s.annotation,
-            tracks=s.tracks,
-            image_size=(640, 512),
-            held_out=(i == n_sessions - 1),
-            iter_frames=lambda s=s: (rgb for rgb, _ in s.iter_frames()),
-        )
-        for i, s in enumerate(scenes)
+        SessionInput.from_scene(s, held_out=i == n_sessions - 1) for i, s in enumerate(scenes)
     ]
     obs = open_recording(save=path, sessions=[s.name for s in sessions])
     run_pipeline(sessions, ToolTissueModel(n_components=8), observer=obs)

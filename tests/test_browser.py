@@ -34,15 +34,7 @@ def _demo_recording(path: Path) -> None:
     # software decoding in the headless browser has one frame to decode, not a whole GOP.
     scenes = make_demonstrations(2, n_frames=26, seed=0)
     sessions = [
-        SessionInput(
-            name=s.name,
-            annotation=s.annotation,
-            tracks=s.tracks,
-            image_size=(640, 512),
-            held_out=(i == len(scenes) - 1),
-            iter_frames=lambda s=s: (rgb for rgb, _ in s.iter_frames()),
-        )
-        for i, s in enumerate(scenes)
+        SessionInput.from_scene(s, held_out=i == len(scenes) - 1) for i, s in enumerate(scenes)
     ]
     obs = open_recording(save=path, sessions=[s.name for s in sessions])
     run_pipeline(sessions, ToolTissueModel(n_components=4), observer=obs)

@@ -61,17 +61,7 @@ def _model() -> ToolTissueModel:
 
 def _inputs(scenes) -> list[SessionInput]:
     last = len(scenes) - 1
-    return [
-        SessionInput(
-            name=s.name,
-            annotation=s.annotation,
-            tracks=s.tracks,
-            image_size=(640, 512),
-            held_out=(i == last),
-            iter_frames=lambda s=s: (rgb for rgb, _ in s.iter_frames()),
-        )
-        for i, s in enumerate(scenes)
-    ]
+    return [SessionInput.from_scene(s, held_out=i == last) for i, s in enumerate(scenes)]
 
 
 @dataclass(frozen=True)

@@ -317,16 +317,7 @@ def demo(
     echo(f"tt-viz demo: {n_sessions} synthetic sessions x {n_frames} frames (seed {seed})")
     scenes = make_demonstrations(n_sessions, n_frames=n_frames, seed=seed)
     sessions = [
-        SessionInput(
-            name=s.name,
-            annotation=s.annotation,
-            tracks=s.tracks if gt_tracks else None,
-            image_size=(s.config.width, s.config.height),
-            held_out=i == n_sessions - 1,
-            iter_frames=lambda s=s: (rgb for rgb, _ in s.iter_frames()),
-            iter_masks=s.iter_masks,
-            n_frames=s.n_frames,
-        )
+        SessionInput.from_scene(s, held_out=i == n_sessions - 1, exact_tracks=gt_tracks)
         for i, s in enumerate(scenes)
     ]
     model = ToolTissueModel(n_components=n_components)
@@ -404,19 +395,7 @@ def run(
                     f"{path}: --test-frames {test_frames} needs more frames than the "
                     f"session's {s.n_frames}"
                 )
-            inputs.append(
-                SessionInput(
-                    name=s.name,
-                    annotation=s.annotation,
-                    tracks=tracks,
-                    image_size=s.size,
-                    held_out=held_out,
-                    iter_frames=s.iter_frames,
-                    iter_masks=s.iter_masks if s.mask_paths is not None else None,
-                    fps=s.fps,
-                    n_frames=s.n_frames,
-                )
-            )
+            inputs.append(SessionInput.from_session(s, held_out=held_out, tracks=tracks))
         settings = Settings(test_frames=test_frames, n_clusters=n_clusters)
         model = ToolTissueModel(n_components=n_components, frames=kinds, scale=scale)
         _execute(inputs, model, settings, out, save, spawn, connect, echo, track=not use_tracks)

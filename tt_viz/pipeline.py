@@ -8,8 +8,8 @@ The pipeline hands each stage's result to an :class:`Observer` (the rerun logger
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
-from typing import Protocol
+from dataclasses import dataclass, field, fields
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,6 +28,10 @@ from tt_viz.frames import (
 from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel
 from tt_viz.io.landmarks import Annotation
 from tt_viz.io.tracks import Tracks
+
+if TYPE_CHECKING:
+    from tt_viz.io.session import Session
+    from tt_viz.synthetic import SyntheticSession
 
 Array = NDArray[np.float64]
 
@@ -58,6 +62,40 @@ class SessionInput:
     iter_masks: Callable[[], Iterator[NDArray[np.bool_]]] | None = None
     fps: float = 25.0
     n_frames: int | None = None
+
+    @classmethod
+    def from_session(
+        cls, session: Session, *, held_out: bool = False, tracks: Tracks | None = None
+    ) -> SessionInput:
+        """A session folder on disk (frames and masks read lazily); ``tracks`` None: track it."""
+        return cls(
+            name=session.name,
+            annotation=session.annotation,
+            tracks=tracks,
+            image_size=session.size,
+            held_out=held_out,
+            iter_frames=session.iter_frames,
+            iter_masks=session.iter_masks if session.mask_paths is not None else None,
+            fps=session.fps,
+            n_frames=session.n_frames,
+        )
+
+    @classmethod
+    def from_scene(
+        cls, scene: SyntheticSession, *, held_out: bool = False, exact_tracks: bool = True
+    ) -> SessionInput:
+        """A synthetic scene rendered on demand; with ``exact_tracks`` its ground-truth tracks,
+        otherwise none (the landmarks are then tracked through the rendered frames)."""
+        return cls(
+            name=scene.name,
+            annotation=scene.annotation,
+            tracks=scene.tracks if exact_tracks else None,
+            image_size=scene.size,
+            held_out=held_out,
+            iter_frames=lambda: (rgb for rgb, _ in scene.iter_frames()),
+            iter_masks=scene.iter_masks,
+            n_frames=scene.n_frames,
+        )
 
 
 @dataclass(frozen=True)
@@ -178,7 +216,10 @@ ProgressFactory = Callable[[str, int], ProgressBar]
 
 @dataclass(frozen=True)
 class _Prepared:
-    session: SessionInput
+    """A session's results before the model exists (SessionResult less prediction, errors)."""
+
+    name: str
+    held_out: bool
     tracks: Tracks
     regions: Regions
     gaussians: RegionGaussians
@@ -285,7 +326,18 @@ def run_pipeline(
         else:
             test = np.zeros(T, dtype=bool)
         prepared.append(
-            _Prepared(s, tracks, regions, gaussians, frames, demo, rel_xy, rel_angle, test)
+            _Prepared(
+                s.name,
+                s.held_out,
+                tracks,
+                regions,
+                gaussians,
+                frames,
+                demo,
+                rel_xy,
+                rel_angle,
+                test,
+            )
         )
     n_regions = {p.regions.n_regions for p in prepared}
     if len(n_regions) != 1:
@@ -308,20 +360,8 @@ def run_pipeline(
         errors = session_errors(
             pred.xy, pred.angle, p.demonstration.tool_xy, p.demonstration.tool_angle, p.test
         )
-        result = SessionResult(
-            name=p.session.name,
-            held_out=p.session.held_out,
-            tracks=p.tracks,
-            regions=p.regions,
-            gaussians=p.gaussians,
-            frames=p.frames,
-            demonstration=p.demonstration,
-            relative_xy=p.relative_xy,
-            relative_angle=p.relative_angle,
-            test=p.test,
-            prediction=pred,
-            errors=errors,
-        )
+        prepared_fields = {f.name: getattr(p, f.name) for f in fields(p)}
+        result = SessionResult(**prepared_fields, prediction=pred, errors=errors)
         obs.prediction_ready(result)
         results.append(result)
     summary = summarise({r.name: r.errors for r in results})
