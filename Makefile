@@ -13,6 +13,9 @@ PYTEST_ARGS ?=
 $(CORE): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install --quiet --upgrade pip
+	# OpenCV's contrib build (RLOF, CSRT) provides the same cv2 module as the plain build: the two
+	# must never sit side by side, so a venv made before the switch drops the plain one first.
+	$(PIP) uninstall --quiet --yes opencv-python-headless 2>/dev/null || true
 	$(PIP) install --quiet -e .
 	touch $@
 
