@@ -216,32 +216,48 @@ def match_affine(
         lin[act[bad]] = linear0[act[bad]]
         act = act[~done & ~bad]
 
-    pts = points(np.arange(m))
-    w = weights(pts, w0_all).astype(np.float64)
+    scores = patch_scores(stack, templates, idx, xy, lin, mask)
+    return AffineMatch(xy=xy, linear=lin, converged=converged, **scores)
+
+
+def patch_scores(
+    stack: NDArray[np.float32],
+    templates: Templates,
+    idx: NDArray[np.intp],
+    xy: Array,
+    linear: Array,
+    mask: NDArray[np.bool_] | None = None,
+) -> dict[str, Array]:
+    """How well templates ``idx`` fit the current frame at ``xy`` (M, 2) under warps ``linear``
+    (M, 2, 2), without moving them: ``ncc``, ``support``, ``texture`` and ``isotropy`` as in
+    :class:`AffineMatch` (each shape (M,)). Pixels under ``mask`` are left out."""
+    u = templates.offsets.astype(np.float64)
+    xy = np.asarray(xy, dtype=np.float64)
+    linear = np.asarray(linear, dtype=np.float64)
+    pts = (xy[:, None, :] + np.einsum("mij,kj->mki", linear, u)).astype(np.float32)
+    w = templates.weights[idx] * _inside(pts, _size(stack))
+    if mask is not None:
+        w = w * (_sample(mask.astype(np.float32), pts) < 0.5)
     samples = _sample(stack, pts).astype(np.float64)
     iv, fx, fy = samples[..., 0], samples[..., 1], samples[..., 2]
-    tv = tv_all.astype(np.float64)
+    tv = templates.values[idx].astype(np.float64)
     sw = np.maximum(w.sum(axis=1), 1e-9)
     di = iv - (w * iv).sum(axis=1, keepdims=True) / sw[:, None]
     dt = tv - (w * tv).sum(axis=1, keepdims=True) / sw[:, None]
     num = (w * di * dt).sum(axis=1)
     den = np.sqrt((w * di**2).sum(axis=1) * (w * dt**2).sum(axis=1)) + 1e-9
-    support = w.sum(axis=1) / templates.window_sum
     # Structure tensor of the matched patch: how well it pins the position in each direction.
     sxx = (w * fx * fx).sum(axis=1) / sw
     syy = (w * fy * fy).sum(axis=1) / sw
     sxy = (w * fx * fy).sum(axis=1) / sw
     half_tr = 0.5 * (sxx + syy)
     root = np.sqrt(np.maximum(0.25 * (sxx - syy) ** 2 + sxy**2, 0.0))
-    return AffineMatch(
-        xy=xy,
-        linear=lin,
-        ncc=num / den,
-        support=support,
-        converged=converged,
-        texture=half_tr - root,
-        isotropy=(half_tr - root) / np.maximum(half_tr + root, 1e-12),
-    )
+    return {
+        "ncc": num / den,
+        "support": w.sum(axis=1) / templates.window_sum,
+        "texture": half_tr - root,
+        "isotropy": (half_tr - root) / np.maximum(half_tr + root, 1e-12),
+    }
 
 
 def frame_stack(gray: NDArray) -> NDArray[np.float32]:

@@ -1,33 +1,45 @@
-"""The default CPU point tracker: OpenCV pyramidal Lucas–Kanade made robust for tissue.
+"""The default CPU point tracker: OpenCV pyramidal Lucas–Kanade made robust for real tissue.
 
-Per frame, for all points at once (one ``calcOpticalFlowPyrLK`` call per direction, one batched
-patch match):
+Real endoscopic video has what clean synthetic scenes lack: illumination that changes as the light
+moves, specular highlights that move with the light and not with the tissue, blur, smoke, and
+tissue whose appearance changes as it deforms. The tracker therefore trusts plain frame-to-frame
+LK as long as nothing says otherwise, and declares a point occluded only on evidence.
 
-1. *Flow.* Pyramidal LK from the previous frame, checked by LK back again (forward–backward error
-   below ``fb_threshold``). A flow is not trusted where the tool mask comes within
-   ``trust_margin`` of the point (the pyramid's coarse levels see the tool and are dragged by it),
-   or where it disagrees with the leave-one-out motion of its neighbours (``coherence_tol``).
+Per frame, for all points at once:
+
+0. *Images.* Grey levels with their local contrast normalised (a difference from the Gaussian
+   local mean, divided by the local standard deviation, ``normalise_sigma``): slow illumination
+   changes, vignetting and haze cancel out. Specular highlights (bright, unsaturated pixels,
+   ``glare_value`` / ``glare_saturation``) are found and left out of every patch comparison.
+1. *Flow.* Pyramidal LK from the previous frame for every point not declared occluded, checked
+   by LK back again (forward–backward error below ``fb_threshold``). A flow is not trusted where
+   the tool mask comes within ``trust_margin`` of the point (the pyramid's coarse levels see the
+   tool), or where it disagrees with its neighbours' motion by more than ``coherence_tol`` and
+   by more than ``coherence_factor`` times the group's median disagreement (real tissue deforms:
+   the tolerance scales with how well the neighbours explain each other).
 2. *Anchor (drift control).* Each trusted point is matched against its own patch in the annotated
-   (query) frame: an affine Lucas–Kanade match with a gain and bias per patch, leaving out pixels
-   on or next to the tool in either frame (``_affine.match_affine``). A match that converges,
-   correlates (``min_ncc``), is well supported (``min_support``), pins the position in both
-   directions (``min_isotropy``: not a lone edge) and lies within ``drift_tol`` of the flow
-   (``refind_radius`` when very good) replaces it: frame-to-frame drift does not accumulate.
-   A flow whose point keeps failing the match is suspect, and after ``patience`` frames lost
-   (it follows something else: without masks, the tool).
-3. *Neighbours and re-finding.* Points without a trusted flow (under or beside the tool, failed
-   checks, out of view) move with their verified neighbours: a weighted local affine fit of the
-   neighbours' displacements (ridge-regularised towards the global affine motion). Each is then
-   looked for near there against its query-frame patch (within ``refind_radius``), so tracking
-   resumes when it reappears.
-4. *Visibility.* A point is visible where it is inside the image, off the tool mask grown by
-   ``mask_margin`` and either tracked or right beside the tool (where the mask says it is seen);
-   hidden points keep a finite estimate.
+   (query) frame: an affine Lucas–Kanade match with a gain and bias per patch, leaving out the
+   tool, its outline and highlights (``_affine.match_affine``). A match that converges, correlates
+   (``min_ncc``), is supported (``min_support``), pins the position (``min_isotropy``) and lies
+   within ``drift_tol`` of the flow (``refind_radius`` when very good) replaces it, so drift does
+   not accumulate while the point still looks as annotated. Where it does not (its appearance has
+   changed), the flow stands: a failed anchor is no reason to lose a point.
+3. *Appearance.* Each point keeps an adaptive template, its patch in the last frame where it was
+   tracked with confidence. A patch that no longer correlates with it (``jump_ncc``) has changed
+   suddenly: something covers the point.
+4. *Neighbours and re-finding.* Points without a trusted flow, and occluded ones, move with their
+   trusted neighbours (a weighted local affine fit of their displacements, ridge-regularised
+   towards the global affine motion) and are looked for there, against the query-frame and the
+   adaptive templates (within ``refind_radius``): an occluded point found again is visible again.
+5. *Occlusion, on evidence only.* A point is occluded where the tool mask (grown by
+   ``mask_margin``) covers it, where its appearance jumped, or where its flow failed outright
+   (LK lost it, or forward–backward error above ``fb_lost``) and it was not re-found; it stays
+   occluded until it is re-found. Anything else — slow drift, a failed anchor, an incoherent flow,
+   a highlight — lowers its confidence, not its visibility. Hidden points keep a finite estimate.
 
 With a query frame after frame 0 the tracker runs forward from the query frame, then backward to
 frame 0 from the same start, reading the earlier frames in bounded chunks (``memory_mb``); memory
-is otherwise flat in the number of frames. Frames are tracked in grey, scaled to the query frame's
-mean brightness over the tissue (endoscopic video flickers).
+is otherwise flat in the number of frames.
 """
 
 from __future__ import annotations
@@ -39,7 +51,14 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from tt_viz.tracking._affine import AffineMatch, frame_stack, make_templates, match_affine
+from tt_viz.tracking._affine import (
+    AffineMatch,
+    Templates,
+    frame_stack,
+    make_templates,
+    match_affine,
+    patch_scores,
+)
 from tt_viz.tracking.base import (
     Array,
     FrameSource,
@@ -52,7 +71,13 @@ from tt_viz.tracking.base import (
     reversed_before,
 )
 
-__all__ = ["LKTracker", "neighbour_displacement"]
+__all__ = [
+    "LKTracker",
+    "glare_mask",
+    "local_mean",
+    "neighbour_displacement",
+    "normalise_contrast",
+]
 
 
 def _disc_offsets(radius: float, step: float = 2.0) -> NDArray[np.intp]:
@@ -222,49 +247,58 @@ class _Step:
     confidence: Array
 
 
+@dataclass(frozen=True)
+class _Frame:
+    """One frame as the tracker sees it: normalised grey (uint8, for LK), its float stack (grey
+    and derivatives, for patch matches), the tool mask and the highlights (None where absent)."""
+
+    gray: NDArray[np.uint8]
+    stack: NDArray[np.float32]
+    mask: NDArray[np.bool_] | None
+    glare: NDArray[np.bool_] | None
+
+
 class _State:
     """The tracker's state while it runs through the frames in one direction."""
 
     def __init__(
-        self,
-        tracker: LKTracker,
-        gray_q: NDArray[np.uint8],
-        mask_q: NDArray[np.bool_] | None,
-        query_xy: Array,
-        groups: NDArray[np.intp],
+        self, tracker: LKTracker, first: _Frame, query_xy: Array, groups: NDArray[np.intp]
     ):
-        self.t = tracker
+        self.tk = tracker
         self.groups = groups
-        self.size = (gray_q.shape[1], gray_q.shape[0])
-        self.gray_q = gray_q
+        self.size = (first.gray.shape[1], first.gray.shape[0])
+        self.gray_q = first.gray
         self.q_xy = query_xy
         self.q_pts = query_xy.astype(np.float32).reshape(-1, 1, 2)
-        occluded = (
-            _touches(mask_q, query_xy, tracker._off_vis)
-            if mask_q is not None
-            else np.zeros(len(query_xy), bool)
-        )
-        inside = self._inside(query_xy)
+        n = len(query_xy)
+        mask_q = first.mask
+        hidden = np.zeros(n, bool)
+        if mask_q is not None:
+            hidden = _touches(mask_q, query_xy, tracker._off_vis)
         # A point needs its own appearance in the query frame to be anchored and re-found.
-        self.has_template = inside & ~occluded
-        self.prev_gray = gray_q
+        self.has_template = self._inside(query_xy) & ~hidden
+        self.prev = first
         self.prev_xy = query_xy.copy()
-        self.tracked = self.has_template.copy()
+        self.occluded = ~self.has_template
         self.since_anchor = 0
         self.off_vis = tracker._off_vis
         self.off_trust = tracker._off_trust
         self.lk = tracker._lk_params
         self.off_wide = _disc_offsets(tracker._trust_radius * 2**tracker.refind_levels, 4.0)
+        exclude = _union(_grow(mask_q, tracker.edge_px), first.glare)
+        half = tracker.window // 2
         self.templates = make_templates(
-            gray_q,
-            query_xy,
-            tracker.window // 2,
-            _grow(mask_q, tracker.edge_px),
-            step=tracker.patch_step,
+            first.stack[..., 0], query_xy, half, exclude, step=tracker.patch_step
         )
-        self.grown: NDArray[np.bool_] | None = None
-        self.linear = np.broadcast_to(np.eye(2), (len(query_xy), 2, 2)).copy()
-        self.fail_run = np.zeros(len(query_xy), dtype=np.intp)
+        # The adaptive templates start as the query ones and follow the point's appearance.
+        self.adaptive = Templates(
+            offsets=self.templates.offsets,
+            values=self.templates.values.copy(),
+            weights=self.templates.weights.copy(),
+            window_sum=self.templates.window_sum,
+        )
+        self.exclude: NDArray[np.bool_] | None = None
+        self.linear = np.broadcast_to(np.eye(2), (n, 2, 2)).copy()
 
     def _inside(self, xy: Array, margin: float = 0.0) -> NDArray[np.bool_]:
         w, h = self.size
@@ -280,7 +314,7 @@ class _State:
     ) -> tuple[Array, NDArray[np.bool_]]:
         """Translation LK from the query frame to ``gray`` for points ``idx`` from ``guess``
         (M, 2), checked back against the query positions; positions (M, 2) and which passed."""
-        params = dict(self.lk, maxLevel=min(levels, self.t.levels))
+        params = dict(self.lk, maxLevel=min(levels, self.tk.levels))
         q = self.q_pts[idx]
         g = guess.astype(np.float32).reshape(-1, 1, 2)
         flags = cv2.OPTFLOW_USE_INITIAL_FLOW
@@ -289,90 +323,92 @@ class _State:
         a = a.reshape(-1, 2).astype(np.float64)
         err = np.linalg.norm(qb.reshape(-1, 2) - self.q_xy[idx], axis=1)
         ok = (st1.ravel() == 1) & (st2.ravel() == 1) & np.isfinite(a).all(axis=1)
-        return a, ok & (err < self.t.fb_threshold)
+        return a, ok & (err < self.tk.fb_threshold)
 
     def _match(
         self,
         stack: NDArray[np.float32],
-        mask: NDArray[np.bool_] | None,
+        templates: Templates,
         idx: NDArray[np.intp],
         start: Array,
         guess: Array,
         linear: Array,
         lost: bool,
     ) -> tuple[NDArray[np.bool_], AffineMatch]:
-        """Affine-match the templates of points ``idx`` (from ``guess`` (M, 2), ``linear``
-        (M, 2, 2)); accept matches close to ``start`` (M, 2); update the state's warps and
-        failure counts; return which matched (M,) and the match."""
-        t = self.t
-        # Pixels at the tool's outline (antialiased, outside the mask) would drag the match.
-        m = match_affine(stack, self.templates, idx, guess, linear, self.grown)
+        """Affine-match ``templates`` of points ``idx`` (from ``guess`` (M, 2), ``linear``
+        (M, 2, 2)); accept matches close to ``start`` (M, 2); keep the accepted warps; return
+        which matched (M,) and the match."""
+        tk = self.tk
+        m = match_affine(
+            stack, templates, idx, guess, linear, self.exclude,
+            iterations=tk.match_iterations, tol=tk.match_tol,
+        )  # fmt: skip
         sv = np.linalg.svd(m.linear, compute_uv=False)  # (M, 2)
         sane = (sv[:, 1] > 0.5) & (sv[:, 0] < 2.0) & (sv[:, 0] < 1.5 * sv[:, 1])
         sane &= np.linalg.det(m.linear) > 0
         # A confident match may correct a flow dragged off by more than drift_tol.
-        wide = np.full(idx.size, lost) | (m.ncc >= t.sure_ncc)
-        radius = np.where(wide, t.refind_radius, t.drift_tol)
-        supported = m.support >= t.min_support
+        wide = np.full(idx.size, lost) | (m.ncc >= tk.sure_ncc)
+        radius = np.where(wide, tk.refind_radius, tk.drift_tol)
         # A patch that is flat or an edge (say, half a vessel beside the tool) does not pin the
         # position along the edge: such a match would slide; keep the flow / neighbour estimate.
-        pinned = m.isotropy >= t.min_isotropy
-        ok = m.converged & sane & (m.ncc >= t.min_ncc) & supported & pinned
+        ok = m.converged & sane & (m.ncc >= tk.min_ncc) & (m.support >= tk.min_support)
+        ok &= m.isotropy >= tk.min_isotropy
         ok &= np.linalg.norm(m.xy - start, axis=1) < radius
         self.linear[idx[ok]] = m.linear[ok]
-        # Evidence that a point no longer looks like itself (latched onto the tool, say).
-        poor = supported & pinned & ~ok
-        self.fail_run[idx] = np.where(ok, 0, self.fail_run[idx] + poor)
         return ok, m
 
     def _refind(
-        self,
-        gray: NDArray[np.uint8],
-        stack: NDArray[np.float32],
-        mask: NDArray[np.bool_] | None,
-        idx: NDArray[np.intp],
-        new_xy: Array,
-        src: NDArray[np.intp],
+        self, frame: _Frame, idx: NDArray[np.intp], new_xy: Array, src: NDArray[np.intp]
     ) -> NDArray[np.bool_]:
-        """Look for lost points ``idx`` near their estimates ``new_xy[idx]`` (updated in place
-        where found); ``src`` are the points placed reliably this frame. Returns which were found.
+        """Look for points ``idx`` near their estimates ``new_xy[idx]`` (updated in place where
+        found), against their adaptive templates, then their query-frame ones; ``src`` are the
+        points placed reliably this frame. Returns which were found.
 
         The affine match starts at the estimate, with the warp of the neighbours' deformation
-        since the query frame; where it fails, a translation LK (at a coarser level where the
-        tool is far enough not to drag it) widens the basin and the match is tried from there.
+        since the query frame; where it fails, a translation LK from the query frame (at a coarser
+        level where the tool is far enough not to drag it) widens the basin and the query-frame
+        match is tried from there.
         """
-        t = self.t
+        tk = self.tk
         start = new_xy[idx]
         linear = self.linear[idx].copy()
         if src.size >= 3:
             _, g = self._neighbours(src, idx, self.q_xy, new_xy, return_gradient=True)
             linear = np.eye(2) + g
-        ok, m = self._match(stack, mask, idx, start, start, linear, lost=True)
-        new_xy[idx[ok]] = m.xy[ok]
+        found = np.zeros(idx.size, bool)
+        for templates in (self.adaptive, self.templates):
+            todo = np.flatnonzero(~found)
+            if todo.size == 0:
+                return found
+            ok, m = self._match(
+                frame.stack, templates, idx[todo], start[todo], start[todo], linear[todo], True
+            )
+            new_xy[idx[todo[ok]]] = m.xy[ok]
+            found[todo[ok]] = True
         # Widen the search only where the point does not look like itself at the estimate.
-        retry = np.flatnonzero(~ok & ((m.ncc < t.min_ncc) | ~m.converged))
+        retry = np.flatnonzero(~found)
         if retry.size == 0:
-            return ok
+            return found
         ids, st = idx[retry], start[retry]
         guess = st.copy()
         wide = np.ones(retry.size, bool)
-        if mask is not None:
-            wide = ~_touches(mask, st, self.off_wide)
-        for sel, levels in ((wide, t.refind_levels), (~wide, 0)):
+        if frame.mask is not None:
+            wide = ~_touches(frame.mask, st, self.off_wide)
+        for sel, levels in ((wide, tk.refind_levels), (~wide, 0)):
             if not sel.any():
                 continue
-            a, good = self._lk_from_query(gray, ids[sel], st[sel], levels)
-            good &= np.linalg.norm(a - st[sel], axis=1) < t.refind_radius
+            a, good = self._lk_from_query(frame.gray, ids[sel], st[sel], levels)
+            good &= np.linalg.norm(a - st[sel], axis=1) < tk.refind_radius
             guess[np.flatnonzero(sel)[good]] = a[good]
         moved = np.linalg.norm(guess - st, axis=1) > 0.5
         if moved.any():
             sub = retry[moved]
             ok2, m2 = self._match(
-                stack, mask, idx[sub], start[sub], guess[moved], linear[sub], lost=True
+                frame.stack, self.templates, idx[sub], start[sub], guess[moved], linear[sub], True
             )
             new_xy[idx[sub[ok2]]] = m2.xy[ok2]
-            ok[sub[ok2]] = True
-        return ok
+            found[sub[ok2]] = True
+        return found
 
     def _neighbours(
         self,
@@ -387,7 +423,7 @@ class _State:
         """Displacement (``to - from``) at points ``dst`` interpolated from points ``src``, within
         each group only. Returns displacements (D, 2) and gradients (D, 2, 2) (zeros unless
         ``return_gradient``). ``leave_out``: a point in both sets does not predict itself."""
-        t = self.t
+        tk = self.tk
         disp = np.zeros((dst.size, 2))
         grad = np.zeros((dst.size, 2, 2))
         for g in np.unique(self.groups[dst]):
@@ -403,8 +439,8 @@ class _State:
                 from_xy[s],
                 to_xy[s] - from_xy[s],
                 from_xy[d],
-                k=t.neighbours,
-                ridge=t.neighbour_ridge,
+                k=tk.neighbours,
+                ridge=tk.neighbour_ridge,
                 exclude=exclude,
                 return_gradient=True,
             )
@@ -414,13 +450,14 @@ class _State:
     def _incoherent(
         self, prev_xy: Array, new_xy: Array, ok: NDArray[np.bool_]
     ) -> NDArray[np.bool_]:
-        """Flows that disagree with their neighbours' motion by more than ``coherence_tol``.
+        """Flows that disagree with their neighbours' motion by more than ``coherence_tol`` and
+        by more than ``coherence_factor`` times the median disagreement of their group.
 
         Leave-one-out prediction of each flow from the others of its group, twice: the second
         round leaves out the flows the first one flagged, so one dragged point does not condemn
         its neighbours. Groups with fewer than 4 trusted flows are not checked.
         """
-        t = self.t
+        tk = self.tk
         out = np.zeros(len(ok), bool)
         for g in np.unique(self.groups[ok]):
             src = np.flatnonzero(ok & (self.groups == g))
@@ -433,7 +470,9 @@ class _State:
                 if keep.size < 3:
                     break
                 pred, _ = self._neighbours(keep, src, prev_xy, new_xy, leave_out=True)
-                flagged = np.linalg.norm(disp - pred, axis=1) > t.coherence_tol
+                res = np.linalg.norm(disp - pred, axis=1)
+                tol = max(tk.coherence_tol, tk.coherence_factor * float(np.median(res[~flagged])))
+                flagged = res > tol
                 if not flagged.any():
                     break  # nothing to leave out: a second round would give the same
             out[src] = flagged
@@ -443,168 +482,197 @@ class _State:
         vis = self.has_template.copy()
         return _Step(self.q_xy.copy(), vis, vis.astype(np.float64))
 
-    def _flow(
-        self, gray: NDArray[np.uint8], mask: NDArray[np.bool_] | None
-    ) -> tuple[Array, NDArray[np.bool_], Array]:
-        """Frame-to-frame LK of the tracked points with a forward-backward check; returns the
-        positions (N, 2) (previous ones where no flow), which flows are trusted, and the
-        forward-backward errors (N,) (inf where none)."""
-        t = self.t
+    def _flow(self, frame: _Frame) -> tuple[Array, NDArray[np.bool_], NDArray[np.bool_], Array]:
+        """Frame-to-frame LK of the points not occluded, with a forward–backward check.
+
+        Returns the positions (N, 2) (previous ones where no flow), which flows are trusted,
+        which failed outright (LK lost the point or its forward–backward error exceeds
+        ``fb_lost``), and the forward–backward errors (N,) (inf where none).
+        """
+        tk = self.tk
         n = self.q_xy.shape[0]
         prev_xy = self.prev_xy
         flow_ok = np.zeros(n, bool)
+        failed = np.zeros(n, bool)
         fb = np.full(n, np.inf)
         new_xy = prev_xy.copy()
-        idx = np.flatnonzero(self.tracked)
+        idx = np.flatnonzero(~self.occluded)
         if idx.size:
             lk = self.lk
             p0 = prev_xy[idx].astype(np.float32).reshape(-1, 1, 2)
-            p1, st1, _ = cv2.calcOpticalFlowPyrLK(self.prev_gray, gray, p0, None, **lk)
+            p1, st1, _ = cv2.calcOpticalFlowPyrLK(self.prev.gray, frame.gray, p0, None, **lk)
             p0b, st2, _ = cv2.calcOpticalFlowPyrLK(
-                gray, self.prev_gray, p1, p0.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk
+                frame.gray, self.prev.gray, p1, p0.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk
             )
             p1 = p1.reshape(-1, 2).astype(np.float64)
             err = np.linalg.norm(p0b.reshape(-1, 2) - p0.reshape(-1, 2), axis=1)
-            ok = (st1.ravel() == 1) & (st2.ravel() == 1) & np.isfinite(p1).all(axis=1)
-            ok &= err < t.fb_threshold
+            ran = (st1.ravel() == 1) & (st2.ravel() == 1) & np.isfinite(p1).all(axis=1)
+            err = np.where(ran, err, np.inf)
+            ok = err < tk.fb_threshold
             new_xy[idx[ok]] = p1[ok]
-            fb[idx] = np.where(ok, err, np.inf)
+            fb[idx] = err
             flow_ok[idx[ok]] = True
-        if mask is not None:
+            failed[idx] = ~(err < tk.fb_lost)
+        if frame.mask is not None:
             # The pyramid's coarse levels see a nearby tool and are dragged by it.
-            flow_ok &= ~_touches(mask, new_xy, self.off_trust)
-            flow_ok &= ~_touches(mask, prev_xy, self.off_trust)
+            near = _touches(frame.mask, new_xy, self.off_trust)
+            near |= _touches(frame.mask, prev_xy, self.off_trust)
+            flow_ok &= ~near
         flow_ok &= self._inside(new_xy, 1.0)
-        if t.coherence_tol is not None:
+        if tk.coherence_tol is not None:
             flow_ok &= ~self._incoherent(prev_xy, new_xy, flow_ok)
-        return new_xy, flow_ok, fb
+        return new_xy, flow_ok, failed, fb
 
-    def step(self, gray: NDArray[np.uint8], mask: NDArray[np.bool_] | None) -> _Step:
-        """Track from the previous frame to ``gray`` (with its tool mask or None)."""
-        t = self.t
+    def step(self, frame: _Frame) -> _Step:
+        """Track from the previous frame to ``frame``."""
+        tk = self.tk
         n = self.q_xy.shape[0]
         prev_xy = self.prev_xy
+        mask = frame.mask
         no = np.zeros(n, bool)
+        self.exclude = _union(_grow(mask, tk.edge_px), frame.glare)
 
-        def seen(xy: Array) -> NDArray[np.bool_]:
-            occluded = _touches(mask, xy, self.off_vis) if mask is not None else no
-            return self.has_template & self._inside(xy) & ~occluded
+        def covered(xy: Array) -> NDArray[np.bool_]:
+            return _touches(mask, xy, self.off_vis) if mask is not None else no
 
-        self.grown = _grow(mask, t.edge_px)
+        # 1. Flow of the points not occluded.
+        new_xy, flow_ok, failed, fb = self._flow(frame)
 
-        # 1. Flow of the tracked points.
-        new_xy, flow_ok, fb = self._flow(gray, mask)
-
-        # 2. Anchor them against their appearance in the query frame (affine, masked by the tool).
-        stack = frame_stack(gray)
+        # 2. Anchor them against their appearance in the query frame.
         anchored = no.copy()
         self.since_anchor += 1
-        if self.since_anchor >= t.refine_every:
+        if self.since_anchor >= tk.refine_every:
             self.since_anchor = 0
-            idx = np.flatnonzero(flow_ok & seen(new_xy))
+            idx = np.flatnonzero(flow_ok & self.has_template & ~covered(new_xy))
             if idx.size:
                 start = new_xy[idx]
-                ok, m = self._match(stack, mask, idx, start, start, self.linear[idx], False)
+                ok, m = self._match(
+                    frame.stack, self.templates, idx, start, start, self.linear[idx], False
+                )
                 new_xy[idx[ok]] = m.xy[ok]
                 anchored[idx[ok]] = True
-        # A flow whose point does not match its own appearance is suspect: the point moves with
-        # its neighbours instead; after ``patience`` frames in a row it is lost (its flow follows
-        # something else, such as the tool).
-        suspect = flow_ok & (self.fail_run > 0)
-        flow_ok &= self.fail_run < t.patience
 
-        # 3. The rest move with their neighbours (verified ones where there are enough), and are
-        # looked for near there.
-        lost = ~flow_ok | suspect
-        if lost.any():
-            src = np.flatnonzero(anchored if anchored.sum() >= 3 else flow_ok & ~suspect)
-            disp, _ = self._neighbours(src, np.flatnonzero(lost), prev_xy, new_xy)
-            new_xy[lost] = prev_xy[lost] + disp
-            idx = np.flatnonzero(lost & seen(new_xy))
+        # 3. The rest move with their trusted neighbours and are looked for there.
+        moved = ~flow_ok
+        if moved.any():
+            src = np.flatnonzero(anchored if anchored.sum() >= 3 else flow_ok)
+            disp, _ = self._neighbours(src, np.flatnonzero(moved), prev_xy, new_xy)
+            new_xy[moved] = prev_xy[moved] + disp
+            look = moved & self.has_template & self._inside(new_xy) & ~covered(new_xy)
+            idx = np.flatnonzero(look)
             if idx.size:
-                found = self._refind(gray, stack, mask, idx, new_xy, src)
+                found = self._refind(frame, idx, new_xy, src)
                 anchored[idx[found]] = True
 
-        # 4. Visibility and the state for the next frame.
+        # 4. Appearance against the adaptive templates: a sudden change means something covers
+        # the point (where enough of its patch is off the tool and the highlights to tell).
         inside = self._inside(new_xy)
-        occluded = no
-        near_tool = no
-        if mask is not None:
-            occluded = _touches(mask, new_xy, self.off_vis)
-            near_tool = _touches(mask, new_xy, self.off_trust)
-        tracked = (flow_ok | anchored) & inside & ~occluded
-        # Beside the tool a point is seen (the mask says so) though it moves with its neighbours.
-        visible = (tracked | near_tool) & self.has_template & inside & ~occluded
-        conf = np.where(
-            anchored, 1.0, np.where(flow_ok, np.exp(-np.minimum(fb, 1e3) / t.fb_threshold), 0.0)
+        check = np.flatnonzero(self.has_template & inside)
+        ncc = np.ones(n)
+        if check.size:
+            sc = patch_scores(
+                frame.stack, self.adaptive, check, new_xy[check], self.linear[check], self.exclude
+            )
+            judged = sc["support"] >= tk.min_support
+            ncc[check] = np.where(judged, sc["ncc"], 1.0)
+        jumped = (ncc < tk.jump_ncc) & ~anchored
+
+        # 5. Occlusion on evidence only; an occluded point stays so until it is re-found.
+        on_tool = covered(new_xy)
+        lost_flow = failed & ~anchored
+        self.occluded = (
+            (self.occluded & ~anchored) | lost_flow | jumped | on_tool | ~self.has_template
         )
-        conf = np.where(tracked, conf, np.where(visible, 0.5, 0.0))
-        self.prev_gray = gray
+        visible = ~self.occluded & inside
+        confident = visible & (anchored | flow_ok) & (ncc >= tk.update_ncc)
+        upd = np.flatnonzero(confident)
+        if upd.size:
+            fresh = make_templates(
+                frame.stack[..., 0],
+                new_xy[upd],
+                tk.window // 2,
+                self.exclude,
+                step=tk.patch_step,
+            )
+            self.adaptive.values[upd] = fresh.values
+            self.adaptive.weights[upd] = fresh.weights
+        quality = np.clip((ncc - tk.jump_ncc) / (1.0 - tk.jump_ncc), 0.0, 1.0)
+        flow_conf = np.exp(-np.minimum(fb, 1e3) / tk.fb_threshold)
+        conf = np.where(anchored, 1.0, np.where(flow_ok, flow_conf, 0.5)) * quality
+        conf = np.where(visible, conf, 0.0)
+        self.prev = frame
         self.prev_xy = new_xy
-        self.tracked = tracked
         return _Step(new_xy.copy(), visible, conf)
 
 
 class LKTracker:
-    """Pyramidal Lucas–Kanade point tracker with drift control and tool-mask gating.
+    """Pyramidal Lucas–Kanade point tracker with drift control, evidence-based occlusion and
+    tool-mask gating, for real endoscopic video (see the module docstring).
 
     Parameters
     ----------
     window : int
-        LK window side, pixels (odd).
+        LK window side, pixels (odd); also the side of the matched patches.
     levels : int
         Pyramid levels above the full image (``maxLevel``).
     fb_threshold : float
-        Largest forward–backward error of an accepted frame-to-frame flow (and of the
-        translation search that widens a re-find), pixels.
+        Largest forward–backward error of a trusted frame-to-frame flow (and of the translation
+        search that widens a re-find), pixels.
+    fb_lost : float
+        A flow whose forward–backward error exceeds this (or that LK could not compute) has lost
+        its point: evidence of occlusion unless the point is re-found, pixels.
     drift_tol : float
         Largest correction of a flow estimate by the anchor match, pixels.
     refind_radius : float
-        Largest distance between a lost point's neighbour estimate and its re-found position.
+        Largest distance between a point's neighbour estimate and its re-found position, pixels.
     refine_every : int
-        Anchor every point against the query frame every this many frames (1 = each frame; lost
-        points are tried every frame).
+        Anchor every point against the query frame every this many frames (1 = each frame;
+        untrusted and occluded points are looked for every frame).
     refind_levels : int
-        Pyramid levels of the match that re-finds a lost point (the anchor of a tracked point uses
-        the full-resolution image only: it starts close, and coarse levels would let a nearby
-        tool drag it).
+        Pyramid levels of the translation search that widens a re-find.
     mask_margin : float
-        A point within this distance of the tool mask is occluded (pixels).
+        A point within this distance of the tool mask is occluded, pixels.
     trust_margin : float or None
-        A frame-to-frame flow within this distance of the tool is not trusted: the pyramid's coarse
-        levels see the tool and drag the point along (default: the window side). Such points are
-        placed by their neighbours and the masked anchor match.
+        A frame-to-frame flow within this distance of the tool is not trusted (default: the
+        window side); such points move with their neighbours and are re-found by the masked match.
     neighbours : int
-        Neighbours used to move a lost point.
+        Neighbours used to move an untrusted or occluded point.
     neighbour_ridge : float
         Ridge penalty of the neighbours' affine fit (see :func:`neighbour_displacement`).
     coherence_tol : float or None
-        A flow that differs from its neighbours' (leave-one-out) motion by more than this many
-        pixels in one frame is rejected as dragged (by the tool edge, a highlight); None = off.
+        A flow is untrusted when it differs from its neighbours' (leave-one-out) motion by more
+        than this many pixels in one frame *and* by more than ``coherence_factor`` times the
+        median difference of its group; None = no coherence check.
+    coherence_factor : float
+        See ``coherence_tol``.
     min_ncc : float
-        Least normalised cross-correlation between a point's query-frame patch and its affine
-        match for the anchor to be accepted.
+        Least normalised cross-correlation of an accepted template match (anchor or re-find).
     sure_ncc : float
-        A match at least this good may move a tracked point by up to ``refind_radius`` (it
-        corrects a flow that was dragged off), a weaker one by ``drift_tol`` only.
+        A match at least this good may move a tracked point by up to ``refind_radius``.
+    jump_ncc : float
+        A point whose patch correlates less than this with its adaptive template (its appearance
+        in the last frame where it was tracked with confidence) has been covered: occluded.
+    update_ncc : float
+        The adaptive template is renewed where the point is tracked and correlates at least this
+        well with it.
     min_isotropy : float
-        Least ratio of the smaller to the larger eigenvalue of the matched patch's structure
-        tensor: an edge-like patch pins the position across the edge only, and its match is not
-        used.
+        Least ratio of the smaller to the larger eigenvalue of a matched patch's structure
+        tensor: an edge-like patch pins the position across the edge only.
     min_support : float
-        Least fraction of the patch's (Gaussian) weight off the tool and inside the image.
+        Least fraction of a patch's (Gaussian) weight off the tool and highlights and inside the
+        image for a match to count, or for its appearance to be judged.
     edge_px : int
-        The anchor match leaves out pixels within this distance of the tool mask (the tool's
-        antialiased outline and shadow are not tissue).
-    patience : int
-        A point whose anchor match fails (on enough support, with a patch that pins the position)
-        this many frames in a row is lost: its flow follows something else (without masks, the
-        tool); meanwhile it moves with its neighbours.
+        Matches leave out pixels within this distance of the tool mask (its outline and shadow).
     patch_step : int
-        Sample spacing of the anchor's patch (pixels) over the ``window``; 2 keeps a quarter of
-        the pixels, for speed.
-    gain_compensation : bool
-        Scale each frame's grey levels to the query frame's mean brightness (tissue pixels).
+        Sample spacing of the matched patches over the ``window``, pixels.
+    normalise_sigma : float
+        Scale of the local contrast normalisation, pixels (0 = plain grey levels, scaled to the
+        query frame's mean brightness over the tissue).
+    glare_value, glare_saturation : int
+        Specular highlights are pixels at least this bright (HSV value, 0–255) and at most this
+        saturated (HSV saturation, 0–255); they are left out of every patch comparison.
+    match_iterations, match_tol : int, float
+        Gauss–Newton steps and convergence tolerance (pixels) of the affine template match.
     max_iter, epsilon : LK termination criteria.
     memory_mb : float
         Budget for the frames held during the backward pass (query frame after 0), megabytes.
@@ -616,6 +684,7 @@ class LKTracker:
         window: int = 21,
         levels: int = 3,
         fb_threshold: float = 1.0,
+        fb_lost: float = 4.0,
         drift_tol: float = 3.0,
         refind_radius: float = 10.0,
         refine_every: int = 1,
@@ -625,14 +694,20 @@ class LKTracker:
         neighbours: int = 8,
         neighbour_ridge: float = 0.1,
         coherence_tol: float | None = 1.5,
+        coherence_factor: float = 4.0,
         min_ncc: float = 0.8,
         sure_ncc: float = 0.9,
+        jump_ncc: float = 0.5,
+        update_ncc: float = 0.8,
         min_isotropy: float = 0.1,
         min_support: float = 0.5,
         edge_px: int = 3,
-        patience: int = 3,
         patch_step: int = 2,
-        gain_compensation: bool = True,
+        normalise_sigma: float = 8.0,
+        glare_value: int = 235,
+        glare_saturation: int = 60,
+        match_iterations: int = 20,
+        match_tol: float = 0.05,
         max_iter: int = 30,
         epsilon: float = 0.01,
         memory_mb: float = 128.0,
@@ -643,13 +718,22 @@ class LKTracker:
             raise ValueError(f"Expected levels >= 0, got {levels}")
         if min(fb_threshold, drift_tol, refind_radius) <= 0:
             raise ValueError("fb_threshold, drift_tol and refind_radius must be positive")
+        if fb_lost < fb_threshold:
+            raise ValueError(f"fb_lost ({fb_lost}) must be at least fb_threshold ({fb_threshold})")
         if refine_every < 1:
             raise ValueError(f"Expected refine_every >= 1, got {refine_every}")
         if mask_margin < 0 or (trust_margin is not None and trust_margin < 0):
             raise ValueError("mask_margin and trust_margin must be non-negative")
+        if not -1.0 <= jump_ncc < update_ncc <= 1.0:
+            raise ValueError(
+                f"Expected -1 <= jump_ncc < update_ncc <= 1, got {jump_ncc} and {update_ncc}"
+            )
+        if normalise_sigma < 0:
+            raise ValueError(f"Expected normalise_sigma >= 0, got {normalise_sigma}")
         self.window = window
         self.levels = levels
         self.fb_threshold = fb_threshold
+        self.fb_lost = fb_lost
         self.drift_tol = drift_tol
         self.refind_radius = refind_radius
         self.refine_every = refine_every
@@ -659,14 +743,20 @@ class LKTracker:
         self.neighbours = neighbours
         self.neighbour_ridge = neighbour_ridge
         self.coherence_tol = coherence_tol
+        self.coherence_factor = coherence_factor
         self.min_ncc = min_ncc
         self.sure_ncc = sure_ncc
+        self.jump_ncc = jump_ncc
+        self.update_ncc = update_ncc
         self.min_isotropy = min_isotropy
         self.min_support = min_support
         self.edge_px = edge_px
-        self.patience = patience
         self.patch_step = patch_step
-        self.gain_compensation = gain_compensation
+        self.normalise_sigma = normalise_sigma
+        self.glare_value = glare_value
+        self.glare_saturation = glare_saturation
+        self.match_iterations = match_iterations
+        self.match_tol = match_tol
         self.max_iter = max_iter
         self.epsilon = epsilon
         self.memory_mb = memory_mb
@@ -696,18 +786,19 @@ class LKTracker:
         # Sparse samples are enough to see a tool (more than 4 px across) within the radius.
         return _disc_offsets(self._trust_radius, 4.0)
 
-    def _gray(
+    def _frame(
         self, rgb: NDArray[np.uint8], mask: NDArray[np.bool_] | None, ref_mean: float | None
-    ) -> NDArray[np.uint8]:
-        if rgb.ndim == 2:
-            gray = np.ascontiguousarray(rgb, dtype=np.uint8)
-        else:
-            gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
-        if self.gain_compensation and ref_mean is not None:
+    ) -> _Frame:
+        """The tracker's view of one RGB (or grey) frame."""
+        gray = _gray_plain(rgb)
+        glare = glare_mask(rgb, self.glare_value, self.glare_saturation)
+        if self.normalise_sigma > 0:
+            gray = normalise_contrast(gray, self.normalise_sigma)
+        elif ref_mean is not None:
             m = _tissue_mean(gray, mask)
             if m > 1.0:
                 gray = cv2.convertScaleAbs(gray, alpha=ref_mean / m)
-        return gray
+        return _Frame(gray=gray, stack=frame_stack(gray), mask=mask, glare=glare)
 
     def track(
         self,
@@ -729,15 +820,16 @@ class LKTracker:
         ----------
         groups : ndarray of int, shape (N,), optional
             Points of different groups move independently (e.g. tissue and tool points tracked
-            together without masks): a lost point moves with the neighbours of its own group only,
-            and flows are checked for coherence within their group.
+            together without masks): an untrusted point moves with the neighbours of its own
+            group only, and flows are checked for coherence within their group.
 
         Returns
         -------
         TrackResult
-            ``xy`` (T, N, 2) pixels, ``visible`` (T, N), ``confidence`` (T, N) in [0, 1]: 1 for an
-            anchor match, ``exp(-fb_error / fb_threshold)`` for flow only, 0.5 for a point seen
-            beside the tool but placed by its neighbours, 0 where not visible.
+            ``xy`` (T, N, 2) pixels, ``visible`` (T, N), ``confidence`` (T, N) in [0, 1]: 1 for
+            an anchor match, ``exp(-fb_error / fb_threshold)`` for a trusted flow, 0.5 for a
+            visible point placed by its neighbours, each times how well the patch still matches
+            the point's recent appearance; 0 where not visible.
         """
         q = check_queries(query_xy, query_frame, n_frames)
         grp = np.zeros(q.shape[0], np.intp) if groups is None else np.asarray(groups, np.intp)
@@ -757,6 +849,7 @@ class LKTracker:
         before: deque = deque()
         chunk = 1
         k = -1
+        first: _Frame | None = None
         for k, (rgb, mask) in enumerate(paired(frames, masks)):
             if k >= T:
                 break
@@ -764,39 +857,91 @@ class LKTracker:
             if k < query_frame:
                 if k == 0:
                     h, w = rgb.shape[:2]
-                    chunk = max(1, int(self.memory_mb * 2**20 // (2 * h * w)))
+                    chunk = max(1, int(self.memory_mb * 2**20 // (rgb.size + h * w)))
                     before = deque(maxlen=chunk)
-                before.append((_gray_plain(rgb), mask))
+                before.append((np.ascontiguousarray(rgb), mask))
                 continue
             if k == query_frame:
-                g0 = _gray_plain(rgb)
-                ref_mean = _tissue_mean(g0, mask) if self.gain_compensation else None
-                state = _State(self, g0, mask, q, grp)
+                ref_mean = _tissue_mean(_gray_plain(rgb), mask)
+                first = self._frame(rgb, mask, None)
+                state = _State(self, first, q, grp)
                 s = state.first()
-                gray_q = g0
-                mask_q = mask
             else:
                 assert state is not None
-                s = state.step(self._gray(rgb, mask, ref_mean), mask)
+                s = state.step(self._frame(rgb, mask, ref_mean))
             xy[k], vis[k], conf[k] = s.xy, s.visible, s.confidence
             report.advance()
         if k + 1 < T:
             raise ValueError(f"the frame source gave {k + 1} frames, expected {T}")
 
         if query_frame > 0:
-            state = _State(self, gray_q, mask_q, q, grp)
+            assert first is not None
+            state = _State(self, first, q, grp)
 
             def source():
                 for rgb, mask in paired(frames, masks):
-                    yield _gray_plain(rgb), None if mask is None else np.asarray(mask, bool)
+                    yield rgb, None if mask is None else np.asarray(mask, bool)
 
-            for k, (g, mask) in reversed_before(source, query_frame, chunk, cached=before):
-                if self.gain_compensation:
-                    g = self._gray(g, mask, ref_mean)
-                s = state.step(g, mask)
+            for k, (rgb, mask) in reversed_before(source, query_frame, chunk, cached=before):
+                s = state.step(self._frame(rgb, mask, ref_mean))
                 xy[k], vis[k], conf[k] = s.xy, s.visible, s.confidence
                 report.advance()
         return TrackResult(xy=xy, visible=vis, confidence=conf)
+
+
+def normalise_contrast(gray: NDArray[np.uint8], sigma: float) -> NDArray[np.uint8]:
+    """Local contrast normalisation of a grey image, (H, W) uint8 -> (H, W) uint8.
+
+    ``z = (I - G * I) / sqrt(G * (I - G * I)^2 + 4)`` with ``G`` a smoothing of about ``sigma``
+    pixels (see :func:`local_mean`), stored as ``128 + 32 z`` (clipped): a local gain and offset
+    (illumination, vignetting, haze) cancel out, texture stays.
+    """
+    g = gray.astype(np.float32)
+    d = g - local_mean(g, sigma)
+    sd = np.sqrt(np.maximum(local_mean(d * d, sigma), 0.0) + np.float32(4.0))
+    return np.clip(128.0 + 32.0 * d / sd, 0, 255).astype(np.uint8)
+
+
+def local_mean(img: NDArray[np.float32], sigma: float) -> NDArray[np.float32]:
+    """Gaussian-weighted local mean of ``img`` (H, W) at about ``sigma`` pixels, computed on an
+    image pyramid (each ``pyrDown`` halves the size with a 5-tap Gaussian) and brought back to
+    full size bilinearly: a few times faster than a full-size Gaussian of that width."""
+    h, w = img.shape
+    small, f = img, 1
+    while sigma / f >= 4.0 and min(small.shape) >= 64:
+        small = cv2.pyrDown(small)
+        f *= 2
+    # Each pyrDown level contributes a Gaussian of about 1 px at its own scale.
+    rest = np.sqrt(max((sigma / f) ** 2 - (1.0 if f > 1 else 0.0), 0.25))
+    small = cv2.GaussianBlur(small, (0, 0), rest)
+    if f == 1:
+        return small
+    return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
+
+
+def glare_mask(
+    rgb: NDArray[np.uint8], value: int = 235, saturation: int = 60, grow: int = 2
+) -> NDArray[np.bool_] | None:
+    """Specular highlights of an RGB frame (H, W, 3): pixels at least ``value`` bright (the HSV
+    value, the largest channel, 0–255) and at most ``saturation`` saturated (HSV saturation,
+    0–255), grown by ``grow`` pixels; None where there are none. A grey frame: pixels at least
+    ``value`` bright."""
+    if rgb.ndim == 2:
+        m = cv2.inRange(rgb, value, 255)
+    else:
+        hsv = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2HSV)
+        m = cv2.inRange(hsv, (0, 0, value), (255, saturation, 255))
+    if not cv2.countNonZero(m):
+        return None
+    return _grow(m > 0, grow)
+
+
+def _union(a: NDArray[np.bool_] | None, b: NDArray[np.bool_] | None) -> NDArray[np.bool_] | None:
+    if a is None:
+        return b
+    if b is None:
+        return a
+    return a | b
 
 
 def _gray_plain(rgb: NDArray[np.uint8]) -> NDArray[np.uint8]:
