@@ -494,6 +494,170 @@ def import_tracks_command(
     )
 
 
+def _parse_size(value: str, hint: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in value.lower().split("x"))
+    except ValueError:
+        raise click.BadParameter(
+            f"expected WxH such as 1280x1024, got {value!r}", param_hint=hint
+        ) from None
+    if w <= 0 or h <= 0:
+        raise click.BadParameter(f"expected a positive size, got {value!r}", param_hint=hint)
+    return w, h
+
+
+def _score_table(scores: dict, header: str) -> str:
+    def num(v: object, fmt: str) -> str:
+        return "-" if v is None else format(v, fmt)
+
+    rows = [
+        ("points", str(scores["n_points"])),
+        ("label frames", str(scores["n_frames"])),
+        ("visible pairs", str(scores["n_pairs"])),
+        ("median error", num(scores["median_px"], ".2f") + " px"),
+        ("p95 error", num(scores["p95_px"], ".2f") + " px"),
+        ("mean error", num(scores["mean_px"], ".2f") + " px"),
+    ]
+    rows += [(f"within {d} px", num(v, ".3f")) for d, v in scores["within"].items()]
+    rows += [
+        ("delta_avg", num(scores["delta_avg"], ".3f")),
+        ("average Jaccard", num(scores["average_jaccard"], ".3f")),
+        ("visible recall", num(scores["visible_recall"], ".3f")),
+        ("occlusion recall", num(scores["occlusion_recall"], ".3f")),
+        ("occlusion accuracy", num(scores["occlusion_accuracy"], ".3f")),
+    ]
+    return "\n".join([header, *(f"  {k:<20}{v:>12}" for k, v in rows)])
+
+
+@main.command("score-tracks")
+@click.argument(
+    "tracks_file", metavar="TRACKS.npz", type=click.Path(dir_okay=False, path_type=Path)
+)
+@click.argument(
+    "label_files", metavar="LABELS...", nargs=-1, required=True, type=click.Path(path_type=Path)
+)
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(["stir", "tapvid"]),
+    required=True,
+    help="stir: start and end JSON files (or the start file, the end file beside it); "
+    "tapvid: one .npz or TAP-Vid pickle.",
+)
+@click.option(
+    "--size",
+    default=None,
+    metavar="WxH",
+    help="Frame size of the tracks, to scale TAP-Vid's normalised points (default: its video).",
+)
+@click.option("--sequence", default=None, help="The sequence / video when the labels hold several.")
+@click.option(
+    "--match",
+    type=click.Choice(["order", "nearest"]),
+    default=None,
+    help="Label points to track points: by order, or nearest on each label point's first "
+    "visible frame (default: nearest for stir, order for tapvid).",
+)
+@click.option(
+    "--tolerance",
+    type=click.FloatRange(0, None, min_open=True),
+    default=3.0,
+    show_default=True,
+    help="Largest label-to-track distance (px) when matching by nearest.",
+)
+@click.option(
+    "--query-frame",
+    default="first",
+    show_default=True,
+    metavar="first|none|K",
+    help="Frame left out of the scores: each label point's first visible frame (the query "
+    "frame, error 0 by construction), none, or frame K.",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the scores as JSON.")
+def score_tracks_command(
+    tracks_file: Path,
+    label_files: tuple[Path, ...],
+    fmt: str,
+    size: str | None,
+    sequence: str | None,
+    match: str | None,
+    tolerance: float,
+    query_frame: str,
+    as_json: bool,
+) -> None:
+    """Score TRACKS.npz against STIR or TAP-Vid labels (end-point error, STIR delta_avg, ...)."""
+    from tt_viz.io.labels import read_stir_labels, read_tapvid_labels
+    from tt_viz.io.tracks import read_tracks
+    from tt_viz.tracking.metrics import match_points, score_tracks
+
+    frame_size = _parse_size(size, "--size") if size is not None else None
+    if fmt == "stir" and frame_size is not None:
+        raise click.UsageError("--size is for --format tapvid (STIR labels are in pixels)")
+    if fmt == "tapvid" and len(label_files) != 1:
+        raise click.UsageError(f"--format tapvid takes one LABELS file, got {len(label_files)}")
+    if query_frame not in ("first", "none"):
+        try:
+            fixed_query = int(query_frame)
+        except ValueError:
+            raise click.BadParameter(
+                f"expected first, none or a frame number, got {query_frame!r}",
+                param_hint="--query-frame",
+            ) from None
+    source = str(label_files[0])
+    try:
+        tracks = read_tracks(tracks_file)
+        if fmt == "stir":
+            labels = read_stir_labels(label_files, n_frames=tracks.n_frames, sequence=sequence)
+        else:
+            labels = read_tapvid_labels(label_files[0], size=frame_size, sequence=sequence)
+        if labels.frames.max() >= tracks.n_frames:
+            raise InputError(
+                f"{source}: labels reach frame {int(labels.frames.max())}, the tracks in "
+                f"{tracks_file} have {tracks.n_frames} frames"
+            )
+        # The label points to match: all (paired), or those on the first label frame (STIR).
+        ref = np.arange(labels.n_points) if labels.paired else np.flatnonzero(labels.visible[0])
+        method = match or ("nearest" if fmt == "stir" else "order")
+        try:
+            order = match_points(
+                tracks.xy,
+                labels.xy[:, ref],
+                labels.visible[:, ref],
+                frames=labels.frames,
+                method=method,
+                tolerance=tolerance,
+            )
+        except ValueError as err:
+            raise InputError(f"{source}: {err} (tracks: {tracks_file})") from None
+        if query_frame == "first":
+            exclude = labels.frames[labels.visible[:, ref].argmax(axis=0)]
+        elif query_frame == "none":
+            exclude = None
+        else:
+            exclude = fixed_query
+        scores = score_tracks(
+            tracks.xy[:, order],
+            tracks.visible[:, order],
+            labels.xy if not labels.paired else labels.xy[:, ref],
+            labels.visible if not labels.paired else labels.visible[:, ref],
+            frames=labels.frames,
+            exclude_frame=exclude,
+            nearest=not labels.paired,
+        ).as_dict()
+    except InputError as err:
+        _fail_on_input(err)
+    if as_json:
+        click.echo(json.dumps(scores, indent=2))
+        return
+    what = f"sequence {labels.sequence!r}" if labels.sequence is not None else source
+    click.echo(
+        _score_table(
+            scores,
+            f"score-tracks: {tracks_file} against {fmt} labels ({what}), match by {method}",
+        )
+    )
+
+
 @main.command()
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--web", is_flag=True, help="Serve the web viewer on 127.0.0.1 instead.")
