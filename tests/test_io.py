@@ -141,6 +141,43 @@ def test_tracks_errors(tmp_path, arrays, message):
         read_tracks(tmp_path / "bad.npz")
 
 
+def test_tracks_confidence_round_trip_select_and_default(tmp_path):
+    tr = _tracks()
+    conf = np.where(tr.visible, 0.25 + 0.5 * np.arange(3)[None, :] / 2, 0.0)
+    with_conf = Tracks(xy=tr.xy, visible=tr.visible, ids=tr.ids, confidence=conf)
+    write_tracks(tmp_path / "c.npz", with_conf)
+    back = read_tracks(tmp_path / "c.npz")
+    np.testing.assert_array_equal(back.confidence, conf)
+    np.testing.assert_array_equal(back.effective_confidence, conf)
+    np.testing.assert_array_equal(back.select(["p2", "p0"]).confidence, conf[:, [2, 0]])
+    # Old files without the array read as before: 1 where visible, 0 where hidden.
+    write_tracks(tmp_path / "old.npz", tr)
+    with np.load(tmp_path / "old.npz") as data:
+        assert "confidence" not in data
+    old = read_tracks(tmp_path / "old.npz")
+    assert old.confidence is None and old.select(["p1"]).confidence is None
+    np.testing.assert_array_equal(old.effective_confidence, tr.visible.astype(float))
+
+
+@pytest.mark.parametrize(
+    ("confidence", "message"),
+    [
+        (np.full((4, 2), 0.5), r"'confidence' must have shape \(4, 3\)"),
+        (np.full((4, 3), 1.5), r"'confidence' must lie in \[0, 1\]"),
+        (np.full((4, 3), -0.1), r"'confidence' must lie in \[0, 1\]"),
+        (np.full((4, 3), np.nan), "'confidence' has 12 non-finite"),
+        (np.full((4, 3), "high"), "'confidence' must be numeric"),
+    ],
+)
+def test_tracks_bad_confidence_names_the_file(tmp_path, confidence, message):
+    tr = _tracks()
+    path = tmp_path / "tracks.npz"
+    np.savez(path, xy=tr.xy, visible=tr.visible, ids=tr.ids, confidence=confidence)
+    with pytest.raises(InputError, match=message) as info:
+        read_tracks(path)
+    assert str(path) in str(info.value)
+
+
 def test_frame_numbers():
     from pathlib import Path
 

@@ -1,4 +1,5 @@
-"""``tracks.npz``: point tracks made here or elsewhere (xy, visible and ids arrays)."""
+"""``tracks.npz``: point tracks made here or elsewhere (xy, visible, ids and, optionally,
+confidence arrays)."""
 
 from __future__ import annotations
 
@@ -25,15 +26,26 @@ class Tracks:
         Whether each point is seen in each frame.
     ids : ndarray of str, shape (N,)
         Landmark ids, matching ``landmarks.json``.
+    confidence : ndarray, shape (T, N), optional
+        The tracker's score in [0, 1] per point and frame, or None when the source gave none
+        (then 1 where visible and 0 where hidden: see :attr:`effective_confidence`).
     """
 
     xy: NDArray[np.float64]
     visible: NDArray[np.bool_]
     ids: NDArray[np.str_]
+    confidence: NDArray[np.float64] | None = None
 
     @property
     def n_frames(self) -> int:
         return int(self.xy.shape[0])
+
+    @property
+    def effective_confidence(self) -> NDArray[np.float64]:
+        """The confidence, shape (T, N): the stored one, or 1 where visible and 0 where not."""
+        if self.confidence is None:
+            return self.visible.astype(np.float64)
+        return np.asarray(self.confidence, dtype=np.float64)
 
     def validate(self, source: str = "tracks") -> Tracks:
         """Check shapes and values; return self."""
@@ -57,6 +69,8 @@ class Tracks:
             )
         if len(set(ids.tolist())) != len(ids):
             raise InputError(f"{source}: 'ids' has duplicates")
+        if self.confidence is not None:
+            check_confidence(self.confidence, xy.shape[:2], source)
         return self
 
     def select(self, ids: NDArray[np.str_] | list[str], source: str = "tracks") -> Tracks:
@@ -68,7 +82,42 @@ class Tracks:
                 f"{source}: no track for landmark id(s) {missing[:5]} of landmarks.json"
             )
         order = np.array([index[lid] for lid in ids], dtype=np.intp)
-        return Tracks(xy=self.xy[:, order], visible=self.visible[:, order], ids=self.ids[order])
+        conf = None if self.confidence is None else self.confidence[:, order]
+        return Tracks(
+            xy=self.xy[:, order],
+            visible=self.visible[:, order],
+            ids=self.ids[order],
+            confidence=conf,
+        )
+
+
+def check_confidence(
+    confidence: NDArray[np.generic], shape: tuple[int, ...], source: str = "tracks"
+) -> None:
+    """Check a confidence array: numeric, shape ``shape`` (T, N), finite, within [0, 1].
+
+    Raises
+    ------
+    InputError
+        Naming ``source`` and the problem.
+    """
+    c = np.asarray(confidence)
+    if c.dtype == object or not (np.issubdtype(c.dtype, np.number) or c.dtype == np.bool_):
+        raise InputError(f"{source}: 'confidence' must be numeric, got dtype {c.dtype}")
+    if c.shape != tuple(shape):
+        raise InputError(
+            f"{source}: 'confidence' must have shape {tuple(shape)} to match 'xy', got {c.shape}"
+        )
+    c = c.astype(np.float64)
+    if not np.isfinite(c).all():
+        raise InputError(
+            f"{source}: 'confidence' has {int((~np.isfinite(c)).sum())} non-finite value(s)"
+        )
+    if c.size and (c.min() < 0.0 or c.max() > 1.0):
+        raise InputError(
+            f"{source}: 'confidence' must lie in [0, 1], got values in "
+            f"[{c.min():.3g}, {c.max():.3g}]"
+        )
 
 
 def read_tracks(path: str | Path) -> Tracks:
@@ -83,6 +132,7 @@ def read_tracks(path: str | Path) -> Tracks:
             xy = np.asarray(data["xy"])
             visible = np.asarray(data["visible"])
             ids = np.asarray(data["ids"])
+            confidence = np.asarray(data["confidence"]) if "confidence" in data else None
     except FileNotFoundError:
         raise InputError(f"{source}: file not found") from None
     except (zipfile.BadZipFile, ValueError, OSError) as err:
@@ -96,21 +146,31 @@ def read_tracks(path: str | Path) -> Tracks:
             raise InputError(f"{source}: 'visible' must be boolean (or 0/1)")
     if not (np.issubdtype(ids.dtype, np.str_) or ids.dtype == object):
         raise InputError(f"{source}: 'ids' must be strings, got dtype {ids.dtype}")
+    if confidence is not None:
+        if not (np.issubdtype(confidence.dtype, np.number) or confidence.dtype == np.bool_):
+            raise InputError(
+                f"{source}: 'confidence' must be numeric, got dtype {confidence.dtype}"
+            )
+        confidence = confidence.astype(np.float64)  # shape and range: checked by validate
     tracks = Tracks(
         xy=xy.astype(np.float64),
         visible=visible.astype(bool),
         ids=ids.astype(str),
+        confidence=confidence,
     )
     return tracks.validate(source)
 
 
 def write_tracks(path: str | Path, tracks: Tracks) -> None:
-    """Write ``tracks.npz`` atomically (temporary file, then rename)."""
+    """Write ``tracks.npz`` atomically (temporary file, then rename); ``confidence`` only when the
+    tracks have one."""
     tracks.validate(str(path))
+    arrays = {
+        "xy": np.asarray(tracks.xy, dtype=np.float64),
+        "visible": np.asarray(tracks.visible, dtype=bool),
+        "ids": np.asarray(tracks.ids, dtype=str),
+    }
+    if tracks.confidence is not None:
+        arrays["confidence"] = np.asarray(tracks.confidence, dtype=np.float64)
     with atomic_destination(path, suffix=".npz") as tmp:
-        np.savez_compressed(
-            tmp,
-            xy=np.asarray(tracks.xy, dtype=np.float64),
-            visible=np.asarray(tracks.visible, dtype=bool),
-            ids=np.asarray(tracks.ids, dtype=str),
-        )
+        np.savez_compressed(tmp, **arrays)
