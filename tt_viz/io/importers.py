@@ -4,7 +4,9 @@ Converters
 ----------
 :func:`tracks_from_locotrack`, :func:`tracks_from_tapir` and :func:`tracks_from_cotracker` take
 the arrays those models return, in their own layouts, and give ``Tracks`` (``xy`` (T, N, 2),
-``visible`` (T, N)):
+``visible`` (T, N), and ``confidence`` (T, N) where the source gives a probability: LocoTrack /
+TAPIR's ``(1 - sigmoid(occ)) * (1 - sigmoid(dist))`` from logits, CoTracker's visibility
+probability; boolean visibility gives none):
 
 =========== ====================== ========================================= ==============
 format      tracks                 visibility                                queries
@@ -55,6 +57,7 @@ convention: the image's edges map onto each other).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -159,6 +162,12 @@ def tracks_from_locotrack(
     threshold : visibility threshold.
     source : names the data in error messages (the file, say).
 
+    Returns
+    -------
+    Tracks
+        With ``confidence`` the visibility probability ``p`` (T, N) when ``occlusion`` holds logits
+        or ``expected_dist`` is given; None for boolean occlusion alone.
+
     Raises
     ------
     InputError
@@ -172,6 +181,7 @@ def tracks_from_locotrack(
     occ = _squeeze_batch(occ_raw, 2, "occlusion", "(N, T)", source)
     if occ.shape != (n, t):
         raise InputError(f"{source}: 'occlusion' must have shape {(n, t)}, got {occ.shape}")
+    has_probability = occ.dtype != np.bool_ or expected_dist is not None
     if occ.dtype == np.bool_:
         p = (~occ).astype(np.float64)
     else:
@@ -196,6 +206,7 @@ def tracks_from_locotrack(
         xy=_scaled(xy.transpose(1, 0, 2).copy(), scale),
         visible=visible.T.copy(),
         ids=_ids(ids, n, source),
+        confidence=np.clip(p.T, 0.0, 1.0) if has_probability else None,
     ).validate(source)
 
 
@@ -239,13 +250,15 @@ def tracks_from_cotracker(
     tracks : array, shape (T, N, 2) or (1, T, N, 2)
         Positions ``(x, y)`` in pixels (``pred_tracks``).
     visibility : array, shape (T, N) or (1, T, N), optional
-        Booleans, or probabilities (visible above ``threshold``); all visible if None.
+        Booleans, or probabilities (visible above ``threshold``; kept, clipped to [0, 1], as the
+        tracks' ``confidence``); all visible if None.
     ids, scale, source : as :func:`tracks_from_locotrack`.
     """
     xy = _squeeze_batch(_float_array(tracks, "tracks", source), 3, "tracks", "(T, N, 2)", source)
     if xy.shape[-1] != 2:
         raise InputError(f"{source}: 'tracks' must have shape (T, N, 2), got {xy.shape}")
     t, n = xy.shape[:2]
+    confidence = None
     if visibility is None:
         visible = np.ones((t, n), bool)
     else:
@@ -258,10 +271,14 @@ def tracks_from_cotracker(
             vf = _float_array(v, "visibility", source)
             _check_finite(vf, "visibility", source)
             visible = vf > threshold
+            confidence = np.clip(vf, 0.0, 1.0)
     _check_finite(xy, "tracks", source)
-    return Tracks(xy=_scaled(xy.copy(), scale), visible=visible, ids=_ids(ids, n, source)).validate(
-        source
-    )
+    return Tracks(
+        xy=_scaled(xy.copy(), scale),
+        visible=visible,
+        ids=_ids(ids, n, source),
+        confidence=confidence,
+    ).validate(source)
 
 
 def _get(data: dict[str, NDArray], role: str) -> NDArray | None:
@@ -406,7 +423,7 @@ def import_tracks(
         fid = np.asarray(file_ids).astype(str).reshape(-1)
         if fid.shape[0] != n:
             raise InputError(f"{source}: 'ids' has {fid.shape[0]} entries for {n} tracked points")
-        named = Tracks(xy=tracks.xy, visible=tracks.visible, ids=fid).validate(source)
+        named = replace(tracks, ids=fid).validate(source)
         return named.select(ann_ids, source)
     if match == "order":
         if n != ann_ids.size:
@@ -414,7 +431,7 @@ def import_tracks(
                 f"{source}: {n} tracked points but {ann_ids.size} landmarks; match by order "
                 "needs equal counts (or store 'queries' or 'ids' in the file)"
             )
-        return Tracks(xy=tracks.xy, visible=tracks.visible, ids=ann_ids).validate(source)
+        return replace(tracks, ids=ann_ids).validate(source)
 
     # match == "queries"
     if queries is None:
@@ -444,6 +461,4 @@ def import_tracks(
             f"convention ({'(t, x, y)' if format == 'cotracker' else '(t, y, x)'} for {format}) "
             "and video_size"
         )
-    return Tracks(xy=tracks.xy[:, order], visible=tracks.visible[:, order], ids=ann_ids).validate(
-        source
-    )
+    return replace(tracks.select(tracks.ids[order], source), ids=ann_ids).validate(source)

@@ -119,7 +119,11 @@ def track_landmarks(
     Returns
     -------
     Tracks
-        ``xy`` (T, N, 2), ``visible`` (T, N), ``ids`` (N,) in the annotation's order.
+        ``xy`` (T, N, 2), ``visible`` (T, N), ``ids`` (N,) in the annotation's order, and
+        ``confidence`` (T, N): the point tracker's (clipped to [0, 1]; 1 where visible, 0 where
+        not for a tracker that gives none) and, for tool landmarks placed from the masks, 1 where
+        the frame's mask gave a pose and 0 where the pose was carried from another frame. Without
+        masks and a tracker that gives no confidence, ``confidence`` is None.
     """
     tracker = tracker if tracker is not None else LKTracker()
     ids = annotation.ids
@@ -134,7 +138,8 @@ def track_landmarks(
             )
         else:
             res = tracker.track(frames, n_frames, all_xy, annotation.frame, None, progress)
-        return Tracks(xy=res.xy, visible=res.visible, ids=ids).validate("tracking")
+        conf = None if res.confidence is None else _confidence(res)
+        return Tracks(xy=res.xy, visible=res.visible, ids=ids, confidence=conf).validate("tracking")
 
     tissue = annotation.indices("tissue")
     recorder = _PoseRecorder(masks, n_frames)
@@ -144,8 +149,18 @@ def track_landmarks(
     tool = fuse_tool_landmarks(annotation, poses, recorder.size)
     xy = np.empty((n_frames, n, 2))
     visible = np.zeros((n_frames, n), bool)
+    confidence = np.zeros((n_frames, n))
     xy[:, tissue] = res.xy
     visible[:, tissue] = res.visible
+    confidence[:, tissue] = _confidence(res)
     xy[:, tool.index] = tool.xy
     visible[:, tool.index] = tool.visible
-    return Tracks(xy=xy, visible=visible, ids=ids).validate("tracking")
+    confidence[:, tool.index] = tool.from_mask[:, None]
+    return Tracks(xy=xy, visible=visible, ids=ids, confidence=confidence).validate("tracking")
+
+
+def _confidence(res: TrackResult) -> NDArray[np.float64]:
+    """A tracker's confidence as a (T, N) array in [0, 1] (NaN -> 0); from ``visible`` if none."""
+    if res.confidence is None:
+        return res.visible.astype(np.float64)
+    return np.clip(np.nan_to_num(np.asarray(res.confidence, dtype=np.float64), nan=0.0), 0.0, 1.0)
