@@ -6,6 +6,7 @@ from hypothesis import strategies as st
 from tt_viz.frames import (
     absolute_pose,
     assign_regions,
+    frame_ranges,
     reference_frames,
     region_gaussians,
     relative_pose,
@@ -72,9 +73,71 @@ def test_region_gaussians_visible_only_and_carry():
     np.testing.assert_array_equal(g.means[0, 1], g.means[1, 1])
     assert g.n_visible[2, 0] == 0 and g.n_visible[0, 1] == 1
     assert np.isfinite(g.means).all() and np.isfinite(g.covariances).all()
+    # A region never seen: the Gaussian of its points' estimates, flagged, with a warning.
     vis[:, :per] = False
-    with pytest.raises(ValueError, match="never have 3 visible"):
-        region_gaussians(xy, vis, labels, 2)
+    with pytest.warns(UserWarning, match=r"region\(s\) \[0\] never have 3 visible"):
+        g = region_gaussians(xy, vis, labels, 2)
+    np.testing.assert_allclose(g.means[:, 0], xy[:, :per].mean(axis=1))
+    np.testing.assert_allclose(g.covariances[3, 0], np.cov(xy[3, :per].T))
+    assert not g.valid[:, 0].any() and g.never_valid.tolist() == [True, False]
+    assert (g.frames_since_valid[:, 0] == -1).all()
+    with pytest.warns(UserWarning, match=r"\['left'\]"):
+        region_gaussians(xy, vis, labels, 2, names=("left", "right"))
+
+
+def _two_regions(T=14):
+    """Region 0: 4 points, region 1: 2 points; positions change from frame to frame."""
+    rng = np.random.default_rng(5)
+    labels = np.array([0, 0, 0, 0, 1, 1])
+    base = np.array([[0, 0], [10, 0], [0, 10], [10, 12], [50, 50], [60, 52]], dtype=float)
+    xy = base[None] + rng.normal(scale=2.0, size=(T, 6, 2))
+    return xy, np.ones((T, 6), dtype=bool), labels
+
+
+def test_region_hidden_for_a_stretch_carries_the_last_gaussian_with_growing_covariance():
+    xy, vis, labels = _two_regions()
+    vis[5:10, :4] = False  # region 0 hidden for frames 5-9
+    rate = 2.5
+    g = region_gaussians(xy, vis, labels, 2, min_points=3, process_noise_px2=rate)
+    mean4, cov4 = xy[4, :4].mean(axis=0), np.cov(xy[4, :4].T)
+    np.testing.assert_allclose(g.means[4, 0], mean4)
+    for k in range(5, 10):
+        np.testing.assert_array_equal(g.means[k, 0], g.means[4, 0])  # frame 4's mean, exactly
+        np.testing.assert_allclose(g.covariances[k, 0], cov4 + rate * (k - 4) * np.eye(2))
+        assert not g.valid[k, 0] and g.frames_since_valid[k, 0] == k - 4
+    np.testing.assert_allclose(g.covariances[10, 0], np.cov(xy[10, :4].T))  # seen again
+    assert g.valid[10:, 0].all() and (g.frames_since_valid[10:, 0] == 0).all()
+    assert g.valid[:, 1].all() and (g.frames_since_valid[:, 1] == 0).all()
+    np.testing.assert_array_equal(g.n_visible[5:10, 0], 0)
+    # Hidden at the start: the first valid Gaussian, grown with the distance to it.
+    vis[:3, :4] = False
+    g = region_gaussians(xy, vis, labels, 2, process_noise_px2=rate)
+    np.testing.assert_array_equal(g.frames_since_valid[:4, 0], [3, 2, 1, 0])
+    np.testing.assert_allclose(g.covariances[0, 0], np.cov(xy[3, :4].T) + 3 * rate * np.eye(2))
+    np.testing.assert_array_equal(g.means[0, 0], g.means[3, 0])
+
+
+def test_two_point_region_is_valid_with_both_points_visible():
+    xy, vis, labels = _two_regions()
+    vis[3, 4] = False  # region 1 (2 landmarks) loses one point at frame 3
+    g = region_gaussians(xy, vis, labels, 2, min_points=3)
+    np.testing.assert_array_equal(g.min_visible, [3, 2])
+    assert g.valid[:, 1].sum() == len(xy) - 1 and not g.valid[3, 1]
+    np.testing.assert_allclose(g.means[2, 1], xy[2, 4:].mean(axis=0))
+    np.testing.assert_allclose(g.covariances[2, 1], np.cov(xy[2, 4:].T))
+    np.testing.assert_allclose(g.covariances[3, 1], np.cov(xy[2, 4:].T) + 1.0 * np.eye(2))
+    # min_points is never below 2, whatever the region size.
+    with pytest.raises(ValueError, match="at least 2"):
+        region_gaussians(xy, vis, labels, 2, min_points=1)
+    with pytest.raises(ValueError, match="process_noise_px2"):
+        region_gaussians(xy, vis, labels, 2, process_noise_px2=-1.0)
+
+
+def test_frame_ranges_are_inclusive_runs():
+    flags = np.array([1, 1, 0, 0, 1, 0, 1], dtype=bool)
+    assert frame_ranges(flags).tolist() == [[0, 1], [4, 4], [6, 6]]
+    assert frame_ranges(np.zeros(4, bool)).shape == (0, 2)
+    assert frame_ranges(np.ones(4, bool)).tolist() == [[0, 3]]
 
 
 def test_reference_frame_recovers_rigid_motion():

@@ -151,6 +151,45 @@ def _fmt(v: object, unit: str) -> str:
     return "-" if v is None else f"{v:.2f}{unit}"
 
 
+MAX_RANGES_SHOWN = 8
+"""Frame ranges listed per unreliable region in the run summary (the rest are counted)."""
+
+
+def _compact_ranges(ranges: Sequence[Sequence[int]]) -> str:
+    """``[[5, 9], [12, 12]]`` as ``5-9, 12``; more than :data:`MAX_RANGES_SHOWN` are counted."""
+    parts = [f"{a}" if a == b else f"{a}-{b}" for a, b in ranges[:MAX_RANGES_SHOWN]]
+    if len(ranges) > MAX_RANGES_SHOWN:
+        parts.append(f"+{len(ranges) - MAX_RANGES_SHOWN} more")
+    return ", ".join(parts)
+
+
+def _unreliable_lines(metrics: dict[str, object]) -> list[str]:
+    """One line per (session, region) whose Gaussian was carried somewhere: where, how long."""
+    lines: list[str] = []
+    sessions = metrics.get("sessions", {})
+    assert isinstance(sessions, dict)
+    for name, s in sessions.items():
+        tr = s.get("tracking", {})
+        never = set(tr.get("regions_never_valid", []))
+        need = tr.get("region_min_visible", {})
+        for region, ranges in tr.get("region_carried_ranges", {}).items():
+            if not ranges:
+                continue
+            n = tr["region_frames_carried"][region]
+            if region in never:
+                what = (
+                    f"never {need.get(region, '?')} visible points: all {n} frames "
+                    "(Gaussian of its points' estimates)"
+                )
+            else:
+                what = f"frames {_compact_ranges(ranges)} ({n} of {s['frames']} carried)"
+            lines.append(f"  {name} / {region}: {what}")
+    if lines:
+        lines.insert(0, "  unreliable regions (too few visible points; last Gaussian carried):")
+        lines.insert(0, "")
+    return lines
+
+
 def _summary(result: RunResult, out: Path, extra_rrd: Path | None) -> str:
     m = result.metrics
     lines = ["", "tt-viz: done", ""]
@@ -164,6 +203,7 @@ def _summary(result: RunResult, out: Path, extra_rrd: Path | None) -> str:
     ratio = m["test"].get("position_ratio")
     if ratio is not None:
         lines.append(f"  test/train position error: {ratio:.2f}x")
+    lines += _unreliable_lines(m)
     lines += [
         "",
         f"  predictions  {out / 'predictions.csv'}",

@@ -5,6 +5,8 @@ Every function is vectorised over frames: inputs carry a leading time axis of le
 
 from __future__ import annotations
 
+import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -89,6 +91,12 @@ def assign_regions(
     return Regions(names=tuple(names), landmark_index=tissue, labels=labels, expert=expert)
 
 
+PROCESS_NOISE_PX2 = 1.0
+"""Default growth of a carried region Gaussian's covariance, px^2 per frame (on each axis): a
+region unseen for k frames keeps its last Gaussian with ``k * PROCESS_NOISE_PX2 * I`` added, so
+its standard deviation grows like ``sqrt(k)`` px (5 px after 25 frames)."""
+
+
 @dataclass(frozen=True)
 class RegionGaussians:
     """Per-frame Gaussian of each region's visible landmarks.
@@ -98,14 +106,36 @@ class RegionGaussians:
     means : shape (T, K, 2), pixels.
     covariances : shape (T, K, 2, 2), pixels^2.
     n_visible : shape (T, K), visible landmarks used at each frame.
-    valid : shape (T, K); False where too few points were visible and the Gaussian was carried
-        from the nearest valid frame (the previous one, or the first valid one at the start).
+    valid : shape (T, K); False where too few points were visible (see :func:`region_gaussians`)
+        and the Gaussian was carried from the nearest valid frame (the previous one, or the
+        first valid one at the start), its covariance grown with the frames since.
+    frames_since_valid : shape (T, K), 0 where valid, else the number of frames to the valid
+        frame the Gaussian was carried from; -1 in every frame of a region that is never valid
+        (its Gaussian is then the one of all its points' tracker estimates).
+    min_visible : shape (K,), the fewest visible points that make a region's Gaussian valid.
     """
 
     means: Array
     covariances: Array
     n_visible: NDArray[np.intp]
     valid: NDArray[np.bool_]
+    frames_since_valid: NDArray[np.intp]
+    min_visible: NDArray[np.intp]
+
+    @property
+    def never_valid(self) -> NDArray[np.bool_]:
+        """Regions never valid in the session, shape (K,)."""
+        return ~self.valid.any(axis=0)
+
+
+def _weighted_gaussians(xy: Array, w: Array) -> tuple[Array, Array, Array]:
+    """Per frame and region: weight sum (T, K), mean (T, K, 2), covariance with ddof=1
+    (T, K, 2, 2) of the points ``xy`` (T, M, 2) weighted by ``w`` (T, M, K) in {0, 1}."""
+    n = w.sum(axis=1)
+    means = np.einsum("tmk,tmd->tkd", w, xy) / np.maximum(n, 1.0)[..., None]
+    diff = xy[:, :, None, :] - means[:, None, :, :]  # (T, M, K, 2)
+    covs = np.einsum("tmki,tmkj->tkij", diff * w[..., None], diff)
+    return n, means, covs / np.maximum(n - 1.0, 1.0)[..., None, None]
 
 
 def region_gaussians(
@@ -115,53 +145,92 @@ def region_gaussians(
     n_regions: int,
     *,
     min_points: int = 3,
+    process_noise_px2: float = PROCESS_NOISE_PX2,
+    names: Sequence[str] | None = None,
 ) -> RegionGaussians:
     """Mean and covariance (ddof=1) of each region from its visible points, per frame.
 
+    A region's Gaussian is valid at a frame when at least ``max(2, min(min_points, M_k))`` of
+    its ``M_k`` landmarks are visible (so a region of two landmarks, which landmarks.json allows,
+    is valid when both are seen). Where it is not valid, the region keeps its last valid Gaussian
+    (the first valid one before any) with the covariance grown by
+    ``process_noise_px2 * frames_since_valid * I``. A region never valid in the whole session gets
+    the per-frame Gaussian of all its points' tracker estimates (``xy`` is finite everywhere), is
+    flagged invalid in every frame and a warning is issued. Hidden points never make this raise.
+
     Parameters
     ----------
-    xy : shape (T, M, 2), tissue landmark positions.
+    xy : shape (T, M, 2), tissue landmark positions (finite; hidden points carry an estimate).
     visible : shape (T, M).
     labels : shape (M,), region of each landmark in ``[0, n_regions)``.
-    min_points : fewest visible points for a region's Gaussian at a frame (>= 2).
+    min_points : fewest visible points for a region's Gaussian at a frame (>= 2), lowered to
+        the region's landmark count for smaller regions.
+    process_noise_px2 : covariance growth of a carried Gaussian, px^2 per frame (>= 0).
+    names : region names, for the warning (default: region indices).
 
     Raises
     ------
     ValueError
-        If a region never has ``min_points`` visible points.
+        For ``min_points < 2``, a negative ``process_noise_px2``, or a region without landmarks.
+
+    Warns
+    -----
+    UserWarning
+        When a region is never valid in the session.
     """
     xy = np.asarray(xy, dtype=np.float64)
     visible = np.asarray(visible, dtype=bool)
     if min_points < 2:
         raise ValueError(f"min_points must be at least 2, got {min_points}")
+    if not (np.isfinite(process_noise_px2) and process_noise_px2 >= 0):
+        raise ValueError(f"process_noise_px2 must be >= 0, got {process_noise_px2}")
     onehot = labels[:, None] == np.arange(n_regions)[None, :]  # (M, K)
+    sizes = onehot.sum(axis=0)
+    if (sizes < 1).any():
+        raise ValueError(f"region(s) {np.flatnonzero(sizes < 1).tolist()} have no landmarks")
+    need = np.maximum(np.minimum(min_points, sizes), 2)  # (K,)
     w = (visible[:, :, None] & onehot[None]).astype(np.float64)  # (T, M, K)
-    n = w.sum(axis=1)  # (T, K)
-    valid = n >= min_points
-    safe_n = np.maximum(n, 1.0)
-    means = np.einsum("tmk,tmd->tkd", w, xy) / safe_n[..., None]
-    diff = xy[:, :, None, :] - means[:, None, :, :]  # (T, M, K, 2)
-    wd = diff * w[..., None]
-    covs = np.einsum("tmki,tmkj->tkij", wd, diff) / np.maximum(n - 1.0, 1.0)[..., None, None]
-    never = ~valid.any(axis=0)
-    if never.any():
-        raise ValueError(
-            f"region(s) {np.flatnonzero(never).tolist()} never have {min_points} visible points"
-        )
+    n, means, covs = _weighted_gaussians(xy, w)
+    valid = n >= need[None, :]
+    T = xy.shape[0]
+    k = np.arange(T)[:, None]
     # Index of the frame each value is taken from: the last valid frame so far, or the first
     # valid frame for a region that starts hidden.
-    T = xy.shape[0]
-    idx = np.where(valid, np.arange(T)[:, None], -1)
-    idx = np.maximum.accumulate(idx, axis=0)
-    first = valid.argmax(axis=0)
-    idx = np.where(idx < 0, first[None, :], idx)
+    idx = np.maximum.accumulate(np.where(valid, k, -1), axis=0)
+    idx = np.where(idx < 0, valid.argmax(axis=0)[None, :], idx)
     cols = np.arange(n_regions)[None, :]
+    since = np.abs(k - idx)
+    out_means = means[idx, cols]
+    out_covs = covs[idx, cols] + (process_noise_px2 * since)[..., None, None] * np.eye(2)
+    never = ~valid.any(axis=0)
+    if never.any():
+        all_w = np.broadcast_to(onehot[None].astype(np.float64), w.shape)
+        _, est_means, est_covs = _weighted_gaussians(xy, all_w)
+        out_means[:, never] = est_means[:, never]
+        out_covs[:, never] = est_covs[:, never]
+        since[:, never] = -1
+        which = [names[r] if names is not None else r for r in np.flatnonzero(never).tolist()]
+        counts = "/".join(str(c) for c in sorted(set(need[never].tolist())))
+        warnings.warn(
+            f"region(s) {which} never have {counts} visible points: their Gaussian is the one "
+            "of their points' tracker estimates, unreliable in every frame",
+            stacklevel=2,
+        )
     return RegionGaussians(
-        means=means[idx, cols],
-        covariances=covs[idx, cols],
+        means=out_means,
+        covariances=out_covs,
         n_visible=n.astype(np.intp),
         valid=valid,
+        frames_since_valid=since.astype(np.intp),
+        min_visible=need.astype(np.intp),
     )
+
+
+def frame_ranges(flags: NDArray[np.bool_]) -> NDArray[np.intp]:
+    """The runs of True in ``flags`` (T,) as inclusive ``[start, end]`` rows, shape (R, 2)."""
+    f = np.concatenate([[False], np.asarray(flags, dtype=bool), [False]])
+    edges = np.flatnonzero(f[1:] != f[:-1])
+    return (edges.reshape(-1, 2) - np.array([0, 1])).astype(np.intp)
 
 
 @dataclass(frozen=True)

@@ -16,10 +16,12 @@ from numpy.typing import NDArray
 
 from tt_viz.evaluate import Errors, holdout_last, session_errors, summarise
 from tt_viz.frames import (
+    PROCESS_NOISE_PX2,
     ReferenceFrames,
     RegionGaussians,
     Regions,
     assign_regions,
+    frame_ranges,
     reference_frames,
     region_gaussians,
     relative_pose,
@@ -106,12 +108,15 @@ class Settings:
     ----------
     test_frames : hold out the last N frames of each training session (paper protocol), or None.
     n_clusters : automatic regions for tissue landmarks without an expert cluster.
-    min_region_points : fewest visible points for a region's Gaussian at a frame.
+    min_region_points : fewest visible points for a region's Gaussian at a frame (lowered to the
+        region's landmark count for smaller regions, never below 2).
+    process_noise_px2 : growth of a carried region Gaussian's covariance, px^2 per frame.
     """
 
     test_frames: int | None = None
     n_clusters: int | None = None
     min_region_points: int = 3
+    process_noise_px2: float = PROCESS_NOISE_PX2
     model: dict[str, object] = field(default_factory=dict)
 
 
@@ -242,6 +247,8 @@ def tissue_stage(
         regions.labels,
         regions.n_regions,
         min_points=settings.min_region_points,
+        process_noise_px2=settings.process_noise_px2,
+        names=regions.names,
     )
     frames = reference_frames(gaussians.means, gaussians.covariances)
     return regions, gaussians, frames
@@ -268,18 +275,25 @@ def tool_stage(
 
 
 def _tracking_summary(r: SessionResult) -> dict[str, object]:
-    """How much of the session was seen: visible fractions and frames whose region Gaussian was
-    carried from another frame (too few visible points), per region."""
+    """How much of the session was seen: visible fractions, and per region the frames whose
+    Gaussian was carried from another frame (too few visible points): their count and inclusive
+    ``[start, end]`` ranges; regions never reliable in the session are listed apart."""
     vis = r.tracks.visible
     tissue = r.regions.landmark_index
     tool = np.setdiff1d(np.arange(vis.shape[1]), tissue)
-    carried = (~r.gaussians.valid).sum(axis=0)
+    g = r.gaussians
+    carried = (~g.valid).sum(axis=0)
+    names = r.regions.names
     return {
         "tissue_visible": float(vis[:, tissue].mean()),
         "tool_visible": float(vis[:, tool].mean()) if tool.size else None,
-        "region_frames_carried": {
-            name: int(n) for name, n in zip(r.regions.names, carried, strict=True)
+        "tissue_confidence": float(r.tracks.effective_confidence[:, tissue].mean()),
+        "region_frames_carried": {name: int(n) for name, n in zip(names, carried, strict=True)},
+        "region_carried_ranges": {
+            name: frame_ranges(~g.valid[:, j]).tolist() for j, name in enumerate(names)
         },
+        "region_min_visible": {name: int(n) for name, n in zip(names, g.min_visible, strict=True)},
+        "regions_never_valid": [name for name, v in zip(names, g.never_valid, strict=True) if v],
     }
 
 
@@ -394,6 +408,7 @@ def run_pipeline(
             "test_frames": settings.test_frames,
             "n_clusters": settings.n_clusters,
             "min_region_points": settings.min_region_points,
+            "process_noise_px2": settings.process_noise_px2,
             "regions": list(prepared[0].regions.names),
         },
     }
