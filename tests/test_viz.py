@@ -113,6 +113,7 @@ def test_blueprint_lays_out_every_view(recorded, summary):
         expected |= {("2D", paths.video(s.name)), ("3D", paths.session(s.name))}
         expected |= {("TimeSeries", f"{paths.plots(s.name)}/{q}") for q in paths.QUANTITIES}
         expected.add(("TimeSeries", f"{paths.plots(s.name)}/error"))
+        expected.add(("TimeSeries", paths.region_plots(s.name)))
     expected |= {("3D", paths.model(kind)) for kind in KINDS}
     assert views == expected
 
@@ -146,6 +147,7 @@ def test_entities_archetypes_and_row_counts(recorded, summary):
             paths.video(n): ({"AssetVideo", "VideoFrameReference"}, T),
             paths.landmarks(n): ({"Points2D"}, T),
             paths.trails(n): ({"LineStrips2D"}, T),
+            paths.lost(n): ({"Ellipses2D"}, T),
             paths.reference_frame(n): ({"Arrows2D"}, T),
             paths.tool(n, "observed"): ({"Arrows2D", "Points2D"}, T),
             paths.tool(n, "predicted"): ({"Arrows2D", "Points2D"}, T),
@@ -161,6 +163,8 @@ def test_entities_archetypes_and_row_counts(recorded, summary):
         for region in r.regions.names:
             expect[paths.region(n, region)] = ({"LineStrips2D"}, T)
             expect[paths.region_mean(n, region)] = ({"Points2D"}, T)
+            for series in paths.REGION_SERIES:
+                expect[paths.region_plot(n, region, series)] = ({"Scalars", "SeriesLines"}, T)
         for q in paths.QUANTITIES:
             for series in ("observed", *paths.GMR_SERIES):
                 expect[paths.plot(n, q, series)] = ({"Scalars", "SeriesLines"}, T)
@@ -221,6 +225,19 @@ def test_landmarks_positions_classes_visibility(recorded):
         base[roles == "tool_shaft"] = CLASS_TOOL_SHAFT
         base[r.regions.landmark_index] = CLASS_REGION + r.regions.labels
         np.testing.assert_array_equal(cls, np.where(r.tracks.visible, base, base + HIDDEN))
+        # Coloured by confidence (here the exact tracks: 1 where visible), hidden transparent.
+        colors = np.asarray(rows["Points2D:colors"], dtype=np.int64)  # packed RGBA
+        conf = r.tracks.effective_confidence
+        rgba = shapes.confidence_colors(conf, np.where(r.tracks.visible, 255, 0)).astype(np.int64)
+        packed = (rgba[..., 0] << 24) | (rgba[..., 1] << 16) | (rgba[..., 2] << 8) | rgba[..., 3]
+        np.testing.assert_array_equal(colors, packed)
+        # Hidden points as hollow circles at their estimates, frame by frame.
+        lost = read_columns(recorded.path, paths.lost(r.name))
+        assert len(lost["Ellipses2D:centers"]) == N_FRAMES
+        for k in range(N_FRAMES):
+            centers = _arr(lost["Ellipses2D:centers"][k]).reshape(-1, 2)
+            np.testing.assert_allclose(centers, r.tracks.xy[k][~r.tracks.visible[k]], **F32)
+        assert (~r.tracks.visible).any()  # the check above saw some
         static = read_columns(recorded.path, paths.landmarks(r.name), static=True)
         assert static["Points2D:labels"][0] == r.tracks.ids.tolist()
         trails = read_columns(recorded.path, paths.trails(r.name))

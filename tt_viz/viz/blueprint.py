@@ -1,9 +1,10 @@
 """The viewer layout stored in every recording (built in one function, as rerun's examples do).
 
 Left: the frame view (video with every 2D overlay), one tab per session, above the time series
-(x, y, angle with their GMR bands, and the errors). Right: the 3D reference-frame view per session,
-the model view per task frame and the run summary, each in tabs. The blueprint and selection
-panels start collapsed; the time panel shows its compact scrubber on the ``frame`` timeline.
+(x, y, angle with their GMR bands, the errors, the regions' visible points and reliability).
+Right: the 3D reference-frame view per session, the model view per task frame and the run
+summary, each in tabs. The blueprint and selection panels start collapsed; the time panel shows
+its compact scrubber on the ``frame`` timeline.
 """
 
 from __future__ import annotations
@@ -36,7 +37,8 @@ def model_view(kind: str) -> rrb.Spatial3DView:
 
 
 def series_views(name: str) -> rrb.Grid:
-    """The session's time series: x, y, angle (observed, GMR mean ±2σ) and the errors."""
+    """The session's time series: x, y, angle (observed, GMR mean ±2σ), the errors, and each
+    region's visible points and reliability."""
     units = {"x": "x (px)", "y": "y (px)", "angle": "angle (°)"}
     views: list[rrb.TimeSeriesView] = [
         rrb.TimeSeriesView(
@@ -50,6 +52,13 @@ def series_views(name: str) -> rrb.Grid:
         rrb.TimeSeriesView(
             origin=f"{paths.plots(name)}/error",
             name=f"{name}: position (px) and angle (°) errors, train / test",
+            plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop),
+        )
+    )
+    views.append(
+        rrb.TimeSeriesView(
+            origin=paths.region_plots(name),
+            name=f"{name}: visible points per region; reliable 1 / carried 0",
             plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop),
         )
     )

@@ -5,9 +5,14 @@ The tree (``<s>`` a session, ``<r>`` a region, ``<q>`` a quantity, ``<kind>`` a 
     run/readme, run/summary, run/metrics            text: what is where, the run, metrics (JSON)
     sessions/<s>                                     3D root = the image plane (x right, y down)
     sessions/<s>/video                               H.264 asset + one frame reference per frame
-    sessions/<s>/video/landmarks                     tracked landmarks (class = region / tool part)
+    sessions/<s>/video/landmarks                     tracked landmarks, coloured by confidence
+                                                     (class = region / tool part; hidden ones
+                                                     transparent)
     sessions/<s>/video/landmarks/trails              each landmark's last frames
-    sessions/<s>/video/regions/<r>                   the region's 1σ and 2σ ellipses
+    sessions/<s>/video/landmarks/lost                hidden landmarks as hollow circles at their
+                                                     estimated positions
+    sessions/<s>/video/regions/<r>                   the region's 1σ and 2σ ellipses (grey where
+                                                     the Gaussian is carried: unreliable)
     sessions/<s>/video/regions/<r>/mean              the region's mean
     sessions/<s>/video/reference_frame               PCA frame: e1, e2 scaled by the spreads
     sessions/<s>/video/tool/observed                 tracked tool pose (arrow along the shaft, tip)
@@ -26,6 +31,8 @@ The tree (``<s>`` a session, ``<r>`` a region, ``<q>`` a quantity, ``<kind>`` a 
     model/<kind>/gmr                                 GMR mean trajectory in that task frame
     plots/<s>/<q>/observed|gmr_mean|gmr_upper|gmr_lower    q in x, y, angle (px, px, degrees)
     plots/<s>/error/position_px/train|test, plots/<s>/error/angle_deg/train|test
+    plots/<s>/regions/<r>/visible_points|reliable     visible landmarks of the region per frame, and
+                                                     1 where its Gaussian is valid, 0 where carried
 """
 
 from __future__ import annotations
@@ -62,6 +69,11 @@ def landmarks(name: str) -> str:
 
 def trails(name: str) -> str:
     return f"{landmarks(name)}/trails"
+
+
+def lost(name: str) -> str:
+    """Hidden landmarks, drawn hollow."""
+    return f"{landmarks(name)}/lost"
 
 
 def region(name: str, region_name: str) -> str:
@@ -105,6 +117,18 @@ def plots(name: str) -> str:
 def plot(name: str, quantity: str, series: str) -> str:
     """``plots/<s>/<quantity>/<series>``; quantity ``x``, ``y``, ``angle``."""
     return f"{plots(name)}/{quantity}/{series}"
+
+
+REGION_SERIES = ("visible_points", "reliable")
+
+
+def region_plots(name: str) -> str:
+    return f"{plots(name)}/regions"
+
+
+def region_plot(name: str, region_name: str, series: str) -> str:
+    """``plots/<s>/regions/<r>/<series>``; series ``visible_points`` or ``reliable``."""
+    return f"{region_plots(name)}/{part(region_name)}/{series}"
 
 
 def error_plot(name: str, kind: str, split: str) -> str:

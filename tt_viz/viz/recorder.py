@@ -56,6 +56,10 @@ CLASS_REGION = 10
 """Region r has class ``CLASS_REGION + r``."""
 HIDDEN = 1000
 """Added to a landmark's class where it is not visible (drawn dimmed)."""
+LANDMARK_RADIUS = 4.0
+"""Radius of a drawn landmark, pixels; a hidden one is a hollow circle of this radius."""
+CARRIED_COLOR = (150, 150, 150)
+"""A region's ellipses and mean where its Gaussian is carried (unreliable)."""
 
 REGION_COLORS = (
     (46, 204, 113),
@@ -161,11 +165,14 @@ PCA tissue reference frame. Every stage of the pipeline is logged here.
 
 **Coordinates**: image pixels, x to the right, y down. Angles are in degrees in the plots.
 
-- `sessions/<s>/video`: the video (H.264) with overlays: tracked landmarks coloured by region or
-  tool part (dimmed where hidden) with {TRAIL_FRAMES}-frame trails; each region's Gaussian as its
-  1σ and 2σ ellipses and mean; the PCA reference frame (e1 red, e2 green, each scaled by the
-  spread of the region means along it); the tool pose, observed (yellow) and predicted by GMR
-  (blue, with its 1σ / 2σ position ellipses and each task frame's own prediction).
+- `sessions/<s>/video`: the video (H.264) with overlays: tracked landmarks coloured by the
+  tracker's confidence (red 0, yellow 0.5, green 1), hidden ones drawn hollow at their estimated
+  positions (`landmarks/lost`), with {TRAIL_FRAMES}-frame trails; each region's Gaussian as its
+  1σ and 2σ ellipses and mean, grey where too few of its points are visible and the last
+  Gaussian is carried (its covariance growing); the PCA reference frame (e1 red, e2 green, each
+  scaled by the spread of the region means along it); the tool pose, observed (yellow) and
+  predicted by GMR (blue, with its 1σ / 2σ position ellipses and each task frame's own
+  prediction).
 - `sessions/<s>/tissue_frame`: 3D transform hierarchy image → tissue reference frame → tool
   (observed `tool`, predicted `tool_predicted`).
 - `model/<frame>`: the TP-GMM components (1σ ellipsoids) in each task frame over (x, y, t), with
@@ -173,7 +180,8 @@ PCA tissue reference frame. Every stage of the pipeline is logged here.
   {TIME_SCALE_PX:g} px deep) so it is visible beside positions in pixels; the arrows are the
   components' mean tool directions.
 - `plots/<s>`: x, y and angle over time: observed, GMR mean and ±2σ; per-frame position and angle
-  errors, train and test frames as separate series.
+  errors, train and test frames as separate series; per region (`plots/<s>/regions/<r>`) its
+  visible landmarks and `reliable` (1 where its Gaussian is valid, 0 where carried).
 - `run/summary`: sessions, settings and metrics; `run/metrics`: the same metrics as JSON.
 """
 
@@ -412,23 +420,53 @@ class RecordingObserver:
     # -- tissue -----------------------------------------------------------------------------
 
     def _log_landmarks(self, name: str, tracks: Tracks, classes: NDArray[np.uint16]) -> None:
-        """Landmarks per frame (class dimmed where hidden) and their trails."""
+        """Landmarks per frame coloured by confidence (class dimmed and the point transparent
+        where hidden), hidden ones as hollow circles at their estimates, and the trails."""
         T, N = tracks.visible.shape
         k = np.arange(T)
         entity = paths.landmarks(name)
         self._static(
             entity,
-            rr.Points2D.from_fields(labels=tracks.ids.tolist(), radii=[4.0], show_labels=False),
+            rr.Points2D.from_fields(
+                labels=tracks.ids.tolist(), radii=[LANDMARK_RADIUS], show_labels=False
+            ),
         )
-        cls = np.where(tracks.visible, classes[None, :], classes[None, :] + HIDDEN)
+        vis = tracks.visible
+        conf = tracks.effective_confidence
+        cls = np.where(vis, classes[None, :], classes[None, :] + HIDDEN)
+        colors = shapes.confidence_colors(conf, np.where(vis, 255, 0))
         self._send(
             Columns.of(
                 entity,
                 rr.Points2D,
-                {"positions": tracks.xy.reshape(-1, 2), "class_ids": cls.reshape(-1)},
+                {
+                    "positions": tracks.xy.reshape(-1, 2),
+                    "class_ids": cls.reshape(-1),
+                    "colors": colors.reshape(-1, 4),
+                },
                 k,
                 T,
                 np.full(T, N),
+            )
+        )
+        # Hidden points: a ring at the estimate, as many per frame as are hidden (0 clears).
+        lost_entity = paths.lost(name)
+        self._static(lost_entity, rr.Ellipses2D.from_fields(line_radii=[1.0]))
+        hidden = ~vis  # row-major: frame by frame, like the rows
+        n_hidden = hidden.sum(axis=1)
+        self._send(
+            Columns.of(
+                lost_entity,
+                rr.Ellipses2D,
+                {
+                    "centers": tracks.xy[hidden],
+                    "half_sizes": np.full((int(n_hidden.sum()), 2), LANDMARK_RADIUS),
+                    "colors": shapes.confidence_colors(conf[hidden]),
+                    "class_ids": np.broadcast_to(classes[None, :], (T, N))[hidden],
+                },
+                k,
+                T,
+                n_hidden,
             )
         )
         trail_entity = paths.trails(name)
@@ -448,12 +486,16 @@ class RecordingObserver:
     def _log_region_gaussians(
         self, name: str, regions: Regions, gaussians: RegionGaussians
     ) -> None:
-        """Per region: its 1σ and 2σ ellipses (closed polylines) and its mean, per frame."""
+        """Per region: its 1σ and 2σ ellipses (closed polylines) and its mean, per frame, in the
+        region's colour where the Gaussian is valid and grey where it is carried."""
         T = gaussians.means.shape[0]
         k = np.arange(T)
         for r, region_name in enumerate(regions.names):
             mean = gaussians.means[:, r]
             cov = gaussians.covariances[:, r]
+            color = np.where(
+                gaussians.valid[:, r, None], np.array(region_color(r)), np.array(CARRIED_COLOR)
+            ).astype(np.uint8)  # (T, 3)
             entity = paths.region(name, region_name)
             cid = CLASS_REGION + r
             self._static(
@@ -470,7 +512,10 @@ class RecordingObserver:
                 Columns.of(
                     entity,
                     rr.LineStrips2D,
-                    {"strips": strips.reshape(T * len(SIGMAS), -1, 2)},
+                    {
+                        "strips": strips.reshape(T * len(SIGMAS), -1, 2),
+                        "colors": np.repeat(color, len(SIGMAS), axis=0),
+                    },
                     k,
                     T,
                     np.full(T, len(SIGMAS)),
@@ -483,7 +528,30 @@ class RecordingObserver:
                     class_ids=[cid], labels=[region_name], radii=[6.0], show_labels=False
                 ),
             )
-            self._send(Columns.of(mean_entity, rr.Points2D, {"positions": mean}, k, T))
+            self._send(
+                Columns.of(mean_entity, rr.Points2D, {"positions": mean, "colors": color}, k, T)
+            )
+            self._log_region_series(name, r, region_name, gaussians)
+
+    def _log_region_series(
+        self, name: str, r: int, region_name: str, gaussians: RegionGaussians
+    ) -> None:
+        """The region's visible landmarks per frame and its reliability (1 valid, 0 carried)."""
+        T = gaussians.means.shape[0]
+        k = np.arange(T)
+        for series, values, width in (
+            ("visible_points", gaussians.n_visible[:, r].astype(np.float64), 2.0),
+            ("reliable", gaussians.valid[:, r].astype(np.float64), 1.0),
+        ):
+            self._series(
+                paths.region_plot(name, region_name, series),
+                values,
+                k,
+                T,
+                label=f"{region_name} {series.replace('_', ' ')}",
+                color=region_color(r),
+                width=width,
+            )
 
     def _log_reference_frame(self, name: str, frames: ReferenceFrames) -> None:
         """The PCA frame as two arrows from its centre: spread_1 e1 and spread_2 e2."""

@@ -65,6 +65,32 @@ def ellipse_polylines(
     return np.asarray(mean)[..., None, :] + n_sigma * np.swapaxes(L @ circle.T, -1, -2)
 
 
+CONFIDENCE_STOPS = np.array([0.0, 0.5, 1.0])
+"""Confidence values of the colormap's stops."""
+CONFIDENCE_COLORS = np.array([[230.0, 40.0, 40.0], [250.0, 210.0, 40.0], [40.0, 210.0, 90.0]])
+"""RGB at each stop: red (0, lost) -> yellow (0.5) -> green (1, sure)."""
+
+
+def confidence_colors(confidence: Array, alpha: Array | float = 255) -> NDArray[np.uint8]:
+    """RGBA colours of confidences in [0, 1] (clipped), red -> yellow -> green, linear between.
+
+    Parameters
+    ----------
+    confidence : shape (...,).
+    alpha : opacity per value (broadcast to ``confidence``), 0..255.
+
+    Returns
+    -------
+    shape (..., 4), uint8.
+    """
+    c = np.clip(np.asarray(confidence, dtype=np.float64), 0.0, 1.0)
+    rgb = np.stack(
+        [np.interp(c, CONFIDENCE_STOPS, CONFIDENCE_COLORS[:, i]) for i in range(3)], axis=-1
+    )
+    a = np.broadcast_to(np.asarray(alpha, dtype=np.float64), c.shape)[..., None]
+    return np.rint(np.concatenate([rgb, a], axis=-1)).astype(np.uint8)
+
+
 def pose_arrows(xy: Array, angle: Array, length: float) -> tuple[Array, Array]:
     """Arrows of fixed ``length`` along the tool angle that end at the tip.
 
