@@ -182,7 +182,8 @@ def _unreliable_lines(metrics: dict[str, object]) -> list[str]:
                     "(Gaussian of its points' estimates)"
                 )
             else:
-                what = f"frames {_compact_ranges(ranges)} ({n} of {s['frames']} carried)"
+                word = "frame" if n == 1 else "frames"
+                what = f"{word} {_compact_ranges(ranges)} ({n} of {s['frames']} carried)"
             lines.append(f"  {name} / {region}: {what}")
     if lines:
         lines.insert(0, "  unreliable regions (too few visible points; last Gaussian carried):")

@@ -236,9 +236,13 @@ class _Prepared:
 
 
 def tissue_stage(
-    annotation: Annotation, tracks: Tracks, settings: Settings
+    annotation: Annotation, tracks: Tracks, settings: Settings, *, session: str | None = None
 ) -> tuple[Regions, RegionGaussians, ReferenceFrames]:
-    """Regions, per-region Gaussians and the PCA reference frame of one session's tracks."""
+    """Regions, per-region Gaussians and the PCA reference frame of one session's tracks.
+
+    Never raises because points are hidden: regions with too few visible points keep their last
+    Gaussian (see :func:`tt_viz.frames.region_gaussians`); ``session`` names the session in the
+    warning about a region never valid."""
     regions = assign_regions(annotation, settings.n_clusters)
     idx = regions.landmark_index
     gaussians = region_gaussians(
@@ -248,7 +252,7 @@ def tissue_stage(
         regions.n_regions,
         min_points=settings.min_region_points,
         process_noise_px2=settings.process_noise_px2,
-        names=regions.names,
+        names=[f"{session}/{r}" if session else r for r in regions.names],
     )
     frames = reference_frames(gaussians.means, gaussians.covariances)
     return regions, gaussians, frames
@@ -328,7 +332,7 @@ def run_pipeline(
                 raise ValueError(f"session {s.name!r} has no tracks and no tracker was given")
             tracks = tracker(s)
         obs.tracks_ready(s, tracks)
-        regions, gaussians, frames = tissue_stage(s.annotation, tracks, settings)
+        regions, gaussians, frames = tissue_stage(s.annotation, tracks, settings, session=s.name)
         obs.tissue_ready(s, regions, gaussians, frames)
         demo, rel_xy, rel_angle = tool_stage(s.name, s.annotation, tracks, frames)
         obs.tool_ready(s, demo, rel_xy, rel_angle)
