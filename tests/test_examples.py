@@ -82,3 +82,28 @@ def test_real_clip_recording(tmp_path):
     video = entities["/sessions/surgt_in_vivo/video"]
     assert "VideoFrameReference" in video["archetypes"] and video["rows"] == 10
     assert entities["/sessions/surgt_in_vivo/video/regions/auto_2"]["rows"] == 10
+
+
+def test_real_texture_sequences(tmp_path):
+    from tt_viz.io import read_tracks
+    from tt_viz.io.session import load_session
+
+    out = _run(
+        "real_texture_sequences.py",
+        str(tmp_path / "seq"),
+        "--frames",
+        "6",
+        "--names",
+        "motion",
+        "tool",
+        cwd=tmp_path,
+    )
+    assert "made 2 sequences" in out
+    assert sorted(p.name for p in (tmp_path / "seq").iterdir()) == ["motion", "tool"]
+    tracks = read_tracks(tmp_path / "seq" / "motion" / "tracks.npz")
+    assert tracks.xy.shape == (6, 30, 2) and tracks.visible.all()
+    assert len(list((tmp_path / "seq" / "motion" / "images").iterdir())) == 6
+    assert not (tmp_path / "seq" / "motion" / "landmarks.json").exists()
+    session = load_session(tmp_path / "seq" / "tool")  # a tool: a complete session folder
+    assert session.frames.n_frames == 6
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["seq"]  # nothing else left behind

@@ -326,6 +326,13 @@ def test_suite_sequences(suite):
     assert (~suite["all"].visible).any()
 
 
+def test_suite_subset_is_the_same_as_in_the_whole_suite(suite, base):
+    (tool,) = real_texture_suite([base], n_frames=T, seed=1, names=["tool"])
+    assert np.array_equal(tool.frames, suite["tool"].frames)
+    with pytest.raises(ValueError, match="Unknown"):
+        real_texture_suite([base], names=["nope"])
+
+
 def test_suite_motion_is_endoscopic():
     speed = {}
     for name in ("motion", "all"):

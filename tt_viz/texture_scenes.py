@@ -886,7 +886,11 @@ def suite_configs(n_frames: int = 60) -> dict[str, WarpConfig]:
 
 
 def real_texture_suite(
-    bases: list[NDArray[np.uint8]] | None = None, *, n_frames: int = 60, seed: int = 0
+    bases: list[NDArray[np.uint8]] | None = None,
+    *,
+    n_frames: int = 60,
+    seed: int = 0,
+    names: list[str] | None = None,
 ) -> list[WarpedSequence]:
     """Sequences that each stress one thing, and one with everything, on real texture.
 
@@ -909,11 +913,17 @@ def real_texture_suite(
         :func:`default_bases`: the bundled frame, plus the shared clip's frames where present).
     n_frames : frames per sequence.
     seed : sequence i's seed is ``seed + i``.
+    names : make only these (in the suite's order), each the same as in the whole suite.
     """
     bases = default_bases() if bases is None else list(bases)
     if not bases:
         raise ValueError("Expected at least one base frame")
+    configs = suite_configs(n_frames)
+    unknown = sorted(set(names or ()) - set(configs))
+    if unknown:
+        raise ValueError(f"Unknown sequence names {unknown}; expected some of {list(configs)}")
     return [
         make_sequence(bases[i % len(bases)], cfg, seed=seed + i, name=name)
-        for i, (name, cfg) in enumerate(suite_configs(n_frames).items())
+        for i, (name, cfg) in enumerate(configs.items())
+        if names is None or name in names
     ]
