@@ -325,29 +325,39 @@ class TissueWarp:
         """The ``cv2.remap`` map of frame k, shape (H, W, 2) float32: base pixel index (x, y).
 
         Equal to ``backward(k, pixel centres) - 0.5`` (indices count from pixel centres) up to
-        float32 rounding. The deformation is separable in image x and y: ``G_k`` is a similarity,
-        so each Gaussian of the base is a round Gaussian in the image.
+        float32 rounding.
+        """
+        return np.stack(self.remap_xy(k), axis=-1)
+
+    def remap_xy(self, k: int) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """:meth:`remap_grid` as two (H, W) float32 maps, x and y (cheaper to build).
+
+        The deformation is separable in image x and y: ``G_k`` is a similarity, so each round
+        Gaussian of the base is a round Gaussian in the image; the sum over control points is one
+        small (H, J) x (J, W) product per coordinate.
         """
         Ginv, w = self._params(k)
         width, height = self.size
         A, c = Ginv[:2, :2], Ginv[:2, 2]
         x = np.arange(width) + 0.5
         y = np.arange(height) + 0.5
-        out = np.empty((height, width, 2), np.float32)
+        maps = []
+        deform = np.any(w)
+        if deform:
+            G = np.linalg.inv(Ginv)
+            g = _affine(G, self.centres)  # (J, 2) control points in the image
+            s = self.sigma * np.sqrt(abs(np.linalg.det(G[:2, :2])))  # their width in the image
+            ey = np.exp(-0.5 * ((y[:, None] - g[None, :, 1]) / s) ** 2).astype(np.float32)
+            ex = np.exp(-0.5 * ((x[None, :] - g[:, None, 0]) / s) ** 2)  # (J, W)
         for i in range(2):
-            np.add.outer(A[i, 1] * y + (c[i] - 0.5), A[i, 0] * x, out=out[..., i])
-        if not np.any(w):
-            return out
-        G = np.linalg.inv(Ginv)
-        g = _affine(G, self.centres)  # (J, 2) control points in the image
-        s = self.sigma * np.sqrt(abs(np.linalg.det(G[:2, :2])))  # their width in the image
-        ey = np.exp(-0.5 * ((y[:, None] - g[None, :, 1]) / s) ** 2).astype(np.float32)  # (H, J)
-        ex = np.exp(-0.5 * ((x[None, :] - g[:, None, 0]) / s) ** 2)  # (J, W)
-        V = (ex[..., None] * w[:, None, :]).astype(np.float32)  # (J, W, 2)
-        out += np.einsum("hj,jn->hn", ey, V.reshape(len(g), -1), optimize=False).reshape(
-            height, width, 2
-        )
-        return out
+            m = np.add.outer(
+                (A[i, 1] * y + (c[i] - 0.5)).astype(np.float32), (A[i, 0] * x).astype(np.float32)
+            )
+            if deform:
+                # einsum, not BLAS: a threaded BLAS call this small can stall on a busy machine.
+                m += np.einsum("hj,jw->hw", ey, (ex * w[:, None, i]).astype(np.float32))
+            maps.append(m)
+        return maps[0], maps[1]
 
 
 def _affine(T: Array, xy: Array) -> Array:
@@ -646,13 +656,18 @@ def _pick_points(
     if corners is None:
         raise RuntimeError("make_sequence: the base frame has no textured points")
     cand = corners.reshape(-1, 2).astype(np.float64) + 0.5  # pixel centres, corner convention
-    traj = warp.forward(None, cand)  # (T, C, 2)
-    lo, hi = image_margin, np.array([warp.size[0], warp.size[1]]) - image_margin
-    inside = ((traj >= lo) & (traj <= hi)).all(axis=(0, 2))
     near_tool = cv2.dilate(first_mask.astype(np.uint8), np.ones((13, 13), np.uint8)) > 0
-    px = np.clip(np.floor(traj[0]).astype(int), 0, [w - 1, h - 1])
-    keep = inside & ~near_tool[px[:, 1], px[:, 0]]
-    pool = cand[keep][: 4 * n_points]  # goodFeaturesToTrack sorts by score, best first
+    lo, hi = image_margin, np.array([warp.size[0], warp.size[1]]) - image_margin
+    pool = np.empty((0, 2))
+    # goodFeaturesToTrack sorts by score, best first: try the best few hundred before the rest.
+    for chunk in (cand[: 20 * n_points], cand[20 * n_points :]):
+        if len(pool) >= 4 * n_points or not len(chunk):
+            break
+        traj = warp.forward(None, chunk)  # (T, C, 2)
+        inside = ((traj >= lo) & (traj <= hi)).all(axis=(0, 2))
+        px = np.clip(np.floor(traj[0]).astype(int), 0, [w - 1, h - 1])
+        keep = inside & ~near_tool[px[:, 1], px[:, 0]]
+        pool = np.concatenate([pool, chunk[keep]])[: 4 * n_points]
     if len(pool) < n_points:
         raise RuntimeError(
             f"make_sequence: only {len(pool)} textured points stay inside the image over the "
@@ -728,9 +743,9 @@ def _render(
     """Frame k: RGB (H, W, 3) uint8 and tool mask (H, W) bool."""
     size = warp.size
     width, height = size
-    grid = warp.remap_grid(k)
+    mx, my = warp.remap_xy(k)
     tissue = cv2.remap(
-        base, grid, None, interpolation=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT_101
+        base, mx, my, interpolation=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT_101
     )
     mask = np.zeros((height, width), bool)
     lit = cfg.gain_pct > 0 or cfg.bias > 0 or cfg.light > 0 or cfg.vignette > 0
