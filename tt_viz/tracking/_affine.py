@@ -30,6 +30,14 @@ def _sample(img: NDArray[np.float32], xy: NDArray[np.float32]) -> NDArray[np.flo
     )
 
 
+def _float_mask(mask: NDArray | None) -> NDArray[np.float32] | None:
+    """A mask as float32 (1 = left out) for sampling; one that is already float32 is used as
+    it is (the tracker converts each frame's mask once)."""
+    if mask is None or mask.dtype == np.float32:
+        return mask
+    return mask.astype(np.float32)
+
+
 def _inside(xy: Array, size: tuple[int, int]) -> NDArray[np.bool_]:
     w, h = size
     return (
@@ -72,13 +80,13 @@ def make_templates(
     ox, oy = np.meshgrid(g, g)
     offsets = np.stack([ox.ravel(), oy.ravel()], axis=-1)  # (K, 2)
     pts = xy[:, None, :] + offsets[None]
-    img = gray.astype(np.float32)
+    img = gray if gray.dtype == np.float32 else gray.astype(np.float32)
     values = _sample(img, pts.astype(np.float32))
     sigma = max(half, 1) * 0.75
     window = np.exp(-0.5 * (offsets**2).sum(axis=1) / sigma**2)
     w = window[None, :] * _inside(pts, _size(gray))
     if mask is not None:
-        w = w * (_sample(mask.astype(np.float32), pts.astype(np.float32)) < 0.5)
+        w = w * (_sample(_float_mask(mask), pts.astype(np.float32)) < 0.5)
     return Templates(offsets=offsets, values=values, weights=w, window_sum=float(window.sum()))
 
 
@@ -141,7 +149,7 @@ def match_affine(
     half = float(np.abs(u).max()) or 1.0
     un = u / np.float32(half)
     size = _size(stack)
-    mask_f = None if mask is None else mask.astype(np.float32)
+    mask_f = _float_mask(mask)
     xy0 = np.asarray(xy0, dtype=np.float64)
     linear0 = np.asarray(linear0, dtype=np.float64)
     m = idx.shape[0]
@@ -237,7 +245,7 @@ def patch_scores(
     pts = (xy[:, None, :] + np.einsum("mij,kj->mki", linear, u)).astype(np.float32)
     w = templates.weights[idx] * _inside(pts, _size(stack))
     if mask is not None:
-        w = w * (_sample(mask.astype(np.float32), pts) < 0.5)
+        w = w * (_sample(_float_mask(mask), pts) < 0.5)
     samples = _sample(stack, pts).astype(np.float64)
     iv, fx, fy = samples[..., 0], samples[..., 1], samples[..., 2]
     tv = templates.values[idx].astype(np.float64)

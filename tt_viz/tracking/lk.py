@@ -297,7 +297,7 @@ class _State:
             weights=self.templates.weights.copy(),
             window_sum=self.templates.window_sum,
         )
-        self.exclude: NDArray[np.bool_] | None = None
+        self.exclude: NDArray[np.float32] | None = None
         self.linear = np.broadcast_to(np.eye(2), (n, 2, 2)).copy()
 
     def _inside(self, xy: Array, margin: float = 0.0) -> NDArray[np.bool_]:
@@ -530,7 +530,9 @@ class _State:
         prev_xy = self.prev_xy
         mask = frame.mask
         no = np.zeros(n, bool)
-        self.exclude = _union(_grow(mask, tk.edge_px), frame.glare)
+        exclude = _union(_grow(mask, tk.edge_px), frame.glare)
+        # Converted once: every patch match of this frame samples it.
+        self.exclude = None if exclude is None else exclude.astype(np.float32)
 
         def covered(xy: Array) -> NDArray[np.bool_]:
             return _touches(mask, xy, self.off_vis) if mask is not None else no
@@ -893,22 +895,28 @@ def normalise_contrast(gray: NDArray[np.uint8], sigma: float) -> NDArray[np.uint
     """Local contrast normalisation of a grey image, (H, W) uint8 -> (H, W) uint8.
 
     ``z = (I - G * I) / sqrt(G * (I - G * I)^2 + 4)`` with ``G`` a smoothing of about ``sigma``
-    pixels (see :func:`local_mean`), stored as ``128 + 32 z`` (clipped): a local gain and offset
-    (illumination, vignetting, haze) cancel out, texture stays.
+    pixels (see :func:`local_mean`), stored as ``128 + 32 z`` (clipped to 0..255): a local gain
+    and offset (illumination, vignetting, haze) cancel out, texture stays.
     """
     g = gray.astype(np.float32)
     d = g - local_mean(g, sigma)
-    sd = np.sqrt(np.maximum(local_mean(d * d, sigma), 0.0) + np.float32(4.0))
-    return np.clip(128.0 + 32.0 * d / sd, 0, 255).astype(np.uint8)
+    sd = local_mean(d * d, sigma)
+    sd += 4.0
+    np.sqrt(sd, out=sd)
+    d *= 32.0
+    d /= sd
+    d += 128.0
+    np.clip(d, 0.0, 255.0, out=d)
+    return d.astype(np.uint8)
 
 
 def local_mean(img: NDArray[np.float32], sigma: float) -> NDArray[np.float32]:
     """Gaussian-weighted local mean of ``img`` (H, W) at about ``sigma`` pixels, computed on an
     image pyramid (each ``pyrDown`` halves the size with a 5-tap Gaussian) and brought back to
     full size bilinearly: a few times faster than a full-size Gaussian of that width."""
-    h, w = img.shape
+    h, w = img.shape[:2]
     small, f = img, 1
-    while sigma / f >= 4.0 and min(small.shape) >= 64:
+    while sigma / f >= 4.0 and min(small.shape[:2]) >= 64:
         small = cv2.pyrDown(small)
         f *= 2
     # Each pyrDown level contributes a Gaussian of about 1 px at its own scale.
