@@ -482,21 +482,23 @@ class _State:
         vis = self.has_template.copy()
         return _Step(self.q_xy.copy(), vis, vis.astype(np.float64))
 
-    def _flow(self, frame: _Frame) -> tuple[Array, NDArray[np.bool_], NDArray[np.bool_], Array]:
-        """Frame-to-frame LK of the points not occluded, with a forward–backward check.
+    def _flow(self, frame: _Frame) -> tuple[Array, Array, NDArray[np.bool_], Array]:
+        """Frame-to-frame LK of every point with a template, checked forward–backward.
 
-        Returns the positions (N, 2) (previous ones where no flow), which flows are trusted,
-        which failed outright (LK lost the point or its forward–backward error exceeds
-        ``fb_lost``), and the forward–backward errors (N,) (inf where none).
+        Returns the positions (N, 2) of the trusted flows (previous positions elsewhere), the raw
+        forward positions (N, 2) (previous ones where LK did not run or lost the point), which
+        flows are trusted (not occluded, forward–backward error below ``fb_threshold``, clear of
+        the tool, coherent with the neighbours), and the forward–backward errors (N,) (inf where
+        LK lost the point).
         """
         tk = self.tk
         n = self.q_xy.shape[0]
         prev_xy = self.prev_xy
         flow_ok = np.zeros(n, bool)
-        failed = np.zeros(n, bool)
         fb = np.full(n, np.inf)
         new_xy = prev_xy.copy()
-        idx = np.flatnonzero(~self.occluded)
+        raw = prev_xy.copy()
+        idx = np.flatnonzero(self.has_template)
         if idx.size:
             lk = self.lk
             p0 = prev_xy[idx].astype(np.float32).reshape(-1, 1, 2)
@@ -506,13 +508,13 @@ class _State:
             )
             p1 = p1.reshape(-1, 2).astype(np.float64)
             err = np.linalg.norm(p0b.reshape(-1, 2) - p0.reshape(-1, 2), axis=1)
-            ran = (st1.ravel() == 1) & (st2.ravel() == 1) & np.isfinite(p1).all(axis=1)
-            err = np.where(ran, err, np.inf)
-            ok = err < tk.fb_threshold
-            new_xy[idx[ok]] = p1[ok]
+            ran = (st1.ravel() == 1) & np.isfinite(p1).all(axis=1)
+            err = np.where(ran & (st2.ravel() == 1), err, np.inf)
+            raw[idx[ran]] = p1[ran]
             fb[idx] = err
+            ok = (err < tk.fb_threshold) & ~self.occluded[idx]
+            new_xy[idx[ok]] = p1[ok]
             flow_ok[idx[ok]] = True
-            failed[idx] = ~(err < tk.fb_lost)
         if frame.mask is not None:
             # The pyramid's coarse levels see a nearby tool and are dragged by it.
             near = _touches(frame.mask, new_xy, self.off_trust)
@@ -521,7 +523,15 @@ class _State:
         flow_ok &= self._inside(new_xy, 1.0)
         if tk.coherence_tol is not None:
             flow_ok &= ~self._incoherent(prev_xy, new_xy, flow_ok)
-        return new_xy, flow_ok, failed, fb
+        return new_xy, raw, flow_ok, fb
+
+    def _looks_like(self, frame: _Frame, idx: NDArray[np.intp], xy: Array) -> Array:
+        """Correlation (M,) of points ``idx``'s adaptive templates with the frame at ``xy``
+        (M, 2); 1 where too little of the patch is off the tool and the highlights to tell."""
+        if idx.size == 0:
+            return np.ones(0)
+        sc = patch_scores(frame.stack, self.adaptive, idx, xy, self.linear[idx], self.exclude)
+        return np.where(sc["support"] >= self.tk.min_support, sc["ncc"], 1.0)
 
     def step(self, frame: _Frame) -> _Step:
         """Track from the previous frame to ``frame``."""
@@ -537,15 +547,15 @@ class _State:
         def covered(xy: Array) -> NDArray[np.bool_]:
             return _touches(mask, xy, self.off_vis) if mask is not None else no
 
-        # 1. Flow of the points not occluded.
-        new_xy, flow_ok, failed, fb = self._flow(frame)
+        # 1. Flow of every point; trusted where it passes the checks.
+        new_xy, raw, flow_ok, fb = self._flow(frame)
 
-        # 2. Anchor them against their appearance in the query frame.
+        # 2. Anchor the trusted ones against their appearance in the query frame.
         anchored = no.copy()
         self.since_anchor += 1
         if self.since_anchor >= tk.refine_every:
             self.since_anchor = 0
-            idx = np.flatnonzero(flow_ok & self.has_template & ~covered(new_xy))
+            idx = np.flatnonzero(flow_ok & ~covered(new_xy))
             if idx.size:
                 start = new_xy[idx]
                 ok, m = self._match(
@@ -554,34 +564,53 @@ class _State:
                 new_xy[idx[ok]] = m.xy[ok]
                 anchored[idx[ok]] = True
 
-        # 3. The rest move with their trusted neighbours and are looked for there.
+        # 3. The rest move with their group's trusted neighbours and are looked for there, then,
+        # where that fails, along their own raw flow (which re-acquires a point that reappears).
+        # A group with no trusted flow at all (a fast instrument tracked without masks) has
+        # only its raw flows: a visible point keeps its own (plain LK's answer) where its patch
+        # still looks like itself, and the others move with those.
         moved = ~flow_ok
+        accepted = no.copy()
         if moved.any():
-            src = np.flatnonzero(anchored if anchored.sum() >= 3 else flow_ok)
-            disp, _ = self._neighbours(src, np.flatnonzero(moved), prev_xy, new_xy)
-            new_xy[moved] = prev_xy[moved] + disp
-            look = moved & self.has_template & self._inside(new_xy) & ~covered(new_xy)
+            trusted = anchored if anchored.sum() >= 3 else flow_ok
+            alone = ~np.isin(self.groups, self.groups[trusted])
+            idx = np.flatnonzero(moved & alone & ~self.occluded & self.has_template)
+            if idx.size:
+                same = self._looks_like(frame, idx, raw[idx]) >= tk.min_ncc
+                same &= np.isfinite(fb[idx]) & self._inside(raw[idx])
+                new_xy[idx[same]] = raw[idx[same]]
+                accepted[idx[same]] = True
+            src = np.flatnonzero(trusted | accepted)
+            rest = moved & ~accepted
+            dst = np.flatnonzero(rest)
+            disp, _ = self._neighbours(src, dst, prev_xy, new_xy)
+            new_xy[dst] = prev_xy[dst] + disp
+            look = rest & self.has_template & self._inside(new_xy) & ~covered(new_xy)
             idx = np.flatnonzero(look)
             if idx.size:
                 found = self._refind(frame, idx, new_xy, src)
                 anchored[idx[found]] = True
+            second = rest & ~anchored & self.has_template & self._inside(raw) & ~covered(raw)
+            second &= np.linalg.norm(raw - new_xy, axis=1) > 1.0
+            idx = np.flatnonzero(second)
+            if idx.size:
+                trial = new_xy.copy()
+                trial[idx] = raw[idx]
+                found = self._refind(frame, idx, trial, src)
+                new_xy[idx[found]] = trial[idx[found]]
+                anchored[idx[found]] = True
 
         # 4. Appearance against the adaptive templates: a sudden change means something covers
-        # the point (where enough of its patch is off the tool and the highlights to tell).
+        # the point.
         inside = self._inside(new_xy)
         check = np.flatnonzero(self.has_template & inside)
         ncc = np.ones(n)
-        if check.size:
-            sc = patch_scores(
-                frame.stack, self.adaptive, check, new_xy[check], self.linear[check], self.exclude
-            )
-            judged = sc["support"] >= tk.min_support
-            ncc[check] = np.where(judged, sc["ncc"], 1.0)
+        ncc[check] = self._looks_like(frame, check, new_xy[check])
         jumped = (ncc < tk.jump_ncc) & ~anchored
 
         # 5. Occlusion on evidence only; an occluded point stays so until it is re-found.
         on_tool = covered(new_xy)
-        lost_flow = failed & ~anchored
+        lost_flow = ~(fb < tk.fb_lost) & ~anchored & ~accepted & ~flow_ok
         self.occluded = (
             (self.occluded & ~anchored) | lost_flow | jumped | on_tool | ~self.has_template
         )
@@ -670,6 +699,9 @@ class LKTracker:
     normalise_sigma : float
         Scale of the local contrast normalisation, pixels (0 = plain grey levels, scaled to the
         query frame's mean brightness over the tissue).
+    normalise_floor : float
+        Least local standard deviation of the normalisation, grey levels: flat areas are not
+        amplified into noise (see :func:`normalise_contrast`).
     glare_value, glare_saturation : int
         Specular highlights are pixels at least this bright (HSV value, 0–255) and at most this
         saturated (HSV saturation, 0–255); they are left out of every patch comparison.
@@ -705,7 +737,8 @@ class LKTracker:
         min_support: float = 0.5,
         edge_px: int = 3,
         patch_step: int = 2,
-        normalise_sigma: float = 8.0,
+        normalise_sigma: float = 24.0,
+        normalise_floor: float = 10.0,
         glare_value: int = 235,
         glare_saturation: int = 60,
         match_iterations: int = 20,
@@ -755,6 +788,7 @@ class LKTracker:
         self.edge_px = edge_px
         self.patch_step = patch_step
         self.normalise_sigma = normalise_sigma
+        self.normalise_floor = normalise_floor
         self.glare_value = glare_value
         self.glare_saturation = glare_saturation
         self.match_iterations = match_iterations
@@ -795,7 +829,7 @@ class LKTracker:
         gray = _gray_plain(rgb)
         glare = glare_mask(rgb, self.glare_value, self.glare_saturation)
         if self.normalise_sigma > 0:
-            gray = normalise_contrast(gray, self.normalise_sigma)
+            gray = normalise_contrast(gray, self.normalise_sigma, self.normalise_floor)
         elif ref_mean is not None:
             m = _tissue_mean(gray, mask)
             if m > 1.0:
@@ -891,17 +925,21 @@ class LKTracker:
         return TrackResult(xy=xy, visible=vis, confidence=conf)
 
 
-def normalise_contrast(gray: NDArray[np.uint8], sigma: float) -> NDArray[np.uint8]:
+def normalise_contrast(
+    gray: NDArray[np.uint8], sigma: float, floor: float = 10.0
+) -> NDArray[np.uint8]:
     """Local contrast normalisation of a grey image, (H, W) uint8 -> (H, W) uint8.
 
-    ``z = (I - G * I) / sqrt(G * (I - G * I)^2 + 4)`` with ``G`` a smoothing of about ``sigma``
-    pixels (see :func:`local_mean`), stored as ``128 + 32 z`` (clipped to 0..255): a local gain
-    and offset (illumination, vignetting, haze) cancel out, texture stays.
+    ``z = (I - G * I) / sqrt(G * (I - G * I)^2 + floor^2)`` with ``G`` a smoothing of about
+    ``sigma`` pixels (see :func:`local_mean`), stored as ``128 + 32 z`` (clipped to 0..255): a
+    local gain and offset (illumination, vignetting, haze) cancel out, texture stays. ``floor``
+    (grey levels) keeps flat areas (a metal shaft, a saturated highlight) from being amplified
+    into noise.
     """
     g = gray.astype(np.float32)
     d = g - local_mean(g, sigma)
     sd = local_mean(d * d, sigma)
-    sd += 4.0
+    sd += floor * floor
     np.sqrt(sd, out=sd)
     d *= 32.0
     d /= sd
