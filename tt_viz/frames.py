@@ -13,7 +13,12 @@ import numpy as np
 from numpy.typing import NDArray
 from sklearn.cluster import KMeans
 
-from tt_viz.geometry import angle_from_direction, transform_from_pose, wrap_angle
+from tt_viz.geometry import (
+    angle_from_direction,
+    rotation_matrix,
+    transform_from_pose,
+    wrap_angle,
+)
 from tt_viz.io.landmarks import Annotation
 
 Array = NDArray[np.float64]
@@ -233,23 +238,75 @@ def frame_ranges(flags: NDArray[np.bool_]) -> NDArray[np.intp]:
     return (edges.reshape(-1, 2) - np.array([0, 1])).astype(np.intp)
 
 
+CONDITIONING_THRESHOLD = 0.2
+"""Conditioning below which a frame's PCA axes are not trusted (see :func:`reference_frames`).
+
+Conditioning is ``(l1 - l2) / (l1 + l2)`` of the scatter's eigenvalues ``l1 >= l2``: 0 for an
+isotropic layout (every direction is principal), 1 for collinear region means. 0.2 is a spread
+ratio (minor / major) of 0.82. With region means that jitter by ``sigma`` px around spreads of
+``s`` px, the principal axis jitters by about ``sigma / s * sqrt(2 / K) / conditioning`` rad:
+about 2.5° at 0.2 for 2 px on 100 px with four regions, and without bound towards 0."""
+
+
+def _nearest_index(available: NDArray[np.bool_]) -> NDArray[np.intp]:
+    """For each frame the last frame at or before it where ``available`` (T,) holds, or the
+    first such frame for frames before it (``available`` must hold somewhere), shape (T,)."""
+    k = np.arange(available.shape[0])
+    idx = np.maximum.accumulate(np.where(available, k, -1))
+    return np.where(idx < 0, int(np.argmax(available)), idx).astype(np.intp)
+
+
+def _wrap_quarter(angle: Array) -> Array:
+    """Angles wrapped to [-pi/4, pi/4): the difference between two axis crosses."""
+    return np.mod(angle + np.pi / 4, np.pi / 2) - np.pi / 4
+
+
+def _principal(scatter: Array) -> tuple[Array, Array]:
+    """Angle of the major axis in (-pi/2, pi/2] and conditioning ``(l1 - l2) / (l1 + l2)`` in
+    [0, 1] (0 where the scatter vanishes) of symmetric 2x2 matrices (T, 2, 2), closed form."""
+    a, b, d = scatter[:, 0, 0], scatter[:, 0, 1], scatter[:, 1, 1]
+    trace, gap = a + d, np.hypot(a - d, 2.0 * b)
+    theta = 0.5 * np.arctan2(2.0 * b, a - d)
+    theta = np.where(theta <= -np.pi / 2, theta + np.pi, theta)
+    tiny = 1e-12 * np.maximum(np.abs(trace).max(initial=0.0), 1e-300)
+    cond = np.where(trace > tiny, gap / np.where(trace > tiny, trace, 1.0), 0.0)
+    return theta, np.clip(cond, 0.0, 1.0)
+
+
 @dataclass(frozen=True)
 class ReferenceFrames:
-    """The tissue reference frame T_ref(t) per frame.
+    """The tissue reference frame T_ref(t) per frame (see :func:`reference_frames`).
 
     Attributes
     ----------
-    origin : shape (T, 2), mean of the region means (pixels).
-    angle : shape (T,), angle of the first axis in the image, radians.
+    origin : shape (T, 2), mean of the (finite) region means, pixels.
+    angle : shape (T,), angle of the first axis in the image, radians in (-pi, pi].
     axes : shape (T, 2, 2), columns are the unit axes e1, e2 (right-handed: det = +1).
-    spread : shape (T, 2), standard deviation of the region means along e1 and e2 (pixels);
-        for a single region, of its landmarks.
+    spread : shape (T, 2), standard deviation of the region means along e1 and e2, pixels; for a
+        single region, of its landmarks. Where the frame carries its orientation through a
+        crossing of the spreads, ``spread[:, 1]`` can exceed ``spread[:, 0]``.
+    conditioning : shape (T,), ``(l1 - l2) / (l1 + l2)`` of the eigenvalues ``l1 >= l2`` of the
+        region means' scatter (one region: of its covariance), in [0, 1]: 0 where the layout is
+        isotropic and its PCA axes are undefined, 1 for collinear means. None for frames put
+        together by hand.
+    coherence : shape (T,), how well a rotation (with scale) about the centroid maps the
+        reference frame's layout onto each frame's, in [0, 1] (1: a similarity motion; see
+        :func:`reference_frames`); NaN where it could not be estimated and for one region.
+        None for frames put together by hand.
+    pca_offset : shape (T,), radians in [-pi/4, pi/4): from the frame's axes to the nearest
+        axis of its own per-frame PCA, where the conditioning is at least the threshold (NaN
+        elsewhere); 0 where the layout moves rigidly. None for frames put together by hand.
+    reference : the frame index whose PCA axes define the orientation, or None.
     """
 
     origin: Array
     angle: Array
     axes: Array
     spread: Array
+    conditioning: Array | None = None
+    coherence: Array | None = None
+    pca_offset: Array | None = None
+    reference: int | None = None
 
     @property
     def transform(self) -> Array:
@@ -258,65 +315,204 @@ class ReferenceFrames:
 
     @property
     def anisotropy(self) -> Array:
-        """Ratio of the minor to the major spread, shape (T,); near 1 the axes are ill-defined."""
-        return self.spread[:, 1] / np.maximum(self.spread[:, 0], 1e-12)
+        """Ratio of the minor to the major principal spread, shape (T,), in [0, 1]; near 1 the
+        PCA axes are ill-defined (from ``conditioning``; from ``spread`` when that is None)."""
+        if self.conditioning is not None:
+            c = self.conditioning
+            return np.sqrt((1.0 - c) / (1.0 + c))
+        lo, hi = self.spread.min(axis=-1), self.spread.max(axis=-1)
+        return lo / np.maximum(hi, 1e-12)
+
+    def subset(self, mask: NDArray[np.bool_] | NDArray[np.intp]) -> ReferenceFrames:
+        """The frames selected by ``mask`` (a boolean mask or indices along T)."""
+
+        def pick(a: Array | None) -> Array | None:
+            return None if a is None else a[mask]
+
+        return ReferenceFrames(
+            origin=self.origin[mask],
+            angle=self.angle[mask],
+            axes=self.axes[mask],
+            spread=self.spread[mask],
+            conditioning=pick(self.conditioning),
+            coherence=pick(self.coherence),
+            pca_offset=pick(self.pca_offset),
+            reference=self.reference,
+        )
 
 
 def reference_frames(
-    region_means: Array, region_covariances: Array | None = None
+    region_means: Array,
+    region_covariances: Array | None = None,
+    *,
+    weights: Array | None = None,
+    min_conditioning: float = CONDITIONING_THRESHOLD,
 ) -> ReferenceFrames:
-    """PCA reference frame of the region means, per frame.
+    """The tissue reference frame per frame: PCA axes where they are defined, carried by the
+    layout's rotation where they are not.
 
-    The centre is the mean of the region means and the first axis the principal direction of
-    their scatter (for one region: of its own covariance). Axis order is taken from the first frame
-    (largest spread first) and kept through time, as is each axis's sign; at the first frame the
-    first axis points towards the later regions (in region order). The second axis is the first
-    turned by +90° (right-handed in image coordinates).
+    What the frame is:
+
+    - Origin: the mean of the region means (of the finite ones).
+    - Reference axes: the PCA axes of the region means (one region: of its covariance) at the
+      *reference frame* ``r``, the first frame whose conditioning is at least
+      ``min_conditioning`` (else the first best-conditioned frame). The first axis is the principal
+      direction there, pointing towards the later regions (in region order; one region: towards
+      +x); the second is the first turned by +90° (right-handed in image coordinates).
+    - Several regions: each frame's axes are the reference axes turned by the rotation that
+      best maps the reference layout onto the frame's layout, both centred (weighted 2D
+      Kabsch/Procrustes: ``phi(t) = arg sum_k w_k conj(z_k(r)) z_k(t)`` with ``z`` the centred
+      means as complex numbers, weighted by ``weights[r] * weights[t]``). This uses the known
+      correspondence of the regions, goes from ``r`` to each frame directly (no accumulation,
+      no drift) and is well conditioned whatever the layout's isotropy (it needs two distinct
+      regions). So where the layout moves rigidly the axes are exactly the paper's per-frame
+      PCA axes (order and sign kept); where it deforms, they turn with its rotation part only:
+      a layout whose spreads cross keeps its first axis on the same tissue direction (which
+      becomes the minor axis) instead of turning it by 90°. ``pca_offset`` says how far each
+      frame is from its own PCA axes.
+    - One region: no correspondence, so the PCA axes of its covariance at each frame whose
+      conditioning is at least ``min_conditioning``, each matched to those of the previous such
+      frame (order and sign, within ±45°); the other frames carry the orientation of the last
+      such frame (before ``r``: of ``r``).
+
+    Never NaN: non-finite region means are left out (of the origin, the scatter and the
+    rotation); a frame without any finite mean takes the nearest frame's origin; a frame whose
+    rotation cannot be estimated (fewer than two regions weighted in it and in ``r``, or a
+    degenerate layout) carries the last estimated one.
 
     Parameters
     ----------
-    region_means : shape (T, K, 2).
-    region_covariances : shape (T, K, 2, 2); needed when K == 1.
+    region_means : shape (T, K, 2), pixels.
+    region_covariances : shape (T, K, 2, 2), pixels^2; needed when K == 1.
+    weights : shape (T, K), >= 0, each region's weight in the rotation estimate at each frame,
+        e.g. :attr:`RegionGaussians.valid`, so that a region whose Gaussian is carried (its
+        motion unobserved) does not turn the frame. A frame pair with fewer than two weighted
+        regions falls back to all finite ones. Default: 1 for every finite mean.
+    min_conditioning : conditioning (see :attr:`ReferenceFrames.conditioning`) below which a
+        frame's PCA axes are not used, in [0, 1).
+
+    Returns
+    -------
+    ReferenceFrames, with the per-frame conditioning, the Kabsch coherence
+    ``|sum_k w conj(z(r)) z(t)| / sqrt(sum_k w |z(r)|^2 sum_k w |z(t)|^2)``, the offset from
+    the per-frame PCA axes and ``r``.
+
+    Raises
+    ------
+    ValueError
+        For a wrong shape, no finite region mean at all, weights of the wrong shape or negative,
+        ``min_conditioning`` outside [0, 1), or K == 1 without covariances.
     """
     mu = np.asarray(region_means, dtype=np.float64)
-    if mu.ndim != 3 or mu.shape[-1] != 2:
+    if mu.ndim != 3 or mu.shape[-1] != 2 or mu.shape[0] == 0 or mu.shape[1] == 0:
         raise ValueError(f"Expected region means of shape (T, K, 2), got {mu.shape}")
+    if not 0.0 <= min_conditioning < 1.0:
+        raise ValueError(f"min_conditioning must be in [0, 1), got {min_conditioning}")
     T, K, _ = mu.shape
-    origin = mu.mean(axis=1)
+    finite = np.isfinite(mu).all(axis=-1)  # (T, K)
+    has_any = finite.any(axis=1)
+    if not has_any.any():
+        raise ValueError("no finite region mean in any frame")
+    mu0 = np.where(finite[..., None], mu, 0.0)
+    n_finite = finite.sum(axis=1)
+    origin = mu0.sum(axis=1) / np.maximum(n_finite, 1)[:, None]
+    origin = origin[_nearest_index(has_any)]
+    d = np.where(finite[..., None], mu0 - origin[:, None, :], 0.0)  # (T, K, 2)
     if K == 1:
         if region_covariances is None:
             raise ValueError("one region: its covariances are needed for the frame's axes")
-        scatter = np.asarray(region_covariances, dtype=np.float64)[:, 0]
+        cov = np.asarray(region_covariances, dtype=np.float64)
+        if cov.shape != (T, 1, 2, 2):
+            raise ValueError(f"Expected covariances of shape ({T}, 1, 2, 2), got {cov.shape}")
+        ok = np.isfinite(cov[:, 0]).all(axis=(-2, -1))
+        scatter = np.where(ok[:, None, None], cov[:, 0], 0.0)
     else:
-        d = mu - origin[:, None, :]
-        scatter = np.einsum("tki,tkj->tij", d, d) / K
-    evals, evecs = np.linalg.eigh(scatter)  # ascending
-    major, minor = evecs[..., :, 1], evecs[..., :, 0]
-    # Order: a frame whose major axis lines up better with the previous frame's minor axis has
-    # swapped order; the parity of swaps so far tells which eigenvector continues axis 1.
-    swap = np.zeros(T, dtype=bool)
-    swap[1:] = np.abs(np.sum(major[1:] * major[:-1], -1)) < np.abs(
-        np.sum(major[1:] * minor[:-1], -1)
-    )
-    flipped = (np.cumsum(swap) % 2).astype(bool)
-    e1 = np.where(flipped[:, None], minor, major)
-    var1 = np.where(flipped, evals[:, 0], evals[:, 1])
-    var2 = np.where(flipped, evals[:, 1], evals[:, 0])
-    # Sign: continuous through time, and fixed at the first frame by the region order.
-    step = np.ones(T)
-    step[1:] = np.sign(np.sum(e1[1:] * e1[:-1], -1))
-    step[step == 0] = 1.0
+        scatter = np.einsum("tki,tkj->tij", d, d) / np.maximum(n_finite, 1)[:, None, None]
+    theta_pca, conditioning = _principal(scatter)
+    good = conditioning >= min_conditioning
+    # The first well-conditioned frame, else the first of the best (ties within rounding).
+    best = good if good.any() else conditioning >= conditioning.max() - 1e-9
+    r = int(np.argmax(best))
+    # Reference axes: the PCA axes at r, signed by the region order (one region: towards +x).
+    e1_r = np.array([np.cos(theta_pca[r]), np.sin(theta_pca[r])])
     if K > 1:
-        weights = np.arange(K) - (K - 1) / 2.0
-        s0 = np.sign(np.sum(weights * ((mu[0] - origin[0]) @ e1[0])))
+        sign = np.sum((np.arange(K) - (K - 1) / 2.0) * (d[r] @ e1_r))
     else:
-        s0 = np.sign(e1[0, 0])
-    s0 = 1.0 if s0 == 0 else s0
-    e1 = e1 * (s0 * np.cumprod(step))[:, None]
-    e2 = np.stack([-e1[:, 1], e1[:, 0]], axis=-1)
-    axes = np.stack([e1, e2], axis=-1)
-    spread = np.sqrt(np.maximum(np.stack([var1, var2], axis=-1), 0.0))
-    return ReferenceFrames(origin=origin, angle=angle_from_direction(e1), axes=axes, spread=spread)
+        sign = e1_r[0]
+    theta_ref = theta_pca[r] + (np.pi if sign < 0 else 0.0)
+
+    if K == 1:
+        used = good.copy()
+        used[r] = True
+        steps = _wrap_quarter(np.diff(theta_pca[used]))
+        theta_good = theta_ref + np.concatenate([[0.0], np.cumsum(steps)])
+        pos = np.cumsum(used) - 1  # index among the used frames of the last one at or before t
+        angle = theta_good[np.maximum(pos, 0)]
+        coherence = np.full(T, np.nan)
+    else:
+        phi, coherence = _kabsch_from(mu0, finite, weights, r)
+        angle = theta_ref + phi
+    angle = wrap_angle(angle)
+    pca_offset = np.where(good, _wrap_quarter(theta_pca - angle), np.nan)
+    axes = rotation_matrix(angle)
+    spread = np.sqrt(np.maximum(np.einsum("tia,tij,tja->ta", axes, scatter, axes), 0.0))
+    return ReferenceFrames(
+        origin=origin,
+        angle=angle,
+        axes=axes,
+        spread=spread,
+        conditioning=conditioning,
+        coherence=coherence,
+        pca_offset=pca_offset,
+        reference=r,
+    )
+
+
+def _kabsch_from(
+    mu: Array, finite: NDArray[np.bool_], weights: Array | None, r: int
+) -> tuple[Array, Array]:
+    """Weighted 2D Kabsch rotation from frame ``r``'s layout to every frame's.
+
+    Parameters
+    ----------
+    mu : shape (T, K, 2), region means (0 where not finite).
+    finite : shape (T, K), where the means are finite.
+    weights : shape (T, K) or None (1 where finite).
+    r : the reference frame.
+
+    Returns
+    -------
+    phi : shape (T,), radians, 0 at ``r``; carried from the last frame where it was estimated.
+    coherence : shape (T,), in [0, 1]; NaN where the rotation could not be estimated.
+    """
+    T, K, _ = mu.shape
+    if weights is None:
+        w = finite.astype(np.float64)
+    else:
+        w = np.asarray(weights, dtype=np.float64)
+        if w.shape != (T, K):
+            raise ValueError(f"Expected weights of shape ({T}, {K}), got {w.shape}")
+        if not (np.isfinite(w).all() and (w >= 0).all()):
+            raise ValueError("weights must be finite and >= 0")
+        w = np.where(finite, w, 0.0)
+    pair = w[r][None, :] * w  # (T, K)
+    few = (pair > 0).sum(axis=1) < 2
+    fallback = (finite[r][None, :] & finite).astype(np.float64)
+    pair = np.where(few[:, None], fallback, pair)
+    z = mu[..., 0] + 1j * mu[..., 1]  # (T, K)
+    total = np.maximum(pair.sum(axis=1), 1e-300)
+    zr = z[r][None, :] - (pair * z[r][None, :]).sum(axis=1, keepdims=True) / total[:, None]
+    zt = z - (pair * z).sum(axis=1, keepdims=True) / total[:, None]
+    h = (pair * np.conj(zr) * zt).sum(axis=1)
+    norm = np.sqrt((pair * np.abs(zr) ** 2).sum(axis=1) * (pair * np.abs(zt) ** 2).sum(axis=1))
+    scale = float(norm.max(initial=0.0))
+    ok = ((pair > 0).sum(axis=1) >= 2) & (np.abs(h) > 1e-12 * max(scale, 1e-300))
+    if not ok.any():  # a degenerate reference layout: nothing turns the frame
+        return np.zeros(T), np.full(T, np.nan)
+    phi = np.angle(h)
+    phi = np.where(ok, phi, phi[_nearest_index(ok)])  # exactly 0 at r
+    coherence = np.where(ok, np.abs(h) / np.where(ok, norm, 1.0), np.nan)
+    return phi, np.clip(coherence, 0.0, 1.0)
 
 
 def tool_pose(tip: Array, shaft: Array) -> tuple[Array, Array]:

@@ -1,0 +1,284 @@
+"""The tissue reference frame where the region layout passes through (near) isotropy (issue 8).
+
+The frame's orientation must follow the layout's true rotation: no frame-to-frame step more than
+a few degrees beyond the true step, and the total rotation within a few degrees of the true one,
+whatever the spreads do; where the layout moves rigidly it must be exactly the paper's PCA frame.
+"""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tt_viz.frames import CONDITIONING_THRESHOLD, reference_frames
+from tt_viz.geometry import rotation_matrix, wrap_angle
+
+DEG = np.pi / 180.0
+
+
+def _whitened(rng, k):
+    """K >= 3 centred points (K, 2) with unit spread along x and y and none across."""
+    p = rng.normal(size=(k, 2))
+    p -= p.mean(axis=0)
+    w, v = np.linalg.eigh(p.T @ p / k)
+    return p @ v @ np.diag(w**-0.5) @ v.T
+
+
+def _means(base, sx, sy, theta, noise=0.0, rng=None):
+    """``base`` (K, 2) stretched by (sx, sy) (T,), turned by theta (T,), moved, noisy: (T, K, 2).
+
+    For a whitened ``base`` the stretch has no rotation part, so ``theta`` is the layout's whole
+    rotation."""
+    T = theta.shape[0]
+    scaled = base[None] * np.stack([sx, sy], axis=-1)[:, None, :]
+    out = np.einsum("tij,tkj->tki", rotation_matrix(theta), scaled)
+    out += np.stack([np.linspace(300, 340, T), np.linspace(250, 220, T)], axis=-1)[:, None]
+    if noise:
+        out += rng.normal(scale=noise, size=out.shape)
+    return out
+
+
+def _extra_steps_deg(angle, theta):
+    """|frame step - true step| per frame, degrees, shape (T-1,)."""
+    return np.degrees(np.abs(wrap_angle(np.diff(angle) - np.diff(theta))))
+
+
+def _total_error_deg(angle, theta):
+    """Unwrapped total rotation of the frame minus the true total rotation, degrees."""
+    got = np.unwrap(angle)
+    return float(np.degrees((got[-1] - got[0]) - (theta[-1] - theta[0])))
+
+
+def _crossing(T):
+    s = np.linspace(0.0, 1.0, T)
+    return 100.0 - 20.0 * s, 80.0 + 20.0 * s
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    k=st.integers(2, 6),
+    offset=st.floats(-np.pi, np.pi),
+    rate_deg=st.floats(-3.0, 3.0),
+    wobble_deg=st.floats(0.0, 20.0),
+    noise=st.floats(0.1, 1.0),
+    crossing=st.booleans(),
+)
+def test_frame_follows_the_true_rotation(seed, k, offset, rate_deg, wobble_deg, noise, crossing):
+    """Random layouts of 2-6 regions, a random constant offset plus a smooth rotation (up to
+    about 4°/frame), spreads that cross (100:80 -> 80:100) or a rigid layout, 0.1-1 px noise."""
+    rng = np.random.default_rng(seed)
+    T = 90
+    i = np.arange(T)
+    theta = offset + rate_deg * DEG * i + wobble_deg * DEG * np.sin(2 * np.pi * i / T)
+    if k == 2:  # two points: the stretch runs along their line, so it turns nothing
+        base = np.array([[-1.0, 0.0], [1.0, 0.0]])
+    elif crossing:
+        base = _whitened(rng, k)
+    else:
+        base = rng.normal(size=(k, 2))
+        base -= base.mean(axis=0)
+        base /= np.sqrt((base**2).sum(axis=1).mean())  # rms radius 1
+    sx, sy = _crossing(T) if crossing else (np.full(T, 100.0), np.full(T, 100.0))
+    f = reference_frames(_means(base, sx, sy, theta, noise, rng))
+    assert np.isfinite(f.axes).all()
+    np.testing.assert_allclose(np.linalg.det(f.axes), 1.0)
+    assert _extra_steps_deg(f.angle, theta).max() < 3.0
+    assert abs(_total_error_deg(f.angle, theta)) < 3.0
+
+
+def test_issue_45_degree_crossing_layout_no_longer_ends_90_off():
+    # Four regions on the layout's axes, the whole layout turned by 45°, spreads 100:80 ->
+    # 80:100 over 41 frames (the middle one exactly isotropic). The old eigenvector matching
+    # ended with its first axis 90° off; the frame must not move at all.
+    T = 41
+    base = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]]) * np.sqrt(2.0)
+    theta = np.full(T, np.pi / 4)
+    f = reference_frames(_means(base, *_crossing(T), theta))
+    np.testing.assert_allclose(wrap_angle(f.angle - np.pi / 4), 0.0, atol=1e-9)
+    assert f.reference == 0
+    # The first axis stays on the tissue direction that was principal at the start, and is the
+    # minor one at the end; conditioning reports the isotropic middle frame.
+    assert f.spread[0, 0] > f.spread[0, 1] and f.spread[-1, 0] < f.spread[-1, 1]
+    assert f.conditioning[T // 2] < 1e-9
+    np.testing.assert_allclose(f.conditioning[[0, -1]], (1 - 0.8**2) / (1 + 0.8**2))
+    # A stretch is no similarity motion: the coherence drops a little (1 only at the reference).
+    assert f.coherence[0] == 1.0 and (f.coherence[1:] < 1.0).all() and f.coherence.min() > 0.97
+
+
+@pytest.mark.parametrize("ratio", [1.0, 0.99, 0.95])
+def test_near_isotropic_layout_jitter_is_bounded(ratio):
+    worst = 0.0
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        T = 100
+        theta = np.full(T, rng.uniform(-np.pi, np.pi))
+        base = _whitened(rng, int(rng.integers(3, 7)))
+        means = _means(base, np.full(T, 100.0), np.full(T, 100.0 * ratio), theta, 0.5, rng)
+        f = reference_frames(means)
+        worst = max(worst, _extra_steps_deg(f.angle, theta).max())
+        assert (f.conditioning < CONDITIONING_THRESHOLD).all()
+    assert worst < 1.5  # the old matching jumped by up to 45° per frame here
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    k=st.integers(2, 6),
+    offset=st.floats(-np.pi, np.pi),
+    turn=st.floats(-2 * np.pi, 2 * np.pi),
+)
+def test_rigid_anisotropic_layout_gives_the_papers_pca_axes_exactly(seed, k, offset, turn):
+    rng = np.random.default_rng(seed)
+    base = rng.normal(scale=60.0, size=(k, 2))
+    base -= base.mean(axis=0)
+    w0 = np.linalg.eigvalsh(base.T @ base)
+    if (w0[1] - w0[0]) / (w0[1] + w0[0]) < 0.05:
+        base[:, 0] *= 2.0  # keep the principal axis defined (the paper's frame needs it)
+    T = 50
+    theta = offset + np.linspace(0.0, turn, T)
+    means = _means(base, np.ones(T), np.ones(T), theta)
+    f = reference_frames(means)
+    d = means - means.mean(axis=1, keepdims=True)
+    evals, evecs = np.linalg.eigh(np.einsum("tki,tkj->tij", d, d) / k)
+    major = evecs[..., 1]
+    # e1 is the principal direction (up to its sign), e2 the minor one, spreads the eigenvalues.
+    np.testing.assert_allclose(np.abs(np.sum(f.axes[:, :, 0] * major, -1)), 1.0, atol=1e-9)
+    np.testing.assert_allclose(f.spread**2, evals[:, ::-1], rtol=1e-9, atol=1e-9 * evals.max())
+    # The sign: at frame 0 e1 points towards the later regions; then it turns with the tissue.
+    assert np.sum((np.arange(k) - (k - 1) / 2) * (d[0] @ f.axes[0, :, 0])) > 0
+    np.testing.assert_allclose(wrap_angle(f.angle - f.angle[0] - (theta - theta[0])), 0, atol=1e-9)
+    assert f.reference == 0
+    np.testing.assert_allclose(f.coherence, 1.0, atol=1e-9)
+    if f.conditioning[0] >= CONDITIONING_THRESHOLD:
+        np.testing.assert_allclose(f.pca_offset, 0.0, atol=1e-9)
+
+
+def test_deforming_layout_turns_with_its_rotation_part_and_reports_the_pca_offset():
+    # A sheared layout: its principal axis turns by a few degrees, its best-fit rotation by
+    # less. The frame takes the rotation; pca_offset tells how far that is from the PCA axis.
+    T = 30
+    base = np.array([[-100.0, 0.0], [-30.0, 10.0], [30.0, -10.0], [100.0, 0.0]])
+    A = np.tile(np.eye(2), (T, 1, 1))
+    A[:, 1, 0] = np.linspace(0.0, 0.1, T)
+    means = np.einsum("tij,kj->tki", A, base) + 200.0
+    f = reference_frames(means)
+    d = means - means.mean(axis=1, keepdims=True)
+    major = np.linalg.eigh(np.einsum("tki,tkj->tij", d, d))[1][..., 1]
+    pca = np.arctan2(major[:, 1], major[:, 0])
+    np.testing.assert_allclose(f.pca_offset, wrap_angle(2 * (pca - f.angle)) / 2, atol=1e-12)
+    assert abs(f.pca_offset[0]) < 1e-12 and 0.05 < np.degrees(f.pca_offset[-1]) < 1.0
+    z = d[..., 0] + 1j * d[..., 1]
+    kabsch = np.angle(np.sum(np.conj(z[0]) * z, axis=1))
+    np.testing.assert_allclose(f.angle - f.angle[0], kabsch, atol=1e-12)
+
+
+def test_region_weights_keep_a_carried_region_from_turning_the_frame():
+    rng = np.random.default_rng(3)
+    T = 40
+    base = rng.normal(scale=60.0, size=(4, 2))
+    theta = np.linspace(0.0, 0.6, T)
+    means = _means(base, np.ones(T), np.ones(T), theta)
+    valid = np.ones((T, 4), dtype=bool)
+    valid[10:25, 1] = False
+    means[10:25, 1] = means[9, 1]  # carried: the last valid mean, stale
+    weighted = reference_frames(means, weights=valid)
+    np.testing.assert_allclose(
+        wrap_angle(weighted.angle - weighted.angle[0] - theta), 0.0, atol=1e-9
+    )
+    unweighted = reference_frames(means)
+    assert np.abs(wrap_angle(unweighted.angle - unweighted.angle[0] - theta)).max() > 0.01
+    # The origin and the spreads are still of all the regions' means (carried ones included).
+    np.testing.assert_allclose(weighted.origin, means.mean(axis=1))
+
+
+def test_non_finite_means_never_give_nan_axes():
+    rng = np.random.default_rng(4)
+    T = 20
+    base = rng.normal(scale=50.0, size=(3, 2))
+    theta = np.linspace(0.0, 0.5, T)
+    means = _means(base, np.ones(T), np.ones(T), theta)
+    means[5, 0] = np.nan  # one region lost
+    means[8] = np.nan  # every region lost
+    means[9, :2] = np.inf  # only one left: no rotation can be estimated
+    f = reference_frames(means)
+    for a in (f.origin, f.angle, f.axes, f.spread, f.conditioning):
+        assert np.isfinite(a).all()
+    np.testing.assert_array_equal(f.origin[8], f.origin[7])
+    np.testing.assert_allclose(f.origin[5], means[5, 1:].mean(axis=0))
+    # Where the rotation could be estimated it is exact; where not, the last one is carried.
+    ok = np.setdiff1d(np.arange(T), [8, 9])
+    np.testing.assert_allclose(wrap_angle(f.angle - f.angle[0] - theta)[ok], 0.0, atol=1e-9)
+    np.testing.assert_allclose(f.angle[[8, 9]], f.angle[7])
+    assert np.isnan(f.coherence[[8, 9]]).all()
+    with pytest.raises(ValueError, match="no finite"):
+        reference_frames(np.full((3, 2, 2), np.nan))
+
+
+def test_reference_is_the_first_well_conditioned_frame():
+    # Isotropic at the start, anisotropic later: the later frame's PCA axes define the frame.
+    T = 30
+    base = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
+    sx = np.linspace(80.0, 120.0, T)
+    theta = np.full(T, 0.3)
+    f = reference_frames(_means(base, sx, np.full(T, 80.0), theta))
+    assert f.conditioning[0] < CONDITIONING_THRESHOLD
+    r = int(np.argmax(f.conditioning >= CONDITIONING_THRESHOLD))
+    assert f.reference == r > 0
+    np.testing.assert_allclose(wrap_angle(f.angle - 0.3), 0.0, atol=1e-9)
+
+
+def test_one_region_carries_its_orientation_through_isotropy():
+    T = 60
+    s = np.linspace(0.0, 1.0, T)
+    big, small = 100.0 - 20.0 * s, 80.0 + 20.0 * s  # covariance spreads cross
+    R = rotation_matrix(np.pi / 4)
+    cov = np.einsum(
+        "ij,tjk,lk->til",
+        R,
+        np.stack([np.diag([a**2, b**2]) for a, b in zip(big, small, strict=True)]),
+        R,
+    )
+    rng = np.random.default_rng(0)
+    noise = rng.normal(scale=5.0, size=(T, 2, 2))
+    cov = cov + (noise + noise.transpose(0, 2, 1)) / 2
+    f = reference_frames(np.full((T, 1, 2), 100.0), cov[:, None])
+    # Well-conditioned frames follow the covariance's axes; the others carry; nothing turns 90°.
+    assert np.degrees(np.abs(wrap_angle(f.angle - np.pi / 4))).max() < 1.0
+    assert (f.conditioning < CONDITIONING_THRESHOLD).any()
+    assert np.isnan(f.coherence).all()
+    # A rigidly rotating anisotropic covariance: its principal axis exactly.
+    theta = np.linspace(0.0, 2.5, T)
+    Rt = rotation_matrix(theta)
+    cov = np.einsum("tij,jk,tlk->til", Rt, np.diag([400.0, 100.0]), Rt)
+    f = reference_frames(np.zeros((T, 1, 2)), cov[:, None])
+    np.testing.assert_allclose(wrap_angle(f.angle - theta), 0.0, atol=1e-9)
+    np.testing.assert_allclose(f.spread, np.tile([20.0, 10.0], (T, 1)), atol=1e-9)
+
+
+def test_two_regions_frame_is_the_line_through_them():
+    T = 25
+    theta = np.linspace(-3.0, 3.0, T)  # more than a full half-turn
+    base = np.array([[-40.0, 0.0], [40.0, 0.0]])
+    means = _means(base, np.ones(T), np.ones(T), theta, 0.0)
+    f = reference_frames(means)
+    line = means[:, 1] - means[:, 0]
+    np.testing.assert_allclose(f.axes[:, :, 0], line / np.linalg.norm(line, axis=1)[:, None])
+    np.testing.assert_allclose(f.conditioning, 1.0)
+
+
+def test_reference_frames_validates_its_arguments():
+    means = np.zeros((4, 3, 2)) + np.arange(3)[None, :, None] * [1.0, 0.5]
+    with pytest.raises(ValueError, match="min_conditioning"):
+        reference_frames(means, min_conditioning=1.0)
+    with pytest.raises(ValueError, match="weights of shape"):
+        reference_frames(means, weights=np.ones((4, 2)))
+    with pytest.raises(ValueError, match=">= 0"):
+        reference_frames(means, weights=-np.ones((4, 3)))
+    with pytest.raises(ValueError, match="covariances of shape"):
+        reference_frames(means[:, :1], np.zeros((4, 2, 2, 2)))
+    f = reference_frames(means)
+    sub = f.subset(np.array([True, False, True, False]))
+    assert sub.origin.shape == (2, 2) and sub.conditioning.shape == (2,)
+    assert sub.reference == f.reference
+    np.testing.assert_allclose(sub.anisotropy, f.anisotropy[[0, 2]])
