@@ -297,6 +297,7 @@ class ReferenceFrames:
         axis of its own per-frame PCA, where the conditioning is at least the threshold (NaN
         elsewhere); 0 where the layout moves rigidly. None for frames put together by hand.
     reference : the frame index whose PCA axes define the orientation, or None.
+    min_conditioning : the conditioning below which the frame did not use a frame's PCA axes.
     """
 
     origin: Array
@@ -307,6 +308,7 @@ class ReferenceFrames:
     coherence: Array | None = None
     pca_offset: Array | None = None
     reference: int | None = None
+    min_conditioning: float = CONDITIONING_THRESHOLD
 
     @property
     def transform(self) -> Array:
@@ -338,6 +340,7 @@ class ReferenceFrames:
             coherence=pick(self.coherence),
             pca_offset=pick(self.pca_offset),
             reference=self.reference,
+            min_conditioning=self.min_conditioning,
         )
 
 
@@ -374,6 +377,10 @@ def reference_frames(
       conditioning is at least ``min_conditioning``, each matched to those of the previous such
       frame (order and sign, within ±45°); the other frames carry the orientation of the last
       such frame (before ``r``: of ``r``).
+
+    The frame at ``t`` depends on frames ``r`` and ``t`` only (one region: on the frames up to
+    ``t``), so it is causal from ``r`` on; ``min_conditioning=0`` makes ``r = 0`` (the old
+    convention: order and sign from the first frame).
 
     Never NaN: non-finite region means are left out (of the origin, the scatter and the
     rotation); a frame without any finite mean takes the nearest frame's origin; a frame whose
@@ -465,6 +472,7 @@ def reference_frames(
         coherence=coherence,
         pca_offset=pca_offset,
         reference=r,
+        min_conditioning=float(min_conditioning),
     )
 
 
