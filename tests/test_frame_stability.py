@@ -5,13 +5,20 @@ a few degrees beyond the true step, and the total rotation within a few degrees 
 whatever the spreads do; where the layout moves rigidly it must be exactly the paper's PCA frame.
 """
 
+import warnings
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tt_viz.cli import _isotropic_lines
 from tt_viz.frames import CONDITIONING_THRESHOLD, reference_frames
 from tt_viz.geometry import rotation_matrix, wrap_angle
+from tt_viz.io.landmarks import Annotation, Landmark
+from tt_viz.io.tracks import Tracks
+from tt_viz.pipeline import Settings, frame_conditioning_summary, tissue_stage
+from tt_viz.viz.recorder import isotropic_session_lines
 
 DEG = np.pi / 180.0
 
@@ -282,3 +289,53 @@ def test_reference_frames_validates_its_arguments():
     assert sub.origin.shape == (2, 2) and sub.conditioning.shape == (2,)
     assert sub.reference == f.reference
     np.testing.assert_allclose(sub.anisotropy, f.anisotropy[[0, 2]])
+
+
+# --- the pipeline's report ----------------------------------------------------------------------
+
+
+def _session(centres, T=30, seed=0):
+    """An annotation of regions of 3 landmarks around ``centres`` (K, 2) plus a tool, and tracks
+    of the landmarks still but for 0.5 px of noise."""
+    rng = np.random.default_rng(seed)
+    offsets = np.array([[-6.0, -4.0], [6.0, -3.0], [0.0, 7.0]])
+    pts = (centres[:, None, :] + offsets[None]).reshape(-1, 2)
+    lms = [
+        Landmark(id=f"p{i}", role="tissue", xy=tuple(p), cluster=f"region_{i // 3}")
+        for i, p in enumerate(pts)
+    ]
+    lms += [
+        Landmark(id="tool_tip", role="tool_tip", xy=(20.0, 20.0)),
+        Landmark(id="tool_shaft_0", role="tool_shaft", xy=(5.0, 5.0)),
+    ]
+    annotation = Annotation(frame=0, landmarks=tuple(lms))
+    xy = np.array([lm.xy for lm in lms])[None] + rng.normal(scale=0.5, size=(T, len(lms), 2))
+    ids = np.array([lm.id for lm in lms])
+    return annotation, Tracks(xy=xy, visible=np.ones((T, len(lms)), dtype=bool), ids=ids)
+
+
+def test_tissue_stage_warns_when_the_layout_is_too_isotropic_for_a_pca_frame():
+    square = np.array([[200.0, 200.0], [300.0, 200.0], [300.0, 300.0], [200.0, 300.0]])
+    annotation, tracks = _session(square)
+    with pytest.warns(UserWarning, match=r"session 'iso'.*too isotropic for a PCA frame in 100%"):
+        _, _, frames = tissue_stage(annotation, tracks, Settings(), session="iso")
+    s = frame_conditioning_summary(frames)
+    assert s["too_isotropic"] and s["fraction_below"] == 1.0
+    assert s["threshold"] == CONDITIONING_THRESHOLD and s["max"] < CONDITIONING_THRESHOLD
+    assert s["reference_frame"] == int(np.argmax(frames.conditioning))
+    assert 0.9 < s["coherence_min"] <= 1.0 and s["pca_offset_max_deg"] is None
+    # The CLI and the recording's summary name the session.
+    metrics = {"sessions": {"iso": {"frames": 30, "frame_conditioning": s}}}
+    assert "iso: layout too isotropic" in "\n".join(_isotropic_lines(metrics))
+    assert any("iso: conditioning below 0.2" in line for line in isotropic_session_lines(metrics))
+    # A clearly anisotropic layout: no warning, nothing listed.
+    line = np.array([[100.0, 200.0], [200.0, 210.0], [300.0, 190.0], [400.0, 200.0]])
+    annotation, tracks = _session(line)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _, _, frames = tissue_stage(annotation, tracks, Settings(), session="line")
+    s = frame_conditioning_summary(frames)
+    assert not s["too_isotropic"] and s["fraction_below"] == 0.0 and s["reference_frame"] == 0
+    assert s["pca_offset_max_deg"] < 1.0
+    metrics = {"sessions": {"line": {"frames": 30, "frame_conditioning": s}}}
+    assert _isotropic_lines(metrics) == [] and isotropic_session_lines(metrics) == []

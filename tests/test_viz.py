@@ -165,6 +165,8 @@ def test_entities_archetypes_and_row_counts(recorded, summary):
             expect[paths.region_mean(n, region)] = ({"Points2D"}, T)
             for series in paths.REGION_SERIES:
                 expect[paths.region_plot(n, region, series)] = ({"Scalars", "SeriesLines"}, T)
+        for series in paths.FRAME_SERIES:
+            expect[paths.frame_plot(n, series)] = ({"Scalars", "SeriesLines"}, T)
         for q in paths.QUANTITIES:
             for series in ("observed", *paths.GMR_SERIES):
                 expect[paths.plot(n, q, series)] = ({"Scalars", "SeriesLines"}, T)
@@ -396,6 +398,19 @@ def test_series_equal_gmr_and_observations(recorded):
             np.testing.assert_array_equal(series("gmr_mean"), mean)
             np.testing.assert_allclose(series("gmr_upper"), mean + 2 * sd, rtol=1e-12)
             np.testing.assert_allclose(series("gmr_lower"), mean - 2 * sd, rtol=1e-12)
+
+
+def test_frame_conditioning_series_and_metrics(recorded):
+    for r in recorded.result.sessions:
+        f = r.frames
+        rows = read_columns(recorded.path, paths.frame_plot(r.name, "conditioning"))
+        assert rows["frame"] == list(range(N_FRAMES))
+        np.testing.assert_array_equal(_arr(rows["Scalars:scalars"])[:, 0], f.conditioning)
+        rows = read_columns(recorded.path, paths.frame_plot(r.name, "threshold"))
+        np.testing.assert_array_equal(_arr(rows["Scalars:scalars"])[:, 0], f.min_conditioning)
+        fc = recorded.result.metrics["sessions"][r.name]["frame_conditioning"]
+        assert fc["threshold"] == f.min_conditioning and fc["reference_frame"] == f.reference
+        assert fc["min"] == f.conditioning.min() and not fc["too_isotropic"]
 
 
 def test_errors_train_and_test_marked(recorded):

@@ -191,6 +191,21 @@ def _unreliable_lines(metrics: dict[str, object]) -> list[str]:
     return lines
 
 
+def _isotropic_lines(metrics: dict[str, object]) -> list[str]:
+    """One line per session whose region layout is too isotropic for a PCA frame."""
+    lines: list[str] = []
+    sessions = metrics.get("sessions", {})
+    assert isinstance(sessions, dict)
+    for name, s in sessions.items():
+        fc = s.get("frame_conditioning") or {}
+        if fc.get("too_isotropic"):
+            lines.append(
+                f"  {name}: layout too isotropic for a PCA frame in {fc['fraction_below']:.0%} "
+                f"of frames (conditioning median {fc['median']:.2f} < {fc['threshold']})"
+            )
+    return ["", *lines] if lines else []
+
+
 def _summary(result: RunResult, out: Path, extra_rrd: Path | None) -> str:
     m = result.metrics
     lines = ["", "tt-viz: done", ""]
@@ -205,6 +220,7 @@ def _summary(result: RunResult, out: Path, extra_rrd: Path | None) -> str:
     if ratio is not None:
         lines.append(f"  test/train position error: {ratio:.2f}x")
     lines += _unreliable_lines(m)
+    lines += _isotropic_lines(m)
     lines += [
         "",
         f"  predictions  {out / 'predictions.csv'}",

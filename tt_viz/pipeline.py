@@ -7,6 +7,7 @@ The pipeline hands each stage's result to an :class:`Observer` (the rerun logger
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Protocol
@@ -241,8 +242,10 @@ def tissue_stage(
     """Regions, per-region Gaussians and the PCA reference frame of one session's tracks.
 
     Never raises because points are hidden: regions with too few visible points keep their last
-    Gaussian (see :func:`tt_viz.frames.region_gaussians`); ``session`` names the session in the
-    warning about a region never valid."""
+    Gaussian (see :func:`tt_viz.frames.region_gaussians`) and do not turn the reference frame
+    (their ``valid`` flags weight the rotation estimate). ``session`` names the session in the
+    warnings about a region never valid and about a layout too isotropic for a PCA frame (see
+    :func:`frame_conditioning_summary`)."""
     regions = assign_regions(annotation, settings.n_clusters)
     idx = regions.landmark_index
     gaussians = region_gaussians(
@@ -254,8 +257,65 @@ def tissue_stage(
         process_noise_px2=settings.process_noise_px2,
         names=[f"{session}/{r}" if session else r for r in regions.names],
     )
-    frames = reference_frames(gaussians.means, gaussians.covariances)
+    frames = reference_frames(gaussians.means, gaussians.covariances, weights=gaussians.valid)
+    summary = frame_conditioning_summary(frames)
+    if summary["too_isotropic"]:
+        warnings.warn(_isotropy_message(session, frames), stacklevel=2)
     return regions, gaussians, frames
+
+
+def frame_conditioning_summary(frames: ReferenceFrames) -> dict[str, object]:
+    """How well the region layout defines PCA axes over a session (metrics ``frame_conditioning``).
+
+    Keys: ``threshold`` (the frames' ``min_conditioning``); ``min``, ``median``, ``max`` of the
+    per-frame conditioning ``(l1 - l2) / (l1 + l2)`` (0 isotropic, 1 collinear; see
+    :attr:`tt_viz.frames.ReferenceFrames.conditioning`); ``fraction_below`` the threshold;
+    ``reference_frame`` (whose PCA axes define the orientation); ``coherence_min`` (the worst
+    Kabsch fit of a frame's layout to the reference's, None for one region);
+    ``pca_offset_max_deg`` (the largest angle between the frame and its own PCA axes where those
+    are well conditioned, None where none is); ``too_isotropic``: True when the median frame is
+    below the threshold, so that the layout's PCA axes are not a property of the tissue in most
+    of the session and the frame's orientation hangs on one frame's (or no) anisotropy.
+    """
+    c, threshold = frames.conditioning, frames.min_conditioning
+    if c is None:
+        raise ValueError("frames without a conditioning (put together by hand)")
+    coherence = frames.coherence if frames.coherence is not None else np.full(c.shape, np.nan)
+    offset = frames.pca_offset if frames.pca_offset is not None else np.full(c.shape, np.nan)
+    median = float(np.median(c))
+    return {
+        "threshold": float(threshold),
+        "min": float(c.min()),
+        "median": median,
+        "max": float(c.max()),
+        "fraction_below": float((c < threshold).mean()),
+        "reference_frame": frames.reference,
+        "coherence_min": float(np.nanmin(coherence)) if np.isfinite(coherence).any() else None,
+        "pca_offset_max_deg": (
+            float(np.degrees(np.nanmax(np.abs(offset)))) if np.isfinite(offset).any() else None
+        ),
+        "too_isotropic": median < threshold,
+    }
+
+
+def _isotropy_message(session: str | None, frames: ReferenceFrames) -> str:
+    """The warning for a session whose layout is too isotropic for a PCA frame."""
+    c, threshold = np.asarray(frames.conditioning), frames.min_conditioning
+    who = f"session {session!r}" if session else "the session"
+    if c.max() < threshold:
+        anchor = (
+            f"no frame reaches it (best {c.max():.2f}), so the frame's orientation relative to "
+            "the tissue is arbitrary"
+        )
+    else:
+        anchor = (
+            f"the frame's orientation comes from frame {frames.reference}'s PCA axes, carried "
+            "by the regions' rotation, and another session's may come from a different direction"
+        )
+    return (
+        f"{who}: the region layout is too isotropic for a PCA frame in {(c < threshold).mean():.0%}"
+        f" of frames (conditioning median {np.median(c):.2f} < {threshold}); {anchor}"
+    )
 
 
 def tool_stage(
@@ -399,6 +459,7 @@ def run_pipeline(
                     )
                 },
                 "tracking": _tracking_summary(r),
+                "frame_conditioning": frame_conditioning_summary(r.frames),
             }
             for r in results
         },

@@ -1,7 +1,8 @@
 """The viewer layout stored in every recording (built in one function, as rerun's examples do).
 
 Left: the frame view (video with every 2D overlay), one tab per session, above the time series
-(x, y, angle with their GMR bands, the errors, the regions' visible points and reliability).
+(x, y, angle with their GMR bands, the errors, the regions' visible points and reliability
+with the reference frame's conditioning).
 Right: the 3D reference-frame view per session, the model view per task frame and the run
 summary, each in tabs. The blueprint and selection panels start collapsed; the time panel shows
 its compact scrubber on the ``frame`` timeline.
@@ -38,7 +39,7 @@ def model_view(kind: str) -> rrb.Spatial3DView:
 
 def series_views(name: str) -> rrb.Grid:
     """The session's time series: x, y, angle (observed, GMR mean ±2σ), the errors, and each
-    region's visible points and reliability."""
+    region's visible points and reliability with the reference frame's conditioning."""
     units = {"x": "x (px)", "y": "y (px)", "angle": "angle (°)"}
     views: list[rrb.TimeSeriesView] = [
         rrb.TimeSeriesView(
@@ -58,7 +59,11 @@ def series_views(name: str) -> rrb.Grid:
     views.append(
         rrb.TimeSeriesView(
             origin=paths.region_plots(name),
-            name=f"{name}: visible points per region; reliable 1 / carried 0",
+            contents=["+ $origin/**", f"+ /{paths.frame_plots(name)}/**"],
+            name=(
+                f"{name}: visible points per region; reliable 1 / carried 0; "
+                "frame conditioning (0 isotropic, 1 collinear) and its threshold"
+            ),
             plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop),
         )
     )

@@ -33,6 +33,9 @@ The tree (``<s>`` a session, ``<r>`` a region, ``<q>`` a quantity, ``<kind>`` a 
     plots/<s>/error/position_px/train|test, plots/<s>/error/angle_deg/train|test
     plots/<s>/regions/<r>/visible_points|reliable     visible landmarks of the region per frame, and
                                                      1 where its Gaussian is valid, 0 where carried
+    plots/<s>/frame/conditioning|threshold           the reference frame's conditioning per frame
+                                                     (0 isotropic layout, 1 collinear) and the
+                                                     threshold below which PCA axes are not used
 """
 
 from __future__ import annotations
@@ -129,6 +132,19 @@ def region_plots(name: str) -> str:
 def region_plot(name: str, region_name: str, series: str) -> str:
     """``plots/<s>/regions/<r>/<series>``; series ``visible_points`` or ``reliable``."""
     return f"{region_plots(name)}/{part(region_name)}/{series}"
+
+
+FRAME_SERIES = ("conditioning", "threshold")
+
+
+def frame_plots(name: str) -> str:
+    """``plots/<s>/frame``: how well the region layout defines the reference frame."""
+    return f"{plots(name)}/frame"
+
+
+def frame_plot(name: str, series: str) -> str:
+    """``plots/<s>/frame/<series>``; series ``conditioning`` or ``threshold``."""
+    return f"{frame_plots(name)}/{series}"
 
 
 def error_plot(name: str, kind: str, split: str) -> str:

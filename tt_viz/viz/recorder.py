@@ -317,6 +317,7 @@ class RecordingObserver:
             self._log_landmarks(name, st.tracks, landmark_classes(st.roles, regions, len(st.roles)))
         self._log_region_gaussians(name, regions, gaussians)
         self._log_reference_frame(name, frames)
+        self._log_frame_conditioning(name, frames)
         self._log_tissue_frame_3d(name, regions, gaussians, frames)
 
     def tool_ready(
@@ -574,6 +575,26 @@ class RecordingObserver:
                 np.full(T, 2),
             )
         )
+
+    def _log_frame_conditioning(self, name: str, frames: ReferenceFrames) -> None:
+        """The frame's conditioning per frame (0 isotropic, 1 collinear) and its threshold."""
+        if frames.conditioning is None:
+            return
+        T = frames.origin.shape[0]
+        k = np.arange(T)
+        for series, values, color, width in (
+            ("conditioning", frames.conditioning, E1_COLOR, 2.0),
+            ("threshold", np.full(T, frames.min_conditioning), CARRIED_COLOR, 1.0),
+        ):
+            self._series(
+                paths.frame_plot(name, series),
+                values,
+                k,
+                T,
+                label=f"frame {series}",
+                color=color,
+                width=width,
+            )
 
     def _log_tissue_frame_3d(
         self,
@@ -909,6 +930,24 @@ def _fmt(v: object, unit: str = "") -> str:
     return f"{v}{unit}"
 
 
+def isotropic_session_lines(metrics: dict[str, object]) -> list[str]:
+    """Markdown lines naming the sessions whose region layout is too isotropic for a PCA frame
+    (metrics ``sessions/<s>/frame_conditioning``); none when there are none."""
+    sessions = metrics.get("sessions", {})
+    lines = []
+    for name, s in sessions.items() if isinstance(sessions, dict) else ():
+        fc = s.get("frame_conditioning") or {}
+        if fc.get("too_isotropic"):
+            lines.append(
+                f"- {name}: conditioning below {fc['threshold']} in {fc['fraction_below']:.0%} of "
+                f"frames (median {fc['median']:.2f}); orientation from frame "
+                f"{fc['reference_frame']}'s PCA axes"
+            )
+    if lines:
+        lines = ["", "## Layouts too isotropic for a PCA frame", "", *lines]
+    return lines
+
+
 def summary_markdown(result: RunResult) -> str:
     """The run in markdown: metrics, sessions, model settings."""
     m = result.metrics
@@ -939,6 +978,7 @@ def summary_markdown(result: RunResult) -> str:
                 f"{_fmt(s.get('test_position_px'), ' px')} | {_fmt(s.get('train_angle_deg'), '°')} "
                 f"| {_fmt(s.get('test_angle_deg'), '°')} |"
             )
+    lines += isotropic_session_lines(m)
     for section in ("model", "settings"):
         block = m.get(section)
         if isinstance(block, dict):
