@@ -181,7 +181,10 @@ PCA tissue reference frame. Every stage of the pipeline is logged here.
   components' mean tool directions.
 - `plots/<s>`: x, y and angle over time: observed, GMR mean and ±2σ; per-frame position and angle
   errors, train and test frames as separate series; per region (`plots/<s>/regions/<r>`) its
-  visible landmarks and `reliable` (1 where its Gaussian is valid, 0 where carried).
+  visible landmarks and `reliable` (1 where its Gaussian is valid, 0 where carried);
+  `plots/<s>/frame/conditioning`: how well the region means define PCA axes, 0 (isotropic: the
+  frame carries its orientation with the regions' rotation) to 1 (collinear), with its
+  `threshold`.
 - `run/summary`: sessions, settings and metrics; `run/metrics`: the same metrics as JSON.
 """
 
