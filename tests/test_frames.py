@@ -133,6 +133,24 @@ def test_two_point_region_is_valid_with_both_points_visible():
         region_gaussians(xy, vis, labels, 2, process_noise_px2=-1.0)
 
 
+def test_nan_coordinates_of_a_hidden_point_stay_out_of_its_region():
+    # Bug: 0 * NaN is NaN, so one hidden point without coordinates made its region's mean NaN
+    # while the region was still marked valid.
+    xy, vis, labels = _two_regions()
+    vis[3, 1] = False
+    xy[3, 1] = np.nan
+    g = region_gaussians(xy, vis, labels, 2, min_points=3)
+    assert g.valid[3, 0] and np.isfinite(g.means).all() and np.isfinite(g.covariances).all()
+    seen = xy[3, [0, 2, 3]]
+    np.testing.assert_allclose(g.means[3, 0], seen.mean(axis=0))
+    np.testing.assert_allclose(g.covariances[3, 0], np.cov(seen.T))
+    # A point marked visible with a NaN coordinate is not used either.
+    xy[4, 2, 0] = np.nan
+    g = region_gaussians(xy, vis, labels, 2, min_points=3)
+    assert g.n_visible[4, 0] == 3 and np.isfinite(g.means).all()
+    np.testing.assert_allclose(g.means[4, 0], xy[4, [0, 1, 3]].mean(axis=0))
+
+
 def test_frame_ranges_are_inclusive_runs():
     flags = np.array([1, 1, 0, 0, 1, 0, 1], dtype=bool)
     assert frame_ranges(flags).tolist() == [[0, 1], [4, 4], [6, 6]]

@@ -155,12 +155,13 @@ def region_gaussians(
     is valid when both are seen). Where it is not valid, the region keeps its last valid Gaussian
     (the first valid one before any) with the covariance grown by
     ``process_noise_px2 * frames_since_valid * I``. A region never valid in the whole session gets
-    the per-frame Gaussian of all its points' tracker estimates (``xy`` is finite everywhere), is
+    the per-frame Gaussian of all its points' tracker estimates (those with finite coordinates), is
     flagged invalid in every frame and a warning is issued. Hidden points never make this raise.
 
     Parameters
     ----------
-    xy : shape (T, M, 2), tissue landmark positions (finite; hidden points carry an estimate).
+    xy : shape (T, M, 2), tissue landmark positions, pixels (hidden points carry an estimate; a
+        point with a non-finite coordinate is treated as hidden and left out of every sum).
     visible : shape (T, M).
     labels : shape (M,), region of each landmark in ``[0, n_regions)``.
     min_points : fewest visible points for a region's Gaussian at a frame (>= 2), lowered to
@@ -179,7 +180,11 @@ def region_gaussians(
         When a region is never valid in the session.
     """
     xy = np.asarray(xy, dtype=np.float64)
-    visible = np.asarray(visible, dtype=bool)
+    # A point without finite coordinates is never used: it counts as hidden, and its coordinates
+    # are zeroed so that its zero weight keeps it out of every sum (0 * NaN would be NaN).
+    finite = np.isfinite(xy).all(axis=-1)
+    visible = np.asarray(visible, dtype=bool) & finite
+    xy = np.where(finite[..., None], xy, 0.0)
     if min_points < 2:
         raise ValueError(f"min_points must be at least 2, got {min_points}")
     if not (np.isfinite(process_noise_px2) and process_noise_px2 >= 0):
@@ -204,7 +209,7 @@ def region_gaussians(
     out_covs = covs[idx, cols] + (process_noise_px2 * since)[..., None, None] * np.eye(2)
     never = ~valid.any(axis=0)
     if never.any():
-        all_w = np.broadcast_to(onehot[None].astype(np.float64), w.shape)
+        all_w = (finite[:, :, None] & onehot[None]).astype(np.float64)
         _, est_means, est_covs = _weighted_gaussians(xy, all_w)
         out_means[:, never] = est_means[:, never]
         out_covs[:, never] = est_covs[:, never]
