@@ -295,6 +295,15 @@ def test_singular_covariance_says_what_to_change():
     assert TPGMM(2, reg_covar=1e-6, max_iter=10, min_iter=1).fit(Z).converged_
 
 
+def test_kmeans_init_with_fewer_distinct_samples_than_components_raises():
+    # Bug: k-means left the surplus components empty and EM returned an all-NaN model silently.
+    Z = np.repeat(np.array([[[0.0, 1.0, 2.0]], [[1.0, 2.0, 3.0]], [[2.0, 0.0, 0.0]]]), 4, axis=0)
+    with pytest.raises(ValueError, match="at least n_components=5 distinct samples, got 3"):
+        TPGMM(5, init="kmeans", random_state=0).fit(Z)
+    model = TPGMM(3, init="kmeans", random_state=0, max_iter=10, min_iter=1).fit(Z)
+    assert np.isfinite(model.means_).all() and np.isfinite(model.covariances_).all()
+
+
 def test_predict_rejects_frames_that_move_the_inputs(fitted):
     A, b = np.stack([np.eye(3)] * 2), np.zeros((2, 3))
     scaled = A.copy()

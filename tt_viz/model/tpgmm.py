@@ -302,11 +302,25 @@ class TPGMM(BaseEstimator):
     def _init_kmeans(self, Z: Array) -> tuple[Array, Array, Array]:
         N, P, D = Z.shape
         K = self.n_components
+        X = Z.reshape(N, P * D)
+        # k-means cannot make more clusters than there are distinct points: the surplus
+        # components would be empty (a 0/0 mean and covariance, and a NaN model).
+        n_distinct = np.unique(X, axis=0).shape[0]
+        if n_distinct < K:
+            raise ValueError(
+                f"init='kmeans' needs at least n_components={K} distinct samples, got "
+                f"{n_distinct} (of N={N}). Reduce n_components or check the data for duplicated "
+                "samples"
+            )
         # One clustering of the concatenated frame coordinates: component k is the same group
         # of samples in every frame (k-means run per frame would pair unrelated clusters).
         km = KMeans(n_clusters=K, n_init=1, random_state=self.random_state)
-        labels = km.fit(Z.reshape(N, P * D)).labels_
+        labels = km.fit(X).labels_
         counts = np.bincount(labels, minlength=K).astype(np.float64)
+        if counts.min() < 1:
+            raise ValueError(
+                f"k-means left component {int(np.argmin(counts))} empty; reduce n_components"
+            )
         means, covariances = _weighted_moments(Z, _one_hot(labels, K), counts, self.reg_covar)
         return counts / N, means, covariances
 
@@ -381,6 +395,12 @@ class TPGMM(BaseEstimator):
                 converged = True
                 break
 
+        if not (
+            np.isfinite(weights).all()
+            and np.isfinite(means).all()
+            and np.isfinite(covariances).all()
+        ):
+            raise ValueError(f"EM produced non-finite parameters. {_REG_HINT}")
         if not converged:
             gain = history[-1] - history[-2] if len(history) > 1 else float("nan")
             warnings.warn(
