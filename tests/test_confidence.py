@@ -87,6 +87,30 @@ def test_track_landmarks_with_masks_tool_confidence_from_the_mask_poses(tmp_path
     np.testing.assert_array_equal(back.confidence, tracks.confidence)
 
 
+def test_track_landmarks_hands_the_mask_pose_over_unfilled_and_fills_within_segments():
+    ann = _annotation()
+    vis = np.ones((T, 3), bool)
+    tracker = FixedTracker(vis, None)
+    segments = np.array([0, 0, 0, 1, 1, 1])
+    tracks = track_landmarks(ann, _frames(), T, _masks({2, 3}), tracker=tracker, segments=segments)
+    pose = tracks.tool_pose
+    np.testing.assert_array_equal(pose.seen, [True, True, False, False, True, True])
+    assert np.isnan(pose.tip[2:4]).all() and np.isnan(pose.angle[2:4]).all()
+    np.testing.assert_allclose(pose.tip[0], [200.0, 150.0], atol=1.0)
+    np.testing.assert_allclose(pose.angle[pose.seen], np.pi, atol=1e-6)  # shaft -> tip: left
+    # The drawn tool landmarks of frame 2 come from frame 1 (its split), frame 3's from frame 4.
+    tool = np.concatenate([ann.indices("tool_tip"), ann.indices("tool_shaft")])
+    np.testing.assert_array_equal(tracks.xy[2, tool], tracks.xy[1, tool])
+    np.testing.assert_array_equal(tracks.xy[3, tool], tracks.xy[4, tool])
+    # Without masks there is no measured pose: the model takes it from the landmarks.
+    assert (
+        track_landmarks(
+            ann, _frames(), T, None, tracker=FixedTracker(np.ones((T, 5), bool), None)
+        ).tool_pose
+        is None
+    )
+
+
 def test_importers_keep_probabilities_as_confidence(tmp_path):
     n, t = 5, 3
     xy = np.zeros((n, t, 2))

@@ -2,13 +2,14 @@
 
 from tt_viz.io.errors import InputError
 from tt_viz.io.landmarks import ROLES, Annotation, Landmark, read_landmarks, write_landmarks
-from tt_viz.io.tracks import Tracks, read_tracks, write_tracks
+from tt_viz.io.tracks import ToolPose, Tracks, read_tracks, write_tracks
 
 __all__ = [
     "ROLES",
     "Annotation",
     "InputError",
     "Landmark",
+    "ToolPose",
     "Tracks",
     "read_landmarks",
     "read_tracks",

@@ -15,6 +15,32 @@ from tt_viz.io.errors import InputError
 
 
 @dataclass(frozen=True)
+class ToolPose:
+    """The tool's SE(2) pose per frame as tracking measured it (e.g. from the tool masks).
+
+    Attributes
+    ----------
+    tip : ndarray, shape (T, 2)
+        Tool tip, pixels; NaN where not seen.
+    angle : ndarray, shape (T,)
+        Direction from the shaft to the tip, radians; NaN where not seen.
+    seen : ndarray of bool, shape (T,)
+        Frames where the pose was measured; nothing is filled in the others.
+    confidence : ndarray, shape (T,)
+        Confidence in [0, 1], 0 where not seen.
+    """
+
+    tip: NDArray[np.float64]
+    angle: NDArray[np.float64]
+    seen: NDArray[np.bool_]
+    confidence: NDArray[np.float64]
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.seen.shape[0])
+
+
+@dataclass(frozen=True)
 class Tracks:
     """Tracked landmark positions.
 
@@ -29,12 +55,17 @@ class Tracks:
     confidence : ndarray, shape (T, N), optional
         The tracker's score in [0, 1] per point and frame, or None when the source gave none
         (then 1 where visible and 0 where hidden: see :attr:`effective_confidence`).
+    tool_pose : ToolPose, optional
+        The tool pose where the tracker measured it directly (from the masks), handed to the
+        model as it is instead of being rebuilt from the tool landmarks; not stored in
+        ``tracks.npz`` (None there: the pose then comes from the tool landmarks).
     """
 
     xy: NDArray[np.float64]
     visible: NDArray[np.bool_]
     ids: NDArray[np.str_]
     confidence: NDArray[np.float64] | None = None
+    tool_pose: ToolPose | None = None
 
     @property
     def n_frames(self) -> int:
@@ -71,6 +102,11 @@ class Tracks:
             raise InputError(f"{source}: 'ids' has duplicates")
         if self.confidence is not None:
             check_confidence(self.confidence, xy.shape[:2], source)
+        if self.tool_pose is not None and self.tool_pose.n_frames != xy.shape[0]:
+            raise InputError(
+                f"{source}: the tool pose has {self.tool_pose.n_frames} frames, the tracks "
+                f"{xy.shape[0]}"
+            )
         return self
 
     def select(self, ids: NDArray[np.str_] | list[str], source: str = "tracks") -> Tracks:
@@ -88,6 +124,7 @@ class Tracks:
             visible=self.visible[:, order],
             ids=self.ids[order],
             confidence=conf,
+            tool_pose=self.tool_pose,
         )
 
 

@@ -100,6 +100,7 @@ def track_landmarks(
     *,
     tracker: PointTracker | None = None,
     progress: Progress | None = None,
+    segments: NDArray[np.integer] | None = None,
 ) -> Tracks:
     """Track every landmark of ``annotation`` through the video.
 
@@ -115,6 +116,8 @@ def track_landmarks(
     masks : callable returning a fresh iterator over the tool masks (H, W) bool, or None.
     tracker : the point tracker (default :class:`LKTracker` with its default settings).
     progress : callable(n_done) or tqdm-like object, told of the frames tracked (T in all).
+    segments : shape (T,), optional: a label per frame (e.g. train 0 / test 1); tool landmarks
+        of frames without a mask pose are filled only from frames of the same segment.
 
     Returns
     -------
@@ -123,7 +126,9 @@ def track_landmarks(
         ``confidence`` (T, N): the point tracker's (clipped to [0, 1]; 1 where visible, 0 where
         not for a tracker that gives none) and, for tool landmarks placed from the masks, 1 where
         the frame's mask gave a pose and 0 where the pose was carried from another frame. Without
-        masks and a tracker that gives no confidence, ``confidence`` is None.
+        masks and a tracker that gives no confidence, ``confidence`` is None. With masks,
+        ``tool_pose`` is the pose measured from them (seen only where a mask, or nothing else,
+        gave it; never filled), for the model to take as it is.
     """
     tracker = tracker if tracker is not None else LKTracker()
     ids = annotation.ids
@@ -146,7 +151,7 @@ def track_landmarks(
     res = tracker.track(frames, n_frames, all_xy[tissue], annotation.frame, recorder, progress)
     poses = recorder.poses()
     assert recorder.size is not None
-    tool = fuse_tool_landmarks(annotation, poses, recorder.size)
+    tool = fuse_tool_landmarks(annotation, poses, recorder.size, segments=segments)
     xy = np.empty((n_frames, n, 2))
     visible = np.zeros((n_frames, n), bool)
     confidence = np.zeros((n_frames, n))
@@ -156,7 +161,9 @@ def track_landmarks(
     xy[:, tool.index] = tool.xy
     visible[:, tool.index] = tool.visible
     confidence[:, tool.index] = tool.from_mask[:, None]
-    return Tracks(xy=xy, visible=visible, ids=ids, confidence=confidence).validate("tracking")
+    return Tracks(
+        xy=xy, visible=visible, ids=ids, confidence=confidence, tool_pose=tool.pose
+    ).validate("tracking")
 
 
 def _confidence(res: TrackResult) -> NDArray[np.float64]:

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 
 from tt_viz.geometry import angle_from_direction, direction_from_angle, wrap_angle
 from tt_viz.io.landmarks import Annotation
+from tt_viz.io.tracks import ToolPose
 from tt_viz.tracking.base import Array, Progress, ProgressReporter
 
 __all__ = [
@@ -240,7 +241,8 @@ class ToolLandmarks:
     index : shape (M,), indices of the tool landmarks in the annotation (tip first, then shafts
         in annotation order).
     xy : shape (T, M, 2), positions, pixels; finite everywhere (frames without a usable mask
-        carry the tracked landmarks where given and seen, else the nearest usable frame's pose).
+        carry the tracked landmarks where given and seen, else, hidden, the nearest frame's pose
+        within the same segment, or the annotated landmarks where the segment has none).
     visible : shape (T, M).
     angle : shape (T,), the tool angle, radians.
     from_mask : shape (T,), frames placed from the mask.
@@ -249,6 +251,8 @@ class ToolLandmarks:
     angle_disagreement : shape (T,), absolute angle difference, radians (NaN where missing).
     flagged : shape (T,), frames where mask and tracked landmarks disagree by more than the
         thresholds.
+    has_pose : shape (T,), frames with a measured pose (from the mask, or from the tracked
+        landmarks where seen); the others carry a filled, hidden placement.
     """
 
     index: NDArray[np.intp]
@@ -259,6 +263,19 @@ class ToolLandmarks:
     disagreement: Array
     angle_disagreement: Array
     flagged: NDArray[np.bool_]
+    has_pose: NDArray[np.bool_]
+
+    @property
+    def pose(self) -> ToolPose:
+        """The measured tool pose: tip and angle where :attr:`has_pose`, NaN (not filled)
+        elsewhere; confidence 1 where measured, 0 elsewhere."""
+        seen = self.has_pose
+        return ToolPose(
+            tip=np.where(seen[:, None], self.xy[:, 0], np.nan),
+            angle=np.where(seen, self.angle, np.nan),
+            seen=seen.copy(),
+            confidence=seen.astype(np.float64),
+        )
 
 
 def fuse_tool_landmarks(
@@ -272,6 +289,7 @@ def fuse_tool_landmarks(
     max_offset_px: float = 20.0,
     flag_px: float = 15.0,
     flag_deg: float = 15.0,
+    segments: NDArray[np.integer] | None = None,
 ) -> ToolLandmarks:
     """Tool landmarks per frame from mask poses (and, optionally, tracked tool landmarks).
 
@@ -290,6 +308,10 @@ def fuse_tool_landmarks(
         frame, in the tool's frame) when it is at most ``max_offset_px``.
     flag_px, flag_deg : float
         Disagreement thresholds of the check against ``tracked_xy``.
+    segments : shape (T,), optional
+        A label per frame (e.g. 0 for training frames, 1 for held-out ones): a frame without a
+        pose is filled only from frames of its own segment, so no placement crosses a train/test
+        boundary. Default: one segment.
 
     Returns
     -------
@@ -358,16 +380,20 @@ def fuse_tool_landmarks(
         have = ok
     flagged = (disagreement > flag_px) | (angle_dis > np.deg2rad(flag_deg))
 
-    # Frames with nothing: the nearest frame that has a pose (hidden, but finite).
-    if not have.any():
-        xy[:] = np.concatenate([tip_a[None], shaft_a])[None]
-        angle[:] = angle_from_direction(tip_a - shaft_a.mean(axis=0))
-        visible[:] = False
-    elif not have.all():
-        nearest = _nearest_true(have)
-        missing = ~have
-        xy[missing] = xy[nearest[missing]]
-        angle[missing] = angle[nearest[missing]]
+    # Frames with nothing: the nearest frame of the same segment that has a pose, else the
+    # annotated landmarks (hidden, but finite).
+    seg = np.zeros(T, np.intp) if segments is None else np.asarray(segments)
+    if seg.shape != (T,):
+        raise ValueError(f"Expected segments of shape ({T},), got {seg.shape}")
+    missing = ~have
+    if missing.any():
+        nearest = _nearest_true(have, seg)
+        take = missing & (nearest >= 0)
+        none = missing & (nearest < 0)
+        xy[take] = xy[nearest[take]]
+        angle[take] = angle[nearest[take]]
+        xy[none] = np.concatenate([tip_a[None], shaft_a])[None]
+        angle[none] = angle_from_direction(tip_a - shaft_a.mean(axis=0))
         visible[missing] = False
     return ToolLandmarks(
         index=index,
@@ -378,15 +404,21 @@ def fuse_tool_landmarks(
         disagreement=disagreement,
         angle_disagreement=angle_dis,
         flagged=flagged,
+        has_pose=have.copy(),
     )
 
 
-def _nearest_true(flags: NDArray[np.bool_]) -> NDArray[np.intp]:
-    """For each index, the nearest index where ``flags`` is True (earlier one on ties)."""
-    src = np.flatnonzero(flags)
-    k = np.arange(flags.size)
-    j = np.clip(np.searchsorted(src, k), 1, src.size - 1) if src.size > 1 else np.zeros_like(k)
-    if src.size == 1:
-        return np.full(flags.size, src[0])
-    before, after = src[j - 1], src[j]
-    return np.where(np.abs(k - before) <= np.abs(after - k), before, after)
+def _nearest_true(flags: NDArray[np.bool_], segments: NDArray[np.integer]) -> NDArray[np.intp]:
+    """For each index, the nearest index of the same segment where ``flags`` is True (the earlier
+    one on ties), or -1 where its segment has none; ``flags`` and ``segments`` of shape (T,)."""
+    out = np.full(flags.size, -1, dtype=np.intp)
+    for label in np.unique(segments):
+        k = np.flatnonzero(segments == label)
+        src = k[flags[k]]
+        if src.size == 0:
+            continue
+        j = np.searchsorted(src, k)  # first source at or after k
+        before = src[np.clip(j - 1, 0, src.size - 1)]
+        after = src[np.clip(j, 0, src.size - 1)]
+        out[k] = np.where(np.abs(k - before) <= np.abs(after - k), before, after)
+    return out
