@@ -16,6 +16,9 @@ import argparse
 import tempfile
 from pathlib import Path
 
+import numpy as np
+from numpy.typing import NDArray
+
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.io.session import load_session
 from tt_viz.io.tracks import Tracks
@@ -24,8 +27,9 @@ from tt_viz.tracking import track_landmarks
 from tt_viz.viz import open_recording
 
 
-def track(s: SessionInput) -> Tracks:
-    return track_landmarks(s.annotation, s.iter_frames, s.n_frames, s.iter_masks)
+def track(s: SessionInput, segments: NDArray[np.intp] | None) -> Tracks:
+    """Track a session; tool landmarks without a mask pose are filled within their split."""
+    return track_landmarks(s.annotation, s.iter_frames, s.n_frames, s.iter_masks, segments=segments)
 
 
 def main() -> None:

@@ -139,8 +139,14 @@ def test_region_never_seen_falls_back_and_is_reported():
     visible[:, region_1] = False  # region_1 is never seen
     visible[:, scene.annotation.roles != "tissue"] = False  # nor the tool
     s = replace(SessionInput.from_scene(scene), tracks=replace(scene.tracks, visible=visible))
+    s = replace(s, iter_frames=None)
+    # A session whose tool is never seen gives EM nothing: another session must.
+    with pytest.warns(UserWarning, match="never have 3 visible"):
+        with pytest.raises(ValueError, match="0 training frames with the tool seen"):
+            run_pipeline([s], ToolTissueModel(n_components=2))
+    seen = SessionInput.from_scene(make_session(5, name="seen", config=SceneConfig(n_frames=20)))
     with pytest.warns(UserWarning, match=r"\['blind/region_1'\] never have 3 visible points"):
-        run = run_pipeline([replace(s, iter_frames=None)], ToolTissueModel(n_components=2))
+        run = run_pipeline([s, replace(seen, iter_frames=None)], ToolTissueModel(n_components=2))
     r = run.sessions[0]
     np.testing.assert_allclose(r.gaussians.means[:, 1], scene.tracks.xy[:, region_1].mean(axis=1))
     assert np.isfinite(r.prediction.xy).all()

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import click
 import numpy as np
+from numpy.typing import NDArray
 
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.io.atomic import atomic_copy
@@ -201,6 +202,12 @@ def _summary(result: RunResult, out: Path, extra_rrd: Path | None) -> str:
             f"  {split:<8}{s['frames']:>8}{_fmt(s['position_px'], ' px'):>12}"
             f"{_fmt(s['angle_deg'], '°'):>10}"
         )
+    unseen = {split: m[split].get("frames_unseen", 0) for split in ("train", "test")}
+    if any(unseen.values()):
+        lines.append(
+            f"  tool not seen (left out of EM and the errors): {unseen['train']} train, "
+            f"{unseen['test']} test frames"
+        )
     ratio = m["test"].get("position_ratio")
     if ratio is not None:
         lines.append(f"  test/train position error: {ratio:.2f}x")
@@ -277,13 +284,14 @@ def _progress_factory(quiet: bool) -> Callable[[str, int], object]:
     return make
 
 
-def _tracker(quiet: bool) -> Callable[[SessionInput], Tracks]:
-    """Track landmarks from landmarks.json through the frames, with a progress bar."""
+def _tracker(quiet: bool) -> Callable[[SessionInput, NDArray[np.intp] | None], Tracks]:
+    """Track landmarks from landmarks.json through the frames, with a progress bar; tool
+    landmarks without a mask pose are filled within their split only."""
     from tqdm import tqdm
 
     from tt_viz.tracking import track_landmarks
 
-    def track(session: SessionInput) -> Tracks:
+    def track(session: SessionInput, segments: NDArray[np.intp] | None) -> Tracks:
         if session.iter_frames is None or session.n_frames is None:
             raise ValueError(f"session {session.name!r} has no frames to track")
         with tqdm(
@@ -300,6 +308,7 @@ def _tracker(quiet: bool) -> Callable[[SessionInput], Tracks]:
                 session.n_frames,
                 session.iter_masks,
                 progress=bar,
+                segments=segments,
             )
 
     return track

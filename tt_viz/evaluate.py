@@ -45,43 +45,65 @@ class Errors:
 
     Attributes
     ----------
-    position_px : shape (T,).
-    angle_deg : shape (T,).
+    position_px : shape (T,), pixels; NaN where not scored.
+    angle_deg : shape (T,), degrees; NaN where not scored.
     test : shape (T,), True for held-out frames.
+    scored : shape (T,), True where the observed tool pose was seen (and finite): only these
+        frames enter the error figures.
     """
 
     position_px: Array
     angle_deg: Array
     test: NDArray[np.bool_]
+    scored: NDArray[np.bool_]
 
 
 def session_errors(
-    pred_xy: Array, pred_angle: Array, obs_xy: Array, obs_angle: Array, test: NDArray[np.bool_]
+    pred_xy: Array,
+    pred_angle: Array,
+    obs_xy: Array,
+    obs_angle: Array,
+    test: NDArray[np.bool_],
+    seen: NDArray[np.bool_] | None = None,
 ) -> Errors:
-    """Per-frame position and angle errors of a prediction against observed poses."""
-    return Errors(
-        position_px=position_errors(pred_xy, obs_xy),
-        angle_deg=angle_errors_deg(pred_angle, obs_angle),
-        test=np.asarray(test, dtype=bool),
-    )
+    """Per-frame position and angle errors of a prediction against observed poses.
+
+    Frames where the tool was not ``seen`` (shape (T,); default all) or its observed pose is not
+    finite are not scored: their errors are NaN and :func:`summarise` leaves them out.
+    """
+    obs_xy = np.asarray(obs_xy, dtype=np.float64)
+    obs_angle = np.asarray(obs_angle, dtype=np.float64)
+    scored = np.isfinite(obs_xy).all(axis=-1) & np.isfinite(obs_angle)
+    if seen is not None:
+        scored &= np.asarray(seen, dtype=bool)
+    pos = np.where(scored, position_errors(pred_xy, np.where(scored[:, None], obs_xy, 0.0)), np.nan)
+    ang = np.where(scored, angle_errors_deg(pred_angle, np.where(scored, obs_angle, 0.0)), np.nan)
+    return Errors(position_px=pos, angle_deg=ang, test=np.asarray(test, dtype=bool), scored=scored)
 
 
 def summarise(errors: dict[str, Errors]) -> dict[str, dict[str, float | int | None]]:
-    """Means over all train frames and all test frames (pooled across sessions).
+    """Means over the scored train frames and the scored test frames (pooled across sessions).
 
     Returns ``{"train": {...}, "test": {...}}`` with ``position_px``, ``angle_deg``,
-    ``position_px_median``, ``frames``; values are None for a split with no frame.
+    ``position_px_median`` (over the scored frames), ``frames`` (all frames of the split, one
+    ``predictions.csv`` row each), ``frames_scored`` (those where the tool was seen) and
+    ``frames_unseen`` (left out of the figures); values are None for a split with no scored
+    frame.
     """
     out: dict[str, dict[str, float | int | None]] = {}
     for split, want in (("train", False), ("test", True)):
-        pos = np.concatenate([e.position_px[e.test == want] for e in errors.values()])
-        ang = np.concatenate([e.angle_deg[e.test == want] for e in errors.values()])
+        sel = [(e.test == want) & e.scored for e in errors.values()]
+        pos = np.concatenate([e.position_px[m] for e, m in zip(errors.values(), sel, strict=True)])
+        ang = np.concatenate([e.angle_deg[m] for e, m in zip(errors.values(), sel, strict=True)])
+        total = int(sum(int((e.test == want).sum()) for e in errors.values()))
         n = int(pos.size)
         out[split] = {
             "position_px": float(pos.mean()) if n else None,
             "angle_deg": float(ang.mean()) if n else None,
             "position_px_median": float(np.median(pos)) if n else None,
-            "frames": n,
+            "frames": total,
+            "frames_scored": n,
+            "frames_unseen": total - n,
         }
     tr, te = out["train"]["position_px"], out["test"]["position_px"]
     out["test"]["position_ratio"] = (te / tr) if (tr and te is not None) else None

@@ -43,9 +43,14 @@ class Demonstration:
     name : session name.
     frame : shape (T,), frame numbers (0-based) in the session.
     t : shape (T,), normalised time ``frame / (n_frames - 1)``.
-    tool_xy : shape (T, 2), tool tip in pixels.
-    tool_angle : shape (T,), tool angle, radians.
+    tool_xy : shape (T, 2), tool tip in pixels; NaN allowed where ``tool_visible`` is False.
+    tool_angle : shape (T,), tool angle, radians; NaN allowed where ``tool_visible`` is False.
     frames : the tissue reference frames at those frames.
+    tool_visible : shape (T,), whether the tool pose was seen (a mask gave it, or the point
+        tracker saw the tip and shaft); the model is fitted and scored on these frames only and
+        predicts every frame. None (the default) means seen in every frame.
+    tool_confidence : shape (T,), the tracker's confidence in the pose, in [0, 1] (0 where not
+        seen). None (the default) means 1 where seen.
     """
 
     name: str
@@ -54,6 +59,28 @@ class Demonstration:
     tool_xy: Array
     tool_angle: Array
     frames: ReferenceFrames
+    # None is replaced by the default arrays on construction: never None afterwards.
+    tool_visible: NDArray[np.bool_] | None = None
+    tool_confidence: Array | None = None
+
+    def __post_init__(self) -> None:
+        T = int(np.shape(self.t)[0])
+        seen = (
+            np.ones(T, dtype=bool)
+            if self.tool_visible is None
+            else np.asarray(self.tool_visible, dtype=bool)
+        )
+        if seen.shape != (T,):
+            raise ValueError(f"Expected tool_visible of shape ({T},), got {seen.shape}")
+        conf = (
+            seen.astype(np.float64)
+            if self.tool_confidence is None
+            else np.asarray(self.tool_confidence, dtype=np.float64)
+        )
+        if conf.shape != (T,):
+            raise ValueError(f"Expected tool_confidence of shape ({T},), got {conf.shape}")
+        object.__setattr__(self, "tool_visible", seen)
+        object.__setattr__(self, "tool_confidence", conf)
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -70,6 +97,8 @@ class Demonstration:
             frames=ReferenceFrames(
                 origin=f.origin[mask], angle=f.angle[mask], axes=f.axes[mask], spread=f.spread[mask]
             ),
+            tool_visible=self.tool_visible[mask],
+            tool_confidence=self.tool_confidence[mask],
         )
 
 
@@ -101,8 +130,31 @@ class PosePrediction:
 
 
 def samples(demo: Demonstration) -> Array:
-    """Model samples ``[t, x, y, cos, sin]`` of a demonstration, shape (T, 5)."""
+    """Model samples ``[t, x, y, cos, sin]`` of a demonstration, shape (T, 5) (NaN where the
+    tool pose is NaN)."""
     return np.column_stack([demo.t, demo.tool_xy, np.cos(demo.tool_angle), np.sin(demo.tool_angle)])
+
+
+def tissue_scale(frames: ReferenceFrames) -> Array:
+    """Scale of the tissue frame's position block with ``scale=True``, shape (T,), unitless.
+
+    The root mean square of the tissue's two principal spreads, divided by ``SCALE_REF`` pixels:
+    it grows linearly with zoom and tissue stretch and, unlike their geometric mean, stays
+    positive when the region means lie on a line (two regions: the second spread is zero).
+
+    Raises
+    ------
+    ValueError
+        Where the spread is zero or not finite (all region means at one point).
+    """
+    s = np.sqrt(np.mean(np.square(frames.spread), axis=-1)) / SCALE_REF
+    bad = ~(np.isfinite(s) & (s > 0))
+    if bad.any():
+        raise ValueError(
+            f"the tissue has no spread at frame {int(np.flatnonzero(bad)[0])} (all region means "
+            "coincide): a scaled tissue frame is undefined there; do not use scale"
+        )
+    return s
 
 
 def task_parameters(
@@ -110,9 +162,9 @@ def task_parameters(
 ) -> tuple[Array, Array]:
     """Task frames of a demonstration: ``A`` (T, P, 5, 5) and ``b`` (T, P, 5), local -> image.
 
-    With ``scale``, the tissue frame's position block is also scaled by the geometric mean of the
-    tissue's principal spreads divided by ``SCALE_REF`` pixels, so local positions are measured in
-    units of the tissue's own size and a tissue seen closer or farther gives the same local path.
+    With ``scale``, the tissue frame's position block is also scaled by :func:`tissue_scale`, so
+    local positions are measured in units of the tissue's own size and a tissue seen closer or
+    farther gives the same local path.
     """
     T = len(demo)
     A = np.zeros((T, len(kinds), _D, _D))
@@ -124,14 +176,31 @@ def task_parameters(
         if kind != "tissue":
             raise ValueError(f"unknown task frame {kind!r}; expected one of {FRAME_KINDS}")
         R = demo.frames.axes
-        s = np.ones(T)
-        if scale:
-            g = np.sqrt(np.prod(demo.frames.spread, axis=-1))
-            s = g / SCALE_REF
+        s = tissue_scale(demo.frames) if scale else np.ones(T)
         A[:, m, 1:3, 1:3] = R * s[:, None, None]
         A[:, m, 3:5, 3:5] = R
         b[:, m, 1:3] = demo.frames.origin
     return A, b
+
+
+def _local_samples(
+    demo: Demonstration,
+    kinds: Sequence[str],
+    scale: bool,
+    xy: Array | None = None,
+    angle: Array | None = None,
+) -> Array:
+    """Samples of ``demo`` (or of the pose ``xy`` (T, 2), ``angle`` (T,)) in each task frame,
+    shape (T, P, 5); rows with a non-finite pose are NaN."""
+    if xy is None or angle is None:
+        X = samples(demo)
+    else:
+        X = np.column_stack([demo.t, xy, np.cos(angle), np.sin(angle)])
+    A, b = task_parameters(demo, kinds, scale=scale)
+    ok = np.isfinite(X).all(axis=1)
+    Z = np.full((len(demo), len(kinds), _D), np.nan)
+    Z[ok] = to_local(X[ok], A[ok], b[ok])
+    return Z
 
 
 class ToolTissueModel:
@@ -196,13 +265,39 @@ class ToolTissueModel:
             raise ValueError(f"frames must be distinct names from {FRAME_KINDS}, got {kinds}")
         return kinds
 
-    def _local(self, demos: Sequence[Demonstration]) -> Array:
-        kinds = self._check_frames()
-        Z = []
-        for demo in demos:
-            A, b = task_parameters(demo, kinds, scale=self.scale)
-            Z.append(to_local(samples(demo), A, b))
-        return np.concatenate(Z, axis=0)
+    def local_samples(self, demo: Demonstration) -> Array:
+        """The demonstration's samples in each of the model's task frames, shape (T, P, 5).
+
+        Row ``[t, x, y, cos, sin]`` per frame and task frame (``frames`` order), with positions
+        in that frame's units (pixels; with ``scale``, tissue-spread units in the tissue frame).
+        These are exactly what :meth:`fit` runs EM on; rows where the tool was not seen are NaN.
+        """
+        return _local_samples(demo, self._check_frames(), self.scale)
+
+    def tissue_scale(self, frames: ReferenceFrames) -> Array:
+        """Scale of the tissue frame's positions per frame, shape (T,): :func:`tissue_scale`
+        with ``scale``, else 1 (a frame's local position ``p`` is at ``origin + s R p``)."""
+        return tissue_scale(frames) if self.scale else np.ones(frames.origin.shape[0])
+
+    def tissue_pose(
+        self, demo: Demonstration, xy: Array | None = None, angle: Array | None = None
+    ) -> tuple[Array, Array]:
+        """A tool pose in the tissue frame as the model measures it.
+
+        Parameters
+        ----------
+        demo : the demonstration (its times and tissue frames).
+        xy : shape (T, 2), pixels, and angle : shape (T,), radians: the pose to express (e.g. a
+            prediction); by default the demonstration's observed pose.
+
+        Returns
+        -------
+        rel_xy : shape (T, 2), the position in the tissue frame (pixels; with ``scale``, in
+            units of the tissue spread / ``SCALE_REF``); NaN where the pose is NaN.
+        rel_angle : shape (T,), radians in (-pi, pi].
+        """
+        z = _local_samples(demo, ("tissue",), self.scale, xy, angle)[:, 0]
+        return z[:, 1:3], np.arctan2(z[:, 4], z[:, 3])
 
     def fit(
         self,
@@ -212,15 +307,34 @@ class ToolTissueModel:
     ) -> ToolTissueModel:
         """Fit the TP-GMM with EM on the demonstrations' frame-relative samples.
 
-        ``progress``, if given, is called with ``(iteration, mean log-likelihood)`` after each EM
-        iteration.
+        Only the frames where the tool was seen (``Demonstration.tool_visible``) enter EM; the
+        others are counted in ``n_unseen_frames_``. ``progress``, if given, is called with
+        ``(iteration, mean log-likelihood)`` after each EM iteration.
+
+        Attributes set
+        --------------
+        tpgmm_ : the fitted :class:`tt_viz.model.TPGMM`.
+        frame_kinds_ : the task frames, in order.
+        training_samples_ : tuple of arrays of shape (n_i, P, 5), per demonstration the local
+            samples EM ran on (see :meth:`local_samples`; seen frames only).
+        training_frames_ : tuple of arrays of shape (n_i,), their frame numbers.
+        n_training_frames_ : total number of samples EM ran on.
+        n_unseen_frames_ : frames of the demonstrations left out because the tool was not seen.
         """
         if not demos:
             raise ValueError("fit needs at least one demonstration")
-        Z = self._local(demos)
+        kinds = self._check_frames()
+        local = [_local_samples(d, kinds, self.scale) for d in demos]
+        seen = [
+            d.tool_visible & np.isfinite(z).all(axis=(1, 2))
+            for d, z in zip(demos, local, strict=True)
+        ]
+        per_demo = tuple(z[ok] for z, ok in zip(local, seen, strict=True))
+        Z = np.concatenate(per_demo, axis=0)
         if Z.shape[0] < self.n_components:
             raise ValueError(
-                f"{Z.shape[0]} training frames are fewer than n_components={self.n_components}"
+                f"{Z.shape[0]} training frames with the tool seen are fewer than "
+                f"n_components={self.n_components}"
             )
         self.tpgmm_ = TPGMM(
             self.n_components,
@@ -230,8 +344,11 @@ class ToolTissueModel:
             tol=self.tol,
             random_state=self.random_state,
         ).fit(Z, progress=progress)
-        self.frame_kinds_ = self._check_frames()
+        self.frame_kinds_ = kinds
+        self.training_samples_ = per_demo
+        self.training_frames_ = tuple(d.frame[ok] for d, ok in zip(demos, seen, strict=True))
         self.n_training_frames_ = int(Z.shape[0])
+        self.n_unseen_frames_ = int(sum(int((~ok).sum()) for ok in seen))
         return self
 
     def _check_fitted(self) -> None:
@@ -239,7 +356,8 @@ class ToolTissueModel:
             raise RuntimeError("ToolTissueModel is not fitted yet; call fit first")
 
     def predict(self, demo: Demonstration) -> PosePrediction:
-        """Predict the tool pose at the demonstration's times from its tissue frames alone."""
+        """Predict the tool pose at every one of the demonstration's times from its tissue
+        frames alone (the observed tool pose is not used, seen or not)."""
         self._check_fitted()
         A, b = task_parameters(demo, self.frame_kinds_, scale=self.scale)
         rep = self.tpgmm_.predict(
@@ -258,6 +376,8 @@ class ToolTissueModel:
         )
 
     def score(self, demo: Demonstration) -> float:
-        """Mean log-likelihood of the demonstration's samples under the model."""
+        """Mean log-likelihood of the demonstration's samples where the tool was seen."""
         self._check_fitted()
-        return float(self.tpgmm_.score(self._local([demo])))
+        Z = _local_samples(demo, self.frame_kinds_, self.scale)
+        ok = demo.tool_visible & np.isfinite(Z).all(axis=(1, 2))
+        return float(self.tpgmm_.score(Z[ok]))

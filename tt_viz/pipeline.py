@@ -7,6 +7,7 @@ The pipeline hands each stage's result to an :class:`Observer` (the rerun logger
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Protocol
@@ -24,12 +25,11 @@ from tt_viz.frames import (
     frame_ranges,
     reference_frames,
     region_gaussians,
-    relative_pose,
-    tool_pose,
 )
+from tt_viz.geometry import angle_from_direction
 from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel
 from tt_viz.io.landmarks import Annotation
-from tt_viz.io.tracks import Tracks
+from tt_viz.io.tracks import ToolPose, Tracks
 
 if TYPE_CHECKING:
     from tt_viz.io.session import Session
@@ -122,7 +122,13 @@ class Settings:
 
 @dataclass(frozen=True)
 class SessionResult:
-    """Everything computed for one session."""
+    """Everything computed for one session.
+
+    ``relative_xy`` (T, 2) / ``relative_angle`` (T,) are the observed tool pose in the tissue
+    frame as the model measures it (:meth:`ToolTissueModel.tissue_pose`: scaled with the model's
+    ``scale``; NaN where the tool was not seen), ``tissue_scale`` (T,) that frame's scale, and
+    ``predicted_relative_xy`` / ``predicted_relative_angle`` the prediction in the same frame.
+    """
 
     name: str
     held_out: bool
@@ -133,9 +139,12 @@ class SessionResult:
     demonstration: Demonstration
     relative_xy: Array
     relative_angle: Array
+    tissue_scale: Array
     test: NDArray[np.bool_]
     prediction: PosePrediction
     errors: Errors
+    predicted_relative_xy: Array
+    predicted_relative_angle: Array
 
 
 @dataclass(frozen=True)
@@ -146,7 +155,11 @@ class RunResult:
 
 
 class Observer(Protocol):
-    """Receives each stage's result as it is computed."""
+    """Receives each stage's result as it is computed.
+
+    ``tissue_scale`` (T,) is the scale of the model's tissue frame (1 without ``scale``; None
+    from callers without a model); ``relative_xy`` / ``relative_angle`` are in that frame.
+    """
 
     def session_started(self, session: SessionInput) -> None: ...
     def tracks_ready(self, session: SessionInput, tracks: Tracks) -> None: ...
@@ -156,6 +169,7 @@ class Observer(Protocol):
         regions: Regions,
         gaussians: RegionGaussians,
         frames: ReferenceFrames,
+        tissue_scale: Array | None = None,
     ) -> None: ...
     def tool_ready(
         self,
@@ -184,6 +198,7 @@ class NullObserver:
         regions: Regions,
         gaussians: RegionGaussians,
         frames: ReferenceFrames,
+        tissue_scale: Array | None = None,
     ) -> None:
         pass
 
@@ -206,7 +221,10 @@ class NullObserver:
         pass
 
 
-Tracker = Callable[[SessionInput], Tracks]
+Tracker = Callable[[SessionInput, "NDArray[np.intp] | None"], Tracks]
+"""Tracks a session: ``tracker(session, segments)``, ``segments`` (T,) labelling each frame's
+split (0 train, 1 test; None when the frame count is unknown before tracking) so that anything
+the tracker fills in stays within a split."""
 
 
 class ProgressBar(Protocol):
@@ -232,50 +250,121 @@ class _Prepared:
     demonstration: Demonstration
     relative_xy: Array
     relative_angle: Array
+    tissue_scale: Array
     test: NDArray[np.bool_]
 
 
+def _runs(segments: NDArray[np.integer]) -> list[slice]:
+    """The runs of equal consecutive labels of ``segments`` (T,) as slices."""
+    seg = np.asarray(segments)
+    edges = np.concatenate([[0], np.flatnonzero(seg[1:] != seg[:-1]) + 1, [seg.size]])
+    return [slice(int(a), int(b)) for a, b in itertools.pairwise(edges)]
+
+
 def tissue_stage(
-    annotation: Annotation, tracks: Tracks, settings: Settings, *, session: str | None = None
+    annotation: Annotation,
+    tracks: Tracks,
+    settings: Settings,
+    *,
+    session: str | None = None,
+    segments: NDArray[np.integer] | None = None,
 ) -> tuple[Regions, RegionGaussians, ReferenceFrames]:
     """Regions, per-region Gaussians and the PCA reference frame of one session's tracks.
 
     Never raises because points are hidden: regions with too few visible points keep their last
     Gaussian (see :func:`tt_viz.frames.region_gaussians`); ``session`` names the session in the
-    warning about a region never valid."""
+    warning about a region never valid. With ``segments`` (T,) (e.g. 0 for training frames, 1
+    for held-out ones), the Gaussians are made separately in each run of equal labels, so a
+    carried Gaussian never crosses a train/test boundary."""
     regions = assign_regions(annotation, settings.n_clusters)
     idx = regions.landmark_index
-    gaussians = region_gaussians(
-        tracks.xy[:, idx],
-        tracks.visible[:, idx],
-        regions.labels,
-        regions.n_regions,
-        min_points=settings.min_region_points,
-        process_noise_px2=settings.process_noise_px2,
-        names=[f"{session}/{r}" if session else r for r in regions.names],
-    )
+    runs = [slice(0, tracks.n_frames)] if segments is None else _runs(segments)
+    parts = [
+        region_gaussians(
+            tracks.xy[run, idx],
+            tracks.visible[run, idx],
+            regions.labels,
+            regions.n_regions,
+            min_points=settings.min_region_points,
+            process_noise_px2=settings.process_noise_px2,
+            names=[f"{session}/{r}" if session else r for r in regions.names],
+        )
+        for run in runs
+    ]
+    gaussians = parts[0] if len(parts) == 1 else _concatenate_gaussians(parts)
     frames = reference_frames(gaussians.means, gaussians.covariances)
     return regions, gaussians, frames
 
 
-def tool_stage(
-    name: str, annotation: Annotation, tracks: Tracks, frames: ReferenceFrames
-) -> tuple[Demonstration, Array, Array]:
-    """The observed tool pose per frame and the same pose relative to the tissue frame.
+def _concatenate_gaussians(parts: Sequence[RegionGaussians]) -> RegionGaussians:
+    """Region Gaussians of consecutive runs of frames, joined along time."""
+    return RegionGaussians(
+        means=np.concatenate([g.means for g in parts]),
+        covariances=np.concatenate([g.covariances for g in parts]),
+        n_visible=np.concatenate([g.n_visible for g in parts]),
+        valid=np.concatenate([g.valid for g in parts]),
+        frames_since_valid=np.concatenate([g.frames_since_valid for g in parts]),
+        min_visible=parts[0].min_visible,
+    )
 
-    Returns the demonstration (times, tool pose, frames), the tool position in the tissue frame
-    (T, 2) and its angle there (T,), radians.
+
+def tool_pose_from_tracks(annotation: Annotation, tracks: Tracks) -> ToolPose:
+    """The tool pose per frame: the tracker's own (``tracks.tool_pose``, from the masks) where
+    it has one, else from the tool landmarks.
+
+    From the landmarks, the tool is seen where the tip and at least one shaft landmark are
+    visible; the angle is the direction from the centroid of the visible shaft landmarks to the
+    tip, the confidence the smaller of the tip's and the visible shaft landmarks' mean
+    confidence. Where not seen the pose is NaN: nothing is filled in.
     """
+    if tracks.tool_pose is not None:
+        return tracks.tool_pose
     tip = annotation.indices("tool_tip")[0]
     shaft = annotation.indices("tool_shaft")
-    xy, angle = tool_pose(tracks.xy[:, tip], tracks.xy[:, shaft])
+    vis = tracks.visible
+    conf = tracks.effective_confidence
+    w = vis[:, shaft].astype(np.float64)  # (T, S)
+    n = w.sum(axis=1)
+    seen = vis[:, tip] & (n >= 1)
+    centroid = np.einsum("ts,tsd->td", w, tracks.xy[:, shaft]) / np.maximum(n, 1.0)[:, None]
+    angle = angle_from_direction(tracks.xy[:, tip] - centroid)
+    shaft_conf = (w * conf[:, shaft]).sum(axis=1) / np.maximum(n, 1.0)
+    return ToolPose(
+        tip=np.where(seen[:, None], tracks.xy[:, tip], np.nan),
+        angle=np.where(seen, angle, np.nan),
+        seen=seen,
+        confidence=np.where(seen, np.minimum(conf[:, tip], shaft_conf), 0.0),
+    )
+
+
+def tool_stage(
+    name: str, annotation: Annotation, tracks: Tracks, frames: ReferenceFrames
+) -> Demonstration:
+    """The demonstration of one session: times, the observed tool pose (seen flags and
+    confidence with it, see :func:`tool_pose_from_tracks`) and the tissue frames."""
+    pose = tool_pose_from_tracks(annotation, tracks)
     T = tracks.n_frames
     k = np.arange(T)
-    demo = Demonstration(
-        name=name, frame=k, t=k / max(T - 1, 1), tool_xy=xy, tool_angle=angle, frames=frames
+    return Demonstration(
+        name=name,
+        frame=k,
+        t=k / max(T - 1, 1),
+        tool_xy=pose.tip,
+        tool_angle=pose.angle,
+        frames=frames,
+        tool_visible=pose.seen,
+        tool_confidence=pose.confidence,
     )
-    rel_xy, rel_angle = relative_pose(xy, angle, frames)
-    return demo, rel_xy, rel_angle
+
+
+def split_of(n_frames: int, held_out: bool, settings: Settings) -> NDArray[np.bool_]:
+    """The test mask (T,) of a session: all frames when held out, else the last
+    ``settings.test_frames`` when set, else none."""
+    if held_out:
+        return np.ones(n_frames, dtype=bool)
+    if settings.test_frames:
+        return holdout_last(n_frames, settings.test_frames)
+    return np.zeros(n_frames, dtype=bool)
 
 
 def _tracking_summary(r: SessionResult) -> dict[str, object]:
@@ -288,9 +377,12 @@ def _tracking_summary(r: SessionResult) -> dict[str, object]:
     g = r.gaussians
     carried = (~g.valid).sum(axis=0)
     names = r.regions.names
+    seen = r.demonstration.tool_visible
     return {
         "tissue_visible": float(vis[:, tissue].mean()),
         "tool_visible": float(vis[:, tool].mean()) if tool.size else None,
+        "tool_seen": float(seen.mean()),
+        "tool_unseen_ranges": frame_ranges(~seen).tolist(),
         "tissue_confidence": float(r.tracks.effective_confidence[:, tissue].mean()),
         "region_frames_carried": {name: int(n) for name, n in zip(names, carried, strict=True)},
         "region_carried_ranges": {
@@ -313,9 +405,13 @@ def run_pipeline(
     """Run every stage on the sessions, fit on the training frames, predict all frames.
 
     Training frames are all frames of the sessions not ``held_out``, less the last
-    ``settings.test_frames`` of each when that is set. Predictions are made for every frame of
-    every session from that session's own tissue frames. ``progress(description, total)``, if
-    given, makes a progress bar for the EM iterations (trackers report their own).
+    ``settings.test_frames`` of each when that is set; EM sees those where the tool was seen.
+    Nothing computed for a training frame depends on a held-out frame: region Gaussians are
+    carried, and the tracker fills tool landmarks, only within a split. Predictions are made for
+    every frame of every session from that session's own tissue frames; errors are scored where
+    the tool was seen (``frames_scored`` / ``frames_unseen`` in the metrics).
+    ``progress(description, total)``, if given, makes a progress bar for the EM iterations
+    (trackers report their own).
     """
     obs: Observer = observer if observer is not None else NullObserver()
     if not sessions:
@@ -330,19 +426,22 @@ def run_pipeline(
         if tracks is None:
             if tracker is None:
                 raise ValueError(f"session {s.name!r} has no tracks and no tracker was given")
-            tracks = tracker(s)
+            known = (
+                split_of(s.n_frames, s.held_out, settings).astype(np.intp)
+                if s.n_frames is not None
+                else None
+            )
+            tracks = tracker(s, known)
         obs.tracks_ready(s, tracks)
-        regions, gaussians, frames = tissue_stage(s.annotation, tracks, settings, session=s.name)
-        obs.tissue_ready(s, regions, gaussians, frames)
-        demo, rel_xy, rel_angle = tool_stage(s.name, s.annotation, tracks, frames)
+        test = split_of(tracks.n_frames, s.held_out, settings)
+        regions, gaussians, frames = tissue_stage(
+            s.annotation, tracks, settings, session=s.name, segments=test.astype(np.intp)
+        )
+        scale = model.tissue_scale(frames)
+        obs.tissue_ready(s, regions, gaussians, frames, scale)
+        demo = tool_stage(s.name, s.annotation, tracks, frames)
+        rel_xy, rel_angle = model.tissue_pose(demo)
         obs.tool_ready(s, demo, rel_xy, rel_angle)
-        T = tracks.n_frames
-        if s.held_out:
-            test = np.ones(T, dtype=bool)
-        elif settings.test_frames:
-            test = holdout_last(T, settings.test_frames)
-        else:
-            test = np.zeros(T, dtype=bool)
         prepared.append(
             _Prepared(
                 s.name,
@@ -354,6 +453,7 @@ def run_pipeline(
                 demo,
                 rel_xy,
                 rel_angle,
+                scale,
                 test,
             )
         )
@@ -374,12 +474,20 @@ def run_pipeline(
     obs.model_fitted(model, training)
     results = []
     for p in prepared:
-        pred = model.predict(p.demonstration)
+        d = p.demonstration
+        pred = model.predict(d)
         errors = session_errors(
-            pred.xy, pred.angle, p.demonstration.tool_xy, p.demonstration.tool_angle, p.test
+            pred.xy, pred.angle, d.tool_xy, d.tool_angle, p.test, seen=d.tool_visible
         )
+        pred_rel_xy, pred_rel_angle = model.tissue_pose(d, pred.xy, pred.angle)
         prepared_fields = {f.name: getattr(p, f.name) for f in fields(p)}
-        result = SessionResult(**prepared_fields, prediction=pred, errors=errors)
+        result = SessionResult(
+            **prepared_fields,
+            prediction=pred,
+            errors=errors,
+            predicted_relative_xy=pred_rel_xy,
+            predicted_relative_angle=pred_rel_angle,
+        )
         obs.prediction_ready(result)
         results.append(result)
     summary = summarise({r.name: r.errors for r in results})
@@ -392,11 +500,19 @@ def run_pipeline(
                 "test_frames": int(r.test.sum()),
                 **{
                     f"{split}_{key}": (float(v[mask].mean()) if mask.any() else None)
-                    for split, mask in (("train", ~r.test), ("test", r.test))
+                    for split, mask in (
+                        ("train", ~r.test & r.errors.scored),
+                        ("test", r.test & r.errors.scored),
+                    )
                     for key, v in (
                         ("position_px", r.errors.position_px),
                         ("angle_deg", r.errors.angle_deg),
                     )
+                },
+                **{
+                    f"{split}_frames_{what}": int((mask & (r.errors.scored == want)).sum())
+                    for split, mask in (("train", ~r.test), ("test", r.test))
+                    for what, want in (("scored", True), ("unseen", False))
                 },
                 "tracking": _tracking_summary(r),
             }
@@ -407,6 +523,7 @@ def run_pipeline(
             "n_iter": int(model.tpgmm_.n_iter_),
             "converged": bool(model.tpgmm_.converged_),
             "training_frames": model.n_training_frames_,
+            "training_frames_unseen": model.n_unseen_frames_,
         },
         "settings": {
             "test_frames": settings.test_frames,

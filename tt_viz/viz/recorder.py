@@ -10,6 +10,7 @@ time in per-mille). The entity tree is described in :mod:`tt_viz.viz.paths`.
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import math
@@ -24,10 +25,10 @@ import numpy as np
 import rerun as rr
 from numpy.typing import NDArray
 
-from tt_viz.frames import ReferenceFrames, RegionGaussians, Regions, relative_pose
-from tt_viz.interaction import Demonstration, ToolTissueModel, samples, task_parameters
+from tt_viz.frames import ReferenceFrames, RegionGaussians, Regions, frame_ranges
+from tt_viz.interaction import Demonstration, ToolTissueModel
 from tt_viz.io.tracks import Tracks
-from tt_viz.model import gmr, to_local
+from tt_viz.model import gmr
 from tt_viz.pipeline import RunResult, SessionInput, SessionResult
 from tt_viz.viz import paths, shapes
 from tt_viz.viz.blueprint import make_blueprint
@@ -173,8 +174,9 @@ PCA tissue reference frame. Every stage of the pipeline is logged here.
   scaled by the spread of the region means along it); the tool pose, observed (yellow) and
   predicted by GMR (blue, with its 1σ / 2σ position ellipses and each task frame's own
   prediction).
-- `sessions/<s>/tissue_frame`: 3D transform hierarchy image → tissue reference frame → tool
-  (observed `tool`, predicted `tool_predicted`).
+- `sessions/<s>/tissue_frame`: 3D transform hierarchy image → tissue reference frame (scaled as
+  the model's, with `--scale`) → tool (observed `tool`, where it was seen; predicted
+  `tool_predicted`): the poses under it are the model's own local samples.
 - `model/<frame>`: the TP-GMM components (1σ ellipsoids) in each task frame over (x, y, t), with
   the training samples and the GMR mean. **t is scaled to {TIME_SCALE_PX:g} px** (t = 1 is drawn
   {TIME_SCALE_PX:g} px deep) so it is visible beside positions in pixels; the arrows are the
@@ -308,8 +310,10 @@ class RecordingObserver:
         regions: Regions,
         gaussians: RegionGaussians,
         frames: ReferenceFrames,
+        tissue_scale: Array | None = None,
     ) -> None:
-        """Landmarks (with their regions), region Gaussians, the PCA frame, 2D and 3D."""
+        """Landmarks (with their regions), region Gaussians, the PCA frame, 2D and 3D (the 3D
+        tissue frame scaled by ``tissue_scale`` (T,), the model's, when given)."""
         st = self._state(session.name)
         name = session.name
         self._static(paths.session(name), annotation_context(regions))
@@ -317,7 +321,7 @@ class RecordingObserver:
             self._log_landmarks(name, st.tracks, landmark_classes(st.roles, regions, len(st.roles)))
         self._log_region_gaussians(name, regions, gaussians)
         self._log_reference_frame(name, frames)
-        self._log_tissue_frame_3d(name, regions, gaussians, frames)
+        self._log_tissue_frame_3d(name, regions, gaussians, frames, tissue_scale)
 
     def tool_ready(
         self,
@@ -326,11 +330,20 @@ class RecordingObserver:
         relative_xy: Array,
         relative_angle: Array,
     ) -> None:
-        """The observed tool pose: 2D arrow and tip, 3D pose in the tissue frame, time series."""
+        """The observed tool pose where it was seen: 2D arrow and tip, 3D pose in the model's
+        tissue frame, time series (nothing is drawn in the frames where it was not seen)."""
         name = session.name
         d = demonstration
-        self._log_tool_pose(name, "observed", d.frame, len(d), d.tool_xy, d.tool_angle)
-        self._log_tool_3d(name, "observed", d.frame, len(d), relative_xy, relative_angle)
+        seen = d.tool_visible
+        T = len(d)
+        if not seen.any():
+            return
+        self._log_tool_pose(
+            name, "observed", d.frame[seen], T, d.tool_xy[seen], d.tool_angle[seen], seen
+        )
+        self._log_tool_3d(
+            name, "observed", d.frame[seen], T, relative_xy[seen], relative_angle[seen]
+        )
         self._log_observed_series(name, d)
 
     def model_fitted(self, model: ToolTissueModel, training: Sequence[Demonstration]) -> None:
@@ -345,8 +358,14 @@ class RecordingObserver:
         self._log_tool_pose(name, "predicted", d.frame, T, p.xy, p.angle)
         self._log_predicted_covariance(name, d.frame, T, p.xy, p.xy_covariance)
         self._log_frame_predictions(name, d.frame, T, p.frame_xy)
-        rel_xy, rel_angle = relative_pose(p.xy, p.angle, result.frames)
-        self._log_tool_3d(name, "predicted", d.frame, T, rel_xy, rel_angle)
+        self._log_tool_3d(
+            name,
+            "predicted",
+            d.frame,
+            T,
+            result.predicted_relative_xy,
+            result.predicted_relative_angle,
+        )
         self._log_gmr_series(name, result)
         self._log_errors(name, result)
 
@@ -581,13 +600,17 @@ class RecordingObserver:
         regions: Regions,
         gaussians: RegionGaussians,
         frames: ReferenceFrames,
+        tissue_scale: Array | None = None,
     ) -> None:
-        """Transform3D image -> tissue reference frame per frame, and the region means in 3D."""
+        """Transform3D image -> tissue reference frame per frame (with the model's scale, so
+        the tool poses under it are the model's own local coordinates), and the region means
+        in 3D."""
         T = frames.origin.shape[0]
         k = np.arange(T)
         entity = paths.tissue_frame(name)
         self._static(entity, rr.TransformAxes3D(axis_length=80.0))
         translation = np.column_stack([frames.origin, np.zeros(T)])
+        s = np.ones(T) if tissue_scale is None else np.asarray(tissue_scale, dtype=np.float64)
         self._send(
             Columns.of(
                 entity,
@@ -595,6 +618,7 @@ class RecordingObserver:
                 {
                     "translation": translation,
                     "quaternion": shapes.quaternions_about_z(frames.angle),
+                    "scale": np.repeat(s[:, None], 3, axis=1),
                 },
                 k,
                 T,
@@ -625,8 +649,12 @@ class RecordingObserver:
         n_frames: int,
         xy: Array,
         angle: Array,
+        seen: NDArray[np.bool_] | None = None,
     ) -> None:
-        """Tool pose per frame: an arrow along the shaft angle ending at the tip, and the tip."""
+        """Tool pose per frame: an arrow along the shaft angle ending at the tip, and the tip.
+
+        ``frames`` (F,) are the frames drawn, ``xy`` (F, 2) and ``angle`` (F,) their poses; with
+        ``seen`` (n_frames,) the static path is broken where the tool was not seen."""
         entity = paths.tool(name, which)
         color = OBSERVED_COLOR if which == "observed" else PREDICTED_COLOR
         self._static(
@@ -638,8 +666,14 @@ class RecordingObserver:
                 colors=[color], radii=[5.0], labels=[f"tip {which}"], show_labels=False
             ),
         )
-        # The whole trajectory, as in the paper's figure (observed vs predicted).
-        self._static(f"{entity}/path", rr.LineStrips2D([xy], colors=[color], radii=[1.0]))
+        # The whole trajectory, as in the paper's figure (observed vs predicted), one strip per
+        # run of frames where the tool was seen.
+        strips = [np.asarray(xy)]
+        if seen is not None:
+            runs = frame_ranges(seen)
+            first = np.cumsum(np.concatenate([[0], runs[:, 1] - runs[:, 0] + 1]))
+            strips = [np.asarray(xy)[a:b] for a, b in itertools.pairwise(first)]
+        self._static(f"{entity}/path", rr.LineStrips2D(strips, colors=[color], radii=[1.0]))
         origins, vectors = shapes.pose_arrows(xy, angle, TOOL_ARROW_PX)
         parts = (
             (rr.Arrows2D, {"origins": origins, "vectors": vectors}),
@@ -744,10 +778,7 @@ class RecordingObserver:
         tp = model.tpgmm_
         kinds = tuple(model.frame_kinds_)
         self._frame_kinds = kinds
-        local = []  # per demonstration, (T, P, 5) in each task frame's coordinates
-        for demo in training:
-            A, b = task_parameters(demo, kinds, scale=model.scale)
-            local.append(to_local(samples(demo), A, b))
+        local = model.training_samples_  # per demonstration, (n, P, 5): what EM ran on
         for m, kind in enumerate(kinds):
             root = paths.model(kind)
             self._static(root, rr.ViewCoordinates.RDF)
@@ -824,18 +855,19 @@ class RecordingObserver:
         )
 
     def _log_observed_series(self, name: str, demo: Demonstration) -> None:
-        """Observed x, y (px) and angle (degrees) over time."""
+        """Observed x, y (px) and angle (degrees) over time, where the tool was seen."""
         T = len(demo)
+        seen = demo.tool_visible
         values = {
-            "x": demo.tool_xy[:, 0],
-            "y": demo.tool_xy[:, 1],
-            "angle": np.degrees(demo.tool_angle),
+            "x": demo.tool_xy[seen, 0],
+            "y": demo.tool_xy[seen, 1],
+            "angle": np.degrees(demo.tool_angle[seen]),
         }
         for q in paths.QUANTITIES:
             self._series(
                 paths.plot(name, q, "observed"),
                 values[q],
-                demo.frame,
+                demo.frame[seen],
                 T,
                 label=f"{q} observed",
                 color=OBSERVED_COLOR,
@@ -870,11 +902,15 @@ class RecordingObserver:
                 )
 
     def _log_errors(self, name: str, result: SessionResult) -> None:
-        """Per-frame position (px) and angle (degrees) errors, train and test frames apart."""
+        """Per-frame position (px) and angle (degrees) errors, train and test frames apart, in
+        the frames scored (the tool seen)."""
         d, e = result.demonstration, result.errors
         T = len(d)
         for kind, values in (("position_px", e.position_px), ("angle_deg", e.angle_deg)):
-            for split, mask in (("train", ~result.test), ("test", result.test)):
+            for split, mask in (
+                ("train", ~result.test & e.scored),
+                ("test", result.test & e.scored),
+            ):
                 if not mask.any():
                     continue
                 self._series(
