@@ -1,6 +1,12 @@
 """Accuracy of the tool-pose prediction on synthetic sessions with exact ground truth.
 
-Run by hand: ``python benchmarks/bench_accuracy.py [--tracks gt|lk] [--sessions 5]``.
+Run by hand: ``python benchmarks/bench_accuracy.py [--family own|regional] [--tracks gt|lk]
+[--sessions 5]``.
+
+``--family own`` (the default) makes the scenes with :mod:`tt_viz.synthetic`, whose assumptions
+match the model's; ``--family regional`` with :mod:`tt_viz.synthetic_regional`, which breaks them
+(region-local motion, the tool defined in the working region's frame, paces within +-10 %, a
+camera zoom).
 
 1. Cross-session protocol, leave one session out (train on the others, test on the unseen one),
    for every choice of held-out session: the TP-GMM in the tissue frame (the default), in tissue +
@@ -22,6 +28,9 @@ import numpy as np
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.pipeline import SessionInput, Settings, run_pipeline
 from tt_viz.synthetic import make_demonstrations
+from tt_viz.synthetic_regional import make_regional_demonstrations
+
+FAMILIES = {"own": make_demonstrations, "regional": make_regional_demonstrations}
 
 PAPER = {"train": (12.97, 1.93), "test": (67.69, 5.48)}
 
@@ -113,16 +122,18 @@ def single_session(scene, tracks, n_components: int) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--family", choices=tuple(FAMILIES), default="own")
     parser.add_argument("--tracks", choices=("gt", "lk"), default="gt")
     parser.add_argument("--sessions", type=int, default=5)
     parser.add_argument("--components", type=int, default=8)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     t0 = time.perf_counter()
-    scenes = make_demonstrations(args.sessions, n_frames=156, seed=args.seed)
+    scenes = FAMILIES[args.family](args.sessions, n_frames=156, seed=args.seed)
     tracks = {s.name: s.tracks for s in scenes} if args.tracks == "gt" else _lk_tracks(scenes)
+    family = "" if args.family == "own" else f"{args.family} "
     print(
-        f"{args.sessions} synthetic sessions x 156 frames, tracks: {args.tracks} "
+        f"{args.sessions} {family}synthetic sessions x 156 frames, tracks: {args.tracks} "
         f"({time.perf_counter() - t0:.1f} s to make)"
     )
     cross_session(scenes, tracks, args.components)
