@@ -14,6 +14,7 @@ import pytest
 from click.testing import CliRunner
 
 from tt_viz.cli import main
+from tt_viz.frames import relative_pose
 from tt_viz.geometry.se2 import apply_transform, invert, wrap_angle
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.io.session import load_session
@@ -279,7 +280,8 @@ def test_tool_follows_the_task_in_the_working_region_frame(demos: list[RegionalS
         assert np.abs(rel).max() < 1e-9
         local.append(_at_phase(s, tip, phases))
         _, _, frames = tissue_stage(s.annotation, s.tracks, Settings())
-        _, rel_xy, _ = tool_stage(s.name, s.annotation, s.tracks, frames)
+        demo = tool_stage(s.name, s.annotation, s.tracks, frames)
+        rel_xy, _ = relative_pose(demo.tool_xy, demo.tool_angle, frames)
         pca.append(_at_phase(s, rel_xy, phases))
         glob.append(_at_phase(s, s.tool_xy_tissue, phases))
     spread = {
