@@ -1,22 +1,33 @@
-"""Tracking accuracy and speed on synthetic sessions, beside OpenCV's DIS dense flow.
+"""Point tracking on synthetic scenes and on real tissue texture, every candidate in one run.
 
 Run by hand::
 
-    .venv/bin/python benchmarks/bench_tracking.py [--sessions 3] [--frames 156] [--points 30]
+    .venv/bin/python benchmarks/bench_tracking.py [--sessions 2] [--frames 156] [--points 30]
+                                                  [--texture-frames 60] [--fast]
 
-For each synthetic session (640 x 512, noise, flicker, a tool sweeping over the tissue) it reports,
-against the exact ground truth:
+Two sets, each with exact ground truth:
 
-- tissue points: median / 95th percentile end-point error over the frames where they are visible,
-  occlusion recall (hidden points marked hidden), for ``LKTracker`` with the tool masks and
-  without them, and for DIS optical flow (presets ultrafast and medium) sampled at the points and
-  chained frame to frame;
-- the tool tip from the masks (raw extreme point, and fused with the annotation) and its angle;
-- speed in frames per second for ``--points`` tissue points, on frames already in memory (decode
-  excluded), wall clock and CPU time, and separately the time to decode the same frames and masks
-  from PNG files on disk.
+- *synthetic*: the project's own scenes (640 x 512, procedural texture, noise, flicker, a tool
+  sweeping over the tissue, masks);
+- *real texture*: real in-vivo frames (the frame shipped in the package, and the shared clip's
+  frames where ``../shared`` is there) under known smooth non-rigid motion, with illumination
+  changes, moving specular highlights, blur and haze, and a composited tool with its mask
+  (``tt_viz.texture_scenes.real_texture_suite``: one sequence per stress and one with all).
 
-Targets (issue 4): tissue median error <= 1 px, tool tip <= 3 px, >= 100 frames/s for 30 points.
+Candidates: tt-viz's ``LKTracker`` with the tool masks and without them; plain pyramidal LK
+(21 x 21, 3 levels, no checks); OpenCV's RLOF (contrib, one point per call); DIS (ultrafast,
+medium) and Farnebäck dense flow sampled at the points; CSRT per point (``--fast`` leaves out
+RLOF and CSRT, which run at about 1 frame/s). Only tt-viz's tracker uses masks or declares
+occlusion.
+
+Per candidate and set: median and 95th percentile end-point error over the (frame, point) pairs
+the ground truth shows, STIR's delta_avg (mean share within 4, 8, 16, 32, 64 px), visible recall
+(visible pairs marked visible), occlusion recall (hidden pairs marked hidden), frames per second
+(wall clock, frames in memory, decode excluded). The query frame is left out of the scores.
+Below: the real-texture sequences one by one for tt-viz against plain LK (issue 7's targets:
+delta_avg at least plain LK's and median no larger; visible recall >= 0.95 where illumination and
+highlights change and nothing occludes; occlusion recall >= 0.9 under the tool), the tool pose
+from masks, and decoding speed.
 """
 
 from __future__ import annotations
@@ -25,180 +36,216 @@ import argparse
 import os
 import tempfile
 import time
-import warnings
+from collections.abc import Callable
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from tt_viz.geometry import wrap_angle
 from tt_viz.io.frames import ImageFolder, numbered_images, read_mask
-from tt_viz.io.landmarks import Annotation
 from tt_viz.synthetic import SceneConfig, make_demonstrations, write_session
-from tt_viz.tracking import (
-    LKTracker,
-    fuse_tool_landmarks,
-    tool_poses_from_masks,
-    track_landmarks,
-)
+from tt_viz.texture_scenes import default_bases, real_texture_suite
+from tt_viz.tracking import LKTracker, fuse_tool_landmarks, tool_poses_from_masks
+from tt_viz.tracking.base import PointTracker
+from tt_viz.tracking.baselines import CSRTTracker, DenseFlowTracker, PlainLKTracker, RLOFTracker
+from tt_viz.tracking.metrics import TrackingScores, score_tracks
 
 
-def _timed(fn):
-    w0, c0 = time.perf_counter(), time.process_time()
-    out = fn()
-    return out, time.perf_counter() - w0, time.process_time() - c0
+class Clip:
+    """One sequence in memory with its ground truth: frames (T, H, W, 3), masks (T, H, W),
+    points (T, N, 2), visible (T, N)."""
+
+    def __init__(self, name: str, frames, masks, points, visible) -> None:
+        self.name = name
+        self.frames = list(frames)
+        self.masks = list(masks)
+        self.points = np.asarray(points, dtype=np.float64)
+        self.visible = np.asarray(visible, dtype=bool)
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.frames)
 
 
-def dis_track(frames: list[np.ndarray], query_xy: np.ndarray, preset: int) -> np.ndarray:
-    """Chain DIS flow frame to frame, sampled (bilinearly) at the points: (T, N, 2)."""
-    dis = cv2.DISOpticalFlow_create(preset)
-    xy = np.zeros((len(frames), *query_xy.shape))
-    xy[0] = query_xy
-    prev = cv2.cvtColor(frames[0], cv2.COLOR_RGB2GRAY)
-    for k in range(1, len(frames)):
-        cur = cv2.cvtColor(frames[k], cv2.COLOR_RGB2GRAY)
-        flow = dis.calc(prev, cur, None)
-        p = (xy[k - 1] - 0.5).astype(np.float32)
-        fx = cv2.remap(flow[..., 0], p[:, 0:1], p[:, 1:2], cv2.INTER_LINEAR)
-        fy = cv2.remap(flow[..., 1], p[:, 0:1], p[:, 1:2], cv2.INTER_LINEAR)
-        xy[k] = xy[k - 1] + np.concatenate([fx, fy], axis=1)
-        prev = cur
-    return xy
+def candidates(fast: bool) -> dict[str, tuple[PointTracker, bool]]:
+    """Name -> (tracker, whether it is given the tool masks)."""
+    out: dict[str, tuple[PointTracker, bool]] = {
+        "tt-viz LK + masks": (LKTracker(), True),
+        "tt-viz LK, no masks": (LKTracker(), False),
+        "plain LK": (PlainLKTracker(), False),
+        "DIS ultrafast": (DenseFlowTracker("dis-ultrafast"), False),
+        "DIS medium": (DenseFlowTracker("dis-medium"), False),
+        "Farneback": (DenseFlowTracker("farneback"), False),
+    }
+    if not fast:
+        out["RLOF"] = (RLOFTracker(), False)
+        out["CSRT"] = (CSRTTracker(), False)
+    return out
 
 
-def _errors(xy: np.ndarray, gt: np.ndarray, gt_visible: np.ndarray) -> tuple[float, float]:
-    err = np.linalg.norm(xy - gt, axis=-1)[gt_visible]
-    return float(np.median(err)), float(np.percentile(err, 95))
+def run_candidate(
+    tracker: PointTracker, clip: Clip, use_masks: bool
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Track the clip's frame-0 points; positions (T, N, 2), visibility (T, N), seconds."""
+    masks: Callable | None = (lambda: iter(clip.masks)) if use_masks else None
+    t0 = time.perf_counter()
+    res = tracker.track(lambda: iter(clip.frames), clip.n_frames, clip.points[0], 0, masks)
+    return res.xy, res.visible, time.perf_counter() - t0
 
 
-def _decode_fps(session, folder: Path, n_frames: int) -> tuple[float, float]:
-    write_session(session, folder)
-    images = ImageFolder.open(folder / "images")
-    masks = numbered_images(folder / "masks")
-    _, w_img, _ = _timed(lambda: [None for _ in images])
-    mask_paths = list(masks.values())
-    _, w_mask, _ = _timed(lambda: [read_mask(p, images.size) for p in mask_paths])
-    return n_frames / w_img, n_frames / w_mask
+def pooled_scores(runs: list[tuple[Clip, np.ndarray, np.ndarray]]) -> TrackingScores:
+    """Scores over all clips at once (their points side by side; clips of one set share T)."""
+    lengths = {c.n_frames for c, _, _ in runs}
+    if len(lengths) != 1:
+        raise ValueError("clips of one set must have the same number of frames")
+    xy = np.concatenate([xy for _, xy, _ in runs], axis=1)
+    vis = np.concatenate([v for _, _, v in runs], axis=1)
+    gt = np.concatenate([c.points for c, _, _ in runs], axis=1)
+    gv = np.concatenate([c.visible for c, _, _ in runs], axis=1)
+    return score_tracks(xy, vis, gt, gv, exclude_frame=0)
 
 
-def bench_session(s, n_points: int) -> tuple[dict[str, tuple[float, ...]], tuple[float, ...]]:
-    """Accuracy and speed of each method on one session."""
-    rendered = [s.render(k) for k in range(s.n_frames)]
-    frames = [f for f, _ in rendered]
-    masks = [m for _, m in rendered]
-    tissue = s.annotation.indices("tissue")
-    gt = s.tracks.xy[:, tissue]
-    gv = s.tracks.visible[:, tissue]
-    q = s.annotation.xy[tissue]
-    sel = np.arange(min(n_points, tissue.size))
-    T = s.n_frames
-    rows: dict[str, tuple[float, ...]] = {}
-
-    def lk(use_masks: bool, points: np.ndarray):
-        return LKTracker().track(
-            lambda: iter(frames), T, q[points], 0, (lambda: iter(masks)) if use_masks else None
+def synthetic_clips(n_sessions: int, n_frames: int, n_points: int, seed: int) -> list[Clip]:
+    sessions = make_demonstrations(n_sessions, seed=seed, config=SceneConfig(n_frames=n_frames))
+    clips = []
+    for s in sessions:
+        rendered = [s.render(k) for k in range(s.n_frames)]
+        tissue = s.annotation.indices("tissue")[:n_points]
+        clips.append(
+            Clip(
+                s.name,
+                [f for f, _ in rendered],
+                [m for _, m in rendered],
+                s.tracks.xy[:, tissue],
+                s.tracks.visible[:, tissue],
+            )
         )
+    return clips
 
-    for name, use_masks in (("LK + masks", True), ("LK, no masks", False)):
-        res = lk(use_masks, np.arange(tissue.size))
-        med, p95 = _errors(res.xy, gt, gv)
-        hidden = ~gv
-        recall = float((~res.visible[hidden]).mean()) if hidden.any() else float("nan")
-        _, wall, cpu = _timed(lambda use_masks=use_masks: lk(use_masks, sel))
-        rows[name] = (med, p95, recall, T / wall, T / cpu)
-    # Everything the pipeline asks for: tissue points by LK with masks, tool from the masks.
-    sub = Annotation(
-        frame=s.annotation.frame,
-        landmarks=tuple(
-            lm
-            for i, lm in enumerate(s.annotation.landmarks)
-            if lm.role != "tissue" or i in set(tissue[sel].tolist())
-        ),
-    )
-    _, wall, cpu = _timed(
-        lambda: track_landmarks(sub, lambda: iter(frames), T, lambda: iter(masks))
-    )
-    rows["track_landmarks"] = (float("nan"),) * 3 + (T / wall, T / cpu)
-    for name, preset in (
-        ("DIS ultrafast", cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST),
-        ("DIS medium", cv2.DISOPTICAL_FLOW_PRESET_MEDIUM),
-    ):
-        xy = dis_track(frames, q, preset)
-        med, p95 = _errors(xy, gt, gv)
-        _, wall, cpu = _timed(lambda preset=preset: dis_track(frames, q[sel], preset))
-        rows[name] = (med, p95, float("nan"), T / wall, T / cpu)
 
-    poses, wall, _ = _timed(lambda: tool_poses_from_masks(masks))
-    fused = fuse_tool_landmarks(s.annotation, poses, s.size)
-    raw_err = np.linalg.norm(poses.tip - s.tool_xy, axis=1)
-    fused_err = np.linalg.norm(fused.xy[:, 0] - s.tool_xy, axis=1)
-    ang = np.degrees(np.abs(wrap_angle(poses.angle - s.tool_angle)))
-    tool = (
-        float(np.median(raw_err)),
-        float(np.median(fused_err)),
-        float(np.percentile(fused_err, 95)),
-        float(np.median(ang)),
-        float(poses.ok.mean()),
-        T / wall,
-    )
-    return rows, tool
+def texture_clips(n_frames: int, seed: int) -> list[Clip]:
+    return [
+        Clip(s.name, s.frames, s.masks, s.points, s.visible)
+        for s in real_texture_suite(n_frames=n_frames, seed=seed)
+    ]
 
 
 def _fmt(v: float, spec: str, width: int) -> str:
     return f"{v:{width}{spec}}" if np.isfinite(v) else f"{'-':>{width}}"
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--sessions", type=int, default=3)
-    ap.add_argument("--frames", type=int, default=156)
-    ap.add_argument("--points", type=int, default=30)
-    ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args()
+HEADER = (
+    f"{'':<22}{'median px':>10}{'p95 px':>9}{'delta_avg':>10}{'vis rec':>9}{'occ rec':>9}{'fps':>8}"
+)
 
-    cfg = SceneConfig(n_frames=args.frames)
-    sessions = make_demonstrations(args.sessions, seed=args.seed, config=cfg)
-    print(
-        f"{args.sessions} synthetic sessions x {args.frames} frames, {cfg.width}x{cfg.height}, "
-        f"noise sigma {cfg.noise_sigma}, flicker +-{cfg.flicker:.0%}; speed for "
-        f"{args.points} tissue points, frames in memory (decode excluded), "
-        f"{os.cpu_count()} CPU cores\n"
-    )
-    per: dict[str, list[tuple[float, ...]]] = {}
-    tool_rows = []
-    for s in sessions:
-        rows, tool = bench_session(s, args.points)
-        for k, v in rows.items():
-            per.setdefault(k, []).append(v)
-        tool_rows.append(tool)
 
-    print(
-        f"{'tissue points':<17}{'median px':>10}{'p95 px':>9}{'recall':>8}"
-        f"{'fps wall':>10}{'fps cpu':>9}"
+def _row(name: str, sc: TrackingScores, fps: float) -> str:
+    return (
+        f"{name:<22}{_fmt(sc.median_px, '.3f', 10)}{_fmt(sc.p95_px, '.2f', 9)}"
+        f"{_fmt(sc.delta_avg, '.3f', 10)}{_fmt(sc.visible_recall, '.3f', 9)}"
+        f"{_fmt(sc.occlusion_recall, '.3f', 9)}{fps:8.0f}"
     )
-    for name, vals in per.items():
-        a = np.array(vals)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns stay NaN
-            m = np.nanmean(a, axis=0)
+
+
+def bench_set(
+    title: str, clips: list[Clip], cands: dict[str, tuple[PointTracker, bool]]
+) -> dict[str, list[tuple[Clip, np.ndarray, np.ndarray]]]:
+    """Run every candidate on every clip; print one pooled row per candidate."""
+    print(f"\n{title}")
+    print(HEADER)
+    results: dict[str, list[tuple[Clip, np.ndarray, np.ndarray]]] = {}
+    for name, (tracker, use_masks) in cands.items():
+        runs, seconds, frames = [], 0.0, 0
+        for clip in clips:
+            xy, vis, dt = run_candidate(tracker, clip, use_masks)
+            runs.append((clip, xy, vis))
+            seconds += dt
+            frames += clip.n_frames
+        results[name] = runs
+        print(_row(name, pooled_scores(runs), frames / seconds), flush=True)
+    return results
+
+
+def per_sequence(results: dict[str, list[tuple[Clip, np.ndarray, np.ndarray]]]) -> None:
+    print("\nreal texture, one sequence at a time (tt-viz LK with masks / plain LK)")
+    print(
+        f"{'sequence':<14}{'median px':>16}{'delta_avg':>16}{'vis rec':>16}{'occ rec':>10}"
+        f"{'hidden':>8}"
+    )
+    ours = results["tt-viz LK + masks"]
+    plain = results["plain LK"]
+    for (clip, xy, vis), (_, pxy, pvis) in zip(ours, plain, strict=True):
+        a = score_tracks(xy, vis, clip.points, clip.visible, exclude_frame=0)
+        b = score_tracks(pxy, pvis, clip.points, clip.visible, exclude_frame=0)
         print(
-            f"{name:<17}{_fmt(m[0], '.3f', 10)}{_fmt(m[1], '.3f', 9)}{_fmt(m[2], '.3f', 8)}"
-            f"{np.median(a[:, 3]):10.0f}{np.median(a[:, 4]):9.0f}"
+            f"{clip.name:<14}{a.median_px:8.3f} /{b.median_px:6.3f}"
+            f"{a.delta_avg:8.3f} /{b.delta_avg:6.3f}"
+            f"{a.visible_recall:8.3f} /{b.visible_recall:6.3f}"
+            f"{_fmt(a.occlusion_recall, '.3f', 10)}{(~clip.visible[1:]).mean():8.1%}"
         )
-    t = np.array(tool_rows)
+
+
+def tool_from_masks(n_frames: int, seed: int) -> None:
+    s = make_demonstrations(1, seed=seed, config=SceneConfig(n_frames=n_frames))[0]
+    masks = [s.render(k)[1] for k in range(s.n_frames)]
+    t0 = time.perf_counter()
+    poses = tool_poses_from_masks(masks)
+    wall = time.perf_counter() - t0
+    fused = fuse_tool_landmarks(s.annotation, poses, s.size)
+    raw_err = np.linalg.norm(poses.tip - s.tool_xy, axis=1)
+    fused_err = np.linalg.norm(fused.xy[:, 0] - s.tool_xy, axis=1)
+    ang = np.degrees(np.abs(wrap_angle(poses.angle - s.tool_angle)))
     print(
-        f"\ntool from masks: tip median {np.mean(t[:, 1]):.2f} px (p95 {np.mean(t[:, 2]):.2f}) "
-        f"fused with the annotation; raw extreme point {np.mean(t[:, 0]):.2f} px (the jaws end "
-        f"3 px past the tip landmark); angle median {np.mean(t[:, 3]):.3f} deg; "
-        f"pose found in {np.mean(t[:, 4]):.0%} of frames; {np.median(t[:, 5]):.0f} masks/s"
+        f"\ntool from masks (synthetic): tip median {np.median(fused_err):.2f} px "
+        f"(p95 {np.percentile(fused_err, 95):.2f}) fused with the annotation; raw extreme point "
+        f"{np.median(raw_err):.2f} px; angle median {np.median(ang):.3f} deg; pose found in "
+        f"{poses.ok.mean():.0%} of frames; {s.n_frames / wall:.0f} masks/s"
     )
     with tempfile.TemporaryDirectory() as tmp:
-        img_fps, mask_fps = _decode_fps(sessions[0], Path(tmp) / "session", args.frames)
+        folder = Path(tmp) / "session"
+        write_session(s, folder)
+        images = ImageFolder.open(folder / "images")
+        t0 = time.perf_counter()
+        for _ in images:
+            pass
+        img_fps = s.n_frames / (time.perf_counter() - t0)
+        paths = list(numbered_images(folder / "masks").values())
+        t0 = time.perf_counter()
+        for p in paths:
+            read_mask(p, images.size)
+        mask_fps = s.n_frames / (time.perf_counter() - t0)
+    print(f"decode from disk (PNG, 640x512): frames {img_fps:.0f}/s, masks {mask_fps:.0f}/s")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--sessions", type=int, default=2)
+    ap.add_argument("--frames", type=int, default=156)
+    ap.add_argument("--points", type=int, default=30)
+    ap.add_argument("--texture-frames", type=int, default=60)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--fast", action="store_true", help="leave out RLOF and CSRT (slow)")
+    args = ap.parse_args()
+    cands = candidates(args.fast)
+    n_bases = len(default_bases())
     print(
-        f"decode from disk (PNG, {cfg.width}x{cfg.height}): frames {img_fps:.0f}/s, "
-        f"masks {mask_fps:.0f}/s"
+        f"{os.cpu_count()} CPU cores; {args.points} points a sequence; frames in memory; "
+        f"real-texture bases: {n_bases} real frame(s)"
     )
-    print("(fps cpu: frames per CPU-second, all threads; fps wall: per elapsed second)")
+    bench_set(
+        f"synthetic: {args.sessions} sessions x {args.frames} frames (own generator)",
+        synthetic_clips(args.sessions, args.frames, args.points, args.seed),
+        cands,
+    )
+    clips = texture_clips(args.texture_frames, args.seed)
+    results = bench_set(
+        f"real texture: {len(clips)} sequences x {args.texture_frames} frames "
+        f"({', '.join(c.name for c in clips)})",
+        clips,
+        cands,
+    )
+    per_sequence(results)
+    tool_from_masks(args.frames, args.seed)
 
 
 if __name__ == "__main__":
