@@ -256,6 +256,8 @@ class _Frame:
     stack: NDArray[np.float32]
     mask: NDArray[np.bool_] | None
     glare: NDArray[np.bool_] | None
+    flow: NDArray[np.uint8]
+    plain: NDArray[np.uint8]
 
 
 class _State:
@@ -299,6 +301,9 @@ class _State:
         )
         self.exclude: NDArray[np.float32] | None = None
         self.linear = np.broadcast_to(np.eye(2), (n, 2, 2)).copy()
+        # Groups too small to check one another (tool landmarks tracked without masks): plain LK.
+        sizes = np.bincount(groups, minlength=int(groups.max()) + 1 if n else 1)
+        self.small = (sizes[groups] < tracker.min_group) & (sizes.size > 1)
 
     def _inside(self, xy: Array, margin: float = 0.0) -> NDArray[np.bool_]:
         w, h = self.size
@@ -502,9 +507,9 @@ class _State:
         if idx.size:
             lk = self.lk
             p0 = prev_xy[idx].astype(np.float32).reshape(-1, 1, 2)
-            p1, st1, _ = cv2.calcOpticalFlowPyrLK(self.prev.gray, frame.gray, p0, None, **lk)
+            p1, st1, _ = cv2.calcOpticalFlowPyrLK(self.prev.flow, frame.flow, p0, None, **lk)
             p0b, st2, _ = cv2.calcOpticalFlowPyrLK(
-                frame.gray, self.prev.gray, p1, p0.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk
+                frame.flow, self.prev.flow, p1, p0.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk
             )
             p1 = p1.reshape(-1, 2).astype(np.float64)
             err = np.linalg.norm(p0b.reshape(-1, 2) - p0.reshape(-1, 2), axis=1)
@@ -566,22 +571,29 @@ class _State:
 
         # 3. The rest move with their group's trusted neighbours and are looked for there, then,
         # where that fails, along their own raw flow (which re-acquires a point that reappears).
-        # A group with no trusted flow at all (a fast instrument tracked without masks) has
-        # only its raw flows: a visible point keeps its own (plain LK's answer) where its patch
-        # still looks like itself, and the others move with those.
+        # A group with fewer than 3 trusted flows (a fast instrument tracked without masks) has
+        # only its raw flows: its points follow them (plain LK's answer), visible where the
+        # patch still looks like itself.
         moved = ~flow_ok
         accepted = no.copy()
         if moved.any():
             trusted = anchored if anchored.sum() >= 3 else flow_ok
-            alone = ~np.isin(self.groups, self.groups[trusted])
-            idx = np.flatnonzero(moved & alone & ~self.occluded & self.has_template)
+            # Fewer than 3 trusted neighbours cannot give a group's rotation: no better than
+            # each point's own flow.
+            n_trusted = np.bincount(self.groups[trusted], minlength=self.groups.max() + 1)
+            alone = n_trusted[self.groups] < 3
+            idx = np.flatnonzero(moved & alone & self.has_template & np.isfinite(fb))
             if idx.size:
                 same = self._looks_like(frame, idx, raw[idx]) >= tk.min_ncc
-                same &= np.isfinite(fb[idx]) & self._inside(raw[idx])
-                new_xy[idx[same]] = raw[idx[same]]
+                same &= self._inside(raw[idx])
+                # An occluded point is taken back only on a clean flow.
+                same &= ~self.occluded[idx] | (fb[idx] < tk.fb_threshold)
                 accepted[idx[same]] = True
+            # Nothing better than plain LK in such a group: its points follow their raw flow.
+            follow = moved & alone & self.has_template
+            new_xy[follow] = raw[follow]
             src = np.flatnonzero(trusted | accepted)
-            rest = moved & ~accepted
+            rest = moved & ~accepted & ~follow
             dst = np.flatnonzero(rest)
             disp, _ = self._neighbours(src, dst, prev_xy, new_xy)
             new_xy[dst] = prev_xy[dst] + disp
@@ -631,9 +643,40 @@ class _State:
         flow_conf = np.exp(-np.minimum(fb, 1e3) / tk.fb_threshold)
         conf = np.where(anchored, 1.0, np.where(flow_ok, flow_conf, 0.5)) * quality
         conf = np.where(visible, conf, 0.0)
+        if self.small.any():
+            new_xy, visible, conf = self._plain(frame, new_xy, visible, conf, covered)
         self.prev = frame
         self.prev_xy = new_xy
         return _Step(new_xy.copy(), visible, conf)
+
+    def _plain(self, frame, new_xy, visible, conf, covered):
+        """Points of small groups: plain pyramidal LK on the plain grey frames from their last
+        position (OpenCV's answer as it is, as :class:`~tt_viz.tracking.baselines.PlainLKTracker`
+        gives it); visible where LK found them with a
+        forward–backward error below ``fb_lost``, inside the image and off the tool mask."""
+        tk = self.tk
+        idx = np.flatnonzero(self.small)
+        # OpenCV's pixel centres are at whole coordinates (ours at +0.5).
+        p0 = (self.prev_xy[idx] - 0.5).astype(np.float32).reshape(-1, 1, 2)
+        lk = self.lk
+        p1, st1, _ = cv2.calcOpticalFlowPyrLK(self.prev.plain, frame.plain, p0, None, **lk)
+        p0b, st2, _ = cv2.calcOpticalFlowPyrLK(
+            frame.plain, self.prev.plain, p1, p0.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk
+        )
+        p1 = p1.reshape(-1, 2).astype(np.float64) + 0.5
+        found = (st1.ravel() == 1) & np.isfinite(p1).all(axis=1)
+        fb = np.linalg.norm(p0b.reshape(-1, 2) - p0.reshape(-1, 2), axis=1)
+        fb = np.where(found & (st2.ravel() == 1), fb, np.inf)
+        xy = np.where(np.isfinite(p1).all(axis=1)[:, None], p1, self.prev_xy[idx])
+        new_xy = new_xy.copy()
+        new_xy[idx] = xy
+        seen = (fb < tk.fb_lost) & self._inside(xy) & ~covered(new_xy)[idx]
+        visible = visible.copy()
+        visible[idx] = seen
+        self.occluded[idx] = ~seen
+        conf = conf.copy()
+        conf[idx] = np.where(seen, np.exp(-np.minimum(fb, 1e3) / tk.fb_threshold), 0.0)
+        return new_xy, visible, conf
 
 
 class LKTracker:
@@ -699,6 +742,15 @@ class LKTracker:
     normalise_sigma : float
         Scale of the local contrast normalisation, pixels (0 = plain grey levels, scaled to the
         query frame's mean brightness over the tissue).
+    flow_image : ``"normalised"`` or ``"plain"``
+        The images frame-to-frame LK runs on: the contrast-normalised ones (default) or the plain
+        grey levels scaled to the query frame's mean brightness (patch comparisons always use
+        the normalised ones).
+    min_group : int
+        A group of fewer points than this (with ``groups``, e.g. the tool landmarks tracked
+        without masks beside the tissue) has too few points to check one another: its points
+        are tracked by plain pyramidal LK on the plain grey frames (kept where LK loses them,
+        hidden where it fails the forward–backward check or leaves the image).
     normalise_floor : float
         Least local standard deviation of the normalisation, grey levels: flat areas are not
         amplified into noise (see :func:`normalise_contrast`).
@@ -739,6 +791,8 @@ class LKTracker:
         patch_step: int = 2,
         normalise_sigma: float = 24.0,
         normalise_floor: float = 10.0,
+        flow_image: str = "normalised",
+        min_group: int = 4,
         glare_value: int = 235,
         glare_saturation: int = 60,
         match_iterations: int = 20,
@@ -763,6 +817,8 @@ class LKTracker:
             raise ValueError(
                 f"Expected -1 <= jump_ncc < update_ncc <= 1, got {jump_ncc} and {update_ncc}"
             )
+        if flow_image not in ("plain", "normalised"):
+            raise ValueError(f"flow_image must be 'plain' or 'normalised', got {flow_image!r}")
         if normalise_sigma < 0:
             raise ValueError(f"Expected normalise_sigma >= 0, got {normalise_sigma}")
         self.window = window
@@ -789,6 +845,8 @@ class LKTracker:
         self.patch_step = patch_step
         self.normalise_sigma = normalise_sigma
         self.normalise_floor = normalise_floor
+        self.flow_image = flow_image
+        self.min_group = min_group
         self.glare_value = glare_value
         self.glare_saturation = glare_saturation
         self.match_iterations = match_iterations
@@ -826,15 +884,21 @@ class LKTracker:
         self, rgb: NDArray[np.uint8], mask: NDArray[np.bool_] | None, ref_mean: float | None
     ) -> _Frame:
         """The tracker's view of one RGB (or grey) frame."""
-        gray = _gray_plain(rgb)
+        plain = _gray_plain(rgb)
         glare = glare_mask(rgb, self.glare_value, self.glare_saturation)
-        if self.normalise_sigma > 0:
-            gray = normalise_contrast(gray, self.normalise_sigma, self.normalise_floor)
-        elif ref_mean is not None:
-            m = _tissue_mean(gray, mask)
+        flow = plain
+        if ref_mean is not None and self.flow_image == "plain":
+            m = _tissue_mean(plain, mask)
             if m > 1.0:
-                gray = cv2.convertScaleAbs(gray, alpha=ref_mean / m)
-        return _Frame(gray=gray, stack=frame_stack(gray), mask=mask, glare=glare)
+                flow = cv2.convertScaleAbs(plain, alpha=ref_mean / m)
+        gray = flow
+        if self.normalise_sigma > 0:
+            gray = normalise_contrast(plain, self.normalise_sigma, self.normalise_floor)
+        if self.flow_image == "normalised":
+            flow = gray
+        return _Frame(
+            gray=gray, stack=frame_stack(gray), mask=mask, glare=glare, flow=flow, plain=plain
+        )
 
     def track(
         self,
@@ -951,7 +1015,8 @@ def normalise_contrast(
 def local_mean(img: NDArray[np.float32], sigma: float) -> NDArray[np.float32]:
     """Gaussian-weighted local mean of ``img`` (H, W) at about ``sigma`` pixels, computed on an
     image pyramid (each ``pyrDown`` halves the size with a 5-tap Gaussian) and brought back to
-    full size bilinearly: a few times faster than a full-size Gaussian of that width."""
+    full size bilinearly: a few times faster than a full-size Gaussian of that width, and
+    unbiased (a linear ramp comes back as itself away from the borders)."""
     h, w = img.shape[:2]
     small, f = img, 1
     while sigma / f >= 4.0 and min(small.shape[:2]) >= 64:
@@ -962,7 +1027,13 @@ def local_mean(img: NDArray[np.float32], sigma: float) -> NDArray[np.float32]:
     small = cv2.GaussianBlur(small, (0, 0), rest)
     if f == 1:
         return small
-    return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
+    # pyrDown's sample j sits on input pixel f * j (not at the centre of a block, as
+    # cv2.resize assumes): map full-size pixel x to x / f.
+    to_small = np.array([[1.0 / f, 0.0, 0.0], [0.0, 1.0 / f, 0.0]])
+    return cv2.warpAffine(
+        small, to_small, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_REPLICATE,
+    )  # fmt: skip
 
 
 def glare_mask(

@@ -1,0 +1,201 @@
+"""The LK tracker on real tissue texture under known motion, its image preprocessing, and the
+OpenCV candidates it is measured against (``benchmarks/bench_tracking.py``)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from tt_viz.texture_scenes import WarpConfig, bundled_frame, make_sequence, real_texture_suite
+from tt_viz.tracking import LKTracker, PointTracker
+from tt_viz.tracking.baselines import CSRTTracker, DenseFlowTracker, PlainLKTracker, RLOFTracker
+from tt_viz.tracking.lk import glare_mask, local_mean, normalise_contrast
+from tt_viz.tracking.metrics import score_tracks
+
+N_FRAMES = 30
+
+
+@pytest.fixture(scope="module")
+def suite():
+    """The real-texture sequences on the frame shipped in the package (so the figures do not
+    depend on whether ../shared is there)."""
+    seqs = real_texture_suite([bundled_frame()], n_frames=N_FRAMES, seed=0)
+    return {s.name: s for s in seqs}
+
+
+def _track(tracker, s, masks: bool = False):
+    m = (lambda: iter(s.masks)) if masks else None
+    return tracker.track(lambda: iter(s.frames), s.n_frames, s.query_xy, 0, m)
+
+
+def _scores(res, s):
+    return score_tracks(res.xy, res.visible, s.points, s.visible, exclude_frame=0)
+
+
+@pytest.mark.parametrize("name", ["motion", "illumination", "highlights", "blur_haze", "all"])
+def test_at_least_as_good_as_plain_lk(suite, name):
+    s = suite[name]
+    ours = _scores(_track(LKTracker(), s, masks=True), s)
+    plain = _scores(_track(PlainLKTracker(), s), s)
+    assert ours.delta_avg >= plain.delta_avg
+    assert ours.median_px <= plain.median_px
+    # About 3x the benchmark's figures (0.03-0.11 px): a tenfold regression fails.
+    assert ours.median_px < 0.35
+
+
+@pytest.mark.parametrize("name", ["illumination", "highlights", "blur_haze"])
+def test_appearance_change_is_not_occlusion(suite, name):
+    """Nothing occludes a point in these sequences: illumination, highlights, blur and haze must
+    not make the tracker call points hidden."""
+    s = suite[name]
+    assert s.visible.all()
+    res = _track(LKTracker(), s)
+    assert _scores(res, s).visible_recall >= 0.95
+    assert (res.confidence[res.visible] > 0).all()
+
+
+def test_tool_occlusion_is_caught_with_masks(suite):
+    s = suite["tool"]
+    assert (~s.visible).any()
+    res = _track(LKTracker(), s, masks=True)
+    sc = _scores(res, s)
+    assert sc.occlusion_recall >= 0.9
+    assert sc.visible_recall >= 0.95
+    assert sc.median_px < 0.15  # 3x the measured 0.04 px
+    assert (res.confidence[~res.visible] == 0).all()
+    assert ((res.confidence >= 0) & (res.confidence <= 1)).all()
+
+
+def test_tool_landmarks_without_masks_get_plain_lk():
+    """Tool landmarks tracked without masks, as their own small group beside the tissue, are
+    too few to check one another: they get exactly plain LK's answer (never worse than it), and
+    follow an instrument moving up to 20 px a frame that a point left where it was clicked does
+    not."""
+    s = make_sequence(bundled_frame(), WarpConfig(n_frames=60, tool=True), seed=2, name="tool")
+    direction = np.stack([np.cos(s.tool_angle), np.sin(s.tool_angle)], axis=-1)
+    tool = np.stack([s.tool_xy - o * direction for o in (5.0, 15.0)], axis=1)  # (T, 2, 2)
+    q = np.concatenate([s.query_xy, tool[0]])
+    groups = np.r_[np.zeros(len(s.query_xy), np.intp), 1, 1]
+    res = LKTracker().track(lambda: iter(s.frames), s.n_frames, q, 0, None, groups=groups)
+    plain = PlainLKTracker().track(lambda: iter(s.frames), s.n_frames, tool[0])
+    np.testing.assert_allclose(res.xy[:, -2:], plain.xy, atol=1e-4)
+    err = np.median(np.linalg.norm(res.xy[:, -2:] - tool, axis=-1), axis=0)
+    still = np.median(np.linalg.norm(tool - tool[0], axis=-1), axis=0)
+    assert (still > 150.0).all()
+    assert (err < 20.0).all()  # measured 13.8 and 3.4 px
+    # The tissue beside it is tracked as without the tool points.
+    alone = LKTracker().track(lambda: iter(s.frames), s.n_frames, s.query_xy)
+    sc = score_tracks(res.xy[:, :-2], res.visible[:, :-2], s.points, s.visible, exclude_frame=0)
+    sc0 = score_tracks(alone.xy, alone.visible, s.points, s.visible, exclude_frame=0)
+    assert sc.median_px == pytest.approx(sc0.median_px, abs=0.01)
+
+
+def test_synthetic_scenes_no_worse_than_before():
+    from tt_viz.synthetic import SceneConfig, make_session
+
+    s = make_session(0, config=SceneConfig(n_frames=40))
+    rendered = [s.render(k) for k in range(s.n_frames)]
+    tissue = s.annotation.indices("tissue")
+    gt, gv = s.tracks.xy[:, tissue], s.tracks.visible[:, tissue]
+    res = LKTracker().track(
+        lambda: (f for f, _ in rendered),
+        s.n_frames,
+        gt[0],
+        0,
+        lambda: (m for _, m in rendered),
+    )
+    sc = score_tracks(res.xy, res.visible, gt, gv, exclude_frame=0)
+    assert sc.median_px <= 0.1  # measured 0.047 px
+    assert sc.occlusion_recall >= 0.9
+    assert sc.visible_recall >= 0.95
+
+
+# --- preprocessing ----------------------------------------------------------------------------
+
+
+def test_glare_mask_finds_bright_unsaturated_spots_only():
+    img = np.full((64, 96, 3), (150, 60, 50), np.uint8)  # reddish tissue
+    cv2.circle(img, (20, 30), 5, (255, 255, 255), -1)  # a highlight
+    cv2.circle(img, (70, 30), 5, (255, 40, 40), -1)  # bright but saturated red: not glare
+    m = glare_mask(img, grow=0)
+    assert m is not None and m[30, 20] and not m[30, 70]
+    assert m.sum() == (np.all(img == 255, axis=-1)).sum()
+    assert glare_mask(np.full((8, 8, 3), 100, np.uint8)) is None
+    grey = np.zeros((8, 8), np.uint8)
+    grey[2, 3] = 250
+    assert glare_mask(grey, grow=0)[2, 3]
+
+
+def test_normalise_contrast_cancels_a_local_gain_and_offset():
+    rng = np.random.default_rng(0)
+    tex = cv2.GaussianBlur(rng.normal(0, 1, (256, 256)).astype(np.float32), (0, 0), 2.0)
+    base = 128 + 40 * tex / tex.std()
+    yy, xx = np.mgrid[0:256, 0:256]
+    gain = 0.6 + 0.5 * xx / 255.0  # illumination varying across the image
+    lit = gain * base + 15.0 * yy / 255.0
+    a = normalise_contrast(np.clip(base, 0, 255).astype(np.uint8), 24.0, 2.0).astype(float)
+    b = normalise_contrast(np.clip(lit, 0, 255).astype(np.uint8), 24.0, 2.0).astype(float)
+    inner = (slice(40, -40), slice(40, -40))
+    assert np.median(np.abs(a - b)[inner]) < 2.0
+    assert np.corrcoef(a[inner].ravel(), b[inner].ravel())[0, 1] > 0.98
+
+
+def test_local_mean_of_constants_and_ramps():
+    c = np.full((128, 160), 7.5, np.float32)
+    np.testing.assert_allclose(local_mean(c, 24.0), 7.5, rtol=1e-5)
+    ramp = np.tile(np.arange(160, dtype=np.float32), (128, 1))
+    m = local_mean(ramp, 8.0)
+    np.testing.assert_allclose(m[40:-40, 40:-40], ramp[40:-40, 40:-40], atol=0.6)
+
+
+# --- the candidates ---------------------------------------------------------------------------
+
+
+def _shifted(n_frames: int = 6, step=(2, 1)):
+    """A real frame moved by whole pixels each frame; points and their true positions."""
+    base = bundled_frame()
+    frames = [np.roll(base, (k * step[1], k * step[0]), axis=(0, 1)) for k in range(n_frames)]
+    q = np.array([[200.5, 180.5], [320.25, 260.75], [420.0, 300.0]])
+    truth = q[None] + np.arange(n_frames)[:, None, None] * np.array(step, float)
+    return frames, q, truth
+
+
+@pytest.mark.parametrize(
+    ("tracker", "tol"),
+    [
+        (PlainLKTracker(), 0.1),
+        (DenseFlowTracker("dis-medium"), 0.5),
+        (DenseFlowTracker("farneback"), 0.5),
+        (RLOFTracker(), 0.2),
+        (CSRTTracker(), 2.0),  # whole-pixel boxes
+    ],
+    ids=["plain-lk", "dis", "farneback", "rlof", "csrt"],
+)
+def test_candidates_follow_a_translation(tracker, tol):
+    frames, q, truth = _shifted()
+    assert isinstance(tracker, PointTracker)
+    res = tracker.track(lambda: iter(frames), len(frames), q)
+    assert np.abs(res.xy - truth).max() < tol
+    assert res.visible.all()
+
+
+def test_candidates_track_backward_from_a_later_query_frame():
+    frames, _, truth = _shifted()
+    res = PlainLKTracker().track(lambda: iter(frames), len(frames), truth[3], 3)
+    assert np.abs(res.xy - truth).max() < 0.1
+
+
+def test_plain_lk_is_opencv_lk_without_checks():
+    frames, q, _ = _shifted(3)
+    res = PlainLKTracker(window=15, levels=2).track(lambda: iter(frames), 3, q)
+    g = [cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in frames]
+    p = (q - 0.5).astype(np.float32).reshape(-1, 1, 2)
+    for k in (1, 2):
+        p, _, _ = cv2.calcOpticalFlowPyrLK(g[k - 1], g[k], p, None, winSize=(15, 15), maxLevel=2)
+        np.testing.assert_allclose(res.xy[k], p.reshape(-1, 2) + 0.5, atol=1e-4)
+
+
+def test_dense_flow_rejects_unknown_methods():
+    with pytest.raises(ValueError, match="unknown dense flow"):
+        DenseFlowTracker("nope")  # type: ignore[arg-type]
