@@ -16,7 +16,13 @@ from numpy.typing import NDArray
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.io.atomic import atomic_copy
 from tt_viz.io.errors import InputError
-from tt_viz.io.outputs import prediction_rows, write_metrics, write_predictions
+from tt_viz.io.outputs import (
+    ONLINE_PREDICTION_COLUMNS,
+    online_prediction_rows,
+    prediction_rows,
+    write_metrics,
+    write_predictions,
+)
 from tt_viz.io.tracks import Tracks, write_tracks
 from tt_viz.pipeline import Observer, RunResult, SessionInput, Settings, run_pipeline
 
@@ -145,6 +151,23 @@ def _write_outputs(tmp: Path, result: RunResult) -> None:
         )
         write_tracks(tmp / "tracks" / f"{r.name}.npz", r.tracks)
     write_predictions(tmp / "predictions.csv", rows)
+    online = [
+        row
+        for r in result.sessions
+        for k, (o, _) in r.online.items()
+        for row in online_prediction_rows(
+            r.name,
+            r.demonstration.frame,
+            r.demonstration.t,
+            r.test,
+            k,
+            o.pose.xy,
+            o.pose.angle,
+            o.pose.xy_std,
+        )
+    ]
+    if any(r.online for r in result.sessions):
+        write_predictions(tmp / "predictions_online.csv", online, ONLINE_PREDICTION_COLUMNS)
     write_metrics(tmp / "metrics.json", result.metrics)
 
 
@@ -207,6 +230,26 @@ def _isotropic_lines(metrics: dict[str, object]) -> list[str]:
     return ["", *lines] if lines else []
 
 
+def _online_lines(metrics: dict[str, object]) -> list[str]:
+    """One line per online horizon: train and test errors, offline/online on test, fallbacks."""
+    online = metrics.get("online")
+    if not isinstance(online, dict):
+        return []
+    lines = [""]
+    for k, h in online["horizons"].items():
+        tr, te = h["train"], h["test"]
+        ratio = h["offline_over_online"]["test"]
+        fallback = tr["frames_fallback"] + te["frames_fallback"]
+        lines.append(
+            f"  online {k:>3} ahead  train {_fmt(tr['position_px'], ' px')} / "
+            f"{_fmt(tr['angle_deg'], '°')}  test {_fmt(te['position_px'], ' px')} / "
+            f"{_fmt(te['angle_deg'], '°')}  offline/online test "
+            f"{'-' if ratio is None else f'{ratio:.2f}x'}  ({fallback} frames offline: "
+            "too few poses seen)"
+        )
+    return lines
+
+
 def _summary(result: RunResult, out: Path, extra_rrd: Path | None) -> str:
     m = result.metrics
     lines = ["", "tt-viz: done", ""]
@@ -226,11 +269,17 @@ def _summary(result: RunResult, out: Path, extra_rrd: Path | None) -> str:
     ratio = m["test"].get("position_ratio")
     if ratio is not None:
         lines.append(f"  test/train position error: {ratio:.2f}x")
+    lines += _online_lines(m)
     lines += _unreliable_lines(m)
     lines += _isotropic_lines(m)
     lines += [
         "",
         f"  predictions  {out / 'predictions.csv'}",
+        *(
+            [f"  online       {out / 'predictions_online.csv'}"]
+            if isinstance(m.get("online"), dict)
+            else []
+        ),
         f"  metrics      {out / 'metrics.json'}",
         f"  tracks       {out / 'tracks'}/",
         f"  recording    {out / 'recording.rrd'}",
@@ -412,6 +461,14 @@ def demo(
 )
 @click.option("--use-tracks", is_flag=True, help="Use each session's tracks.npz, not tracking.")
 @click.option(
+    "--horizon",
+    "horizons",
+    multiple=True,
+    type=click.IntRange(1, None),
+    help="Also predict online, K frames ahead of the tool poses seen (repeatable): "
+    "OUT/predictions_online.csv.",
+)
+@click.option(
     "--video",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
@@ -431,6 +488,7 @@ def run(
     test_sessions: tuple[Path, ...],
     test_frames: int | None,
     use_tracks: bool,
+    horizons: tuple[int, ...],
     video: Path | None,
     out: Path,
     n_components: int,
@@ -462,7 +520,9 @@ def run(
                     f"session's {s.n_frames}"
                 )
             inputs.append(SessionInput.from_session(s, held_out=held_out, tracks=tracks))
-        settings = Settings(test_frames=test_frames, n_clusters=n_clusters)
+        settings = Settings(
+            test_frames=test_frames, n_clusters=n_clusters, horizons=tuple(horizons)
+        )
         model = ToolTissueModel(n_components=n_components, frames=kinds, scale=scale)
         _execute(inputs, model, settings, out, save, spawn, connect, echo, track=not use_tracks)
     except InputError as err:

@@ -31,6 +31,7 @@ from tt_viz.geometry import angle_from_direction
 from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel
 from tt_viz.io.landmarks import Annotation
 from tt_viz.io.tracks import ToolPose, Tracks
+from tt_viz.online import OnlinePrediction, OnlinePredictor
 
 if TYPE_CHECKING:
     from tt_viz.io.session import Session
@@ -112,6 +113,8 @@ class Settings:
     min_region_points : fewest visible points for a region's Gaussian at a frame (lowered to the
         region's landmark count for smaller regions, never below 2).
     process_noise_px2 : growth of a carried region Gaussian's covariance, px^2 per frame.
+    horizons : frames ahead of the online predictions (:mod:`tt_viz.online`), none by default.
+    online : settings of the :class:`~tt_viz.online.OnlinePredictor`.
     """
 
     test_frames: int | None = None
@@ -119,6 +122,8 @@ class Settings:
     min_region_points: int = 3
     process_noise_px2: float = PROCESS_NOISE_PX2
     model: dict[str, object] = field(default_factory=dict)
+    horizons: tuple[int, ...] = ()
+    online: dict[str, object] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -129,6 +134,7 @@ class SessionResult:
     frame as the model measures it (:meth:`ToolTissueModel.tissue_pose`: scaled with the model's
     ``scale``; NaN where the tool was not seen), ``tissue_scale`` (T,) that frame's scale, and
     ``predicted_relative_xy`` / ``predicted_relative_angle`` the prediction in the same frame.
+    ``online`` maps each horizon of ``Settings.horizons`` to the online prediction and its errors.
     """
 
     name: str
@@ -146,6 +152,7 @@ class SessionResult:
     errors: Errors
     predicted_relative_xy: Array
     predicted_relative_angle: Array
+    online: dict[int, tuple[OnlinePrediction, Errors]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -459,6 +466,43 @@ def _tracking_summary(r: SessionResult) -> dict[str, object]:
     }
 
 
+def _check_horizons(horizons: Sequence[int]) -> tuple[int, ...]:
+    """Distinct horizons in increasing order; each an integer >= 1."""
+    ks = tuple(sorted(set(horizons)))
+    if any(not isinstance(k, int | np.integer) or k < 1 for k in ks):
+        raise ValueError(f"horizons must be integers >= 1 frame, got {list(horizons)}")
+    return tuple(int(k) for k in ks)
+
+
+def online_summary(
+    results: Sequence[SessionResult],
+    offline: dict[str, dict[str, float | int | None]],
+    predictor: OnlinePredictor,
+) -> dict[str, object]:
+    """Metrics ``online``: the predictor's settings and, per horizon (key ``str(K)``), the errors
+    per split as :func:`~tt_viz.evaluate.summarise` gives them plus ``frames_fallback`` (frames
+    predicted offline: too few poses seen), and ``offline_over_online``: the offline over the
+    online mean position error per split (None where either is missing)."""
+    horizons = sorted({k for r in results for k in r.online})
+    out: dict[str, object] = {"settings": predictor.get_params(), "horizons": {}}
+    per: dict[str, object] = {}
+    for k in horizons:
+        s = summarise({r.name: r.online[k][1] for r in results})
+        for split, want in (("train", False), ("test", True)):
+            s[split]["frames_fallback"] = int(
+                sum(int((r.online[k][0].fallback & (r.test == want)).sum()) for r in results)
+            )
+        s.pop("position_ratio", None)
+        s["test"].pop("position_ratio", None)
+        ratio: dict[str, float | None] = {}
+        for split in ("train", "test"):
+            off, on = offline[split]["position_px"], s[split]["position_px"]
+            ratio[split] = float(off / on) if off is not None and on else None
+        per[str(k)] = {**s, "offline_over_online": ratio}
+    out["horizons"] = per
+    return out
+
+
 def run_pipeline(
     sessions: Sequence[SessionInput],
     model: ToolTissueModel,
@@ -475,7 +519,10 @@ def run_pipeline(
     Nothing computed for a training frame depends on a held-out frame: region Gaussians are
     carried, and the tracker fills tool landmarks, only within a split. Predictions are made for
     every frame of every session from that session's own tissue frames; errors are scored where
-    the tool was seen (``frames_scored`` / ``frames_unseen`` in the metrics).
+    the tool was seen (``frames_scored`` / ``frames_unseen`` in the metrics). With
+    ``settings.horizons``, every frame is also predicted online from the session's tool poses
+    ``K`` frames back (:class:`~tt_viz.online.OnlinePredictor`, aligned on the training
+    demonstrations), scored alike (metrics ``online``, see :func:`online_summary`).
     ``progress(description, total)``, if given, makes a progress bar for the EM iterations
     (trackers report their own).
     """
@@ -538,6 +585,8 @@ def run_pipeline(
         finally:
             bar.close()
     obs.model_fitted(model, training)
+    horizons = _check_horizons(settings.horizons)
+    online = OnlinePredictor(**settings.online).fit(model, training) if horizons else None
     results = []
     for p in prepared:
         d = p.demonstration
@@ -546,6 +595,16 @@ def run_pipeline(
             pred.xy, pred.angle, d.tool_xy, d.tool_angle, p.test, seen=d.tool_visible
         )
         pred_rel_xy, pred_rel_angle = model.tissue_pose(d, pred.xy, pred.angle)
+        ahead: dict[int, tuple[OnlinePrediction, Errors]] = {}
+        for k in horizons:
+            assert online is not None
+            o = online.predict(d, k)
+            ahead[k] = (
+                o,
+                session_errors(
+                    o.pose.xy, o.pose.angle, d.tool_xy, d.tool_angle, p.test, seen=d.tool_visible
+                ),
+            )
         prepared_fields = {f.name: getattr(p, f.name) for f in fields(p)}
         result = SessionResult(
             **prepared_fields,
@@ -553,6 +612,7 @@ def run_pipeline(
             errors=errors,
             predicted_relative_xy=pred_rel_xy,
             predicted_relative_angle=pred_rel_angle,
+            online=ahead,
         )
         obs.prediction_ready(result)
         results.append(result)
@@ -600,6 +660,8 @@ def run_pipeline(
             "regions": list(prepared[0].regions.names),
         },
     }
+    if online is not None:
+        metrics["online"] = online_summary(results, summary, online)
     run = RunResult(sessions=tuple(results), model=model, metrics=metrics)
     obs.run_finished(run)
     return run

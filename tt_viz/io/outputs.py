@@ -1,4 +1,5 @@
-"""Run outputs: ``predictions.csv``, ``metrics.json``, ``tracks/SESSION.npz`` (see DESIGN.md).
+"""Run outputs: ``predictions.csv``, ``predictions_online.csv``, ``metrics.json``,
+``tracks/SESSION.npz`` (see DESIGN.md).
 
 Every file is written under a temporary name and renamed when complete, so an interrupted run
 leaves nothing that looks finished.
@@ -18,6 +19,7 @@ from numpy.typing import NDArray
 from tt_viz.io.atomic import atomic_write_text
 
 PREDICTION_COLUMNS = ("session", "frame", "t", "split", "x", "y", "theta_deg", "x_std", "y_std")
+ONLINE_PREDICTION_COLUMNS = (*PREDICTION_COLUMNS[:4], "horizon", *PREDICTION_COLUMNS[4:])
 
 
 def prediction_rows(
@@ -45,11 +47,32 @@ def prediction_rows(
         )
 
 
-def write_predictions(path: str | Path, rows: Iterable[tuple[object, ...]]) -> None:
-    """Write ``predictions.csv`` with DESIGN.md's header."""
+def online_prediction_rows(
+    session: str,
+    frame: NDArray[np.intp],
+    t: NDArray[np.float64],
+    test: NDArray[np.bool_],
+    horizon: int,
+    xy: NDArray[np.float64],
+    angle_rad: NDArray[np.float64],
+    xy_std: NDArray[np.float64],
+) -> Iterable[tuple[object, ...]]:
+    """Rows of ``predictions_online.csv`` for one session and horizon (frames ahead): the
+    ``predictions.csv`` row with ``horizon`` after ``split``."""
+    for row in prediction_rows(session, frame, t, test, xy, angle_rad, xy_std):
+        yield (*row[:4], int(horizon), *row[4:])
+
+
+def write_predictions(
+    path: str | Path,
+    rows: Iterable[tuple[object, ...]],
+    columns: tuple[str, ...] = PREDICTION_COLUMNS,
+) -> None:
+    """Write ``predictions.csv`` (or, with ``columns=ONLINE_PREDICTION_COLUMNS``,
+    ``predictions_online.csv``) with DESIGN.md's header."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(PREDICTION_COLUMNS)
+    writer.writerow(columns)
     writer.writerows(rows)
     atomic_write_text(path, buf.getvalue())
 

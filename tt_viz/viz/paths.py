@@ -21,6 +21,8 @@ The tree (``<s>`` a session, ``<r>`` a region, ``<q>`` a quantity, ``<kind>`` a 
     sessions/<s>/video/tool/predicted/covariance     1σ and 2σ of the predicted position
     sessions/<s>/video/tool/predicted/frames         each task frame's prediction before fusion
     sessions/<s>/video/tool/predicted/path           the whole predicted trajectory (static)
+    sessions/<s>/video/tool/predicted_online/h<K>    online prediction K frames ahead (arrow, tip)
+    sessions/<s>/video/tool/predicted_online/h<K>/covariance   its 1σ and 2σ position ellipses
     sessions/<s>/region_means                        region means in 3D (z = 0)
     sessions/<s>/tissue_frame                        Transform3D image -> tissue reference frame
     sessions/<s>/tissue_frame/tool                   Transform3D tissue frame -> observed tool
@@ -30,7 +32,11 @@ The tree (``<s>`` a session, ``<r>`` a region, ``<q>`` a quantity, ``<kind>`` a 
     model/<kind>/data                                training samples in that task frame
     model/<kind>/gmr                                 GMR mean trajectory in that task frame
     plots/<s>/<q>/observed|gmr_mean|gmr_upper|gmr_lower    q in x, y, angle (px, px, degrees)
+    plots/<s>/<q>/online_h<K>                       the online prediction K frames ahead
+    plots/<s>/phase/time|online_h<K>                 normalised time and the online phase the
+                                                     frame was predicted at (model time)
     plots/<s>/error/position_px/train|test, plots/<s>/error/angle_deg/train|test
+    plots/<s>/error/<kind>/online_h<K>               the online prediction's errors (scored frames)
     plots/<s>/regions/<r>/visible_points|reliable     visible landmarks of the region per frame, and
                                                      1 where its Gaussian is valid, 0 where carried
     plots/<s>/frame/conditioning|threshold           the reference frame's conditioning per frame
@@ -94,6 +100,21 @@ def reference_frame(name: str) -> str:
 def tool(name: str, which: str) -> str:
     """``which`` is ``observed`` or ``predicted``."""
     return f"{video(name)}/tool/{which}"
+
+
+def online_series(horizon: int) -> str:
+    """Series name of the online prediction ``horizon`` frames ahead: ``online_h<K>``."""
+    return f"online_h{int(horizon)}"
+
+
+def tool_online(name: str, horizon: int) -> str:
+    """``sessions/<s>/video/tool/predicted_online/h<K>``."""
+    return f"{video(name)}/tool/predicted_online/h{int(horizon)}"
+
+
+def phase_plot(name: str, series: str) -> str:
+    """``plots/<s>/phase/<series>``; series ``time`` or ``online_h<K>``."""
+    return f"{plots(name)}/phase/{series}"
 
 
 def region_means_3d(name: str) -> str:

@@ -76,6 +76,8 @@ TOOL_TIP_COLOR = (255, 210, 0)
 TOOL_SHAFT_COLOR = (0, 230, 255)
 OBSERVED_COLOR = (255, 210, 0)
 PREDICTED_COLOR = (40, 120, 255)
+ONLINE_COLORS = ((0, 200, 200), (200, 0, 200), (255, 120, 0), (120, 220, 80))
+"""Online predictions, by horizon rank (cycled)."""
 FRAME_KIND_COLORS = {"tissue": (255, 0, 255), "image": (200, 200, 200)}
 E1_COLOR, E2_COLOR = (255, 60, 60), (60, 255, 60)
 ERROR_COLORS = {
@@ -173,7 +175,9 @@ PCA tissue reference frame. Every stage of the pipeline is logged here.
   Gaussian is carried (its covariance growing); the PCA reference frame (e1 red, e2 green, each
   scaled by the spread of the region means along it); the tool pose, observed (yellow) and
   predicted by GMR (blue, with its 1σ / 2σ position ellipses and each task frame's own
-  prediction).
+  prediction); with `--horizon K`, the online prediction K frames ahead
+  (`tool/predicted_online/h<K>`, from the tool poses seen up to K frames before, with its
+  ellipses).
 - `sessions/<s>/tissue_frame`: 3D transform hierarchy image → tissue reference frame (scaled as
   the model's, with `--scale`) → tool (observed `tool`, where it was seen; predicted
   `tool_predicted`): the poses under it are the model's own local samples.
@@ -372,6 +376,7 @@ class RecordingObserver:
         )
         self._log_gmr_series(name, result)
         self._log_errors(name, result)
+        self._log_online(name, result)
 
     def run_finished(self, result: RunResult) -> None:
         """Summary and metrics documents; the blueprint if it did not go out with the sinks."""
@@ -924,6 +929,82 @@ class RecordingObserver:
                     color=PREDICTED_COLOR,
                     width=width,
                 )
+
+    def _log_online(self, name: str, result: SessionResult) -> None:
+        """Each online prediction: pose and ellipses over the video, x / y / angle series, the
+        phase it was predicted at and its errors (scored frames)."""
+        if not result.online:
+            return
+        d = result.demonstration
+        T = len(d)
+        self._series(
+            paths.phase_plot(name, "time"), d.t, d.frame, T, label="t", color=PREDICTED_COLOR
+        )
+        for rank, (k, (o, e)) in enumerate(sorted(result.online.items())):
+            color = ONLINE_COLORS[rank % len(ONLINE_COLORS)]
+            series = paths.online_series(k)
+            entity = paths.tool_online(name, k)
+            p = o.pose
+            self._static(
+                entity,
+                rr.Arrows2D.from_fields(
+                    colors=[color], radii=[2.0], labels=[f"online {k} ahead"], show_labels=False
+                ),
+                rr.Points2D.from_fields(
+                    colors=[color], radii=[4.0], labels=[f"tip online {k}"], show_labels=False
+                ),
+            )
+            origins, vectors = shapes.pose_arrows(p.xy, p.angle, TOOL_ARROW_PX)
+            parts = (
+                (rr.Arrows2D, {"origins": origins, "vectors": vectors}),
+                (rr.Points2D, {"positions": np.asarray(p.xy)}),
+            )
+            self._send(Columns(entity, parts, d.frame, T))
+            self._static(
+                f"{entity}/covariance",
+                rr.LineStrips2D.from_fields(colors=[color], radii=[1.0, 0.7]),
+            )
+            strips = np.stack(
+                [shapes.ellipse_polylines(p.xy, p.xy_covariance, s) for s in SIGMAS], 1
+            )
+            self._send(
+                Columns.of(
+                    f"{entity}/covariance",
+                    rr.LineStrips2D,
+                    {"strips": strips.reshape(T * len(SIGMAS), -1, 2)},
+                    d.frame,
+                    T,
+                    np.full(T, len(SIGMAS)),
+                )
+            )
+            values = {"x": p.xy[:, 0], "y": p.xy[:, 1], "angle": np.degrees(p.angle)}
+            for q in paths.QUANTITIES:
+                self._series(
+                    paths.plot(name, q, series),
+                    values[q],
+                    d.frame,
+                    T,
+                    label=f"{q} online {k} ahead",
+                    color=color,
+                )
+            self._series(
+                paths.phase_plot(name, series),
+                o.phase,
+                d.frame,
+                T,
+                label=f"phase online {k} ahead",
+                color=color,
+            )
+            for kind, v in (("position_px", e.position_px), ("angle_deg", e.angle_deg)):
+                if e.scored.any():
+                    self._series(
+                        paths.error_plot(name, kind, series),
+                        v[e.scored],
+                        d.frame[e.scored],
+                        T,
+                        label=f"{kind} online {k} ahead",
+                        color=color,
+                    )
 
     def _log_errors(self, name: str, result: SessionResult) -> None:
         """Per-frame position (px) and angle (degrees) errors, train and test frames apart, in
