@@ -1,7 +1,7 @@
 """Accuracy of the tool-pose prediction on synthetic sessions with exact ground truth.
 
 Run by hand: ``python benchmarks/bench_accuracy.py [--family own|regional] [--tracks gt|lk]
-[--sessions 5]``.
+[--sessions 5] [--online]``.
 
 ``--family own`` (the default) makes the scenes with :mod:`tt_viz.synthetic`, whose assumptions
 match the model's; ``--family regional`` with :mod:`tt_viz.synthetic_regional`, which breaks them
@@ -15,6 +15,10 @@ camera zoom).
    than image-only.
 2. The paper's single-session protocol (156 frames, the last 28 held out), beside the paper's
    figures (12.97 / 67.69 px, 1.93 / 5.48°).
+3. With ``--online``: leave one session out, the offline prediction against the online one
+   (:mod:`tt_viz.online`) 5, 10 and 20 frames ahead and the plain baseline (phase of the nearest
+   point of the time model's mean curve, nominal rate). Target on the regional family: online
+   10 frames ahead at least 2x better than offline and <= 5 px.
 """
 
 from __future__ import annotations
@@ -25,7 +29,9 @@ from dataclasses import replace
 
 import numpy as np
 
+from tt_viz.evaluate import session_errors
 from tt_viz.interaction import ToolTissueModel
+from tt_viz.online import OnlinePredictor
 from tt_viz.pipeline import SessionInput, Settings, run_pipeline
 from tt_viz.synthetic import make_demonstrations
 from tt_viz.synthetic_regional import make_regional_demonstrations
@@ -120,6 +126,56 @@ def single_session(scene, tracks, n_components: int) -> None:
     )
 
 
+HORIZONS = (5, 10, 20)
+
+
+def online_rows(
+    scenes, tracks: dict, n_components: int, horizons: tuple[int, ...] = HORIZONS
+) -> list[dict[str, float]]:
+    """Leave one session out: per held-out session, the mean test position error (px) offline,
+    online (``online_<K>``) and of the nearest-template baseline (``nearest_<K>``) per horizon,
+    over the frames where the tool was seen (fallback frames included, as in metrics.json)."""
+    rows = []
+    baseline = OnlinePredictor("nearest", offset=False, n_align=0)
+    for h in range(len(scenes)):
+        model = ToolTissueModel(n_components=n_components)
+        run = run_pipeline(_inputs(scenes, h, tracks), model, Settings(horizons=horizons))
+        r = run.sessions[h]
+        d = r.demonstration
+        row = {"session": scenes[h].name, "offline": run.metrics["test"]["position_px"]}
+        for k in horizons:
+            row[f"online_{k}"] = run.metrics["online"]["horizons"][str(k)]["test"]["position_px"]
+            o = baseline.fit(model).predict(d, k)
+            e = session_errors(
+                o.pose.xy, o.pose.angle, d.tool_xy, d.tool_angle, r.test, d.tool_visible
+            )
+            row[f"nearest_{k}"] = float(np.nanmean(e.position_px))
+        rows.append(row)
+    return rows
+
+
+def online(scenes, tracks, n_components: int) -> None:
+    print(f"\n== Online prediction: leave one of {len(scenes)} sessions out, test position px")
+    rows = online_rows(scenes, tracks, n_components)
+    keys = ["offline"] + [f"{m}_{k}" for m in ("online", "nearest") for k in HORIZONS]
+    print(f"{'held out':<14}" + "".join(f"{k:>11}" for k in keys))
+    for r in rows:
+        print(f"{r['session']:<14}" + "".join(f"{r[k]:>11.2f}" for k in keys))
+    mean = {k: float(np.mean([r[k] for r in rows])) for k in keys}
+    print(f"{'mean':<14}" + "".join(f"{mean[k]:>11.2f}" for k in keys))
+    for k in HORIZONS:
+        print(
+            f"  K={k:<3} offline/online {mean['offline'] / mean[f'online_{k}']:.2f}x   "
+            f"offline/nearest {mean['offline'] / mean[f'nearest_{k}']:.2f}x"
+        )
+    checks = {
+        "online K=10 >= 2x better than offline": mean["offline"] / mean["online_10"] >= 2,
+        "online K=10 <= 5 px": mean["online_10"] <= 5,
+    }
+    for name, ok in checks.items():
+        print(f"  [{'ok' if ok else 'MISSED'}] {name}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--family", choices=tuple(FAMILIES), default="own")
@@ -127,6 +183,7 @@ def main() -> None:
     parser.add_argument("--sessions", type=int, default=5)
     parser.add_argument("--components", type=int, default=8)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--online", action="store_true", help="Only the online section.")
     args = parser.parse_args()
     t0 = time.perf_counter()
     scenes = FAMILIES[args.family](args.sessions, n_frames=156, seed=args.seed)
@@ -136,8 +193,11 @@ def main() -> None:
         f"{args.sessions} {family}synthetic sessions x 156 frames, tracks: {args.tracks} "
         f"({time.perf_counter() - t0:.1f} s to make)"
     )
-    cross_session(scenes, tracks, args.components)
-    single_session(scenes[0], tracks, args.components)
+    if args.online:
+        online(scenes, tracks, args.components)
+    else:
+        cross_session(scenes, tracks, args.components)
+        single_session(scenes[0], tracks, args.components)
     print(f"\ntotal {time.perf_counter() - t0:.1f} s")
 
 

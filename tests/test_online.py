@@ -201,3 +201,19 @@ def test_recording_has_the_online_prediction(cli_run):
     xy = np.array([p[0] for p in cols["Points2D:positions"]])
     expected = np.array([[float(r[5]), float(r[6])] for r in csv_rows])
     np.testing.assert_allclose(xy, expected, atol=2e-3)
+
+
+def test_benchmark_online_rows_on_a_small_case():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_accuracy.py"
+    spec = importlib.util.spec_from_file_location("bench_accuracy", path)
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    scenes = make_regional_demonstrations(3, n_frames=50, seed=5)
+    rows = bench.online_rows(scenes, {s.name: s.tracks for s in scenes}, 4, horizons=(5,))
+    assert [r["session"] for r in rows] == [s.name for s in scenes]
+    for r in rows:
+        assert set(r) == {"session", "offline", "online_5", "nearest_5"}
+        assert all(np.isfinite(r[k]) for k in ("offline", "online_5", "nearest_5"))
