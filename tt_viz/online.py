@@ -11,7 +11,11 @@ the extrapolated phase.
 Method (``method="dtw"``)
 -------------------------
 1. Template: GMR of each task frame's local pose ``[x, y, cos, sin]`` on ``tau`` over a grid of
-   ``n_grid`` phases in [0, 1] (the model's mean curve, in the model's own task frames).
+   ``n_grid`` phases in [0, 1] (the model's mean curve, in the model's own task frames). The time
+   model blurs the task over the training paces, so with the training demonstrations the
+   template is sharpened first (``n_align`` rounds): each demonstration's phase is estimated as
+   below, a model with the same settings is refitted on phase instead of time, and its mean curve
+   becomes the template (and the model the online prediction is made with).
 2. Cost of observation ``i`` (a frame where the tool was seen, its local samples
    :meth:`~tt_viz.interaction.ToolTissueModel.local_samples`) at grid phase ``g``: half the
    squared distance to the template, position and direction blocks each scaled by the model's
@@ -22,8 +26,14 @@ Method (``method="dtw"``)
    rate over the frames since the previous observation). The phase estimate after observation
    ``i`` is ``phi_i = argmin_g D_i(g)``: it depends on observations ``<= i`` only.
 4. Rate: the least-squares slope of ``phi`` over the observations of the last ``window`` frames,
-   relative to the nominal rate ``dt``, clipped to ``rate_bounds`` (1 with fewer than two).
-5. The prediction for frame ``f`` with horizon ``K`` takes the last observation ``i*`` at a frame
+   relative to the nominal rate ``dt``, clipped to ``rate_bounds`` (1 with fewer than two). The
+   default bounds ``(1, 1)`` keep the nominal rate: on the synthetic families the estimated
+   slope was noisier than the few per cent of pace it would recover (``bench_accuracy.py``).
+5. Offset (``offset``): the mean residual of the observations of the last ``window`` frames from
+   the template at their phases (first task frame's position, and angle) is added to the
+   prediction, mapped by that frame at the frame predicted: what the session does differently
+   from the mean curve persists for a while.
+6. The prediction for frame ``f`` with horizon ``K`` takes the last observation ``i*`` at a frame
    ``<= f - K``: ``tau_f = clip(phi_i* + rate_i* (t_f - t_i*), 0, 1)``, and predicts with the
    model's GMR at ``tau_f`` mapped to the image with frame ``f``'s tissue frames (the tissue is
    observed live; the tool pose is what is predicted). Frames with fewer than
@@ -31,7 +41,14 @@ Method (``method="dtw"``)
    (``tau_f = t_f``).
 
 ``method="nearest"`` is the plain baseline: ``phi_i`` is the grid phase of the template point
-nearest observation ``i`` (same cost, no prior, no warping path), extrapolated at the nominal rate.
+nearest observation ``i`` (same cost, no prior, no warping path), extrapolated at the nominal rate
+(use it with ``n_align=0, offset=False`` for the plain predictor).
+
+Causality: ``phi_i``, the rate and the offset after observation ``i`` use observations ``<= i``
+(poses and tissue frames at those frames); frame ``f`` adds only its own tissue frames. The
+tissue frames themselves come from the pipeline, whose reference frame takes its axes from one
+training frame of the session (see :func:`tt_viz.pipeline.tissue_stage`): a tissue-only quantity,
+not the tool pose.
 """
 
 from __future__ import annotations
