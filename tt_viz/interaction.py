@@ -8,7 +8,16 @@ affine map ``x = A_m z + b_m`` from its local coordinates to the image:
 
 - ``"tissue"``: ``A = diag(1, R_ref, R_ref)``, ``b = [0, c_ref, 0, 0]`` (optionally with the
   tissue's scale on the position block);
+- ``"region:j"``: the frame of tissue region j (0-based, in the regions' order): origin at that
+  region's mean, axes the tissue frame's (so it turns with the tissue as a whole, while its
+  origin follows the region the tool works on, which may move differently from the far ones);
+  with ``scale``, the tissue's scale as well. Needs ``Demonstration.region_means``.
 - ``"image"``: the identity.
+
+The rotation of a region frame is deliberately the tissue frame's, not the region's own: a
+region's own orientation (its landmarks' PCA, or a Kabsch fit of them) is ill-conditioned for
+the small, near-isotropic groups of landmarks a region holds, while the tissue frame's is
+estimated from all region means (see :func:`tt_viz.frames.reference_frames`).
 
 Reproduction for a new demonstration runs GMR on ``t`` in each frame, maps each result into the
 image with that demonstration's frames and fuses them by a product of Gaussians. The predicted
@@ -26,9 +35,49 @@ from numpy.typing import NDArray
 
 from tt_viz.frames import ReferenceFrames
 from tt_viz.model import TPGMM, angle_gaussian_from_direction, to_local
+from tt_viz.model.tpgmm import EXTRAPOLATION_RULES
 
 Array = NDArray[np.float64]
 FRAME_KINDS = ("tissue", "image")
+REGION_PREFIX = "region:"
+
+
+def region_kind(j: int) -> str:
+    """The task-frame name of tissue region ``j`` (0-based): ``"region:j"``."""
+    return f"{REGION_PREFIX}{int(j)}"
+
+
+def region_index(kind: str) -> int | None:
+    """Region index of a ``"region:j"`` task-frame name, None for other names.
+
+    Raises
+    ------
+    ValueError
+        For a name that starts with ``"region:"`` but has no non-negative integer after it.
+    """
+    if not kind.startswith(REGION_PREFIX):
+        return None
+    tail = kind[len(REGION_PREFIX) :]
+    if not tail.isdigit():
+        raise ValueError(f"task frame {kind!r}: expected 'region:<index>', e.g. 'region:0'")
+    return int(tail)
+
+
+def check_frame_kinds(kinds: Sequence[str]) -> tuple[str, ...]:
+    """Validate a task-frame list: non-empty, distinct, each ``"tissue"``, ``"image"`` or
+    ``"region:j"``; returns it as a tuple."""
+    kinds = tuple(kinds)
+    ok = bool(kinds) and len(set(kinds)) == len(kinds)
+    for k in kinds:
+        if k not in FRAME_KINDS:
+            ok = ok and region_index(k) is not None
+    if not ok:
+        raise ValueError(
+            f"frames must be distinct names from {FRAME_KINDS} or 'region:<index>', got {kinds}"
+        )
+    return kinds
+
+
 _D = 5  # t, x, y, cos, sin
 _OUT = (1, 2, 3, 4)
 SCALE_REF = 100.0  # px: with scale=True, local positions are in units of (tissue spread / 100)
@@ -51,6 +100,8 @@ class Demonstration:
         predicts every frame. None (the default) means seen in every frame.
     tool_confidence : shape (T,), the tracker's confidence in the pose, in [0, 1] (0 where not
         seen). None (the default) means 1 where seen.
+    region_means : shape (T, R, 2), pixels: each tissue region's mean (the origins of the
+        ``"region:j"`` task frames), or None where not known.
     """
 
     name: str
@@ -62,6 +113,7 @@ class Demonstration:
     # None is replaced by the default arrays on construction: never None afterwards.
     tool_visible: NDArray[np.bool_] | None = None
     tool_confidence: Array | None = None
+    region_means: Array | None = None
 
     def __post_init__(self) -> None:
         T = int(np.shape(self.t)[0])
@@ -79,6 +131,11 @@ class Demonstration:
         )
         if conf.shape != (T,):
             raise ValueError(f"Expected tool_confidence of shape ({T},), got {conf.shape}")
+        if self.region_means is not None:
+            rm = np.asarray(self.region_means, dtype=np.float64)
+            if rm.ndim != 3 or rm.shape[0] != T or rm.shape[2] != 2:
+                raise ValueError(f"Expected region_means of shape ({T}, R, 2), got {rm.shape}")
+            object.__setattr__(self, "region_means", rm)
         object.__setattr__(self, "tool_visible", seen)
         object.__setattr__(self, "tool_confidence", conf)
 
@@ -99,6 +156,7 @@ class Demonstration:
             ),
             tool_visible=self.tool_visible[mask],
             tool_confidence=self.tool_confidence[mask],
+            region_means=None if self.region_means is None else self.region_means[mask],
         )
 
 
@@ -114,6 +172,8 @@ class PosePrediction:
     angle_std : shape (T,), radians.
     frame_xy : shape (P, T, 2), each task frame's own prediction before fusion (image pixels).
     frame_xy_covariance : shape (P, T, 2, 2).
+    extrapolated : shape (T,), True where the frame's time lies outside the training times
+        (the model's extrapolation rule decided the prediction there); None where unknown.
     """
 
     xy: Array
@@ -122,6 +182,7 @@ class PosePrediction:
     angle_std: Array
     frame_xy: Array
     frame_xy_covariance: Array
+    extrapolated: NDArray[np.bool_] | None = None
 
     @property
     def xy_std(self) -> Array:
@@ -169,17 +230,33 @@ def task_parameters(
     T = len(demo)
     A = np.zeros((T, len(kinds), _D, _D))
     b = np.zeros((T, len(kinds), _D))
+    s = None
     for m, kind in enumerate(kinds):
         A[:, m] = np.eye(_D)
         if kind == "image":
             continue
-        if kind != "tissue":
-            raise ValueError(f"unknown task frame {kind!r}; expected one of {FRAME_KINDS}")
+        j = region_index(kind)
+        if kind != "tissue" and j is None:
+            raise ValueError(
+                f"unknown task frame {kind!r}; expected one of {FRAME_KINDS} or 'region:<index>'"
+            )
+        if j is None:
+            origin = demo.frames.origin
+        else:
+            if demo.region_means is None:
+                raise ValueError(f"task frame {kind!r} needs the demonstration's region_means")
+            if j >= demo.region_means.shape[1]:
+                raise ValueError(
+                    f"task frame {kind!r}: the demonstration has "
+                    f"{demo.region_means.shape[1]} regions"
+                )
+            origin = demo.region_means[:, j]
         R = demo.frames.axes
-        s = tissue_scale(demo.frames) if scale else np.ones(T)
+        if s is None:
+            s = tissue_scale(demo.frames) if scale else np.ones(T)
         A[:, m, 1:3, 1:3] = R * s[:, None, None]
         A[:, m, 3:5, 3:5] = R
-        b[:, m, 1:3] = demo.frames.origin
+        b[:, m, 1:3] = origin
     return A, b
 
 
@@ -215,7 +292,14 @@ class ToolTissueModel:
         frame's covariances are underestimated and pull the fused prediction towards the
         training sessions' image positions (see ``benchmarks/bench_accuracy.py``).
     init : TP-GMM initialisation, ``"time"`` (equal time bins) or ``"kmeans"``.
-    reg_covar : diagonal regularisation added to each covariance in EM.
+    reg_covar : diagonal regularisation added to each covariance in EM; with ``reg_type``
+        ``"relative"``, a fraction of each coordinate's variance in each task frame (time,
+        positions and directions each on their own scale), with ``"absolute"`` in data units
+        squared (the same number for time in [0, 1] and for pixels).
+    reg_type : ``"relative"`` or ``"absolute"``, see ``reg_covar``.
+    extrapolation : what GMR does at times outside the training times (see
+        :meth:`tt_viz.model.TPGMM.predict`): ``"gmr"``, ``"clamp"``, ``"last"`` or
+        ``"velocity"``. Predictions there are flagged in ``PosePrediction.extrapolated``.
     output_reg : regularisation added to each frame's GMR output covariance.
     scale : whether the tissue frame scales with the tissue's spread (a similarity instead of the
         paper's SE(2) frame): absorbs zoom and tissue stretch between demonstrations.
@@ -229,6 +313,8 @@ class ToolTissueModel:
         frames: Sequence[str] = ("tissue",),
         init: str = "time",
         reg_covar: float = 1e-4,
+        reg_type: str = "absolute",
+        extrapolation: str = "gmr",
         output_reg: float = 1e-4,
         scale: bool = False,
         max_iter: int = 200,
@@ -239,6 +325,8 @@ class ToolTissueModel:
         self.frames = frames
         self.init = init
         self.reg_covar = reg_covar
+        self.reg_type = reg_type
+        self.extrapolation = extrapolation
         self.output_reg = output_reg
         self.scale = scale
         self.max_iter = max_iter
@@ -252,6 +340,8 @@ class ToolTissueModel:
             "frames": list(self.frames),
             "init": self.init,
             "reg_covar": self.reg_covar,
+            "reg_type": self.reg_type,
+            "extrapolation": self.extrapolation,
             "output_reg": self.output_reg,
             "scale": self.scale,
             "max_iter": self.max_iter,
@@ -260,10 +350,7 @@ class ToolTissueModel:
         }
 
     def _check_frames(self) -> tuple[str, ...]:
-        kinds = tuple(self.frames)
-        if not kinds or len(set(kinds)) != len(kinds) or not set(kinds) <= set(FRAME_KINDS):
-            raise ValueError(f"frames must be distinct names from {FRAME_KINDS}, got {kinds}")
-        return kinds
+        return check_frame_kinds(self.frames)
 
     def local_samples(self, demo: Demonstration) -> Array:
         """The demonstration's samples in each of the model's task frames, shape (T, P, 5).
@@ -320,6 +407,8 @@ class ToolTissueModel:
         training_frames_ : tuple of arrays of shape (n_i,), their frame numbers.
         n_training_frames_ : total number of samples EM ran on.
         n_unseen_frames_ : frames of the demonstrations left out because the tool was not seen.
+        time_range_ : (t_min, t_max), the training times; beyond them a prediction is an
+            extrapolation.
         """
         if not demos:
             raise ValueError("fit needs at least one demonstration")
@@ -336,10 +425,15 @@ class ToolTissueModel:
                 f"{Z.shape[0]} training frames with the tool seen are fewer than "
                 f"n_components={self.n_components}"
             )
+        if self.extrapolation not in EXTRAPOLATION_RULES:
+            raise ValueError(
+                f"extrapolation must be one of {EXTRAPOLATION_RULES}, got {self.extrapolation!r}"
+            )
         self.tpgmm_ = TPGMM(
             self.n_components,
             init=self.init,
             reg_covar=self.reg_covar,
+            reg_type=self.reg_type,
             max_iter=self.max_iter,
             tol=self.tol,
             random_state=self.random_state,
@@ -349,6 +443,7 @@ class ToolTissueModel:
         self.training_frames_ = tuple(d.frame[ok] for d, ok in zip(demos, seen, strict=True))
         self.n_training_frames_ = int(Z.shape[0])
         self.n_unseen_frames_ = int(sum(int((~ok).sum()) for ok in seen))
+        self.time_range_ = (float(Z[:, 0, 0].min()), float(Z[:, 0, 0].max()))
         return self
 
     def _check_fitted(self) -> None:
@@ -361,8 +456,15 @@ class ToolTissueModel:
         self._check_fitted()
         A, b = task_parameters(demo, self.frame_kinds_, scale=self.scale)
         rep = self.tpgmm_.predict(
-            demo.t[:, None], A, b, in_idx=(0,), out_idx=_OUT, reg=self.output_reg
+            demo.t[:, None],
+            A,
+            b,
+            in_idx=(0,),
+            out_idx=_OUT,
+            reg=self.output_reg,
+            extrapolation=self.extrapolation,
         )
+        lo, hi = self.time_range_
         angle, angle_std = angle_gaussian_from_direction(
             rep.mean[:, 2:4], rep.covariance[:, 2:4, 2:4]
         )
@@ -373,6 +475,7 @@ class ToolTissueModel:
             angle_std=angle_std,
             frame_xy=rep.frame_means[..., :2],
             frame_xy_covariance=rep.frame_covariances[..., :2, :2],
+            extrapolated=(demo.t < lo) | (demo.t > hi),
         )
 
     def score(self, demo: Demonstration) -> float:

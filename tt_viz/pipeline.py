@@ -404,10 +404,15 @@ def tool_pose_from_tracks(annotation: Annotation, tracks: Tracks) -> ToolPose:
 
 
 def tool_stage(
-    name: str, annotation: Annotation, tracks: Tracks, frames: ReferenceFrames
+    name: str,
+    annotation: Annotation,
+    tracks: Tracks,
+    frames: ReferenceFrames,
+    region_means: Array | None = None,
 ) -> Demonstration:
     """The demonstration of one session: times, the observed tool pose (seen flags and
-    confidence with it, see :func:`tool_pose_from_tracks`) and the tissue frames."""
+    confidence with it, see :func:`tool_pose_from_tracks`), the tissue frames and the region
+    means (T, R, 2) (the origins of the ``"region:j"`` task frames)."""
     pose = tool_pose_from_tracks(annotation, tracks)
     T = tracks.n_frames
     k = np.arange(T)
@@ -420,6 +425,7 @@ def tool_stage(
         frames=frames,
         tool_visible=pose.seen,
         tool_confidence=pose.confidence,
+        region_means=region_means,
     )
 
 
@@ -505,7 +511,7 @@ def run_pipeline(
         )
         scale = model.tissue_scale(frames)
         obs.tissue_ready(s, regions, gaussians, frames, scale)
-        demo = tool_stage(s.name, s.annotation, tracks, frames)
+        demo = tool_stage(s.name, s.annotation, tracks, frames, gaussians.means)
         rel_xy, rel_angle = model.tissue_pose(demo)
         obs.tool_ready(s, demo, rel_xy, rel_angle)
         prepared.append(

@@ -40,6 +40,9 @@ from tt_viz.model.gmr import check_indices, gmr
 
 Array = NDArray[np.float64]
 
+EXTRAPOLATION_RULES = ("gmr", "clamp", "last", "velocity")
+"""What :meth:`TPGMM.predict` does for inputs beyond the training range (see its docstring)."""
+
 _REG_HINT = (
     "Increase reg_covar, reduce n_components, or check the data for duplicated or constant samples"
 )
@@ -116,7 +119,7 @@ class Reproduction:
 _PARAMETER_CONSTRAINTS: dict[str, Any] = {
     "n_components": (Integral, 1, None),
     "init": {"time", "kmeans"},
-    "reg_covar": (Real, 0.0, None),
+    "reg_type": {"absolute", "relative"},
     "max_iter": (Integral, 1, None),
     "min_iter": (Integral, 1, None),
     "tol": (Real, 0.0, None),
@@ -138,9 +141,16 @@ class TPGMM(BaseEstimator):
         coordinates, plus ``reg_covar * I``; weights are the bin counts over N. ``"kmeans"``:
         one k-means on the concatenated frame coordinates ``(N, P*D)``, so component k groups
         the same samples in every frame.
-    reg_covar : float, default=1e-4
+    reg_covar : float or array-like of shape (D,) or (P, D), default=1e-4
         Added to the diagonal of every per-frame covariance at initialisation and in each
-        M-step (as in scikit-learn's ``GaussianMixture``).
+        M-step (as in scikit-learn's ``GaussianMixture``), per frame and dimension when an array.
+        With ``reg_type="relative"`` it is a fraction of each frame-dimension's data variance.
+    reg_type : {"absolute", "relative"}, default="absolute"
+        ``"absolute"``: ``reg_covar`` is in the data's units squared (one number is added to
+        time in [0, 1] and to pixels alike: at 1e-2 it swamps the time spread of every
+        component). ``"relative"``: the diagonal term of frame m, dimension d is
+        ``reg_covar * var(Z[:, m, d])``, so each coordinate is regularised on its own scale
+        (a constant coordinate gets ``reg_covar``, as if its variance were 1).
     max_iter : int, default=100
         Maximum number of EM iterations.
     min_iter : int, default=5
@@ -163,6 +173,10 @@ class TPGMM(BaseEstimator):
         Per-frame component means.
     covariances_ : ndarray, shape (K, P, D, D)
         Per-frame component covariances.
+    reg_covar_ : ndarray, shape (P, D)
+        The diagonal regularisation used, per frame and dimension (data units squared).
+    data_min_, data_max_ : ndarray, shape (P, D)
+        Range of the training observations per frame and dimension (for extrapolation).
     n_iter_ : int
         EM iterations run (each an E-step and an M-step).
     converged_ : bool
@@ -192,7 +206,8 @@ class TPGMM(BaseEstimator):
         n_components: int = 5,
         *,
         init: str = "time",
-        reg_covar: float = 1e-4,
+        reg_covar: float | ArrayLike = 1e-4,
+        reg_type: str = "absolute",
         max_iter: int = 100,
         min_iter: int = 5,
         tol: float = 1e-5,
@@ -203,6 +218,7 @@ class TPGMM(BaseEstimator):
         self.n_components = n_components
         self.init = init
         self.reg_covar = reg_covar
+        self.reg_type = reg_type
         self.max_iter = max_iter
         self.min_iter = min_iter
         self.tol = tol
@@ -226,6 +242,15 @@ class TPGMM(BaseEstimator):
             if (low is not None and value < low) or (high is not None and value > high):
                 upper = "inf" if high is None else high
                 raise ValueError(f"{name} must be in [{low}, {upper}], got {value!r}")
+        try:
+            reg = np.asarray(self.reg_covar, dtype=np.float64)
+        except (TypeError, ValueError):
+            reg = np.array(np.nan)
+        if isinstance(self.reg_covar, bool) or not np.all(np.isfinite(reg) & (reg >= 0)):
+            raise ValueError(
+                f"reg_covar must be in [0, inf] (a number, or an array of them), got "
+                f"{self.reg_covar!r}"
+            )
         if self.min_iter > self.max_iter:
             raise ValueError(
                 f"min_iter ({self.min_iter}) must not exceed max_iter ({self.max_iter})"
@@ -248,6 +273,20 @@ class TPGMM(BaseEstimator):
 
     def _check_is_fitted(self) -> None:
         check_is_fitted(self, ("weights_", "means_", "covariances_"))
+
+    def _regulariser(self, Z: Array) -> Array:
+        """The diagonal regularisation per frame and dimension, shape (P, D), for data Z."""
+        _, P, D = Z.shape
+        reg = np.asarray(self.reg_covar, dtype=np.float64)
+        if reg.ndim > 2 or reg.shape not in {(), (D,), (P, D)}:
+            raise ValueError(
+                f"Expected reg_covar as a number or of shape ({D},) or ({P}, {D}), got {reg.shape}"
+            )
+        reg = np.broadcast_to(reg, (P, D)).copy()
+        if self.reg_type == "relative":
+            var = Z.var(axis=0)
+            reg *= np.where(var > 0, var, 1.0)
+        return reg
 
     # ------------------------------------------------------------------ initialisation
 
@@ -273,7 +312,7 @@ class TPGMM(BaseEstimator):
             raise ValueError(f"init_params['weights'] must be non-negative and sum to 1, got {w}")
         return w, mu, S
 
-    def _init_time(self, Z: Array) -> tuple[Array, Array, Array]:
+    def _init_time(self, Z: Array, reg: Array) -> tuple[Array, Array, Array]:
         N, _, D = Z.shape
         K = self.n_components
         if self.time_index >= D:
@@ -296,10 +335,10 @@ class TPGMM(BaseEstimator):
             )
         # Sample covariance (ddof=1) of the concatenated frame vectors; only its per-frame
         # diagonal blocks are kept, which is what the scatter per frame computes directly.
-        means, covariances = _weighted_moments(Z, _one_hot(labels, K), counts - 1.0, self.reg_covar)
+        means, covariances = _weighted_moments(Z, _one_hot(labels, K), counts - 1.0, reg)
         return counts / N, means, covariances
 
-    def _init_kmeans(self, Z: Array) -> tuple[Array, Array, Array]:
+    def _init_kmeans(self, Z: Array, reg: Array) -> tuple[Array, Array, Array]:
         N, P, D = Z.shape
         K = self.n_components
         X = Z.reshape(N, P * D)
@@ -321,7 +360,7 @@ class TPGMM(BaseEstimator):
             raise ValueError(
                 f"k-means left component {int(np.argmin(counts))} empty; reduce n_components"
             )
-        means, covariances = _weighted_moments(Z, _one_hot(labels, K), counts, self.reg_covar)
+        means, covariances = _weighted_moments(Z, _one_hot(labels, K), counts, reg)
         return counts / N, means, covariances
 
     # ------------------------------------------------------------------ EM
@@ -367,12 +406,13 @@ class TPGMM(BaseEstimator):
         if N < K:
             raise ValueError(f"n_components={K} needs at least {K} samples, got N={N}")
 
+        reg = self._regulariser(Z)
         if self.init_params is not None:
             weights, means, covariances = self._init_from_params(P, D)
         elif self.init == "time":
-            weights, means, covariances = self._init_time(Z)
+            weights, means, covariances = self._init_time(Z, reg)
         else:
-            weights, means, covariances = self._init_kmeans(Z)
+            weights, means, covariances = self._init_kmeans(Z, reg)
 
         L_inv, log_det = self._factorise(covariances)
         history: list[float] = []
@@ -386,7 +426,7 @@ class TPGMM(BaseEstimator):
             # M-step (the 10 eps keeps an emptied component finite, as in scikit-learn).
             nk = resp.sum(axis=1) + 10.0 * np.finfo(np.float64).eps
             weights = nk / nk.sum()
-            means, covariances = _weighted_moments(Z, resp, nk, self.reg_covar)
+            means, covariances = _weighted_moments(Z, resp, nk, reg)
             L_inv, log_det = self._factorise(covariances)
             # PbDlib's EM_tensorGMM rule: test only once more than min_iter iterations ran.
             if progress is not None:
@@ -416,6 +456,9 @@ class TPGMM(BaseEstimator):
         self.covariances_ = covariances
         self._L_inv = L_inv
         self._log_det = log_det
+        self.reg_covar_ = reg
+        self.data_min_ = Z.min(axis=0)
+        self.data_max_ = Z.max(axis=0)
         self.n_iter_ = n_iter
         self.converged_ = converged
         self.log_likelihood_history_ = history
@@ -464,6 +507,7 @@ class TPGMM(BaseEstimator):
         out_idx: Sequence[int] | None = None,
         reg: float = 0.0,
         fuse: bool = True,
+        extrapolation: str = "gmr",
     ) -> Reproduction:
         """Reproduce for new task parameters: per-frame GMR, map to global, fuse by product.
 
@@ -492,6 +536,17 @@ class TPGMM(BaseEstimator):
         fuse : bool, default=True
             Whether to compute the product over frames (``mean``, ``covariance``); with False
             only the per-frame Gaussians are returned.
+        extrapolation : {"gmr", "clamp", "last", "velocity"}, default="gmr"
+            What each frame's regression does for an input beyond the training range
+            ``[data_min_, data_max_]`` (one input dimension only, except for ``"gmr"``).
+            ``"gmr"``: plain GMR everywhere (far out, the component widest along the input
+            takes over, whichever it is). ``"clamp"``: GMR at the input clipped to the range
+            (the local output stays at its value at the edge). ``"last"``: from the edge's GMR
+            Gaussian, the mean continues along the regression slope ``S_oi S_ii^{-1}`` of the
+            component whose input mean is nearest that edge (the last one in time).
+            ``"velocity"``: it continues along the GMR mean's own slope at the edge (a finite
+            difference over the last 5 % of the range), so the path leaves the range with the
+            velocity it had. In the last two the covariance stays the edge's.
 
         Returns
         -------
@@ -554,16 +609,14 @@ class TPGMM(BaseEstimator):
         frame_means = np.empty((P, Q, out_i.size))
         frame_covs = np.empty((P, Q, out_i.size, out_i.size))
         resps = np.empty((P, Q, self.n_components))
-        for m in range(P):  # P task frames, each one vectorised GMR over all queries
-            mean, cov, resps[m] = gmr(
-                self.weights_,
-                self.means_[:, m],
-                self.covariances_[:, m],
-                x_in,
-                in_i,
-                out_i,
-                reg=reg,
+        if extrapolation not in EXTRAPOLATION_RULES:
+            raise ValueError(
+                f"extrapolation must be one of {EXTRAPOLATION_RULES}, got {extrapolation!r}"
             )
+        if extrapolation != "gmr" and in_i.size != 1:
+            raise ValueError(f"extrapolation={extrapolation!r} needs a single input dimension")
+        for m in range(P):  # P task frames, each one vectorised GMR over all queries
+            mean, cov, resps[m] = self._frame_gmr(m, x_in, in_i, out_i, reg, extrapolation)
             # Global output: A_oo y + A_oi x_in + b_o (the inputs themselves pass unchanged).
             A_oo = A[:, m, out_i[:, None], out_i]  # (Q, O, O)
             A_oi = A[:, m, out_i[:, None], in_i]  # (Q, O, I)
@@ -574,6 +627,50 @@ class TPGMM(BaseEstimator):
         if fuse:
             fused_mean, fused_cov = product_of_gaussians(frame_means, frame_covs, axis=0)
         return Reproduction(fused_mean, fused_cov, frame_means, frame_covs, resps)
+
+    def _frame_gmr(
+        self,
+        m: int,
+        x_in: Array,
+        in_i: NDArray[np.intp],
+        out_i: NDArray[np.intp],
+        reg: float,
+        rule: str,
+    ) -> tuple[Array, Array, Array]:
+        """Local GMR of frame m under the extrapolation ``rule`` (see :meth:`predict`)."""
+        w, mu, S = self.weights_, self.means_[:, m], self.covariances_[:, m]
+        if rule == "gmr":
+            return gmr(w, mu, S, x_in, in_i, out_i, reg=reg)
+        lo, hi = float(self.data_min_[m, in_i[0]]), float(self.data_max_[m, in_i[0]])
+        x = x_in[:, 0]
+        mean, cov, resp = gmr(w, mu, S, np.clip(x_in, lo, hi), in_i, out_i, reg=reg)
+        if rule == "clamp" or not hi > lo:
+            return mean, cov, resp
+        t_mu = mu[:, in_i[0]]
+        for edge, beyond, k in ((hi, x > hi, np.argmax(t_mu)), (lo, x < lo, np.argmin(t_mu))):
+            if not beyond.any():
+                continue
+            if rule == "last":
+                slope = S[k, out_i, in_i[0]] / S[k, in_i[0], in_i[0]]
+            else:  # velocity: the GMR mean's slope over the last 5 % of the range
+                h = 0.05 * (hi - lo) * (1.0 if edge == hi else -1.0)
+                pair = np.array([[edge - h], [edge]])
+                m2 = gmr(w, mu, S, pair, in_i, out_i, return_covariance=False)[0]
+                slope = (m2[1] - m2[0]) / h
+            _continue_beyond(x, edge, beyond, mean, slope)
+        return mean, cov, resp
+
+
+def _continue_beyond(
+    x: Array,
+    edge: float,
+    beyond: NDArray[np.bool_],
+    mean: Array,
+    slope: Array,
+) -> None:
+    """Replace ``mean[beyond]`` (Q, O) by the edge's mean plus ``slope`` (O,) times the distance
+    of the input ``x`` (Q,) from ``edge``; ``mean`` is the GMR at the clipped input (in place)."""
+    mean[beyond] += (x[beyond] - edge)[:, None] * slope
 
 
 def _one_hot(labels: NDArray[np.intp], K: int) -> Array:
@@ -616,7 +713,7 @@ def _weighted_log_prob(
 
 
 def _weighted_moments(
-    Z: Array, resp: Array, denominators: Array, reg_covar: float
+    Z: Array, resp: Array, denominators: Array, reg_covar: Array
 ) -> tuple[Array, Array]:
     """Per-frame weighted means and scatter matrices of the components.
 
@@ -628,8 +725,8 @@ def _weighted_moments(
         Responsibilities (or one-hot labels), component-major.
     denominators : ndarray, shape (K,)
         Divisor of each component's scatter (``sum_n resp`` for EM, count - 1 for ddof=1).
-    reg_covar : float
-        Added to every covariance's diagonal.
+    reg_covar : ndarray, shape (P, D)
+        Added to the diagonal of each frame's covariances.
 
     Returns
     -------
@@ -653,5 +750,6 @@ def _weighted_moments(
         np.matmul(weighted, np.swapaxes(diff, -1, -2), out=covariances[k])
     covariances /= denominators[:, None, None, None]
     covariances = 0.5 * (covariances + np.swapaxes(covariances, -1, -2))
-    covariances += reg_covar * np.eye(D)
+    diag = np.arange(D)
+    covariances[:, :, diag, diag] += reg_covar
     return means, covariances

@@ -1,0 +1,92 @@
+"""A plain reference model to measure tt-viz against: scikit-learn's GaussianMixture + GMR.
+
+The samples are ``[t, x, y, cos, sin]`` in the *similarity* tissue frame (the tissue frame with
+its position block scaled by the tissue's spread, :func:`tt_viz.interaction.tissue_scale`); one
+scikit-learn ``GaussianMixture`` (full covariances, k-means initialisation, its default absolute
+``reg_covar``) is fitted to them, and the pose at time ``t`` is the GMR of the last four
+coordinates on ``t`` (:func:`tt_viz.model.gmr`), mapped back into the image with the
+demonstration's own frames. No task-frame product, no selection, plain GMR beyond the training
+times: the simplest model a user could write by hand, so that any choice tt-viz makes on top of
+it has to earn its keep in the benchmark (``benchmarks/bench_accuracy.py``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+from sklearn.mixture import GaussianMixture
+
+from tt_viz.interaction import Demonstration, PosePrediction, _local_samples, task_parameters
+from tt_viz.model import angle_gaussian_from_direction, gmr, transform_gaussians
+
+Array = NDArray[np.float64]
+_OUT = np.array([1, 2, 3, 4])
+
+
+class PlainReferenceModel:
+    """scikit-learn ``GaussianMixture`` + GMR in the similarity tissue frame.
+
+    Parameters
+    ----------
+    n_components : int, default=8
+        Mixture components.
+    reg_covar : float, default=1e-6
+        scikit-learn's absolute diagonal regulariser (its default).
+    random_state : int or None, default=0
+        Seed of the k-means initialisation.
+
+    Attributes
+    ----------
+    gmm_ : sklearn.mixture.GaussianMixture
+        The fitted mixture over ``[t, x, y, cos, sin]`` (positions in tissue-spread units).
+    n_training_frames_ : int
+        Samples it was fitted on (frames where the tool was seen).
+    """
+
+    def __init__(
+        self, n_components: int = 8, *, reg_covar: float = 1e-6, random_state: int | None = 0
+    ) -> None:
+        self.n_components = n_components
+        self.reg_covar = reg_covar
+        self.random_state = random_state
+
+    def fit(self, demos: Sequence[Demonstration]) -> PlainReferenceModel:
+        """Fit on the demonstrations' frames where the tool was seen."""
+        if not demos:
+            raise ValueError("fit needs at least one demonstration")
+        Z = np.concatenate([self._samples(d) for d in demos])
+        self.gmm_ = GaussianMixture(
+            self.n_components,
+            covariance_type="full",
+            reg_covar=self.reg_covar,
+            random_state=self.random_state,
+        ).fit(Z)
+        self.n_training_frames_ = int(Z.shape[0])
+        return self
+
+    @staticmethod
+    def _samples(demo: Demonstration) -> Array:
+        """Seen samples of ``demo`` in the similarity tissue frame, shape (n, 5)."""
+        z = _local_samples(demo, ("tissue",), True)[:, 0]
+        return z[demo.tool_visible & np.isfinite(z).all(axis=1)]
+
+    def predict(self, demo: Demonstration) -> PosePrediction:
+        """The pose at every time of ``demo`` from its tissue frames alone."""
+        if not hasattr(self, "gmm_"):
+            raise RuntimeError("PlainReferenceModel is not fitted yet; call fit first")
+        g = self.gmm_
+        mean, cov, _ = gmr(g.weights_, g.means_, g.covariances_, demo.t[:, None], [0], _OUT)
+        A, b = task_parameters(demo, ("tissue",), scale=True)
+        A_oo = A[:, 0, _OUT[:, None], _OUT]  # (T, 4, 4)
+        mean, cov = transform_gaussians(A_oo, b[:, 0, _OUT], mean, cov)
+        angle, angle_std = angle_gaussian_from_direction(mean[:, 2:4], cov[:, 2:4, 2:4])
+        return PosePrediction(
+            xy=mean[:, :2],
+            xy_covariance=cov[:, :2, :2],
+            angle=angle,
+            angle_std=angle_std,
+            frame_xy=mean[None, :, :2],
+            frame_xy_covariance=cov[None, :, :2, :2],
+        )
