@@ -99,7 +99,13 @@ def test_run_cross_session_writes_design_outputs(scenes, session_dirs, tmp_path)
         np.testing.assert_array_equal(tr.ids, s.tracks.ids)
     assert metrics["test"]["frames"] == N_FRAMES and metrics["train"]["frames"] == 3 * N_FRAMES
     assert metrics["model"]["n_components"] == 5
-    assert metrics["model"]["frames"] == ["tissue"]  # the paper's task frame is the default
+    # The task frames are chosen by model selection (--components fixes K): the table is in
+    # the metrics, the chosen row is what the model used.
+    sel = metrics["model_selection"]
+    assert sel["scheme"] == "leave-one-session-out" and sel["overridden"] == ["n_components"]
+    assert metrics["model"]["frames"] == sel["chosen"]["frames"]
+    assert {c["n_components"] for c in sel["candidates"]} == {5}
+    assert sum(c["chosen"] for c in sel["candidates"] if c["stage"] == 2) == 1
     assert (out / "recording.rrd").stat().st_size > 0
     assert not [p for p in out.iterdir() if p.name.startswith(".")]
 

@@ -13,12 +13,13 @@ import click
 import numpy as np
 from numpy.typing import NDArray
 
-from tt_viz.interaction import ToolTissueModel
+from tt_viz.interaction import ToolTissueModel, check_frame_kinds
 from tt_viz.io.atomic import atomic_copy
 from tt_viz.io.errors import InputError
 from tt_viz.io.outputs import prediction_rows, write_metrics, write_predictions
 from tt_viz.io.tracks import Tracks, write_tracks
 from tt_viz.pipeline import Observer, RunResult, SessionInput, Settings, run_pipeline
+from tt_viz.selection import ModelSelection
 
 
 class _Echo:
@@ -52,16 +53,22 @@ def _model_options(f):
         "--components",
         "n_components",
         type=click.IntRange(1, 200),
-        default=8,
-        show_default=True,
-        help="TP-GMM components.",
+        default=None,
+        help="TP-GMM components (default: chosen by model selection; 8 with --no-select).",
     )(f)
     f = click.option(
         "--frames",
         "frame_kinds",
-        default="tissue",
+        default=None,
+        help="Task frames, comma-separated from: tissue, image, region:J (region J, 0-based) "
+        "(default: chosen by model selection; tissue with --no-select).",
+    )(f)
+    f = click.option(
+        "--select/--no-select",
+        default=True,
         show_default=True,
-        help="Task frames, comma-separated from: tissue, image.",
+        help="Choose components, regularisation and task frames by held-out likelihood on the "
+        "training data (--components, --frames, --scale fix their part).",
     )(f)
     f = click.option(
         "--clusters",
@@ -72,9 +79,9 @@ def _model_options(f):
     )(f)
     f = click.option(
         "--scale/--no-scale",
-        default=False,
-        show_default=True,
-        help="Scale the tissue frame with the tissue's spread (similarity, not SE(2)).",
+        default=None,
+        help="Scale the tissue frame with the tissue's spread (similarity, not SE(2)) "
+        "(default: chosen by model selection; off with --no-select).",
     )(f)
     f = click.option("--quiet", "-q", is_flag=True, help="No status output.")(f)
     return f
@@ -82,12 +89,36 @@ def _model_options(f):
 
 def _parse_frames(value: str) -> tuple[str, ...]:
     kinds = tuple(k.strip() for k in value.split(",") if k.strip())
-    allowed = {"tissue", "image"}
-    if not kinds or not set(kinds) <= allowed or len(set(kinds)) != len(kinds):
+    try:
+        return check_frame_kinds(kinds)
+    except ValueError:
         raise click.BadParameter(
-            f"expected distinct names from tissue, image; got {value!r}", param_hint="--frames"
-        )
-    return kinds
+            f"expected distinct names from tissue, image, region:J; got {value!r}",
+            param_hint="--frames",
+        ) from None
+
+
+def _model_and_selection(
+    n_components: int | None, frame_kinds: str | None, scale: bool | None, select: bool
+) -> tuple[ToolTissueModel, ModelSelection | None]:
+    """The model, and the selection that sets what the user did not fix (None: no selection)."""
+    kinds = _parse_frames(frame_kinds) if frame_kinds is not None else None
+    model = ToolTissueModel(
+        n_components=n_components if n_components is not None else 8,
+        frames=kinds if kinds is not None else ("tissue",),
+        scale=bool(scale),
+    )
+    if not select:
+        return model, None
+    grid: dict[str, object] = {}
+    if n_components is not None:
+        grid["n_components"] = (n_components,)
+    if kinds is not None:
+        both = [(kinds, False), (kinds, True)] if kinds != ("image",) else [(kinds, False)]
+        grid["frame_sets"] = [(kinds, scale)] if scale is not None else both
+    else:
+        grid["fixed_scale"] = scale
+    return model, ModelSelection(**grid)
 
 
 class _Outputs:
@@ -226,6 +257,16 @@ def _summary(result: RunResult, out: Path, extra_rrd: Path | None) -> str:
     ratio = m["test"].get("position_ratio")
     if ratio is not None:
         lines.append(f"  test/train position error: {ratio:.2f}x")
+    ext = m.get("extrapolation") or {}
+    n_ext = (ext.get("frames") or {}).get("test", 0)
+    if n_ext:
+        lo, hi = ext["training_time_range"]
+        lines.append(
+            f"  {n_ext} test frames lie outside the training times t in [{lo:.3f}, {hi:.3f}]: "
+            f"their predictions are extrapolations ({ext['rule']} rule)"
+        )
+    if result.selection is not None:
+        lines += ["", *(f"  {line}" for line in result.selection.table_lines())]
     lines += _unreliable_lines(m)
     lines += _isotropic_lines(m)
     lines += [
@@ -255,6 +296,7 @@ def _execute(
     connect: str | None,
     echo: _Echo,
     track: bool = False,
+    selection: ModelSelection | None = None,
 ) -> RunResult:
     outputs = _Outputs(out)
     observer = None
@@ -273,6 +315,7 @@ def _execute(
             observer=observer,
             tracker=_tracker(echo.quiet) if track else None,
             progress=_progress_factory(echo.quiet),
+            selection=selection,
         )
         observer.close()
         observer = None
@@ -433,10 +476,11 @@ def run(
     use_tracks: bool,
     video: Path | None,
     out: Path,
-    n_components: int,
-    frame_kinds: str,
+    n_components: int | None,
+    frame_kinds: str | None,
+    select: bool,
     n_clusters: int | None,
-    scale: bool,
+    scale: bool | None,
     quiet: bool,
     save: Path | None,
     spawn: bool,
@@ -446,7 +490,7 @@ def run(
     from tt_viz.io.session import load_session
 
     echo = _Echo(quiet)
-    kinds = _parse_frames(frame_kinds)
+    model, selection = _model_and_selection(n_components, frame_kinds, scale, select)
     if not test_sessions and test_frames is None:
         raise click.UsageError("nothing to test: give --test SESSION or --test-frames N")
     if video is not None and len(sessions) + len(test_sessions) != 1:
@@ -463,8 +507,18 @@ def run(
                 )
             inputs.append(SessionInput.from_session(s, held_out=held_out, tracks=tracks))
         settings = Settings(test_frames=test_frames, n_clusters=n_clusters)
-        model = ToolTissueModel(n_components=n_components, frames=kinds, scale=scale)
-        _execute(inputs, model, settings, out, save, spawn, connect, echo, track=not use_tracks)
+        _execute(
+            inputs,
+            model,
+            settings,
+            out,
+            save,
+            spawn,
+            connect,
+            echo,
+            track=not use_tracks,
+            selection=selection,
+        )
     except InputError as err:
         _fail_on_input(err)
     except ValueError as err:

@@ -291,7 +291,8 @@ class ToolTissueModel:
         of both frames' Gaussians (Calinon's TP-GMM); with only a few demonstrations the image
         frame's covariances are underestimated and pull the fused prediction towards the
         training sessions' image positions (see ``benchmarks/bench_accuracy.py``).
-    init : TP-GMM initialisation, ``"time"`` (equal time bins) or ``"kmeans"``.
+    init : TP-GMM initialisation, ``"quantile"`` (equal-count time bins), ``"time"`` (equal-width
+        time bins, PbDlib's) or ``"kmeans"``.
     reg_covar : diagonal regularisation added to each covariance in EM; with ``reg_type``
         ``"relative"``, a fraction of each coordinate's variance in each task frame (time,
         positions and directions each on their own scale), with ``"absolute"`` in data units
@@ -311,10 +312,10 @@ class ToolTissueModel:
         n_components: int = 8,
         *,
         frames: Sequence[str] = ("tissue",),
-        init: str = "time",
-        reg_covar: float = 1e-4,
-        reg_type: str = "absolute",
-        extrapolation: str = "gmr",
+        init: str = "quantile",
+        reg_covar: float = 1e-3,
+        reg_type: str = "relative",
+        extrapolation: str = "velocity",
         output_reg: float = 1e-4,
         scale: bool = False,
         max_iter: int = 200,
@@ -348,6 +349,16 @@ class ToolTissueModel:
             "tol": self.tol,
             "random_state": self.random_state,
         }
+
+    def set_params(self, **params: object) -> ToolTissueModel:
+        """Change settings (names as in ``__init__``); returns self, unfitted state kept."""
+        valid = set(self.get_params())
+        bad = set(params) - valid
+        if bad:
+            raise ValueError(f"unknown ToolTissueModel parameters {sorted(bad)}")
+        for name, value in params.items():
+            setattr(self, name, tuple(value) if name == "frames" else value)
+        return self
 
     def _check_frames(self) -> tuple[str, ...]:
         return check_frame_kinds(self.frames)

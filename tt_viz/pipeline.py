@@ -31,6 +31,7 @@ from tt_viz.geometry import angle_from_direction
 from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel
 from tt_viz.io.landmarks import Annotation
 from tt_viz.io.tracks import ToolPose, Tracks
+from tt_viz.selection import ModelSelection, SelectionResult
 
 if TYPE_CHECKING:
     from tt_viz.io.session import Session
@@ -150,9 +151,13 @@ class SessionResult:
 
 @dataclass(frozen=True)
 class RunResult:
+    """The sessions' results, the fitted model, the metrics and (when the model was chosen by
+    :class:`tt_viz.selection.ModelSelection`) the selection's table."""
+
     sessions: tuple[SessionResult, ...]
     model: ToolTissueModel
     metrics: dict[str, object]
+    selection: SelectionResult | None = None
 
 
 class Observer(Protocol):
@@ -465,6 +470,12 @@ def _tracking_summary(r: SessionResult) -> dict[str, object]:
     }
 
 
+def _extrapolated(r: SessionResult) -> list[list[int]]:
+    """Inclusive ``[start, end]`` frame ranges where the prediction extrapolated in time."""
+    ext = r.prediction.extrapolated
+    return [] if ext is None else frame_ranges(ext).tolist()
+
+
 def run_pipeline(
     sessions: Sequence[SessionInput],
     model: ToolTissueModel,
@@ -473,6 +484,7 @@ def run_pipeline(
     observer: Observer | None = None,
     tracker: Tracker | None = None,
     progress: ProgressFactory | None = None,
+    selection: ModelSelection | None = None,
 ) -> RunResult:
     """Run every stage on the sessions, fit on the training frames, predict all frames.
 
@@ -483,7 +495,9 @@ def run_pipeline(
     every frame of every session from that session's own tissue frames; errors are scored where
     the tool was seen (``frames_scored`` / ``frames_unseen`` in the metrics).
     ``progress(description, total)``, if given, makes a progress bar for the EM iterations
-    (trackers report their own).
+    (trackers report their own). With ``selection``, the model's components, regularisation and
+    task frames are first chosen by it on the training demonstrations (never a test frame) and
+    set on ``model``; its table goes into ``metrics["model_selection"]``.
     """
     obs: Observer = observer if observer is not None else NullObserver()
     if not sessions:
@@ -535,6 +549,10 @@ def run_pipeline(
     training = [p.demonstration.subset(~p.test) for p in prepared if (~p.test).any()]
     if not training:
         raise ValueError("no training frames: every session is held out")
+    chosen: SelectionResult | None = None
+    if selection is not None:
+        chosen = selection.fit(training).result_
+        model.set_params(**selection.best_params_)
     if progress is None:
         model.fit(training)
     else:
@@ -586,6 +604,7 @@ def run_pipeline(
                     for split, mask in (("train", ~r.test), ("test", r.test))
                     for what, want in (("scored", True), ("unseen", False))
                 },
+                "extrapolated_frames": _extrapolated(r),
                 "tracking": _tracking_summary(r),
                 "frame_conditioning": frame_conditioning_summary(r.frames),
             }
@@ -598,6 +617,16 @@ def run_pipeline(
             "training_frames": model.n_training_frames_,
             "training_frames_unseen": model.n_unseen_frames_,
         },
+        "extrapolation": {
+            "rule": model.extrapolation,
+            "training_time_range": list(model.time_range_),
+            "frames": {
+                split: int(
+                    sum(int((r.prediction.extrapolated & (r.test == want)).sum()) for r in results)
+                )
+                for split, want in (("train", False), ("test", True))
+            },
+        },
         "settings": {
             "test_frames": settings.test_frames,
             "n_clusters": settings.n_clusters,
@@ -606,6 +635,8 @@ def run_pipeline(
             "regions": list(prepared[0].regions.names),
         },
     }
-    run = RunResult(sessions=tuple(results), model=model, metrics=metrics)
+    if chosen is not None:
+        metrics["model_selection"] = chosen.to_dict()
+    run = RunResult(sessions=tuple(results), model=model, metrics=metrics, selection=chosen)
     obs.run_finished(run)
     return run

@@ -118,7 +118,7 @@ class Reproduction:
 # Parameter limits, declared once: (type, low, high) for numbers, a set for options.
 _PARAMETER_CONSTRAINTS: dict[str, Any] = {
     "n_components": (Integral, 1, None),
-    "init": {"time", "kmeans"},
+    "init": {"time", "quantile", "kmeans"},
     "reg_type": {"absolute", "relative"},
     "max_iter": (Integral, 1, None),
     "min_iter": (Integral, 1, None),
@@ -140,7 +140,9 @@ class TPGMM(BaseEstimator):
         bin); each bin's sample mean and covariance (ddof=1) of the concatenated frame
         coordinates, plus ``reg_covar * I``; weights are the bin counts over N. ``"kmeans"``:
         one k-means on the concatenated frame coordinates ``(N, P*D)``, so component k groups
-        the same samples in every frame.
+        the same samples in every frame. ``"quantile"``: like ``"time"`` with equal-count bins
+        (the samples sorted by time, split into K runs of N/K): no bin is empty where the
+        times have gaps (a held-out block) or uneven density.
     reg_covar : float or array-like of shape (D,) or (P, D), default=1e-4
         Added to the diagonal of every per-frame covariance at initialisation and in each
         M-step (as in scikit-learn's ``GaussianMixture``), per frame and dimension when an array.
@@ -312,7 +314,9 @@ class TPGMM(BaseEstimator):
             raise ValueError(f"init_params['weights'] must be non-negative and sum to 1, got {w}")
         return w, mu, S
 
-    def _init_time(self, Z: Array, reg: Array) -> tuple[Array, Array, Array]:
+    def _init_time(
+        self, Z: Array, reg: Array, quantile: bool = False
+    ) -> tuple[Array, Array, Array]:
         N, _, D = Z.shape
         K = self.n_components
         if self.time_index >= D:
@@ -321,11 +325,16 @@ class TPGMM(BaseEstimator):
         t_min, t_max = t.min(), t.max()
         if not t_max > t_min:
             raise ValueError("The time coordinate is constant: init='time' needs a time range")
-        edges = np.linspace(t_min, t_max, K + 1)
-        # Bin k holds edges[k] <= t < edges[k+1], and the maximum goes into the last bin.
-        # (PbDlib's init_tensorGMM_timeBased leaves the maximum out of every bin; on Data02 both
-        # give the same figures to the printed precision, see tests/test_pbdlib.py.)
-        labels = np.minimum(np.searchsorted(edges, t, side="right") - 1, K - 1)
+        if quantile:
+            # Equal-count bins: the rank of each sample in time (stable for ties) over N/K.
+            labels = np.empty(N, dtype=np.intp)
+            labels[np.argsort(t, kind="stable")] = (np.arange(N) * K) // N
+        else:
+            edges = np.linspace(t_min, t_max, K + 1)
+            # Bin k holds edges[k] <= t < edges[k+1], and the maximum goes into the last bin.
+            # (PbDlib's init_tensorGMM_timeBased leaves the maximum out of every bin; on Data02
+            # both give the same figures to the printed precision, see tests/test_pbdlib.py.)
+            labels = np.minimum(np.searchsorted(edges, t, side="right") - 1, K - 1)
         counts = np.bincount(labels, minlength=K)
         if counts.min() < 2:
             k = int(np.argmin(counts))
@@ -409,8 +418,8 @@ class TPGMM(BaseEstimator):
         reg = self._regulariser(Z)
         if self.init_params is not None:
             weights, means, covariances = self._init_from_params(P, D)
-        elif self.init == "time":
-            weights, means, covariances = self._init_time(Z, reg)
+        elif self.init in ("time", "quantile"):
+            weights, means, covariances = self._init_time(Z, reg, self.init == "quantile")
         else:
             weights, means, covariances = self._init_kmeans(Z, reg)
 

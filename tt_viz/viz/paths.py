@@ -33,6 +33,11 @@ The tree (``<s>`` a session, ``<r>`` a region, ``<q>`` a quantity, ``<kind>`` a 
     plots/<s>/error/position_px/train|test, plots/<s>/error/angle_deg/train|test
     plots/<s>/regions/<r>/visible_points|reliable     visible landmarks of the region per frame, and
                                                      1 where its Gaussian is valid, 0 where carried
+    plots/model_selection/<score>/<series>           model selection: score heldout_ll (nats per
+                                                     frame) or bic over the ``n_components``
+                                                     timeline; series ``reg_<level>`` (the K grid
+                                                     of the chosen frames), ``frames/<set>`` (the
+                                                     frame sets compared at one K)
     plots/<s>/frame/conditioning|threshold           the reference frame's conditioning per frame
                                                      (0 isotropic layout, 1 collinear) and the
                                                      threshold below which PCA axes are not used
@@ -150,3 +155,14 @@ def frame_plot(name: str, series: str) -> str:
 def error_plot(name: str, kind: str, split: str) -> str:
     """``plots/<s>/error/<kind>/<split>``; kind ``position_px`` or ``angle_deg``."""
     return f"{plots(name)}/error/{kind}/{split}"
+
+
+MODEL_SELECTION = f"{PLOTS}/model_selection"
+SELECTION_SCORES = ("heldout_ll", "bic")
+
+
+def selection_plot(score: str, series: str) -> str:
+    """``plots/model_selection/<score>/<series>``; score ``heldout_ll`` or ``bic``; series
+    ``reg_<level>`` or ``frames/<set>`` (parts escaped)."""
+    parts = "/".join(part(p) for p in series.split("/", 1))
+    return f"{MODEL_SELECTION}/{score}/{parts}"

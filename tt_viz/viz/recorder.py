@@ -30,6 +30,7 @@ from tt_viz.interaction import Demonstration, ToolTissueModel
 from tt_viz.io.tracks import Tracks
 from tt_viz.model import gmr
 from tt_viz.pipeline import RunResult, SessionInput, SessionResult
+from tt_viz.selection import SelectionResult
 from tt_viz.viz import paths, shapes
 from tt_viz.viz.blueprint import make_blueprint
 from tt_viz.viz.columns import Columns, log_rows, send, t_permille, time_indexes
@@ -231,6 +232,7 @@ class RecordingObserver:
         self._sessions: dict[str, _Session] = {}
         self._closed = False
         self._frame_kinds: tuple[str, ...] = ()
+        self._blueprint_kinds: tuple[str, ...] | None = None
         self.video_bytes: dict[str, int] = {}
         """Encoded video size per session (bytes), for reports and benchmarks."""
         # Videos are decoded and encoded on a worker thread while the pipeline tracks and
@@ -381,7 +383,11 @@ class RecordingObserver:
             paths.METRICS,
             rr.TextDocument(metrics_json(result.metrics), media_type="application/json"),
         )
-        if not self._blueprint_sent:
+        if result.selection is not None:
+            self._log_selection(result.selection)
+        kinds = tuple(result.model.frame_kinds_)
+        stale = self._blueprint_kinds is not None and kinds != self._blueprint_kinds
+        if not self._blueprint_sent or stale:  # selection may have chosen other task frames
             names = [s.name for s in result.sessions]
             self.rec.send_blueprint(
                 make_blueprint(names, frame_kinds=result.model.frame_kinds_),
@@ -390,6 +396,31 @@ class RecordingObserver:
             )
             self._blueprint_sent = True
         self.rec.flush()
+
+    def _log_selection(self, selection: SelectionResult) -> None:
+        """Held-out log-likelihood and BIC over the components, one series per regularisation
+        level (the chosen frames) and per frame set compared (on the ``n_components`` timeline)."""
+        groups: dict[str, list[tuple[int, float, float | None]]] = {}
+        for sc in selection.scores:
+            c = sc.candidate
+            key = f"reg_{c.reg_covar:.0e}" if sc.stage == 2 else f"frames/{c.frames_label}"
+            groups.setdefault(key, []).append((c.n_components, sc.heldout_ll, sc.bic))
+        for j, (key, rows) in enumerate(groups.items()):
+            rows.sort()
+            K = np.array([r[0] for r in rows], dtype=np.int64)
+            for score, col in (("heldout_ll", 1), ("bic", 2)):
+                v = np.array([np.nan if r[col] is None else r[col] for r in rows], dtype=float)
+                v[~np.isfinite(v)] = np.nan
+                entity = paths.selection_plot(score, key)
+                self._static(
+                    entity,
+                    rr.SeriesLines(colors=[region_color(j)], names=[key], widths=[1.5]),
+                )
+                self.rec.send_columns(
+                    entity,
+                    indexes=[rr.TimeColumn("n_components", sequence=K)],
+                    columns=rr.Scalars.columns(scalars=v),
+                )
 
     # -- static text ------------------------------------------------------------------------
 
@@ -1084,7 +1115,9 @@ def open_recording(
         rec.set_sinks(*sinks, default_blueprint=blueprint)
     else:
         rec.memory_recording()
-    return RecordingObserver(rec, blueprint_sent=blueprint is not None and bool(sinks))
+    observer = RecordingObserver(rec, blueprint_sent=blueprint is not None and bool(sinks))
+    observer._blueprint_kinds = kinds if observer._blueprint_sent else None
+    return observer
 
 
 def _rerun_binary() -> str | None:

@@ -1,0 +1,401 @@
+"""Model selection a user does not have to think about: components, regularisation, task frames.
+
+Every candidate (number of components K, relative covariance regularisation, a set of task
+frames with or without the tissue's scale) is scored on the *training* demonstrations only:
+
+- **Held-out log-likelihood** of the observed tool pose given time, per held-out frame, under the
+  model's own prediction in the image (:func:`pose_log_likelihood`: the fused GMR Gaussian of the
+  position in pixels and the angle's Gaussian on the circle, in radians). It is the same quantity
+  for every candidate, whatever its frames or scale (unlike the TP-GMM's joint likelihood, which
+  lives in a different space for each frame set), so candidates of every kind compare.
+  The folds: with several training demonstrations, leave one demonstration out; with one, blocked
+  contiguous time folds (``n_blocks`` runs of consecutive frames, each held out once; never random
+  frames, so no held-out frame has a training neighbour one frame away). The first and last
+  blocks lie outside the times the fold was fitted on: they measure the extrapolation too.
+- **BIC** of the TP-GMM fitted on all the training frames, ``-2 log L + n_params log N`` with the
+  model's joint likelihood: comparable across K and regularisation for one frame set only.
+
+The choice is the best held-out log-likelihood; candidates within ``tie_tolerance`` nats per frame
+of it count as ties, and the one with the fewest parameters wins (then the smaller regulariser is
+not preferred: the larger is, as the smoother model). To keep the search small the grid is walked
+in two stages: the frame sets at a middle K, then K x regularisation for the best frame set.
+
+Nothing here sees a test frame: :class:`ModelSelection` is fitted on the demonstrations the model
+is fitted on, which the pipeline has already cut to the training split.
+"""
+
+from __future__ import annotations
+
+import itertools
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from sklearn.exceptions import ConvergenceWarning
+
+from tt_viz.geometry import wrap_angle
+from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel, region_kind
+
+Array = NDArray[np.float64]
+_LOG_2PI = float(np.log(2.0 * np.pi))
+_D = 5
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One point of the grid: the model settings that selection chooses between."""
+
+    n_components: int
+    reg_covar: float
+    frames: tuple[str, ...]
+    scale: bool
+
+    @property
+    def frames_label(self) -> str:
+        """``"tissue+region:0 (scaled)"``: the frame set as shown in tables."""
+        return "+".join(self.frames) + (" (scaled)" if self.scale else "")
+
+    @property
+    def n_parameters(self) -> int:
+        """Free parameters of the TP-GMM: K - 1 weights, per component and frame a mean (5)
+        and a symmetric covariance (15)."""
+        P = len(self.frames)
+        return (self.n_components - 1) + self.n_components * P * (_D + _D * (_D + 1) // 2)
+
+    def params(self) -> dict[str, object]:
+        """The :class:`ToolTissueModel` parameters it sets."""
+        return {
+            "n_components": self.n_components,
+            "reg_covar": self.reg_covar,
+            "frames": self.frames,
+            "scale": self.scale,
+        }
+
+
+@dataclass(frozen=True)
+class CandidateScore:
+    """A candidate's scores.
+
+    Attributes
+    ----------
+    candidate : the settings.
+    heldout_ll : mean held-out log-likelihood per frame (nats; -inf where a fold failed).
+    fold_ll : per fold, the mean over its held-out frames.
+    bic : BIC of the model fitted on all training frames (None where that fit failed).
+    stage : 1 (frame sets) or 2 (components x regularisation).
+    error : why a fit failed, or None.
+    """
+
+    candidate: Candidate
+    heldout_ll: float
+    fold_ll: tuple[float, ...]
+    bic: float | None
+    stage: int
+    error: str | None = None
+
+
+@dataclass(frozen=True)
+class SelectionResult:
+    """The table of scores and the choice (frozen; :meth:`to_dict` is ``model_selection``)."""
+
+    scores: tuple[CandidateScore, ...]
+    best: Candidate
+    scheme: str
+    folds: tuple[str, ...]
+    n_training_frames: int
+    tie_tolerance: float
+    overridden: tuple[str, ...] = field(default=())
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON-ready: the scheme, folds, the choice and one row per candidate."""
+        return {
+            "criterion": "held-out log-likelihood per frame of the tool pose (x, y px; angle rad)",
+            "scheme": self.scheme,
+            "folds": list(self.folds),
+            "training_frames": self.n_training_frames,
+            "tie_tolerance": self.tie_tolerance,
+            "overridden": list(self.overridden),
+            "chosen": {**self.best.params(), "frames": list(self.best.frames)},
+            "candidates": [
+                {
+                    "n_components": s.candidate.n_components,
+                    "reg_covar": s.candidate.reg_covar,
+                    "frames": list(s.candidate.frames),
+                    "scale": s.candidate.scale,
+                    "n_parameters": s.candidate.n_parameters,
+                    "heldout_ll": _finite_or_none(s.heldout_ll),
+                    "fold_ll": [_finite_or_none(v) for v in s.fold_ll],
+                    "bic": s.bic,
+                    "stage": s.stage,
+                    "chosen": s.candidate == self.best,
+                    "error": s.error,
+                }
+                for s in self.scores
+            ],
+        }
+
+    def table_lines(self) -> list[str]:
+        """A compact text table (the run summary's): one row per candidate, best marked."""
+        lines = [
+            f"model selection ({self.scheme}, {len(self.folds)} folds, "
+            f"{self.n_training_frames} training frames)",
+            f"  {'':2}{'frames':<30}{'K':>4}{'reg':>8}{'params':>8}{'held-out ll':>13}{'BIC':>11}",
+        ]
+        for s in self.scores:
+            c = s.candidate
+            mark = "*" if c == self.best else ""
+            ll = f"{s.heldout_ll:.3f}" if np.isfinite(s.heldout_ll) else "failed"
+            bic = f"{s.bic:.0f}" if s.bic is not None else "-"
+            lines.append(
+                f"  {mark:<2}{c.frames_label:<30}{c.n_components:>4}{c.reg_covar:>8.0e}"
+                f"{c.n_parameters:>8}{ll:>13}{bic:>11}"
+            )
+        return lines
+
+
+def _finite_or_none(v: float) -> float | None:
+    return float(v) if np.isfinite(v) else None
+
+
+def pose_log_likelihood(prediction: PosePrediction, demo: Demonstration) -> Array:
+    """Log-density of each observed tool pose under the prediction, shape (n,) for the n frames
+    where the tool was seen.
+
+    ``log N(xy | xy_pred, xy_cov) + log N(wrap(angle - angle_pred) | 0, angle_std^2)``: position
+    in pixels, angle in radians (the angle's Gaussian on the circle's tangent).
+    """
+    ok = demo.tool_visible & np.isfinite(demo.tool_xy).all(axis=1) & np.isfinite(demo.tool_angle)
+    diff = demo.tool_xy[ok] - prediction.xy[ok]
+    cov = prediction.xy_covariance[ok]
+    L = np.linalg.cholesky(cov)
+    white = np.linalg.solve(L, diff[..., None])[..., 0]
+    log_det = 2.0 * np.log(np.diagonal(L, axis1=-2, axis2=-1)).sum(axis=-1)
+    ll_xy = -0.5 * (2 * _LOG_2PI + log_det + np.sum(white**2, axis=-1))
+    sd = np.maximum(prediction.angle_std[ok], 1e-6)
+    da = wrap_angle(demo.tool_angle[ok] - prediction.angle[ok])
+    ll_angle = -0.5 * (_LOG_2PI + 2.0 * np.log(sd) + (da / sd) ** 2)
+    return ll_xy + ll_angle
+
+
+def blocked_folds(n_frames: int, n_blocks: int) -> list[NDArray[np.bool_]]:
+    """Contiguous time folds of one demonstration: ``n_blocks`` masks (n_frames,), each True on
+    one run of consecutive frames; together they cover every frame once.
+
+    Raises
+    ------
+    ValueError
+        If there are fewer than 2 frames per block.
+    """
+    if n_blocks < 2 or n_frames < 2 * n_blocks:
+        raise ValueError(
+            f"blocked folds need n_blocks >= 2 and at least 2 frames per block; got {n_blocks} "
+            f"blocks for {n_frames} frames"
+        )
+    edges = np.linspace(0, n_frames, n_blocks + 1).round().astype(int)
+    k = np.arange(n_frames)
+    return [(k >= a) & (k < b) for a, b in itertools.pairwise(edges)]
+
+
+def training_folds(
+    demos: Sequence[Demonstration], n_blocks: int = 4
+) -> tuple[str, list[tuple[str, list[Demonstration], list[Demonstration]]]]:
+    """The cross-validation folds of the training demonstrations.
+
+    Returns
+    -------
+    scheme : ``"leave-one-session-out"`` (several demonstrations) or ``"blocked-time"`` (one).
+    folds : ``(name, fit_on, score_on)`` per fold; every frame is scored in exactly one fold, and
+        a fold's ``fit_on`` and ``score_on`` share no frame.
+    """
+    if len(demos) >= 2:
+        return "leave-one-session-out", [
+            (d.name, [o for j, o in enumerate(demos) if j != i], [d]) for i, d in enumerate(demos)
+        ]
+    (d,) = demos
+    out = []
+    for b, mask in enumerate(blocked_folds(len(d), n_blocks)):
+        k = d.frame[mask]
+        out.append(
+            (f"{d.name}[{k[0]}:{k[-1] + 1}] (block {b})", [d.subset(~mask)], [d.subset(mask)])
+        )
+    return "blocked-time", out
+
+
+def default_frame_sets(
+    n_regions: int, scale: bool | None = None
+) -> list[tuple[tuple[str, ...], bool]]:
+    """The task-frame options compared by default, as ``(frames, scale)``: the paper's tissue
+    frame, the similarity tissue frame, tissue + image, and per region its own frame alone and
+    beside the tissue frame (regions' frames scaled with the tissue). With ``scale`` given, the
+    same sets all with that scale."""
+    if scale is None:
+        sets: list[tuple[tuple[str, ...], bool]] = [
+            (("tissue",), False),
+            (("tissue",), True),
+            (("tissue", "image"), True),
+        ]
+    else:
+        sets = [(("tissue",), scale), (("tissue", "image"), scale)]
+    s = True if scale is None else scale
+    for j in range(n_regions):
+        sets.append(((region_kind(j),), s))
+        sets.append((("tissue", region_kind(j)), s))
+    return sets
+
+
+class ModelSelection:
+    """Choose K, the covariance regularisation and the task frames by held-out likelihood.
+
+    Parameters
+    ----------
+    n_components : sequence of int, default=(2, 3, 4, 6, 8, 10, 12)
+        Components to compare (one value: fixed, e.g. the user's ``--components``).
+    reg_covar : sequence of float, default=(1e-3, 1e-2)
+        Relative regularisation levels (fractions of each coordinate's variance).
+    frame_sets : sequence of (frames, scale) or None, default=None
+        Task-frame options; None: :func:`default_frame_sets` for the demonstrations' regions.
+    n_blocks : int, default=4
+        Blocked time folds with a single training demonstration.
+    tie_tolerance : float, default=0.02
+        Candidates within this many nats per frame of the best count as ties (fewest
+        parameters wins).
+    model_params : dict or None
+        Other :class:`ToolTissueModel` settings (init, extrapolation, ...), shared by all.
+    fixed_scale : bool or None, default=None
+        With ``frame_sets`` None, compare only the default sets with this scale (the user's
+        ``--scale`` / ``--no-scale``).
+
+    Attributes
+    ----------
+    result_ : SelectionResult
+        The table and the choice.
+    best_params_ : dict
+        The chosen candidate's :class:`ToolTissueModel` parameters.
+    """
+
+    def __init__(
+        self,
+        n_components: Sequence[int] = (2, 3, 4, 6, 8, 10, 12),
+        *,
+        reg_covar: Sequence[float] = (1e-3, 1e-2),
+        frame_sets: Sequence[tuple[Sequence[str], bool]] | None = None,
+        n_blocks: int = 4,
+        tie_tolerance: float = 0.02,
+        model_params: dict[str, object] | None = None,
+        fixed_scale: bool | None = None,
+    ) -> None:
+        self.fixed_scale = fixed_scale
+        self.n_components = n_components
+        self.reg_covar = reg_covar
+        self.frame_sets = frame_sets
+        self.n_blocks = n_blocks
+        self.tie_tolerance = tie_tolerance
+        self.model_params = model_params
+
+    def _model(self, c: Candidate) -> ToolTissueModel:
+        params = {"reg_type": "relative", **(self.model_params or {}), **c.params()}
+        return ToolTissueModel(**params)
+
+    def _score(self, c: Candidate, folds, demos, stage: int) -> CandidateScore:
+        fold_ll, lls = [], []
+        error = None
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            try:
+                for _, fit_on, score_on in folds:
+                    m = self._model(c).fit(fit_on)
+                    ll = np.concatenate([pose_log_likelihood(m.predict(d), d) for d in score_on])
+                    fold_ll.append(float(ll.mean()) if ll.size else np.nan)
+                    lls.append(ll)
+                heldout = float(np.concatenate(lls).mean())
+            except (ValueError, np.linalg.LinAlgError) as err:
+                error, heldout = str(err), -np.inf
+            bic = None
+            try:
+                full = self._model(c).fit(demos)
+                n = full.n_training_frames_
+                Z = np.concatenate(full.training_samples_)
+                log_l = full.tpgmm_.score(Z) * n
+                bic = float(-2.0 * log_l + c.n_parameters * np.log(n))
+            except (ValueError, np.linalg.LinAlgError) as err:
+                error = error or str(err)
+        if not np.isfinite(heldout):
+            heldout = -np.inf
+        return CandidateScore(c, heldout, tuple(fold_ll), bic, stage, error)
+
+    def _pick(self, scores: Sequence[CandidateScore]) -> Candidate:
+        finite = [s for s in scores if np.isfinite(s.heldout_ll)]
+        if not finite:
+            raise ValueError(
+                "model selection: every candidate failed; "
+                + (scores[0].error or "no scores" if scores else "no candidates")
+            )
+        best = max(s.heldout_ll for s in finite)
+        ties = [s for s in finite if s.heldout_ll >= best - self.tie_tolerance]
+        return min(ties, key=lambda s: (s.candidate.n_parameters, -s.candidate.reg_covar)).candidate
+
+    def fit(self, demos: Sequence[Demonstration]) -> ModelSelection:
+        """Score the grid on the (training) demonstrations and choose.
+
+        Raises
+        ------
+        ValueError
+            With no demonstration, an empty grid, or when every candidate fails.
+        """
+        demos = list(demos)
+        if not demos:
+            raise ValueError("model selection needs at least one training demonstration")
+        Ks = sorted({int(k) for k in self.n_components})
+        regs = sorted({float(r) for r in self.reg_covar})
+        if not Ks or not regs:
+            raise ValueError("model selection needs at least one n_components and reg_covar")
+        if self.frame_sets is None:
+            rm = demos[0].region_means
+            sets = default_frame_sets(0 if rm is None else rm.shape[1], self.fixed_scale)
+        else:
+            sets = [(tuple(f), bool(s)) for f, s in self.frame_sets]
+        if not sets:
+            raise ValueError("model selection needs at least one frame set")
+        scheme, folds = training_folds(demos, self.n_blocks)
+        # Stage 1: the frame sets at a middle K and the smallest regulariser.
+        K0, r0 = Ks[(len(Ks) - 1) // 2], regs[0]
+        stage1: list[CandidateScore] = []
+        if len(sets) > 1:
+            stage1 = [self._score(Candidate(K0, r0, f, s), folds, demos, 1) for f, s in sets]
+            chosen = self._pick(stage1)
+            frames, scale = chosen.frames, chosen.scale
+        else:
+            frames, scale = sets[0]
+        # Stage 2: K x regularisation for that frame set (stage 1's scores reused).
+        done = {s.candidate: s for s in stage1}
+        stage2 = []
+        for r in regs:
+            for K in Ks:
+                c = Candidate(K, r, frames, scale)
+                if c in done:
+                    prev = done[c]
+                    stage2.append(
+                        CandidateScore(c, prev.heldout_ll, prev.fold_ll, prev.bic, 2, prev.error)
+                    )
+                else:
+                    stage2.append(self._score(c, folds, demos, 2))
+        best = self._pick(stage2)
+        ordered = stage1 + stage2
+        overridden = tuple(
+            name
+            for name, grid in (("n_components", Ks), ("reg_covar", regs), ("frames", sets))
+            if len(grid) == 1
+        )
+        self.result_ = SelectionResult(
+            scores=tuple(ordered),
+            best=best,
+            scheme=scheme,
+            folds=tuple(name for name, _, _ in folds),
+            n_training_frames=int(sum(int(d.tool_visible.sum()) for d in demos)),
+            tie_tolerance=self.tie_tolerance,
+            overridden=overridden,
+        )
+        self.best_params_ = best.params()
+        return self
