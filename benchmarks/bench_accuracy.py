@@ -8,38 +8,31 @@ match the model's; ``--family regional`` with :mod:`tt_viz.synthetic_regional`, 
 (region-local motion, the tool defined in the working region's frame, paces within +-10 %, a
 camera zoom).
 
-1. Cross-session protocol, leave one session out (train on the others, test on the unseen one),
-   for every choice of held-out session: the TP-GMM in the tissue frame (the default), in tissue +
-   image frames, and the same model fit in image coordinates only. Targets: test position
-   <= 10 px, angle <= 3°, test/train <= 2, and the TP-GMM at least 3x better on test position
-   than image-only.
+Both tables come from :func:`tt_viz.benchmark.protocol_rows` (which the tests run on a small
+case): the plain reference (scikit-learn GaussianMixture + GMR in the similarity tissue frame),
+tt-viz's default (components, regularisation and task frames chosen by held-out likelihood on
+the training data) and each task-frame option at ``--components``, fitted on the same data.
+
+1. Leave one session out, for every choice of held-out session. Targets: tt-viz's default no
+   worse than the plain reference (position and angle), test/train <= 1.5, on the first family
+   test position <= 8 px.
 2. The paper's single-session protocol (156 frames, the last 28 held out), beside the paper's
-   figures (12.97 / 67.69 px, 1.93 / 5.48°).
+   figures (12.97 / 67.69 px, 1.93 / 5.48°): the held-out frames lie beyond the training times,
+   so this measures the extrapolation rule. Target: no worse than the plain reference.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import replace
 
-import numpy as np
-
-from tt_viz.interaction import ToolTissueModel
-from tt_viz.pipeline import SessionInput, Settings, run_pipeline
+from tt_viz.benchmark import Row, loso_splits, paper_split, protocol_rows
 from tt_viz.synthetic import make_demonstrations
 from tt_viz.synthetic_regional import make_regional_demonstrations
 
 FAMILIES = {"own": make_demonstrations, "regional": make_regional_demonstrations}
 
 PAPER = {"train": (12.97, 1.93), "test": (67.69, 5.48)}
-
-
-def _inputs(scenes, held_out: int | None, tracks: dict) -> list[SessionInput]:
-    return [
-        replace(SessionInput.from_scene(s, held_out=i == held_out), tracks=tracks[s.name])
-        for i, s in enumerate(scenes)
-    ]
 
 
 def _lk_tracks(scenes) -> dict:
@@ -56,68 +49,30 @@ def _lk_tracks(scenes) -> dict:
     return out
 
 
-def cross_session(scenes, tracks, n_components: int) -> None:
-    print(f"\n== Cross-session protocol: leave one of {len(scenes)} sessions out")
+def _print(rows: list[Row]) -> None:
     print(
-        f"{'held out':<14}{'model':<16}{'train px':>10}{'test px':>10}{'train °':>9}"
-        f"{'test °':>8}{'ratio':>7}"
+        f"  {'model':<18}{'train px':>9}{'test px':>9}{'train °':>9}{'test °':>8}{'ratio':>7}"
+        f"{'worst px':>10}"
     )
-    variants = {
-        "tissue": {"frames": ("tissue",)},
-        "tissue scaled": {"frames": ("tissue",), "scale": True},
-        "tissue+image": {"frames": ("tissue", "image")},
-        "image only": {"frames": ("image",)},
-    }
-    rows: dict[str, list] = {label: [] for label in variants}
-    for h in range(len(scenes)):
-        for label, params in variants.items():
-            model = ToolTissueModel(n_components=n_components, **params)
-            m = run_pipeline(_inputs(scenes, h, tracks), model).metrics
-            tr, te = m["train"], m["test"]
-            rows[label].append(
-                (tr["position_px"], te["position_px"], tr["angle_deg"], te["angle_deg"])
-            )
-            print(
-                f"{scenes[h].name:<14}{label:<16}{tr['position_px']:>10.2f}"
-                f"{te['position_px']:>10.2f}{tr['angle_deg']:>9.2f}{te['angle_deg']:>8.2f}"
-                f"{te['position_px'] / tr['position_px']:>7.2f}"
-            )
-    print("\nmean over held-out choices:")
-    for label in variants:
-        r = np.mean(rows[label], axis=0)
+    for r in rows:
         print(
-            f"  {label:<14} train {r[0]:6.2f} px / {r[2]:5.2f}°   test {r[1]:6.2f} px / "
-            f"{r[3]:5.2f}°   test/train {r[1] / r[0]:.2f}   "
-            f"worst test {np.max(rows[label], 0)[1]:.2f} px"
+            f"  {r.model:<18}{r.train_px:>9.2f}{r.test_px:>9.2f}{r.train_deg:>9.2f}"
+            f"{r.test_deg:>8.2f}{r.ratio:>7.2f}{r.worst_test_px:>10.2f}"
         )
-    tp = np.mean(rows["tissue"], axis=0)
-    im = np.mean(rows["image only"], axis=0)
-    print(f"image-only / TP-GMM (tissue frame) test position error: {im[1] / tp[1]:.2f}x")
+
+
+def _checks(rows: list[Row], checks_px: float | None) -> None:
+    by = {r.model: r for r in rows}
+    ours, ref = by["tt-viz default"], by["plain reference"]
     checks = {
-        "test position <= 10 px": tp[1] <= 10,
-        "test angle <= 3°": tp[3] <= 3,
-        "test/train <= 2": tp[1] / tp[0] <= 2,
-        "TP-GMM >= 3x better than image only": im[1] / tp[1] >= 3,
+        "default position <= plain reference": ours.test_px <= ref.test_px,
+        "default angle <= plain reference": ours.test_deg <= ref.test_deg,
     }
+    if checks_px is not None:
+        checks["default test/train <= 1.5"] = ours.ratio <= 1.5
+        checks[f"default test position <= {checks_px:g} px"] = ours.test_px <= checks_px
     for name, ok in checks.items():
         print(f"  [{'ok' if ok else 'MISSED'}] {name}")
-
-
-def single_session(scene, tracks, n_components: int) -> None:
-    print(f"\n== Paper protocol: one session ({scene.config.n_frames} frames), last 28 held out")
-    model = ToolTissueModel(n_components=n_components)
-    m = run_pipeline(_inputs([scene], None, tracks), model, Settings(test_frames=28)).metrics
-    print(f"{'':<10}{'ours px':>9}{'paper px':>10}{'ours °':>8}{'paper °':>9}")
-    for split in ("train", "test"):
-        s = m[split]
-        print(
-            f"{split:<10}{s['position_px']:>9.2f}{PAPER[split][0]:>10.2f}"
-            f"{s['angle_deg']:>8.2f}{PAPER[split][1]:>9.2f}"
-        )
-    print(
-        f"test/train position ratio: ours {m['test']['position_ratio']:.2f}x, paper 5.2x "
-        "(the held-out frames lie beyond the training times: GMR extrapolates)"
-    )
 
 
 def main() -> None:
@@ -136,8 +91,18 @@ def main() -> None:
         f"{args.sessions} {family}synthetic sessions x 156 frames, tracks: {args.tracks} "
         f"({time.perf_counter() - t0:.1f} s to make)"
     )
-    cross_session(scenes, tracks, args.components)
-    single_session(scenes[0], tracks, args.components)
+    print(f"\n== Leave one of {len(scenes)} sessions out (means over held-out choices)")
+    rows = protocol_rows(loso_splits(scenes, tracks), args.components)
+    _print(rows)
+    _checks(rows, 8.0 if args.family == "own" else None)
+    print("\n== Paper protocol: each session alone, its last 28 of 156 frames held out (mean)")
+    rows = protocol_rows([paper_split(s, 28, tracks[s.name]) for s in scenes], args.components)
+    _print(rows)
+    _checks(rows, None)
+    print(
+        f"  the paper: train {PAPER['train'][0]} px / {PAPER['train'][1]}°, test "
+        f"{PAPER['test'][0]} px / {PAPER['test'][1]}°"
+    )
     print(f"\ntotal {time.perf_counter() - t0:.1f} s")
 
 

@@ -252,7 +252,7 @@ class ModelSelection:
     ----------
     n_components : sequence of int, default=(2, 3, 4, 6, 8, 10, 12)
         Components to compare (one value: fixed, e.g. the user's ``--components``).
-    reg_covar : sequence of float, default=(1e-3, 1e-2)
+    reg_covar : sequence of float, default=(1e-4, 1e-3)
         Relative regularisation levels (fractions of each coordinate's variance).
     frame_sets : sequence of (frames, scale) or None, default=None
         Task-frame options; None: :func:`default_frame_sets` for the demonstrations' regions.
@@ -279,7 +279,7 @@ class ModelSelection:
         self,
         n_components: Sequence[int] = (2, 3, 4, 6, 8, 10, 12),
         *,
-        reg_covar: Sequence[float] = (1e-3, 1e-2),
+        reg_covar: Sequence[float] = (1e-4, 1e-3),
         frame_sets: Sequence[tuple[Sequence[str], bool]] | None = None,
         n_blocks: int = 4,
         tie_tolerance: float = 0.02,
@@ -399,3 +399,38 @@ class ModelSelection:
         )
         self.best_params_ = best.params()
         return self
+
+
+class SelectedModel:
+    """A :class:`ToolTissueModel` whose settings :class:`ModelSelection` chooses at fit time.
+
+    ``fit(demos)`` runs the selection on ``demos`` (the training demonstrations) and fits the
+    chosen model on them; ``predict`` and ``score`` are the fitted model's.
+
+    Parameters
+    ----------
+    selection : ModelSelection or None
+        The search (default ``ModelSelection()``).
+
+    Attributes
+    ----------
+    model_ : ToolTissueModel
+        The chosen model, fitted.
+    result_ : SelectionResult
+        The selection's table.
+    """
+
+    def __init__(self, selection: ModelSelection | None = None) -> None:
+        self.selection = selection
+
+    def fit(self, demos: Sequence[Demonstration]) -> SelectedModel:
+        sel = (self.selection or ModelSelection()).fit(demos)
+        self.result_ = sel.result_
+        params = {**(sel.model_params or {}), **sel.best_params_}
+        self.model_ = ToolTissueModel(**params).fit(demos)
+        return self
+
+    def predict(self, demo: Demonstration) -> PosePrediction:
+        if not hasattr(self, "model_"):
+            raise RuntimeError("SelectedModel is not fitted yet; call fit first")
+        return self.model_.predict(demo)

@@ -1,0 +1,265 @@
+"""Model selection, per-dimension regularisation, extrapolation rules, region task frames, the
+plain reference and the benchmark's table rows."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from sklearn.exceptions import ConvergenceWarning
+
+from tt_viz.benchmark import VARIANTS, loso_splits, paper_split, protocol_rows
+from tt_viz.frames import ReferenceFrames, reference_frames
+from tt_viz.interaction import Demonstration, ToolTissueModel
+from tt_viz.model import TPGMM, gmr
+from tt_viz.pipeline import SessionInput, Settings, run_pipeline
+from tt_viz.reference_model import PlainReferenceModel
+from tt_viz.selection import ModelSelection, blocked_folds, training_folds
+from tt_viz.synthetic import make_demonstrations
+
+
+def _identity_frames(T: int) -> ReferenceFrames:
+    return ReferenceFrames(
+        origin=np.zeros((T, 2)),
+        angle=np.zeros(T),
+        axes=np.broadcast_to(np.eye(2), (T, 2, 2)).copy(),
+        spread=np.full((T, 2), 100.0),
+    )
+
+
+def _mixture_demo(rng: np.random.Generator, name: str, n_per: int = 60) -> Demonstration:
+    """Samples of a known 3-component mixture over (t, x, y, angle), well separated."""
+    t_mu = np.array([0.15, 0.5, 0.85])
+    xy_mu = np.array([[100.0, 100.0], [300.0, 150.0], [200.0, 350.0]])
+    ang_mu = np.array([0.0, 1.0, -1.0])
+    k = np.repeat(np.arange(3), n_per)
+    t = np.clip(t_mu[k] + rng.normal(0.0, 0.04, k.size), 0.0, 1.0)
+    xy = xy_mu[k] + rng.normal(0.0, 4.0, (k.size, 2))
+    ang = ang_mu[k] + rng.normal(0.0, 0.03, k.size)
+    order = np.argsort(t)
+    T = k.size
+    return Demonstration(name, np.arange(T), t[order], xy[order], ang[order], _identity_frames(T))
+
+
+def test_selection_recovers_the_true_number_of_components():
+    rng = np.random.default_rng(0)
+    demos = [_mixture_demo(rng, f"d{i}") for i in range(3)]
+    sel = ModelSelection(
+        (1, 2, 3, 4, 5, 6), reg_covar=(1e-3,), frame_sets=[(("tissue",), False)]
+    ).fit(demos)
+    assert sel.best_params_["n_components"] == 3
+    r = sel.result_
+    assert r.scheme == "leave-one-session-out" and len(r.folds) == 3
+    ll = {s.candidate.n_components: s.heldout_ll for s in r.scores}
+    assert ll[3] > ll[2] + 1.0 > ll[1] + 2.0  # too few components is clearly worse
+    bic = {s.candidate.n_components: s.bic for s in r.scores}
+    assert min(bic, key=bic.get) == 3  # BIC agrees on this well-separated mixture
+    d = r.to_dict()
+    assert d["chosen"]["n_components"] == 3 and len(d["candidates"]) == 6
+    assert sum(c["chosen"] for c in d["candidates"]) == 1
+    assert any("held-out ll" in line for line in r.table_lines())
+
+
+def test_blocked_folds_are_contiguous_and_cover_once():
+    folds = blocked_folds(30, 4)
+    cover = np.sum(folds, axis=0)
+    assert np.all(cover == 1)
+    for f in folds:
+        idx = np.flatnonzero(f)
+        assert np.all(np.diff(idx) == 1)
+    with pytest.raises(ValueError, match="at least 2 frames per block"):
+        blocked_folds(5, 4)
+
+
+def _small_scenes(n: int = 3, n_frames: int = 40):
+    return make_demonstrations(n, n_frames=n_frames, seed=0)
+
+
+def test_blocked_folds_of_one_session_never_hold_test_frames():
+    scene = _small_scenes(1)[0]
+    (demo,), (test,) = paper_split(scene, n_test=10)
+    training = demo.subset(~test)
+    scheme, folds = training_folds([training], n_blocks=3)
+    assert scheme == "blocked-time"
+    train_frames = set(demo.frame[~test].tolist())
+    seen = []
+    for _, fit_on, score_on in folds:
+        fit_f = set(fit_on[0].frame.tolist())
+        score_f = set(score_on[0].frame.tolist())
+        assert fit_f | score_f == train_frames and not fit_f & score_f
+        seen += sorted(score_f)
+    assert sorted(seen) == sorted(train_frames)
+
+
+def _perturb_tool(scene, frames: slice, shift: float):
+    """The scene's tracks with the tool landmarks (and any tool pose) moved in ``frames``."""
+    tr = scene.tracks
+    xy = tr.xy.copy()
+    ann = scene.annotation
+    tool = np.concatenate([ann.indices("tool_tip"), ann.indices("tool_shaft")])
+    xy[frames, tool] += shift
+    pose = tr.tool_pose
+    if pose is not None:
+        tip = pose.tip.copy()
+        tip[frames] += shift
+        pose = replace(pose, tip=tip)
+    return replace(tr, xy=xy, tool_pose=pose)
+
+
+@pytest.mark.parametrize("protocol", ["paper", "loso"])
+def test_selection_and_fit_never_see_held_out_data(protocol):
+    scenes = _small_scenes(3)
+
+    def run(shift: float):
+        if protocol == "paper":
+            s = scenes[0]
+            inputs = [
+                replace(
+                    SessionInput.from_scene(s), tracks=_perturb_tool(s, slice(-10, None), shift)
+                )
+            ]
+            settings = Settings(test_frames=10)
+        else:
+            inputs = [
+                replace(
+                    SessionInput.from_scene(s, held_out=i == 2),
+                    tracks=_perturb_tool(s, slice(None), shift) if i == 2 else s.tracks,
+                )
+                for i, s in enumerate(scenes)
+            ]
+            settings = Settings()
+        sel = ModelSelection((2, 3), reg_covar=(1e-3, 1e-2), n_blocks=3)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            return run_pipeline(inputs, ToolTissueModel(), settings, selection=sel)
+
+    a, b = run(0.0), run(25.0)
+    assert a.metrics["model_selection"] == b.metrics["model_selection"]
+    np.testing.assert_array_equal(a.model.tpgmm_.means_, b.model.tpgmm_.means_)
+    np.testing.assert_array_equal(a.model.tpgmm_.covariances_, b.model.tpgmm_.covariances_)
+    assert a.metrics["test"]["position_px"] != b.metrics["test"]["position_px"]
+
+
+def test_relative_regularisation_leaves_the_time_spread_of_components_right():
+    # Bug: one absolute reg_covar added to time (in [0, 1]) and to pixels alike.
+    rng = np.random.default_rng(0)
+    t = np.linspace(0.0, 1.0, 400)
+    x = 300.0 * t + rng.normal(0.0, 5.0, t.size)
+    Z = np.column_stack([t, x])[:, None, :]
+    true_var = (1.0 / 4) ** 2 / 12  # each of 4 equal time bins
+    absolute = TPGMM(4, init="quantile", reg_covar=1.0, max_iter=5, min_iter=5)
+    relative = TPGMM(
+        4, init="quantile", reg_covar=1e-2, reg_type="relative", max_iter=5, min_iter=5
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        absolute.fit(Z)
+        relative.fit(Z)
+    assert np.all(absolute.covariances_[:, 0, 0, 0] > 1.0)  # time swamped (true 0.004)
+    rel_var = relative.covariances_[:, 0, 0, 0]
+    # The bins' own spread (EM softens the bins a little) plus 1 % of var(t): the same order.
+    assert np.all((rel_var > 0.9 * true_var) & (rel_var < 2.5 * true_var))
+    np.testing.assert_allclose(relative.reg_covar_, 1e-2 * Z.var(axis=0))
+
+
+def _two_component_model() -> TPGMM:
+    """A fitted-by-hand TPGMM over (t, x), one frame; training range t in [0, 1]."""
+    m = TPGMM(2)
+    m.weights_ = np.array([0.5, 0.5])
+    m.means_ = np.array([[[0.25, 0.0]], [[0.75, 1.0]]])
+    m.covariances_ = np.array([[[[0.01, 0.01], [0.01, 0.02]]], [[[0.01, -0.01], [-0.01, 0.02]]]])
+    m.data_min_ = np.array([[0.0, -1.0]])
+    m.data_max_ = np.array([[1.0, 2.0]])
+    m.n_frames_, m.n_features_ = 1, 2
+    return m
+
+
+def test_extrapolation_rules_beyond_the_training_range():
+    m = _two_component_model()
+    A, b = np.eye(2)[None], np.zeros((1, 2))
+    t = np.array([-0.3, 0.5, 1.0, 1.4])
+
+    def run(rule):
+        return m.predict(t, A, b, extrapolation=rule).mean[:, 0]
+
+    w, mu, S = m.weights_, m.means_[:, 0], m.covariances_[:, 0]
+    plain = gmr(w, mu, S, t[:, None], [0], [1])[0][:, 0]
+    np.testing.assert_allclose(run("gmr"), plain)
+    edge = gmr(w, mu, S, np.array([[0.0], [1.0]]), [0], [1])[0][:, 0]
+    np.testing.assert_allclose(run("clamp"), [edge[0], plain[1], plain[2], edge[1]])
+    # last: the nearest component's slope S_xt / S_tt (+1 at the start, -1 at the end).
+    np.testing.assert_allclose(run("last"), [edge[0] - 0.3, plain[1], plain[2], edge[1] - 0.4])
+    # velocity: the GMR mean's slope over the last 5 % of the range.
+    ends = gmr(w, mu, S, np.array([[0.0], [0.05], [0.95], [1.0]]), [0], [1])[0][:, 0]
+    v0, v1 = (ends[1] - ends[0]) / 0.05, (ends[3] - ends[2]) / 0.05
+    np.testing.assert_allclose(
+        run("velocity"), [edge[0] - 0.3 * v0, plain[1], plain[2], edge[1] + 0.4 * v1]
+    )
+    cov = m.predict(t, A, b, extrapolation="velocity").covariance
+    cov_clamp = m.predict(t, A, b, extrapolation="clamp").covariance
+    np.testing.assert_allclose(cov, cov_clamp)  # the edge's covariance is kept
+    with pytest.raises(ValueError, match="extrapolation must be one of"):
+        m.predict(t, A, b, extrapolation="linear")
+
+
+def _region_demo(rng: np.random.Generator, name: str, T: int = 60) -> Demonstration:
+    """Two regions; region 1 drifts on its own; the tool is fixed relative to region 1 (in the
+    tissue frame's axes), moving linearly in time there."""
+    k = np.arange(T)
+    t = k / (T - 1)
+    drift = rng.uniform(-40, 40, 2) * np.sin(np.pi * t * rng.uniform(0.5, 2.0))[:, None]
+    r0 = np.array([150.0, 200.0]) + rng.uniform(-20, 20, 2) + 0 * t[:, None]
+    r1 = np.array([350.0, 220.0]) + rng.uniform(-20, 20, 2) + drift
+    means = np.stack([r0, r1], axis=1)
+    frames = reference_frames(means)
+    offset = np.column_stack([-30 + 60 * t, 20 - 10 * t])
+    tool = r1 + np.einsum("tij,tj->ti", frames.axes, offset)
+    angle = frames.angle + 0.4
+    return Demonstration(name, k, t, tool, angle, frames, region_means=means)
+
+
+def test_a_tool_fixed_to_one_region_is_predicted_exactly_in_that_region_frame():
+    rng = np.random.default_rng(1)
+    demos = [_region_demo(rng, f"d{i}") for i in range(4)]
+    new = _region_demo(rng, "new")
+
+    def error(frames):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            m = ToolTissueModel(2, frames=frames).fit(demos)
+        p = m.predict(new)
+        return np.linalg.norm(p.xy - new.tool_xy, axis=1).max(), m
+
+    err_region, m = error(("region:1",))
+    err_tissue, _ = error(("tissue",))
+    assert err_region < 0.5 and err_tissue > 5.0
+    assert not m.predict(new).extrapolated.any()
+    with pytest.raises(ValueError, match="2 regions"):
+        ToolTissueModel(2, frames=("region:2",)).fit(demos)
+
+
+def test_plain_reference_on_a_small_case():
+    rng = np.random.default_rng(2)
+    demos = [_region_demo(rng, f"d{i}") for i in range(3)]
+    ref = PlainReferenceModel(3).fit(demos)
+    assert ref.n_training_frames_ == 180 and ref.gmm_.means_.shape == (3, 5)
+    p = ref.predict(demos[0])
+    assert p.xy.shape == (60, 2) and p.frame_xy.shape == (1, 60, 2)
+    # In its own frame the reference reproduces the training path's mean closely.
+    err = np.linalg.norm(p.xy - demos[0].tool_xy, axis=1).mean()
+    assert err < 40.0
+    with pytest.raises(RuntimeError, match="not fitted"):
+        PlainReferenceModel().predict(demos[0])
+
+
+def test_every_benchmark_row_on_a_small_case():
+    scenes = _small_scenes(3, 40)
+    loso = protocol_rows(loso_splits(scenes), n_components=3)
+    paper = protocol_rows([paper_split(scenes[0], 8)], n_components=3)
+    for rows in (loso, paper):
+        assert [r.model for r in rows] == list(VARIANTS)
+        for r in rows:
+            assert np.isfinite([r.train_px, r.test_px, r.train_deg, r.test_deg]).all()
+            assert r.worst_test_px >= r.test_px and r.ratio > 0
