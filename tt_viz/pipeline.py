@@ -32,6 +32,7 @@ from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel
 from tt_viz.io.landmarks import Annotation
 from tt_viz.io.tracks import ToolPose, Tracks
 from tt_viz.online import OnlinePrediction, OnlinePredictor
+from tt_viz.selection import ModelSelection, SelectionResult
 
 if TYPE_CHECKING:
     from tt_viz.io.session import Session
@@ -157,9 +158,13 @@ class SessionResult:
 
 @dataclass(frozen=True)
 class RunResult:
+    """The sessions' results, the fitted model, the metrics and (when the model was chosen by
+    :class:`tt_viz.selection.ModelSelection`) the selection's table."""
+
     sessions: tuple[SessionResult, ...]
     model: ToolTissueModel
     metrics: dict[str, object]
+    selection: SelectionResult | None = None
 
 
 class Observer(Protocol):
@@ -411,10 +416,15 @@ def tool_pose_from_tracks(annotation: Annotation, tracks: Tracks) -> ToolPose:
 
 
 def tool_stage(
-    name: str, annotation: Annotation, tracks: Tracks, frames: ReferenceFrames
+    name: str,
+    annotation: Annotation,
+    tracks: Tracks,
+    frames: ReferenceFrames,
+    region_means: Array | None = None,
 ) -> Demonstration:
     """The demonstration of one session: times, the observed tool pose (seen flags and
-    confidence with it, see :func:`tool_pose_from_tracks`) and the tissue frames."""
+    confidence with it, see :func:`tool_pose_from_tracks`), the tissue frames and the region
+    means (T, R, 2) (the origins of the ``"region:j"`` task frames)."""
     pose = tool_pose_from_tracks(annotation, tracks)
     T = tracks.n_frames
     k = np.arange(T)
@@ -427,6 +437,7 @@ def tool_stage(
         frames=frames,
         tool_visible=pose.seen,
         tool_confidence=pose.confidence,
+        region_means=region_means,
     )
 
 
@@ -503,6 +514,12 @@ def online_summary(
     return out
 
 
+def _extrapolated(r: SessionResult) -> list[list[int]]:
+    """Inclusive ``[start, end]`` frame ranges where the prediction extrapolated in time."""
+    ext = r.prediction.extrapolated
+    return [] if ext is None else frame_ranges(ext).tolist()
+
+
 def run_pipeline(
     sessions: Sequence[SessionInput],
     model: ToolTissueModel,
@@ -511,6 +528,7 @@ def run_pipeline(
     observer: Observer | None = None,
     tracker: Tracker | None = None,
     progress: ProgressFactory | None = None,
+    selection: ModelSelection | None = None,
 ) -> RunResult:
     """Run every stage on the sessions, fit on the training frames, predict all frames.
 
@@ -524,7 +542,9 @@ def run_pipeline(
     ``K`` frames back (:class:`~tt_viz.online.OnlinePredictor`, aligned on the training
     demonstrations), scored alike (metrics ``online``, see :func:`online_summary`).
     ``progress(description, total)``, if given, makes a progress bar for the EM iterations
-    (trackers report their own).
+    (trackers report their own). With ``selection``, the model's components, regularisation and
+    task frames are first chosen by it on the training demonstrations (never a test frame) and
+    set on ``model``; its table goes into ``metrics["model_selection"]``.
     """
     obs: Observer = observer if observer is not None else NullObserver()
     if not sessions:
@@ -552,7 +572,7 @@ def run_pipeline(
         )
         scale = model.tissue_scale(frames)
         obs.tissue_ready(s, regions, gaussians, frames, scale)
-        demo = tool_stage(s.name, s.annotation, tracks, frames)
+        demo = tool_stage(s.name, s.annotation, tracks, frames, gaussians.means)
         rel_xy, rel_angle = model.tissue_pose(demo)
         obs.tool_ready(s, demo, rel_xy, rel_angle)
         prepared.append(
@@ -576,6 +596,10 @@ def run_pipeline(
     training = [p.demonstration.subset(~p.test) for p in prepared if (~p.test).any()]
     if not training:
         raise ValueError("no training frames: every session is held out")
+    chosen: SelectionResult | None = None
+    if selection is not None:
+        chosen = selection.fit(training).result_
+        model.set_params(**selection.best_params_)
     if progress is None:
         model.fit(training)
     else:
@@ -640,6 +664,7 @@ def run_pipeline(
                     for split, mask in (("train", ~r.test), ("test", r.test))
                     for what, want in (("scored", True), ("unseen", False))
                 },
+                "extrapolated_frames": _extrapolated(r),
                 "tracking": _tracking_summary(r),
                 "frame_conditioning": frame_conditioning_summary(r.frames),
             }
@@ -652,6 +677,16 @@ def run_pipeline(
             "training_frames": model.n_training_frames_,
             "training_frames_unseen": model.n_unseen_frames_,
         },
+        "extrapolation": {
+            "rule": model.extrapolation,
+            "training_time_range": list(model.time_range_),
+            "frames": {
+                split: int(
+                    sum(int((r.prediction.extrapolated & (r.test == want)).sum()) for r in results)
+                )
+                for split, want in (("train", False), ("test", True))
+            },
+        },
         "settings": {
             "test_frames": settings.test_frames,
             "n_clusters": settings.n_clusters,
@@ -662,6 +697,8 @@ def run_pipeline(
     }
     if online is not None:
         metrics["online"] = online_summary(results, summary, online)
-    run = RunResult(sessions=tuple(results), model=model, metrics=metrics)
+    if chosen is not None:
+        metrics["model_selection"] = chosen.to_dict()
+    run = RunResult(sessions=tuple(results), model=model, metrics=metrics, selection=chosen)
     obs.run_finished(run)
     return run
