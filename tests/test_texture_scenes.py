@@ -316,7 +316,16 @@ def test_blur_and_haze_soften_the_frames(suite):
 
 # ---------------------------------------------------------------------- the suite
 def test_suite_sequences(suite):
-    assert list(suite) == ["motion", "illumination", "highlights", "blur_haze", "tool", "all"]
+    assert list(suite) == [
+        "motion",
+        "illumination",
+        "highlights",
+        "blur_haze",
+        "tool",
+        "all",
+        "deformation",
+    ]
+    assert suite["deformation"].visible.all()
     for seq in suite.values():
         assert seq.frames.shape == (T, 512, 640, 3) and seq.frames.dtype == np.uint8
         assert seq.masks.shape == (T, 512, 640) and seq.masks.dtype == bool

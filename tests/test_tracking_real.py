@@ -33,7 +33,9 @@ def _scores(res, s):
     return score_tracks(res.xy, res.visible, s.points, s.visible, exclude_frame=0)
 
 
-@pytest.mark.parametrize("name", ["motion", "illumination", "highlights", "blur_haze", "all"])
+@pytest.mark.parametrize(
+    "name", ["motion", "illumination", "highlights", "blur_haze", "all", "deformation"]
+)
 def test_at_least_as_good_as_plain_lk(suite, name):
     s = suite[name]
     ours = _scores(_track(LKTracker(), s, masks=True), s)
@@ -44,7 +46,7 @@ def test_at_least_as_good_as_plain_lk(suite, name):
     assert ours.median_px < 0.35
 
 
-@pytest.mark.parametrize("name", ["illumination", "highlights", "blur_haze"])
+@pytest.mark.parametrize("name", ["illumination", "highlights", "blur_haze", "deformation"])
 def test_appearance_change_is_not_occlusion(suite, name):
     """Nothing occludes a point in these sequences: illumination, highlights, blur and haze must
     not make the tracker call points hidden."""

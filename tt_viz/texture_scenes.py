@@ -897,6 +897,16 @@ def suite_configs(n_frames: int = 60) -> dict[str, WarpConfig]:
             noise_sigma=2.0,
             tool=True,
         ),
+        # Last, so that the sequences above keep their seeds.
+        "deformation": replace(
+            motion,
+            deform_px=25.0,
+            deform_grid=(5, 4),
+            rotation_deg=6.0,
+            zoom_pct=8.0,
+            light=0.4,
+            noise_sigma=2.0,
+        ),
     }
 
 
@@ -918,6 +928,8 @@ def real_texture_suite(
     blur_haze     defocus (sigma up to 2 px), motion blur along the motion, a whitish veil
     tool          an instrument sweeping across the tissue, hiding points for a while
     all           all of the above, faster (pace 1.6) and more deformation, sensor noise
+    deformation   strong local deformation (25 px on a finer grid), more rotation and zoom, a
+                  wandering light, sensor noise: patches change shape as real tissue's do
     ============  ==========================================================================
 
     Only ``tool`` and ``all`` hide points; in the others every point is visible in every frame.
