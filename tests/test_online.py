@@ -104,6 +104,16 @@ def test_online_beats_offline_on_sessions_of_different_paces(paced):
     assert online < 0.8 * offline
 
 
+def test_the_last_observations_offset_beats_a_long_mean_offset(paced):
+    _, run, train = paced
+    d = run.sessions[3].demonstration
+    errors = []
+    for w in (1, 40):
+        o = OnlinePredictor(offset_window=w).fit(run.model, train).predict(d, 10)
+        errors.append(np.linalg.norm(o.pose.xy - d.tool_xy, axis=1)[~o.fallback].mean())
+    assert errors[0] < 0.9 * errors[1]
+
+
 def test_pipeline_reports_online_errors_per_horizon(paced):
     scenes, _, _ = paced
     run = run_pipeline(
@@ -130,6 +140,8 @@ def test_bad_parameters_are_refused(paced):
     _, run, _ = paced
     with pytest.raises(ValueError, match="method"):
         OnlinePredictor("psychic").fit(run.model)
+    with pytest.raises(ValueError, match="offset_window"):
+        OnlinePredictor(offset_window=0).fit(run.model)
     with pytest.raises(RuntimeError, match="not fitted"):
         OnlinePredictor().predict(run.sessions[0].demonstration, 5)
     with pytest.raises(ValueError, match="horizon"):

@@ -29,10 +29,13 @@ Method (``method="dtw"``)
    relative to the nominal rate ``dt``, clipped to ``rate_bounds`` (1 with fewer than two). The
    default bounds ``(1, 1)`` keep the nominal rate: on the synthetic families the estimated
    slope was noisier than the few per cent of pace it would recover (``bench_accuracy.py``).
-5. Offset (``offset``): the mean residual of the observations of the last ``window`` frames from
-   the template at their phases (first task frame's position, and angle) is added to the
-   prediction, mapped by that frame at the frame predicted: what the session does differently
-   from the mean curve persists for a while.
+5. Offset (``offset``): the residual of the last observation from the template at its phase
+   (first task frame's position, and angle; with ``offset_window > 1`` the mean residual of the
+   observations of the last ``offset_window`` frames) is added to the prediction, mapped by that
+   frame at the frame predicted. The prediction is then the last observed pose moved by the
+   template's displacement between its phase and the phase predicted: what the session does
+   differently from the mean curve persists. Keeping the last residual alone halved the error
+   10 frames ahead against a 40-frame mean on both synthetic families (``bench_accuracy.py``).
 6. The prediction for frame ``f`` with horizon ``K`` takes the last observation ``i*`` at a frame
    ``<= f - K``: ``tau_f = clip(phi_i* + rate_i* (t_f - t_i*), 0, 1)``, and predicts with the
    model's GMR at ``tau_f`` mapped to the image with frame ``f``'s tissue frames (the tissue is
@@ -98,6 +101,7 @@ class OnlinePredictor:
     n_grid : phases in the template grid over [0, 1].
     min_observations : fewest tool poses seen before the online phase replaces the time.
     window : frames over which the phase rate is estimated.
+    offset_window : frames over which the residual offset is averaged (1: the last observation's).
     rate_bounds : (low, high) bounds of the phase rate relative to the nominal ``dt`` per frame.
     max_rate : the fastest phase advance the warping path may take, relative to nominal.
     prior_std : standard deviation of the prior of the phase about the normalised time.
@@ -114,6 +118,7 @@ class OnlinePredictor:
         max_rate: float = 3.0,
         prior_std: float = 0.05,
         offset: bool = True,
+        offset_window: int = 1,
         n_align: int = 2,
     ) -> None:
         self.method = method
@@ -124,6 +129,7 @@ class OnlinePredictor:
         self.max_rate = max_rate
         self.prior_std = prior_std
         self.offset = offset
+        self.offset_window = offset_window
         self.n_align = n_align
 
     def get_params(self) -> dict[str, object]:
@@ -137,6 +143,7 @@ class OnlinePredictor:
             "max_rate": self.max_rate,
             "prior_std": self.prior_std,
             "offset": self.offset,
+            "offset_window": self.offset_window,
             "n_align": self.n_align,
         }
 
@@ -147,6 +154,7 @@ class OnlinePredictor:
             (self.n_grid >= 2, f"n_grid must be >= 2, got {self.n_grid}"),
             (self.min_observations >= 1, "min_observations must be >= 1"),
             (self.window >= 2, f"window must be >= 2 frames, got {self.window}"),
+            (self.offset_window >= 1, f"offset_window must be >= 1, got {self.offset_window}"),
             (0.0 < lo <= 1.0 <= hi, f"rate_bounds must satisfy 0 < low <= 1 <= high, got {lo, hi}"),
             (self.max_rate >= 1.0, f"max_rate must be >= 1, got {self.max_rate}"),
             (self.prior_std > 0.0, f"prior_std must be > 0, got {self.prior_std}"),
@@ -328,7 +336,7 @@ class OnlinePredictor:
             online = np.clip(phi[last] + rate[last] * ahead, 0.0, 1.0)
             phase = np.where(fallback, phase, online)
             if self.offset:
-                lo = np.searchsorted(frames, frames - self.window, side="right")
+                lo = np.searchsorted(frames, frames - self.offset_window, side="right")
                 mean_xy = _window_mean(resid_xy, lo)[last]
                 c, s = _window_mean(np.cos(resid_angle), lo), _window_mean(np.sin(resid_angle), lo)
                 keep = ~fallback
