@@ -34,8 +34,13 @@ Method (``method="dtw"``)
    observations of the last ``offset_window`` frames) is added to the prediction, mapped by that
    frame at the frame predicted. The prediction is then the last observed pose moved by the
    template's displacement between its phase and the phase predicted: what the session does
-   differently from the mean curve persists. Keeping the last residual alone halved the error
-   10 frames ahead against a 40-frame mean on both synthetic families (``bench_accuracy.py``).
+   differently from the mean curve persists. Against a 40-frame mean, the last residual alone
+   cut the error 10 frames ahead by a third (regional family) and a fifth (own family), and
+   5 frames ahead by a half and two fifths (``bench_accuracy.py``).
+   Tried without gain there: a residual that decays with the frames ahead, a rate from the
+   whole observed history (least squares, clipped to +-15 %), and a direct K-step GMR of the
+   residual on the last phase and residual (a mixture over the training pairs, or a linear
+   gain): with a few training sessions these were no better, or worse, on one family or both.
 6. The prediction for frame ``f`` with horizon ``K`` takes the last observation ``i*`` at a frame
    ``<= f - K``: ``tau_f = clip(phi_i* + rate_i* (t_f - t_i*), 0, 1)``, and predicts with the
    model's GMR at ``tau_f`` mapped to the image with frame ``f``'s tissue frames (the tissue is
