@@ -16,7 +16,13 @@ from tt_viz.interaction import Demonstration, ToolTissueModel
 from tt_viz.model import TPGMM, gmr
 from tt_viz.pipeline import SessionInput, Settings, run_pipeline
 from tt_viz.reference_model import PlainReferenceModel
-from tt_viz.selection import ModelSelection, blocked_folds, training_folds
+from tt_viz.selection import (
+    Candidate,
+    ModelSelection,
+    blocked_folds,
+    forward_folds,
+    training_folds,
+)
 from tt_viz.synthetic import make_demonstrations
 
 
@@ -47,19 +53,35 @@ def test_selection_recovers_the_true_number_of_components():
     rng = np.random.default_rng(0)
     demos = [_mixture_demo(rng, f"d{i}") for i in range(3)]
     sel = ModelSelection(
-        (1, 2, 3, 4, 5, 6), reg_covar=(1e-3,), frame_sets=[(("tissue",), False)]
+        (1, 2, 3, 4, 5, 6), reg_covar=(1e-3,), frame_sets=[(("tissue",), False)], preferred=None
     ).fit(demos)
     assert sel.best_params_["n_components"] == 3
     r = sel.result_
     assert r.scheme == "leave-one-session-out" and len(r.folds) == 3
     ll = {s.candidate.n_components: s.heldout_ll for s in r.scores}
     assert ll[3] > ll[2] + 1.0 > ll[1] + 2.0  # too few components is clearly worse
+    px = {s.candidate.n_components: s.heldout_px for s in r.scores}
+    assert px[3] < 0.5 * px[2] and px[2] < px[1]  # and predicts clearly worse
     bic = {s.candidate.n_components: s.bic for s in r.scores}
     assert min(bic, key=bic.get) == 3  # BIC agrees on this well-separated mixture
     d = r.to_dict()
     assert d["chosen"]["n_components"] == 3 and len(d["candidates"]) == 6
     assert sum(c["chosen"] for c in d["candidates"]) == 1
     assert any("held-out ll" in line for line in r.table_lines())
+
+
+def test_selection_prefers_the_preferred_candidate_on_near_ties():
+    rng = np.random.default_rng(0)
+    demos = [_mixture_demo(rng, f"d{i}") for i in range(3)]
+    grid = {"reg_covar": (1e-3,), "frame_sets": [(("tissue",), False)]}
+    pref = ModelSelection((3, 4), **grid, tie_tolerance=0.0).fit(demos)
+    crit = {s.candidate.n_components: s.criterion for s in pref.result_.scores}
+    assert min(crit.values()) == pytest.approx(2.0, abs=0.5)
+    four = Candidate(4, 1e-3, ("tissue",), False)
+    loose = ModelSelection((3, 4), **grid, tie_tolerance=10.0, preferred=four).fit(demos)
+    assert loose.best_params_["n_components"] == 4
+    fewest = ModelSelection((3, 4), **grid, tie_tolerance=10.0, preferred=None).fit(demos)
+    assert fewest.best_params_["n_components"] == 3
 
 
 def test_blocked_folds_are_contiguous_and_cover_once():
@@ -73,6 +95,20 @@ def test_blocked_folds_are_contiguous_and_cover_once():
         blocked_folds(5, 4)
 
 
+def test_forward_folds_score_beyond_the_fitted_times():
+    folds = forward_folds(30, 3)
+    assert len(folds) == 3
+    ends = []
+    for fit, score in folds:
+        f, s = np.flatnonzero(fit), np.flatnonzero(score)
+        assert f[0] == 0 and np.all(np.diff(f) == 1) and np.all(np.diff(s) == 1)
+        assert s[0] == f[-1] + 1 and s.size == 30 // 5
+        ends.append(s[-1])
+    assert ends[-1] == 29 and np.all(np.diff(ends) == 6)
+    with pytest.raises(ValueError, match="at least 2 frames"):
+        forward_folds(7, 3)
+
+
 def _small_scenes(n: int = 3, n_frames: int = 40):
     return make_demonstrations(n, n_frames=n_frames, seed=0)
 
@@ -81,7 +117,7 @@ def test_blocked_folds_of_one_session_never_hold_test_frames():
     scene = _small_scenes(1)[0]
     (demo,), (test,) = paper_split(scene, n_test=10)
     training = demo.subset(~test)
-    scheme, folds = training_folds([training], n_blocks=3)
+    scheme, folds = training_folds([training], n_blocks=3, time_folds="blocked")
     assert scheme == "blocked-time"
     train_frames = set(demo.frame[~test].tolist())
     seen = []
@@ -91,6 +127,23 @@ def test_blocked_folds_of_one_session_never_hold_test_frames():
         assert fit_f | score_f == train_frames and not fit_f & score_f
         seen += sorted(score_f)
     assert sorted(seen) == sorted(train_frames)
+
+
+def test_forward_folds_of_one_session_never_hold_test_frames():
+    scene = _small_scenes(1)[0]
+    (demo,), (test,) = paper_split(scene, n_test=10)
+    training = demo.subset(~test)
+    scheme, folds = training_folds([training], n_blocks=3)
+    assert scheme == "forward-chaining" and len(folds) == 3
+    train_frames = set(demo.frame[~test].tolist())
+    for _, fit_on, score_on in folds:
+        fit_f = set(fit_on[0].frame.tolist())
+        score_f = set(score_on[0].frame.tolist())
+        assert (fit_f | score_f) <= train_frames and not fit_f & score_f
+        assert min(score_f) > max(fit_f)  # scored beyond the fitted times, as the test is
+    assert max(score_f) == max(train_frames)
+    with pytest.raises(ValueError, match="time_folds must be one of"):
+        training_folds([training], time_folds="random")
 
 
 def _perturb_tool(scene, frames: slice, shift: float):

@@ -29,7 +29,7 @@ from __future__ import annotations
 import itertools
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,6 +39,10 @@ from tt_viz.geometry import wrap_angle
 from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel, region_kind
 
 Array = NDArray[np.float64]
+CRITERION = (
+    "held-out GMR prediction error: mean position px / the best candidate's + mean angle deg / "
+    "the best candidate's (lower is better)"
+)
 _LOG_2PI = float(np.log(2.0 * np.pi))
 _D = 5
 
@@ -51,6 +55,7 @@ class Candidate:
     reg_covar: float
     frames: tuple[str, ...]
     scale: bool
+    extrapolation: str = "velocity"
 
     @property
     def frames_label(self) -> str:
@@ -71,6 +76,7 @@ class Candidate:
             "reg_covar": self.reg_covar,
             "frames": self.frames,
             "scale": self.scale,
+            "extrapolation": self.extrapolation,
         }
 
 
@@ -81,19 +87,26 @@ class CandidateScore:
     Attributes
     ----------
     candidate : the settings.
-    heldout_ll : mean held-out log-likelihood per frame (nats; -inf where a fold failed).
-    fold_ll : per fold, the mean over its held-out frames.
+    heldout_px : mean held-out position error of the GMR prediction (pixels; inf where a fold
+        failed), pooled over the folds' held-out frames.
+    heldout_deg : mean held-out angle error (degrees; inf where a fold failed).
+    heldout_ll : mean held-out log-likelihood per frame of the prediction (nats; -inf where a
+        fold failed): reported, not used to choose.
+    fold_ll : per fold, the mean log-likelihood over its held-out frames.
     bic : BIC of the model fitted on all training frames (None where that fit failed).
-    stage : 1 (frame sets) or 2 (components x regularisation).
+    stage : 1 (frame sets), 2 (components x regularisation) or 3 (extrapolation rules).
     error : why a fit failed, or None.
     """
 
     candidate: Candidate
+    heldout_px: float
+    heldout_deg: float
     heldout_ll: float
     fold_ll: tuple[float, ...]
     bic: float | None
     stage: int
     error: str | None = None
+    criterion: float = np.inf
 
 
 @dataclass(frozen=True)
@@ -111,7 +124,7 @@ class SelectionResult:
     def to_dict(self) -> dict[str, object]:
         """JSON-ready: the scheme, folds, the choice and one row per candidate."""
         return {
-            "criterion": "held-out log-likelihood per frame of the tool pose (x, y px; angle rad)",
+            "criterion": CRITERION,
             "scheme": self.scheme,
             "folds": list(self.folds),
             "training_frames": self.n_training_frames,
@@ -124,7 +137,11 @@ class SelectionResult:
                     "reg_covar": s.candidate.reg_covar,
                     "frames": list(s.candidate.frames),
                     "scale": s.candidate.scale,
+                    "extrapolation": s.candidate.extrapolation,
                     "n_parameters": s.candidate.n_parameters,
+                    "heldout_px": _finite_or_none(s.heldout_px),
+                    "heldout_deg": _finite_or_none(s.heldout_deg),
+                    "criterion": _finite_or_none(s.criterion),
                     "heldout_ll": _finite_or_none(s.heldout_ll),
                     "fold_ll": [_finite_or_none(v) for v in s.fold_ll],
                     "bic": s.bic,
@@ -140,17 +157,23 @@ class SelectionResult:
         """A compact text table (the run summary's): one row per candidate, best marked."""
         lines = [
             f"model selection ({self.scheme}, {len(self.folds)} folds, "
-            f"{self.n_training_frames} training frames)",
-            f"  {'':2}{'frames':<30}{'K':>4}{'reg':>8}{'params':>8}{'held-out ll':>13}{'BIC':>11}",
+            f"{self.n_training_frames} training frames; score: held-out px / best + "
+            "held-out deg / best)",
+            f"  {'':2}{'frames':<30}{'K':>4}{'reg':>8}{'extrap.':>10}{'params':>8}{'px':>8}"
+            f"{'deg':>7}{'score':>7}{'held-out ll':>13}{'BIC':>11}",
         ]
         for s in self.scores:
             c = s.candidate
             mark = "*" if c == self.best else ""
-            ll = f"{s.heldout_ll:.3f}" if np.isfinite(s.heldout_ll) else "failed"
+            ok = np.isfinite(s.heldout_px)
+            px = f"{s.heldout_px:.2f}" if ok else "failed"
+            deg = f"{s.heldout_deg:.2f}" if ok else "-"
+            crit = f"{s.criterion:.3f}" if np.isfinite(s.criterion) else "-"
+            ll = f"{s.heldout_ll:.3f}" if np.isfinite(s.heldout_ll) else "-"
             bic = f"{s.bic:.0f}" if s.bic is not None else "-"
             lines.append(
                 f"  {mark:<2}{c.frames_label:<30}{c.n_components:>4}{c.reg_covar:>8.0e}"
-                f"{c.n_parameters:>8}{ll:>13}{bic:>11}"
+                f"{c.extrapolation:>10}{c.n_parameters:>8}{px:>8}{deg:>7}{crit:>7}{ll:>13}{bic:>11}"
             )
         return lines
 
@@ -179,6 +202,15 @@ def pose_log_likelihood(prediction: PosePrediction, demo: Demonstration) -> Arra
     return ll_xy + ll_angle
 
 
+def pose_errors(prediction: PosePrediction, demo: Demonstration) -> tuple[Array, Array]:
+    """Position error (pixels) and angle error (degrees, wrapped) of each observed tool pose
+    against the prediction, each shape (n,) for the n frames where the tool was seen."""
+    ok = demo.tool_visible & np.isfinite(demo.tool_xy).all(axis=1) & np.isfinite(demo.tool_angle)
+    px = np.linalg.norm(demo.tool_xy[ok] - prediction.xy[ok], axis=1)
+    deg = np.degrees(np.abs(wrap_angle(demo.tool_angle[ok] - prediction.angle[ok])))
+    return px, deg
+
+
 def blocked_folds(n_frames: int, n_blocks: int) -> list[NDArray[np.bool_]]:
     """Contiguous time folds of one demonstration: ``n_blocks`` masks (n_frames,), each True on
     one run of consecutive frames; together they cover every frame once.
@@ -198,23 +230,68 @@ def blocked_folds(n_frames: int, n_blocks: int) -> list[NDArray[np.bool_]]:
     return [(k >= a) & (k < b) for a, b in itertools.pairwise(edges)]
 
 
+def forward_folds(n_frames: int, n_folds: int) -> list[tuple[NDArray[np.bool_], NDArray[np.bool_]]]:
+    """Forward-chaining time folds of one demonstration: per fold, masks (n_frames,) of the
+    frames fitted on, a prefix ``[0, a)``, and of those scored on, the next block ``[a, a + h)``.
+
+    The scored block lies wholly beyond the fitted times, as a single session's test frames do
+    (the paper's protocol), so the score measures the extrapolation the test needs. The blocks
+    are ``h = n_frames // (n_folds + 2)`` frames long and end at the last frame; the shortest
+    prefix has ``2 h`` frames. Early frames are fitted on, never scored.
+
+    Raises
+    ------
+    ValueError
+        If ``n_folds < 1`` or the blocks would be shorter than 2 frames.
+    """
+    h = n_frames // (n_folds + 2) if n_folds >= 1 else 0
+    if h < 2:
+        raise ValueError(
+            f"forward folds need n_folds >= 1 and blocks of at least 2 frames; got {n_folds} "
+            f"folds for {n_frames} frames"
+        )
+    k = np.arange(n_frames)
+    starts = n_frames - h * np.arange(n_folds, 0, -1)
+    return [(k < a, (k >= a) & (k < a + h)) for a in starts]
+
+
+TIME_FOLDS = ("forward", "blocked")
+
+
 def training_folds(
-    demos: Sequence[Demonstration], n_blocks: int = 4
+    demos: Sequence[Demonstration], n_blocks: int = 3, time_folds: str = "forward"
 ) -> tuple[str, list[tuple[str, list[Demonstration], list[Demonstration]]]]:
     """The cross-validation folds of the training demonstrations.
 
+    Parameters
+    ----------
+    demos : the training demonstrations.
+    n_blocks : number of time folds with a single demonstration.
+    time_folds : {"forward", "blocked"}, with a single demonstration: :func:`forward_folds`
+        (fit on a prefix, score on the next block) or :func:`blocked_folds` (each block held
+        out once, fitted on the rest).
+
     Returns
     -------
-    scheme : ``"leave-one-session-out"`` (several demonstrations) or ``"blocked-time"`` (one).
-    folds : ``(name, fit_on, score_on)`` per fold; every frame is scored in exactly one fold, and
-        a fold's ``fit_on`` and ``score_on`` share no frame.
+    scheme : ``"leave-one-session-out"`` (several demonstrations), ``"forward-chaining"`` or
+        ``"blocked-time"`` (one).
+    folds : ``(name, fit_on, score_on)`` per fold; a fold's ``fit_on`` and ``score_on`` share no
+        frame (with ``"blocked"``, every frame is scored in exactly one fold).
     """
     if len(demos) >= 2:
         return "leave-one-session-out", [
             (d.name, [o for j, o in enumerate(demos) if j != i], [d]) for i, d in enumerate(demos)
         ]
+    if time_folds not in TIME_FOLDS:
+        raise ValueError(f"time_folds must be one of {TIME_FOLDS}, got {time_folds!r}")
     (d,) = demos
     out = []
+    if time_folds == "forward":
+        for fit, score in forward_folds(len(d), n_blocks):
+            k, j = d.frame[fit], d.frame[score]
+            name = f"{d.name}[{k[0]}:{k[-1] + 1}] -> [{j[0]}:{j[-1] + 1}]"
+            out.append((name, [d.subset(fit)], [d.subset(score)]))
+        return "forward-chaining", out
     for b, mask in enumerate(blocked_folds(len(d), n_blocks)):
         k = d.frame[mask]
         out.append(
@@ -245,22 +322,36 @@ def default_frame_sets(
     return sets
 
 
+PREFERRED = Candidate(8, 1e-3, ("tissue",), True)
+"""The configuration preferred on near-ties: the similarity tissue frame, 8 components, relative
+regularisation 1e-3 (with the model's default velocity extrapolation)."""
+
+
 class ModelSelection:
-    """Choose K, the covariance regularisation and the task frames by held-out likelihood.
+    """Choose K, the covariance regularisation and the task frames by held-out prediction error.
 
     Parameters
     ----------
-    n_components : sequence of int, default=(2, 3, 4, 6, 8, 10, 12)
+    n_components : sequence of int, default=(4, 6, 8, 10, 12)
         Components to compare (one value: fixed, e.g. the user's ``--components``).
     reg_covar : sequence of float, default=(1e-4, 1e-3)
         Relative regularisation levels (fractions of each coordinate's variance).
     frame_sets : sequence of (frames, scale) or None, default=None
         Task-frame options; None: :func:`default_frame_sets` for the demonstrations' regions.
-    n_blocks : int, default=4
-        Blocked time folds with a single training demonstration.
-    tie_tolerance : float, default=0.02
-        Candidates within this many nats per frame of the best count as ties (fewest
-        parameters wins).
+    n_blocks : int, default=3
+        Time folds with a single training demonstration.
+    time_folds : {"forward", "blocked"}, default="forward"
+        The time folds with a single training demonstration (see :func:`training_folds`).
+    tie_tolerance : float, default=0.05
+        Candidates whose score (:data:`CRITERION`) is within this of the best count as ties:
+        the preferred candidate wins among them, else the one with the fewest parameters.
+    preferred : Candidate or None, default=PREFERRED
+        The candidate preferred on ties (where it is in the grid).
+    extrapolation : sequence of str, default=("velocity", "last", "clamp", "gmr")
+        Extrapolation rules compared, with forward-chaining folds only (there the scored times
+        lie beyond the fitted ones, as the test's do), for the candidate stages 1-2 chose; its
+        own rule (``model_params``' or ``"velocity"``) wins ties. Not compared where
+        ``model_params`` fixes the rule.
     model_params : dict or None
         Other :class:`ToolTissueModel` settings (init, extrapolation, ...), shared by all.
     fixed_scale : bool or None, default=None
@@ -277,41 +368,53 @@ class ModelSelection:
 
     def __init__(
         self,
-        n_components: Sequence[int] = (2, 3, 4, 6, 8, 10, 12),
+        n_components: Sequence[int] = (4, 6, 8, 10, 12),
         *,
         reg_covar: Sequence[float] = (1e-4, 1e-3),
         frame_sets: Sequence[tuple[Sequence[str], bool]] | None = None,
-        n_blocks: int = 4,
-        tie_tolerance: float = 0.02,
+        n_blocks: int = 3,
+        time_folds: str = "forward",
+        tie_tolerance: float = 0.05,
+        preferred: Candidate | None = PREFERRED,
+        extrapolation: Sequence[str] = ("velocity", "last", "clamp", "gmr"),
         model_params: dict[str, object] | None = None,
         fixed_scale: bool | None = None,
     ) -> None:
-        self.fixed_scale = fixed_scale
         self.n_components = n_components
         self.reg_covar = reg_covar
         self.frame_sets = frame_sets
         self.n_blocks = n_blocks
+        self.time_folds = time_folds
         self.tie_tolerance = tie_tolerance
+        self.preferred = preferred
+        self.extrapolation = tuple(extrapolation)
         self.model_params = model_params
+        self.fixed_scale = fixed_scale
 
     def _model(self, c: Candidate) -> ToolTissueModel:
         params = {"reg_type": "relative", **(self.model_params or {}), **c.params()}
         return ToolTissueModel(**params)
 
     def _score(self, c: Candidate, folds, demos, stage: int) -> CandidateScore:
-        fold_ll, lls = [], []
+        fold_ll, lls, pxs, degs = [], [], [], []
         error = None
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
             try:
                 for _, fit_on, score_on in folds:
                     m = self._model(c).fit(fit_on)
-                    ll = np.concatenate([pose_log_likelihood(m.predict(d), d) for d in score_on])
+                    preds = [(m.predict(d), d) for d in score_on]
+                    ll = np.concatenate([pose_log_likelihood(p, d) for p, d in preds])
+                    errs = [pose_errors(p, d) for p, d in preds]
                     fold_ll.append(float(ll.mean()) if ll.size else np.nan)
                     lls.append(ll)
+                    pxs += [e[0] for e in errs]
+                    degs += [e[1] for e in errs]
                 heldout = float(np.concatenate(lls).mean())
+                px = float(np.concatenate(pxs).mean())
+                deg = float(np.concatenate(degs).mean())
             except (ValueError, np.linalg.LinAlgError) as err:
-                error, heldout = str(err), -np.inf
+                error, heldout, px, deg = str(err), -np.inf, np.inf, np.inf
             bic = None
             try:
                 full = self._model(c).fit(demos)
@@ -323,18 +426,29 @@ class ModelSelection:
                 error = error or str(err)
         if not np.isfinite(heldout):
             heldout = -np.inf
-        return CandidateScore(c, heldout, tuple(fold_ll), bic, stage, error)
+        if not (np.isfinite(px) and np.isfinite(deg)):
+            px = deg = np.inf
+        return CandidateScore(c, px, deg, heldout, tuple(fold_ll), bic, stage, error)
 
-    def _pick(self, scores: Sequence[CandidateScore]) -> Candidate:
-        finite = [s for s in scores if np.isfinite(s.heldout_ll)]
+    def _rank(self, scores: Sequence[CandidateScore]) -> list[CandidateScore]:
+        """The scores with :data:`CRITERION` filled in, relative to the best of ``scores``."""
+        finite = [s for s in scores if np.isfinite(s.heldout_px)]
         if not finite:
             raise ValueError(
                 "model selection: every candidate failed; "
                 + (scores[0].error or "no scores" if scores else "no candidates")
             )
-        best = max(s.heldout_ll for s in finite)
-        ties = [s for s in finite if s.heldout_ll >= best - self.tie_tolerance]
-        return min(ties, key=lambda s: (s.candidate.n_parameters, -s.candidate.reg_covar)).candidate
+        px0 = max(min(s.heldout_px for s in finite), 1e-9)
+        deg0 = max(min(s.heldout_deg for s in finite), 1e-9)
+        return [replace(s, criterion=s.heldout_px / px0 + s.heldout_deg / deg0) for s in scores]
+
+    def _pick(self, scores: Sequence[CandidateScore], preferred: Candidate | None) -> Candidate:
+        best = min(s.criterion for s in scores)
+        ties = [s for s in scores if s.criterion <= best + self.tie_tolerance]
+        for s in ties:
+            if s.candidate == preferred:
+                return s.candidate
+        return min(ties, key=lambda s: (s.candidate.n_parameters, s.criterion)).candidate
 
     def fit(self, demos: Sequence[Demonstration]) -> ModelSelection:
         """Score the grid on the (training) demonstrations and choose.
@@ -358,13 +472,21 @@ class ModelSelection:
             sets = [(tuple(f), bool(s)) for f, s in self.frame_sets]
         if not sets:
             raise ValueError("model selection needs at least one frame set")
-        scheme, folds = training_folds(demos, self.n_blocks)
-        # Stage 1: the frame sets at a middle K and the smallest regulariser.
-        K0, r0 = Ks[(len(Ks) - 1) // 2], regs[0]
+        scheme, folds = training_folds(demos, self.n_blocks, self.time_folds)
+        fixed_rule = (self.model_params or {}).get("extrapolation")
+        rule = str(fixed_rule) if fixed_rule is not None else "velocity"
+        pref = None if self.preferred is None else replace(self.preferred, extrapolation=rule)
+        # Stage 1: the frame sets at the preferred K and regulariser (where in the grid).
+        K0 = pref.n_components if pref is not None and pref.n_components in Ks else None
+        r0 = pref.reg_covar if pref is not None and pref.reg_covar in regs else regs[0]
+        K0 = Ks[(len(Ks) - 1) // 2] if K0 is None else K0
         stage1: list[CandidateScore] = []
         if len(sets) > 1:
-            stage1 = [self._score(Candidate(K0, r0, f, s), folds, demos, 1) for f, s in sets]
-            chosen = self._pick(stage1)
+            stage1 = self._rank(
+                [self._score(Candidate(K0, r0, f, s, rule), folds, demos, 1) for f, s in sets]
+            )
+            p1 = None if pref is None else Candidate(K0, r0, pref.frames, pref.scale, rule)
+            chosen = self._pick(stage1, p1)
             frames, scale = chosen.frames, chosen.scale
         else:
             frames, scale = sets[0]
@@ -373,19 +495,30 @@ class ModelSelection:
         stage2 = []
         for r in regs:
             for K in Ks:
-                c = Candidate(K, r, frames, scale)
-                if c in done:
-                    prev = done[c]
-                    stage2.append(
-                        CandidateScore(c, prev.heldout_ll, prev.fold_ll, prev.bic, 2, prev.error)
-                    )
-                else:
-                    stage2.append(self._score(c, folds, demos, 2))
-        best = self._pick(stage2)
-        ordered = stage1 + stage2
+                c = Candidate(K, r, frames, scale, rule)
+                prev = done.get(c)
+                stage2.append(replace(prev, stage=2) if prev else self._score(c, folds, demos, 2))
+        stage2 = self._rank(stage2)
+        best = self._pick(stage2, pref)
+        # Stage 3 (time folds, rule not fixed): the extrapolation rules for that candidate.
+        stage3: list[CandidateScore] = []
+        rules = [r for r in self.extrapolation if r != rule]
+        if scheme == "forward-chaining" and fixed_rule is None and rules:
+            first = next(s for s in stage2 if s.candidate == best)
+            stage3 = [replace(first, stage=3)] + [
+                self._score(replace(best, extrapolation=r), folds, demos, 3) for r in rules
+            ]
+            stage3 = self._rank(stage3)
+            best = self._pick(stage3, best)
+        ordered = stage1 + stage2 + stage3
         overridden = tuple(
             name
-            for name, grid in (("n_components", Ks), ("reg_covar", regs), ("frames", sets))
+            for name, grid in (
+                ("n_components", Ks),
+                ("reg_covar", regs),
+                ("frames", sets),
+                ("extrapolation", [rule] if fixed_rule is not None else self.extrapolation),
+            )
             if len(grid) == 1
         )
         self.result_ = SelectionResult(
