@@ -73,8 +73,9 @@ def _model_options(f):
         "--select/--no-select",
         default=True,
         show_default=True,
-        help="Choose components, regularisation and task frames by held-out likelihood on the "
-        "training data (--components, --frames, --scale fix their part).",
+        help="Choose components, regularisation and task frames (one session: also the "
+        "extrapolation rule) by held-out prediction error on the training data (--components, "
+        "--frames, --scale fix their part).",
     )(f)
     f = click.option(
         "--clusters",

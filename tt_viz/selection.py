@@ -1,24 +1,31 @@
-"""Model selection a user does not have to think about: components, regularisation, task frames.
+"""Model selection a user does not have to think about: components, regularisation, task frames
+and, for a single session, the extrapolation rule.
 
 Every candidate (number of components K, relative covariance regularisation, a set of task
-frames with or without the tissue's scale) is scored on the *training* demonstrations only:
+frames with or without the tissue's scale, an extrapolation rule) is scored on the *training*
+demonstrations only, by what the user looks at: the error of the model's prediction (GMR of the
+tool pose on time, fused over the task frames) on held-out frames.
 
-- **Held-out log-likelihood** of the observed tool pose given time, per held-out frame, under the
-  model's own prediction in the image (:func:`pose_log_likelihood`: the fused GMR Gaussian of the
-  position in pixels and the angle's Gaussian on the circle, in radians). It is the same quantity
-  for every candidate, whatever its frames or scale (unlike the TP-GMM's joint likelihood, which
-  lives in a different space for each frame set), so candidates of every kind compare.
-  The folds: with several training demonstrations, leave one demonstration out; with one, blocked
-  contiguous time folds (``n_blocks`` runs of consecutive frames, each held out once; never random
-  frames, so no held-out frame has a training neighbour one frame away). The first and last
-  blocks lie outside the times the fold was fitted on: they measure the extrapolation too.
-- **BIC** of the TP-GMM fitted on all the training frames, ``-2 log L + n_params log N`` with the
-  model's joint likelihood: comparable across K and regularisation for one frame set only.
+- **Score** (:data:`CRITERION`, lower is better): the mean held-out position error in pixels over
+  the best candidate's of the same stage, plus the mean held-out angle error in degrees over the
+  best candidate's (:func:`pose_errors`); a candidate best in both scores 2. Both errors are in
+  the image, so candidates of every frame set and scale compare.
+- **Folds**: with several training demonstrations, leave one demonstration out. With one (the
+  paper's protocol, where the test frames lie beyond the training times), forward-chaining
+  folds (:func:`forward_folds`): fit on a prefix of the frames, score on the next block, which
+  lies beyond the fitted times as the test does; ``n_blocks`` such folds end at the last
+  training frame. Blocked folds (each contiguous block held out once) are an option, and the
+  fallback where the shortest prefix holds fewer than 4 frames per component of the smallest K.
+- **Reported, not used to choose**: the held-out log-likelihood of the observed pose under the
+  prediction (:func:`pose_log_likelihood`) and the BIC of the TP-GMM fitted on all training
+  frames (comparable across K and regularisation for one frame set only).
 
-The choice is the best held-out log-likelihood; candidates within ``tie_tolerance`` nats per frame
-of it count as ties, and the one with the fewest parameters wins (then the smaller regulariser is
-not preferred: the larger is, as the smoother model). To keep the search small the grid is walked
-in two stages: the frame sets at a middle K, then K x regularisation for the best frame set.
+Candidates within ``tie_tolerance`` of the best score count as ties: the preferred configuration
+(:data:`PREFERRED`: the scaled tissue frame, K = 8, regularisation 1e-3, velocity extrapolation)
+wins among them where it is one, else the fewest parameters. The grid is walked in stages: (1) the
+frame sets at the preferred K and regularisation; (2) K in 4..12 x regularisation for the chosen
+frame set; (3) with forward-chaining folds only, the extrapolation rules for the chosen
+candidate (velocity preferred on ties).
 
 Nothing here sees a test frame: :class:`ModelSelection` is fitted on the demonstrations the model
 is fitted on, which the pipeline has already cut to the training split.
@@ -342,7 +349,7 @@ class ModelSelection:
         Time folds with a single training demonstration.
     time_folds : {"forward", "blocked"}, default="forward"
         The time folds with a single training demonstration (see :func:`training_folds`).
-    tie_tolerance : float, default=0.05
+    tie_tolerance : float, default=0.15
         Candidates whose score (:data:`CRITERION`) is within this of the best count as ties:
         the preferred candidate wins among them, else the one with the fewest parameters.
     preferred : Candidate or None, default=PREFERRED
@@ -374,7 +381,7 @@ class ModelSelection:
         frame_sets: Sequence[tuple[Sequence[str], bool]] | None = None,
         n_blocks: int = 3,
         time_folds: str = "forward",
-        tie_tolerance: float = 0.05,
+        tie_tolerance: float = 0.15,
         preferred: Candidate | None = PREFERRED,
         extrapolation: Sequence[str] = ("velocity", "last", "clamp", "gmr"),
         model_params: dict[str, object] | None = None,
@@ -473,6 +480,10 @@ class ModelSelection:
         if not sets:
             raise ValueError("model selection needs at least one frame set")
         scheme, folds = training_folds(demos, self.n_blocks, self.time_folds)
+        if scheme == "forward-chaining":
+            shortest = min(int(f[0].tool_visible.sum()) for _, f, _ in folds)
+            if shortest < 4 * Ks[0]:  # too short a prefix for the smallest K: blocked folds
+                scheme, folds = training_folds(demos, self.n_blocks, "blocked")
         fixed_rule = (self.model_params or {}).get("extrapolation")
         rule = str(fixed_rule) if fixed_rule is not None else "velocity"
         pref = None if self.preferred is None else replace(self.preferred, extrapolation=rule)
