@@ -795,7 +795,7 @@ class LKTracker:
         min_group: int = 4,
         glare_value: int = 235,
         glare_saturation: int = 60,
-        match_iterations: int = 20,
+        match_iterations: int = 10,
         match_tol: float = 0.05,
         max_iter: int = 30,
         epsilon: float = 0.01,
@@ -884,6 +884,8 @@ class LKTracker:
         self, rgb: NDArray[np.uint8], mask: NDArray[np.bool_] | None, ref_mean: float | None
     ) -> _Frame:
         """The tracker's view of one RGB (or grey) frame."""
+        if mask is not None and not cv2.countNonZero(mask.view(np.uint8)):
+            mask = None  # an empty mask hides nothing, and costs a dilation per frame
         plain = _gray_plain(rgb)
         glare = glare_mask(rgb, self.glare_value, self.glare_saturation)
         flow = plain
