@@ -140,8 +140,16 @@ def test_port_in_use_is_a_clear_error(small_rrd):
     _wait_gone(small_rrd, (web, grpc), timeout_s=1.0)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
-def test_replay_web_stops_cleanly_on_signal(small_rrd, sig):
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # what a shell does to a background job
+
+
+@pytest.mark.parametrize(
+    ("sig", "start"),
+    [(signal.SIGINT, None), (signal.SIGTERM, None), (signal.SIGINT, _ignore_sigint)],
+    ids=["ctrl-c", "sigterm", "ctrl-c-started-with-sigint-ignored"],
+)
+def test_replay_web_stops_cleanly_on_signal(small_rrd, sig, start):
     web, grpc = free_port(), free_port()
     code = (
         "import sys; from tt_viz.viz import replay; "
@@ -149,7 +157,7 @@ def test_replay_web_stops_cleanly_on_signal(small_rrd, sig):
     )
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     proc = subprocess.Popen(
-        [sys.executable, "-c", code], stderr=subprocess.PIPE, text=True, env=env
+        [sys.executable, "-c", code], stderr=subprocess.PIPE, text=True, env=env, preexec_fn=start
     )
     try:
         lines = []

@@ -251,8 +251,12 @@ def replay(
     p = Path(path)
     validate_recording(p, require_footer=False)
     previous = None
+    previous_int = None
     if _in_main_thread():
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
+        # A process started in the background by a shell script inherits SIGINT ignored; Ctrl-C
+        # and `kill -INT` must still stop the viewer.
+        previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     proc: subprocess.Popen | None = None
     server: WebServer | None = None
     try:
@@ -285,6 +289,8 @@ def replay(
             stop_process_group(proc)
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+        if previous_int is not None:
+            signal.signal(signal.SIGINT, previous_int)
 
 
 def _in_main_thread() -> bool:
