@@ -227,6 +227,9 @@ def test_open_recording_streams_to_a_running_server(tmp_path):
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         start_new_session=True,
+        # Ctrl-C must reach the saver even where this test runs as a background job (SIGINT
+        # ignored, which a child inherits).
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         deadline = time.monotonic() + 30
