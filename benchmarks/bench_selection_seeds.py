@@ -1,0 +1,74 @@
+"""Model-selection settings compared on seeds other than the reported ones.
+
+Run by hand::
+
+    .venv/bin/python benchmarks/bench_selection_seeds.py [--family own|regional] [--seeds 1,2]
+
+``bench_accuracy.py`` reports seed 0; the selection's own settings (the tie tolerance, the
+regularisation grid) are compared here on other seeds, so that the default is not tuned on the
+figures it is reported with. For each seed and protocol (leave one of 5 sessions out; each
+session alone with its last 28 of 156 frames held out) it prints the test position (px) and
+angle (°) of the plain reference and of the selected model under each setting, and counts, per
+setting, the cases where it is no worse than the reference on both.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from tt_viz.benchmark import loso_splits, paper_split, protocol_rows
+from tt_viz.reference_model import PlainReferenceModel
+from tt_viz.selection import ModelSelection, SelectedModel
+from tt_viz.synthetic import make_demonstrations
+from tt_viz.synthetic_regional import make_regional_demonstrations
+
+FAMILIES = {"own": make_demonstrations, "regional": make_regional_demonstrations}
+
+SETTINGS = {
+    "tie 0.15 (default)": {"tie_tolerance": 0.15},
+    "tie 0.10": {"tie_tolerance": 0.10},
+    "tie 0.05": {"tie_tolerance": 0.05},
+    "tie 0.15, reg 1e-4": {"tie_tolerance": 0.15, "reg_covar": (1e-4,)},
+    "tie 0.05, reg 1e-4": {"tie_tolerance": 0.05, "reg_covar": (1e-4,)},
+}
+
+
+def variants() -> dict:
+    out = {"plain reference": lambda K: PlainReferenceModel(K)}
+    for name, kw in SETTINGS.items():
+        out[name] = lambda K, kw=kw: SelectedModel(ModelSelection(**kw))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--family", choices=tuple(FAMILIES), default="own")
+    ap.add_argument("--seeds", default="1,2")
+    args = ap.parse_args()
+    wins = dict.fromkeys(SETTINGS, 0)
+    cases = 0
+    for seed in (int(s) for s in args.seeds.split(",")):
+        scenes = FAMILIES[args.family](5, n_frames=156, seed=seed)
+        tracks = {s.name: s.tracks for s in scenes}
+        protocols = {
+            "leave one out": loso_splits(scenes, tracks),
+            "paper (last 28)": [paper_split(s, 28, tracks[s.name]) for s in scenes],
+        }
+        for proto, splits in protocols.items():
+            rows = {r.model: r for r in protocol_rows(splits, 8, variants())}
+            ref = rows["plain reference"]
+            print(f"\n{args.family}, seed {seed}, {proto}: test px / deg")
+            for name, r in rows.items():
+                ok = r.test_px <= ref.test_px and r.test_deg <= ref.test_deg
+                mark = "" if name == "plain reference" else ("  ok" if ok else "  worse")
+                print(f"  {name:<22}{r.test_px:8.2f}{r.test_deg:8.3f}{mark}")
+                if name in wins:
+                    wins[name] += ok
+            cases += 1
+    print(f"\nno worse than the reference on both, of {cases} cases:")
+    for name, n in wins.items():
+        print(f"  {name:<22}{n}")
+
+
+if __name__ == "__main__":
+    main()
