@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import functools
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -784,26 +784,45 @@ def _make_glints(
     )
 
 
+def elliptic_blob(
+    size: tuple[int, int],
+    centre: Array,
+    sigma: Array,
+    angle: float,
+    strength: float,
+    reach: float = 3.0,
+) -> tuple[slice, slice, Array] | None:
+    """An elliptical Gaussian highlight ``strength * exp(-(u/sx)^2/2 - (v/sy)^2/2)`` (u, v along
+    and across ``angle``, radians) centred at ``centre`` (x, y) px, cut ``reach`` sigmas out and
+    clipped to an image of ``size`` (W, H): the rows and columns it covers and the blob there,
+    or None where nothing of it is inside (or ``strength <= 0``)."""
+    w, h = size
+    cx, cy = float(centre[0]), float(centre[1])
+    sx, sy = float(sigma[0]), float(sigma[1])
+    r = int(np.ceil(reach * max(sx, sy)))
+    x0, x1 = max(int(cx) - r, 0), min(int(cx) + r + 1, w)
+    y0, y1 = max(int(cy) - r, 0), min(int(cy) + r + 1, h)
+    if x0 >= x1 or y0 >= y1 or strength <= 0.0:
+        return None
+    yy, xx = np.mgrid[y0:y1, x0:x1] + 0.5
+    dx, dy = xx - cx, yy - cy
+    u = np.cos(angle) * dx + np.sin(angle) * dy
+    v = -np.sin(angle) * dx + np.cos(angle) * dy
+    return slice(y0, y1), slice(x0, x1), strength * np.exp(-0.5 * ((u / sx) ** 2 + (v / sy) ** 2))
+
+
 def _add_glints(img: NDArray[np.uint8], gl: _Glints, G: Array, k: int, n_frames: int) -> None:
     """Add saturated elliptical highlights to the tissue image in place (tool drawn over them)."""
     h, w = img.shape[:2]
     t = k / max(n_frames - 1, 1)
     centres = apply_transform(G, gl.base) + gl.drift * (t - 0.5)
-    for (cx, cy), (sx, sy), ang, strength in zip(
-        centres, gl.sigma, gl.angle, gl.strength[k], strict=True
-    ):
-        r = int(np.ceil(3.0 * max(sx, sy)))
-        x0, x1 = max(int(cx) - r, 0), min(int(cx) + r + 1, w)
-        y0, y1 = max(int(cy) - r, 0), min(int(cy) + r + 1, h)
-        if x0 >= x1 or y0 >= y1 or strength <= 0.0:
+    for c, sigma, ang, strength in zip(centres, gl.sigma, gl.angle, gl.strength[k], strict=True):
+        cut = elliptic_blob((w, h), c, sigma, ang, strength, reach=3.0)
+        if cut is None:
             continue
-        yy, xx = np.mgrid[y0:y1, x0:x1] + 0.5
-        dx, dy = xx - cx, yy - cy
-        u = np.cos(ang) * dx + np.sin(ang) * dy
-        v = -np.sin(ang) * dx + np.cos(ang) * dy
-        blob = strength * np.exp(-0.5 * ((u / sx) ** 2 + (v / sy) ** 2))
-        patch = img[y0:y1, x0:x1].astype(np.float64) + blob[..., None]
-        img[y0:y1, x0:x1] = np.clip(np.round(patch), 0, 255).astype(np.uint8)
+        rows, cols, blob = cut
+        patch = img[rows, cols].astype(np.float64) + blob[..., None]
+        img[rows, cols] = np.clip(np.round(patch), 0, 255).astype(np.uint8)
 
 
 # ---------------------------------------------------------------------- landmarks
@@ -928,6 +947,50 @@ def _pick_landmarks(
 
 
 # ---------------------------------------------------------------------- sessions
+def _ground_truth(
+    cfg: SceneConfig,
+    tissue_xy: Array,
+    tool_pts: Array,
+    tool_mask: Callable[[int], NDArray[np.bool_]],
+    source: str,
+) -> tuple[Annotation, Tracks]:
+    """The annotation (frame 0) and exact tracks of a scene.
+
+    Parameters
+    ----------
+    tissue_xy : shape (T, M, 2), tissue landmarks in pixels, ``points_per_region`` per region.
+    tool_pts : shape (T, 1 + S, 2), the tool tip and its shaft landmarks in pixels.
+    tool_mask : frame index -> the tool mask (H, W) bool; a tissue point under it is hidden.
+    source : names the scene in a validation error.
+    """
+    T, m = tissue_xy.shape[:2]
+    visible = np.ones((T, m + tool_pts.shape[1]), bool)
+    for k in range(T):
+        mask = tool_mask(k)
+        px = np.floor(tissue_xy[k]).astype(int)
+        inside = _inside(tissue_xy[k], cfg, 0.0) & (px[:, 0] < cfg.width) & (px[:, 1] < cfg.height)
+        pxc = np.clip(px, 0, [cfg.width - 1, cfg.height - 1])
+        visible[k, :m] = inside & ~mask[pxc[:, 1], pxc[:, 0]]
+        visible[k, m:] = _inside(tool_pts[k], cfg, 0.0)
+    P = cfg.points_per_region
+    ids = [f"tissue_{i // P}_{i % P}" for i in range(m)]
+    ids += ["tool_tip"] + [f"tool_shaft_{i}" for i in range(len(cfg.shaft_landmarks_px))]
+    roles = ["tissue"] * m + ["tool_tip"] + ["tool_shaft"] * len(cfg.shaft_landmarks_px)
+    xy = np.concatenate([tissue_xy, tool_pts], axis=1)
+    landmarks = tuple(
+        Landmark(
+            id=lid,
+            role=role,
+            xy=(float(p[0]), float(p[1])),
+            cluster=f"region_{i // P}" if role == "tissue" else None,
+        )
+        for i, (lid, role, p) in enumerate(zip(ids, roles, xy[0], strict=True))
+    )
+    annotation = Annotation(frame=0, landmarks=landmarks)
+    annotation.validate(image_size=cfg.size, source=source)
+    return annotation, Tracks(xy=xy, visible=visible, ids=np.array(ids, dtype=str)).validate()
+
+
 def make_session(
     seed: int,
     *,
@@ -986,32 +1049,13 @@ def make_session(
     q = _undeform(deformation, tissue_uv[None], deformation.amp[:, None, :])
     tissue_xy = apply_transform(G, q)  # (T, M, 2)
 
-    m = tissue_uv.shape[0]
-    visible = np.ones((T, m + tool_pts.shape[1]), bool)
-    for k in range(T):
-        mask = mask0 if k == 0 else _tool_alpha(cfg, tool_xy[k], tool_angle[k]) >= 128
-        px = np.floor(tissue_xy[k]).astype(int)
-        inside = _inside(tissue_xy[k], cfg, 0.0) & (px[:, 0] < cfg.width) & (px[:, 1] < cfg.height)
-        pxc = np.clip(px, 0, [cfg.width - 1, cfg.height - 1])
-        visible[k, :m] = inside & ~mask[pxc[:, 1], pxc[:, 0]]
-        visible[k, m:] = _inside(tool_pts[k], cfg, 0.0)
-
-    ids = [f"tissue_{i // cfg.points_per_region}_{i % cfg.points_per_region}" for i in range(m)]
-    ids += ["tool_tip"] + [f"tool_shaft_{i}" for i in range(len(cfg.shaft_landmarks_px))]
-    roles = ["tissue"] * m + ["tool_tip"] + ["tool_shaft"] * len(cfg.shaft_landmarks_px)
-    xy = np.concatenate([tissue_xy, tool_pts], axis=1)
-    landmarks = tuple(
-        Landmark(
-            id=lid,
-            role=role,
-            xy=(float(p[0]), float(p[1])),
-            cluster=f"region_{i // cfg.points_per_region}" if role == "tissue" else None,
-        )
-        for i, (lid, role, p) in enumerate(zip(ids, roles, xy[0], strict=True))
+    annotation, tracks = _ground_truth(
+        cfg,
+        tissue_xy,
+        tool_pts,
+        lambda k: mask0 if k == 0 else _tool_alpha(cfg, tool_xy[k], tool_angle[k]) >= 128,
+        f"synthetic session {seed}",
     )
-    annotation = Annotation(frame=0, landmarks=landmarks)
-    annotation.validate(image_size=cfg.size, source=f"synthetic session {seed}")
-    tracks = Tracks(xy=xy, visible=visible, ids=np.array(ids, dtype=str)).validate()
 
     flicker_rng = _rng(seed, _FLICKER)
     gain = 1.0 + cfg.flicker * flicker_rng.uniform(-1.0, 1.0, T)

@@ -58,8 +58,6 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import CubicSpline
 
 from tt_viz.geometry.se2 import apply_transform, invert, rotation_matrix, wrap_angle
-from tt_viz.io.landmarks import Annotation, Landmark
-from tt_viz.io.tracks import Tracks
 from tt_viz.synthetic import (
     SceneConfig,
     SyntheticSession,
@@ -67,6 +65,7 @@ from tt_viz.synthetic import (
     _add_glints,
     _balanced_subset,
     _Deformation,
+    _ground_truth,
     _inside,
     _make_deformation,
     _make_glints,
@@ -664,38 +663,18 @@ def make_regional_session(
     q = _undeform(deformation, v, deformation.amp[:, None, :])
     tissue_xy = apply_transform(G, q)  # (T, M, 2)
 
-    m = tissue_uv.shape[0]
-    visible = np.ones((T, m + tool_pts.shape[1]), bool)
-    for k in range(T):
-        mask = (
+    annotation, tracks = _ground_truth(
+        cfg,
+        tissue_xy,
+        tool_pts,
+        lambda k: (
             mask0
             if k == 0
             else _tool_layers(cfg, tool_xy[k], tool_angle[k], float(zoom[k]), colour=False)[0]
             >= 128
-        )
-        px = np.floor(tissue_xy[k]).astype(int)
-        inside = _inside(tissue_xy[k], cfg, 0.0) & (px[:, 0] < cfg.width) & (px[:, 1] < cfg.height)
-        pxc = np.clip(px, 0, [cfg.width - 1, cfg.height - 1])
-        visible[k, :m] = inside & ~mask[pxc[:, 1], pxc[:, 0]]
-        visible[k, m:] = _inside(tool_pts[k], cfg, 0.0)
-
-    P = cfg.points_per_region
-    ids = [f"tissue_{i // P}_{i % P}" for i in range(m)]
-    ids += ["tool_tip"] + [f"tool_shaft_{i}" for i in range(len(cfg.shaft_landmarks_px))]
-    roles = ["tissue"] * m + ["tool_tip"] + ["tool_shaft"] * len(cfg.shaft_landmarks_px)
-    xy = np.concatenate([tissue_xy, tool_pts], axis=1)
-    landmarks = tuple(
-        Landmark(
-            id=lid,
-            role=role,
-            xy=(float(p[0]), float(p[1])),
-            cluster=f"region_{i // P}" if role == "tissue" else None,
-        )
-        for i, (lid, role, p) in enumerate(zip(ids, roles, xy[0], strict=True))
+        ),
+        f"regional synthetic session {seed}",
     )
-    annotation = Annotation(frame=0, landmarks=landmarks)
-    annotation.validate(image_size=cfg.size, source=f"regional synthetic session {seed}")
-    tracks = Tracks(xy=xy, visible=visible, ids=np.array(ids, dtype=str)).validate()
 
     gain = 1.0 + cfg.flicker * _rng(seed, _FLICKER).uniform(-1.0, 1.0, T)
     glints = _make_glints(cfg, _rng(seed, _GLINTS), centres)

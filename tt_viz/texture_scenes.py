@@ -40,7 +40,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tt_viz.synthetic import _noise_table, _tool_sprite
+from tt_viz.synthetic import _noise_table, _tool_sprite, elliptic_blob
 
 Array = NDArray[np.float64]
 
@@ -529,24 +529,17 @@ def _illumination(cfg: WarpConfig, app: _Appearance, k: int, size: tuple[int, in
 def _add_highlights(img: NDArray[np.float32], app: _Appearance, k: int) -> None:
     """Add white elliptical glints to ``img`` (H, W, 3) float32 in place (saturating cores)."""
     h, w = img.shape[:2]
-    for (cx, cy), (sx, sy), ang, strength in zip(
+    for c, sigma, ang, strength in zip(
         app.highlight_xy[k],
         app.highlight_sigma,
         app.highlight_angle,
         app.highlight_strength[k],
         strict=True,
     ):
-        r = int(np.ceil(3.5 * max(sx, sy)))
-        x0, x1 = max(int(cx) - r, 0), min(int(cx) + r + 1, w)
-        y0, y1 = max(int(cy) - r, 0), min(int(cy) + r + 1, h)
-        if x0 >= x1 or y0 >= y1 or strength <= 0.0:
-            continue
-        yy, xx = np.mgrid[y0:y1, x0:x1] + 0.5
-        dx, dy = xx - cx, yy - cy
-        u = np.cos(ang) * dx + np.sin(ang) * dy
-        v = -np.sin(ang) * dx + np.cos(ang) * dy
-        blob = (strength * np.exp(-0.5 * ((u / sx) ** 2 + (v / sy) ** 2))).astype(np.float32)
-        img[y0:y1, x0:x1] += blob[..., None]
+        cut = elliptic_blob((w, h), c, sigma, ang, strength, reach=3.5)
+        if cut is not None:
+            rows, cols, blob = cut
+            img[rows, cols] += blob.astype(np.float32)[..., None]
 
 
 def _haze(app: _Appearance, k: int, size: tuple[int, int]) -> NDArray[np.float32]:

@@ -250,13 +250,13 @@ class _Step:
 @dataclass(frozen=True)
 class _Frame:
     """One frame as the tracker sees it: normalised grey (uint8, for LK), its float stack (grey
-    and derivatives, for patch matches), the tool mask and the highlights (None where absent)."""
+    and derivatives, for patch matches), the tool mask and the highlights (None where absent),
+    and the plain grey levels (for the plain-LK groups)."""
 
     gray: NDArray[np.uint8]
     stack: NDArray[np.float32]
     mask: NDArray[np.bool_] | None
     glare: NDArray[np.bool_] | None
-    flow: NDArray[np.uint8]
     plain: NDArray[np.uint8]
 
 
@@ -507,9 +507,9 @@ class _State:
         if idx.size:
             lk = self.lk
             p0 = prev_xy[idx].astype(np.float32).reshape(-1, 1, 2)
-            p1, st1, _ = cv2.calcOpticalFlowPyrLK(self.prev.flow, frame.flow, p0, None, **lk)
+            p1, st1, _ = cv2.calcOpticalFlowPyrLK(self.prev.gray, frame.gray, p0, None, **lk)
             p0b, st2, _ = cv2.calcOpticalFlowPyrLK(
-                frame.flow, self.prev.flow, p1, p0.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk
+                frame.gray, self.prev.gray, p1, p0.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk
             )
             p1 = p1.reshape(-1, 2).astype(np.float64)
             err = np.linalg.norm(p0b.reshape(-1, 2) - p0.reshape(-1, 2), axis=1)
@@ -742,10 +742,6 @@ class LKTracker:
     normalise_sigma : float
         Scale of the local contrast normalisation, pixels (0 = plain grey levels, scaled to the
         query frame's mean brightness over the tissue).
-    flow_image : ``"normalised"`` or ``"plain"``
-        The images frame-to-frame LK runs on: the contrast-normalised ones (default) or the plain
-        grey levels scaled to the query frame's mean brightness (patch comparisons always use
-        the normalised ones).
     min_group : int
         A group of fewer points than this (with ``groups``, e.g. the tool landmarks tracked
         without masks beside the tissue) has too few points to check one another: its points
@@ -791,7 +787,6 @@ class LKTracker:
         patch_step: int = 2,
         normalise_sigma: float = 24.0,
         normalise_floor: float = 10.0,
-        flow_image: str = "normalised",
         min_group: int = 4,
         glare_value: int = 235,
         glare_saturation: int = 60,
@@ -817,8 +812,6 @@ class LKTracker:
             raise ValueError(
                 f"Expected -1 <= jump_ncc < update_ncc <= 1, got {jump_ncc} and {update_ncc}"
             )
-        if flow_image not in ("plain", "normalised"):
-            raise ValueError(f"flow_image must be 'plain' or 'normalised', got {flow_image!r}")
         if normalise_sigma < 0:
             raise ValueError(f"Expected normalise_sigma >= 0, got {normalise_sigma}")
         self.window = window
@@ -845,7 +838,6 @@ class LKTracker:
         self.patch_step = patch_step
         self.normalise_sigma = normalise_sigma
         self.normalise_floor = normalise_floor
-        self.flow_image = flow_image
         self.min_group = min_group
         self.glare_value = glare_value
         self.glare_saturation = glare_saturation
@@ -888,19 +880,14 @@ class LKTracker:
             mask = None  # an empty mask hides nothing, and costs a dilation per frame
         plain = _gray_plain(rgb)
         glare = glare_mask(rgb, self.glare_value, self.glare_saturation)
-        flow = plain
-        if ref_mean is not None and self.flow_image == "plain":
-            m = _tissue_mean(plain, mask)
-            if m > 1.0:
-                flow = cv2.convertScaleAbs(plain, alpha=ref_mean / m)
-        gray = flow
+        gray = plain
         if self.normalise_sigma > 0:
             gray = normalise_contrast(plain, self.normalise_sigma, self.normalise_floor)
-        if self.flow_image == "normalised":
-            flow = gray
-        return _Frame(
-            gray=gray, stack=frame_stack(gray), mask=mask, glare=glare, flow=flow, plain=plain
-        )
+        elif ref_mean is not None:
+            m = _tissue_mean(plain, mask)
+            if m > 1.0:
+                gray = cv2.convertScaleAbs(plain, alpha=ref_mean / m)
+        return _Frame(gray=gray, stack=frame_stack(gray), mask=mask, glare=glare, plain=plain)
 
     def track(
         self,
