@@ -345,3 +345,29 @@ class _Scene:
 
     def __init__(self, scene, tracks: Tracks) -> None:
         self.name, self.annotation, self.tracks = scene.name, scene.annotation, tracks
+
+
+def test_the_estimator_is_a_scikit_learn_estimator():
+    from sklearn.base import clone
+    from sklearn.utils._param_validation import InvalidParameterError
+
+    model = ToolTissueModel(6, frames=("tissue", "region:0"), scale=True, reg_covar=1e-4)
+    copy = clone(model)
+    assert copy.get_params() == model.get_params()
+    assert copy.get_params()["frames"] == ("tissue", "region:0") and copy.n_components == 6
+    fitted = _model().fit([_line_demo()])
+    assert not hasattr(clone(fitted), "tpgmm_")  # clone copies the settings, not the fit
+    assert copy.set_params(n_components=3) is copy and copy.n_components == 3
+    with pytest.raises(ValueError, match="Invalid parameter 'components'"):
+        copy.set_params(components=3)
+    for bad, message in (
+        ({"n_components": 0}, "'n_components' parameter of ToolTissueModel"),
+        ({"extrapolation": "linear"}, "'extrapolation' parameter of ToolTissueModel"),
+        ({"init": "random"}, "'init' parameter of ToolTissueModel"),
+        ({"reg_covar": -1.0}, "'reg_covar' parameter of ToolTissueModel"),
+        ({"scale": "yes"}, "'scale' parameter of ToolTissueModel"),
+    ):
+        with pytest.raises(InvalidParameterError, match=message):
+            ToolTissueModel(**bad).fit([_line_demo()])
+    with pytest.raises(ValueError, match="frames must be distinct names"):
+        ToolTissueModel(frames=("tissue", "tissue")).fit([_line_demo()])

@@ -112,3 +112,18 @@ def test_circular_mean_and_std():
     assert circular_std([0.0, np.pi / 2, np.pi, -np.pi / 2]) > 5.0  # cancelling: no direction
     with pytest.raises(ValueError, match="positive sum"):
         circular_mean([0.0, 1.0], weights=[0.0, 0.0])
+
+
+def test_the_weighted_chordal_mean_of_two_directions_is_on_the_slerp_arc_not_at_the_weight():
+    # What the model's docstring and the README claim of the predicted angle: the angle of a
+    # weighted mean of two unit directions lies on their SLERP arc, at the weight's SLERP
+    # parameter only for equal weights.
+    a0, a1 = 0.0, 2.0
+    for w in (0.1, 0.25, 0.5, 0.8):
+        chordal = circular_mean(np.array([a0, a1]), np.array([1.0 - w, w]))
+        assert a0 <= chordal <= a1  # on the arc between them
+        at_weight = slerp(a0, a1, w)
+        if w == 0.5:
+            np.testing.assert_allclose(chordal, at_weight, atol=1e-12)
+        else:
+            assert abs(chordal - at_weight) > 0.05  # elsewhere on the arc

@@ -247,10 +247,11 @@ def test_not_fitted():
 @pytest.mark.parametrize(
     ("params", "message"),
     [
-        ({"init": "random"}, "init must be one of"),
-        ({"n_components": 0}, "n_components must be in"),
-        ({"reg_covar": -1.0}, "reg_covar must be in"),
-        ({"max_iter": 2.5}, "max_iter must be an integer"),
+        ({"init": "random"}, "'init' parameter of TPGMM must be a str among"),
+        ({"n_components": 0}, "'n_components' parameter of TPGMM must be an int in the range"),
+        ({"reg_covar": -1.0}, "'reg_covar' parameter of TPGMM must be"),
+        ({"max_iter": 2.5}, "'max_iter' parameter of TPGMM must be an int"),
+        ({"reg_covar": [1e-3, -1.0]}, "reg_covar must be finite and >= 0"),
         ({"min_iter": 10, "max_iter": 5}, "must not exceed max_iter"),
         ({"time_index": 5}, "time_index 5 is out of range"),
         ({"n_components": 1000}, "needs at least 1000 samples"),

@@ -1,4 +1,11 @@
-"""Errors, train/test splits and the two evaluation protocols."""
+"""Errors and how a model is scored on a split.
+
+The pipeline supports two protocols, and what each needs from here: the paper's (the last
+``n_test`` frames of a session held out: :func:`holdout_last`) and held-out sessions (whole
+sessions marked test: no mask to make, every frame of theirs is test). Either way a split is a
+test mask per session, and :func:`session_errors` / :func:`summarise` / :func:`fit_and_score`
+score it.
+"""
 
 from __future__ import annotations
 

@@ -21,21 +21,27 @@ estimated from all region means (see :func:`tt_viz.frames.reference_frames`).
 
 Reproduction for a new demonstration runs GMR on ``t`` in each frame, maps each result into the
 image with that demonstration's frames and fuses them by a product of Gaussians. The predicted
-direction's angle is the orientation: for two components this is their SLERP, in general the
-chordal mean on SO(2); its standard deviation comes from the direction's covariance.
+direction's angle is the orientation: the angle of the GMR mean of ``(cos, sin)``, a weighted
+chordal mean on SO(2) of the components' conditional directions (for two unit directions a point
+on their SLERP arc, but at the weights' SLERP parameter only when the weights are equal); its
+standard deviation comes from the direction's covariance.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from numbers import Integral, Real
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
+from sklearn.base import BaseEstimator
+from sklearn.utils._param_validation import Interval, StrOptions
 
 from tt_viz.frames import ReferenceFrames
 from tt_viz.model import TPGMM, angle_gaussian_from_direction, to_local
-from tt_viz.model.tpgmm import EXTRAPOLATION_RULES
+from tt_viz.model.extrapolation import EXTRAPOLATION_RULES
 
 Array = NDArray[np.float64]
 FRAME_KINDS = ("tissue", "image")
@@ -280,8 +286,11 @@ def _local_samples(
     return Z
 
 
-class ToolTissueModel:
+class ToolTissueModel(BaseEstimator):
     """Time-conditioned TP-GMM of the tool pose in tissue (and image) task frames.
+
+    A scikit-learn estimator: its parameters are checked against ``_parameter_constraints`` at
+    :meth:`fit`, and ``get_params`` / ``set_params`` / ``sklearn.base.clone`` work on it.
 
     Parameters
     ----------
@@ -306,6 +315,20 @@ class ToolTissueModel:
         paper's SE(2) frame): absorbs zoom and tissue stretch between demonstrations.
     max_iter, tol, random_state : EM settings.
     """
+
+    _parameter_constraints: ClassVar[dict[str, list[Any]]] = {
+        "n_components": [Interval(Integral, 1, None, closed="left")],
+        "frames": ["array-like"],
+        "init": [StrOptions({"quantile", "time", "kmeans"})],
+        "reg_covar": [Interval(Real, 0.0, None, closed="left")],
+        "reg_type": [StrOptions({"relative", "absolute"})],
+        "extrapolation": [StrOptions(set(EXTRAPOLATION_RULES))],
+        "output_reg": [Interval(Real, 0.0, None, closed="left")],
+        "scale": ["boolean"],
+        "max_iter": [Interval(Integral, 1, None, closed="left")],
+        "tol": [Interval(Real, 0.0, None, closed="left")],
+        "random_state": ["random_state"],
+    }
 
     def __init__(
         self,
@@ -333,32 +356,6 @@ class ToolTissueModel:
         self.max_iter = max_iter
         self.tol = tol
         self.random_state = random_state
-
-    def get_params(self) -> dict[str, object]:
-        """The model's settings (as stored in metrics.json)."""
-        return {
-            "n_components": self.n_components,
-            "frames": list(self.frames),
-            "init": self.init,
-            "reg_covar": self.reg_covar,
-            "reg_type": self.reg_type,
-            "extrapolation": self.extrapolation,
-            "output_reg": self.output_reg,
-            "scale": self.scale,
-            "max_iter": self.max_iter,
-            "tol": self.tol,
-            "random_state": self.random_state,
-        }
-
-    def set_params(self, **params: object) -> ToolTissueModel:
-        """Change settings (names as in ``__init__``); returns self, unfitted state kept."""
-        valid = set(self.get_params())
-        bad = set(params) - valid
-        if bad:
-            raise ValueError(f"unknown ToolTissueModel parameters {sorted(bad)}")
-        for name, value in params.items():
-            setattr(self, name, tuple(value) if name == "frames" else value)
-        return self
 
     def _check_frames(self) -> tuple[str, ...]:
         return check_frame_kinds(self.frames)
@@ -421,6 +418,7 @@ class ToolTissueModel:
         time_range_ : (t_min, t_max), the training times; beyond them a prediction is an
             extrapolation.
         """
+        self._validate_params()
         if not demos:
             raise ValueError("fit needs at least one demonstration")
         kinds = self._check_frames()
@@ -435,10 +433,6 @@ class ToolTissueModel:
             raise ValueError(
                 f"{Z.shape[0]} training frames with the tool seen are fewer than "
                 f"n_components={self.n_components}"
-            )
-        if self.extrapolation not in EXTRAPOLATION_RULES:
-            raise ValueError(
-                f"extrapolation must be one of {EXTRAPOLATION_RULES}, got {self.extrapolation!r}"
             )
         self.tpgmm_ = TPGMM(
             self.n_components,
@@ -488,10 +482,3 @@ class ToolTissueModel:
             frame_xy_covariance=rep.frame_covariances[..., :2, :2],
             extrapolated=(demo.t < lo) | (demo.t > hi),
         )
-
-    def score(self, demo: Demonstration) -> float:
-        """Mean log-likelihood of the demonstration's samples where the tool was seen."""
-        self._check_fitted()
-        Z = _local_samples(demo, self.frame_kinds_, self.scale)
-        ok = demo.tool_visible & np.isfinite(Z).all(axis=(1, 2))
-        return float(self.tpgmm_.score(Z[ok]))

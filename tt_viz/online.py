@@ -63,9 +63,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from numbers import Integral, Real
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
+from sklearn.base import BaseEstimator, clone
+from sklearn.utils._param_validation import Interval, StrOptions
 
 from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel, task_parameters
 from tt_viz.model import gmr
@@ -96,8 +100,11 @@ class OnlinePrediction:
     pose: PosePrediction
 
 
-class OnlinePredictor:
+class OnlinePredictor(BaseEstimator):
     """Phase-tracking online prediction on top of a fitted :class:`ToolTissueModel`.
+
+    A scikit-learn estimator (``get_params`` / ``set_params`` / ``clone``; parameters checked
+    at :meth:`fit`), though it is fitted on a fitted model rather than on data.
 
     Parameters
     ----------
@@ -111,6 +118,19 @@ class OnlinePredictor:
     max_rate : the fastest phase advance the warping path may take, relative to nominal.
     prior_std : standard deviation of the prior of the phase about the normalised time.
     """
+
+    _parameter_constraints: ClassVar[dict[str, list[Any]]] = {
+        "method": [StrOptions(set(METHODS))],
+        "n_grid": [Interval(Integral, 2, None, closed="left")],
+        "min_observations": [Interval(Integral, 1, None, closed="left")],
+        "window": [Interval(Integral, 2, None, closed="left")],
+        "rate_bounds": [tuple, list],
+        "max_rate": [Interval(Real, 1.0, None, closed="left")],
+        "prior_std": [Interval(Real, 0.0, None, closed="neither")],
+        "offset": ["boolean"],
+        "offset_window": [Interval(Integral, 1, None, closed="left")],
+        "n_align": [Interval(Integral, 0, None, closed="left")],
+    }
 
     def __init__(
         self,
@@ -137,37 +157,12 @@ class OnlinePredictor:
         self.offset_window = offset_window
         self.n_align = n_align
 
-    def get_params(self) -> dict[str, object]:
-        """The predictor's settings (as stored in metrics.json)."""
-        return {
-            "method": self.method,
-            "n_grid": self.n_grid,
-            "min_observations": self.min_observations,
-            "window": self.window,
-            "rate_bounds": list(self.rate_bounds),
-            "max_rate": self.max_rate,
-            "prior_std": self.prior_std,
-            "offset": self.offset,
-            "offset_window": self.offset_window,
-            "n_align": self.n_align,
-        }
-
     def _check_params(self) -> None:
+        """scikit-learn's checks of ``_parameter_constraints``, then the rate bounds."""
+        self._validate_params()
         lo, hi = self.rate_bounds
-        checks = (
-            (self.method in METHODS, f"method must be one of {METHODS}, got {self.method!r}"),
-            (self.n_grid >= 2, f"n_grid must be >= 2, got {self.n_grid}"),
-            (self.min_observations >= 1, "min_observations must be >= 1"),
-            (self.window >= 2, f"window must be >= 2 frames, got {self.window}"),
-            (self.offset_window >= 1, f"offset_window must be >= 1, got {self.offset_window}"),
-            (0.0 < lo <= 1.0 <= hi, f"rate_bounds must satisfy 0 < low <= 1 <= high, got {lo, hi}"),
-            (self.max_rate >= 1.0, f"max_rate must be >= 1, got {self.max_rate}"),
-            (self.prior_std > 0.0, f"prior_std must be > 0, got {self.prior_std}"),
-            (self.n_align >= 0, f"n_align must be >= 0, got {self.n_align}"),
-        )
-        for ok, message in checks:
-            if not ok:
-                raise ValueError(message)
+        if not 0.0 < lo <= 1.0 <= hi:
+            raise ValueError(f"rate_bounds must satisfy 0 < low <= 1 <= high, got {lo, hi}")
 
     def fit(self, model: ToolTissueModel, demos: Sequence[Demonstration] = ()) -> OnlinePredictor:
         """Build the phase template from a fitted model (and its training demonstrations).
@@ -202,7 +197,7 @@ class OnlinePredictor:
             for _ in range(self.n_align):
                 phases = tuple(self._training_phase(d) for d in demos)
                 warped = [replace(d, t=ph) for d, ph in zip(demos, phases, strict=True)]
-                self._set_template(ToolTissueModel(**model.get_params()).fit(warped))
+                self._set_template(clone(model).fit(warped))
         self.training_phase_ = phases
         return self
 

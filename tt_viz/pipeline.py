@@ -495,7 +495,9 @@ def online_summary(
     predicted offline: too few poses seen), and ``offline_over_online``: the offline over the
     online mean position error per split (None where either is missing)."""
     horizons = sorted({k for r in results for k in r.online})
-    out: dict[str, object] = {"settings": predictor.get_params(), "horizons": {}}
+    params = predictor.get_params()
+    params["rate_bounds"] = list(params["rate_bounds"])
+    out: dict[str, object] = {"settings": params, "horizons": {}}
     per: dict[str, object] = {}
     for k in horizons:
         s = summarise({r.name: r.online[k][1] for r in results})
@@ -672,6 +674,7 @@ def run_pipeline(
         },
         "model": {
             **model.get_params(),
+            "frames": list(model.frames),
             "n_iter": int(model.tpgmm_.n_iter_),
             "converged": bool(model.tpgmm_.converged_),
             "training_frames": model.n_training_frames_,

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
+from sklearn.base import BaseEstimator
 from sklearn.mixture import GaussianMixture
 
 from tt_viz.interaction import Demonstration, PosePrediction, _local_samples, task_parameters
@@ -25,7 +26,7 @@ Array = NDArray[np.float64]
 _OUT = np.array([1, 2, 3, 4])
 
 
-class PlainReferenceModel:
+class PlainReferenceModel(BaseEstimator):
     """scikit-learn ``GaussianMixture`` + GMR in the similarity tissue frame.
 
     Parameters

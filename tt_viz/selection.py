@@ -40,6 +40,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
+from sklearn.base import BaseEstimator
 from sklearn.exceptions import ConvergenceWarning
 
 from tt_viz.geometry import wrap_angle
@@ -334,7 +335,7 @@ PREFERRED = Candidate(8, 1e-3, ("tissue",), True)
 regularisation 1e-3 (with the model's default velocity extrapolation)."""
 
 
-class ModelSelection:
+class ModelSelection(BaseEstimator):
     """Choose K, the covariance regularisation and the task frames by held-out prediction error.
 
     Parameters
@@ -545,11 +546,11 @@ class ModelSelection:
         return self
 
 
-class SelectedModel:
+class SelectedModel(BaseEstimator):
     """A :class:`ToolTissueModel` whose settings :class:`ModelSelection` chooses at fit time.
 
     ``fit(demos)`` runs the selection on ``demos`` (the training demonstrations) and fits the
-    chosen model on them; ``predict`` and ``score`` are the fitted model's.
+    chosen model on them; ``predict`` is the fitted model's.
 
     Parameters
     ----------

@@ -1,4 +1,8 @@
-"""Model core: Gaussians, GMR, TP-GMM and SO(2) orientation statistics (numpy/scipy only)."""
+"""Model core: Gaussians, GMR, TP-GMM and SO(2) orientation statistics.
+
+numpy for the numerics; scikit-learn for the estimator base class, its parameter
+validation and the k-means initialisation (:mod:`tt_viz.model.em`).
+"""
 
 from tt_viz.model.gaussian import log_gaussian_density, product_of_gaussians, transform_gaussians
 from tt_viz.model.gmr import gmr

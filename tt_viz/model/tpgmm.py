@@ -18,30 +18,34 @@ import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from numbers import Integral, Real
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from sklearn.base import BaseEstimator
-from sklearn.cluster import KMeans
 from sklearn.exceptions import ConvergenceWarning
+from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted
 
+from tt_viz.model.em import (
+    init_from_params,
+    init_kmeans,
+    init_time_bins,
+    weighted_log_prob,
+    weighted_moments,
+)
+from tt_viz.model.extrapolation import extrapolated_gmr
 from tt_viz.model.gaussian import (
     cholesky,
-    log_density_from_cholesky,
     log_det_from_cholesky,
     normalise_log_weights,
     product_of_gaussians,
     transform_gaussians,
     triangular_inverse,
 )
-from tt_viz.model.gmr import check_indices, gmr
+from tt_viz.model.gmr import check_indices
 
 Array = NDArray[np.float64]
-
-EXTRAPOLATION_RULES = ("gmr", "clamp", "last", "velocity")
-"""What :meth:`TPGMM.predict` does for inputs beyond the training range (see its docstring)."""
 
 _REG_HINT = (
     "Increase reg_covar, reduce n_components, or check the data for duplicated or constant samples"
@@ -115,20 +119,15 @@ class Reproduction:
     responsibilities: Array
 
 
-# Parameter limits, declared once: (type, low, high) for numbers, a set for options.
-_PARAMETER_CONSTRAINTS: dict[str, Any] = {
-    "n_components": (Integral, 1, None),
-    "init": {"time", "quantile", "kmeans"},
-    "reg_type": {"absolute", "relative"},
-    "max_iter": (Integral, 1, None),
-    "min_iter": (Integral, 1, None),
-    "tol": (Real, 0.0, None),
-    "time_index": (Integral, 0, None),
-}
-
-
 class TPGMM(BaseEstimator):
     """Task-parameterised GMM fitted by EM jointly over frames.
+
+    Two kinds of output, named as in scikit-learn where they mean the same: ``score`` /
+    ``score_samples`` and ``predict_proba`` evaluate *observations* (local samples (N, P, D)):
+    their log-likelihood and the components' posterior probabilities, as
+    ``GaussianMixture`` does. ``predict`` does not label samples as ``GaussianMixture.predict``
+    does: it *regresses* (GMR) the outputs on the inputs for new task parameters and fuses the
+    frames (a :class:`Reproduction`).
 
     Parameters
     ----------
@@ -203,6 +202,19 @@ class TPGMM(BaseEstimator):
     so a gain may be negative, which also stops it.
     """
 
+    _parameter_constraints: ClassVar[dict[str, list[Any]]] = {
+        "n_components": [Interval(Integral, 1, None, closed="left")],
+        "init": [StrOptions({"time", "quantile", "kmeans"})],
+        "reg_covar": [Interval(Real, 0.0, None, closed="left"), "array-like"],
+        "reg_type": [StrOptions({"absolute", "relative"})],
+        "max_iter": [Interval(Integral, 1, None, closed="left")],
+        "min_iter": [Interval(Integral, 1, None, closed="left")],
+        "tol": [Interval(Real, 0.0, None, closed="left")],
+        "time_index": [Interval(Integral, 0, None, closed="left")],
+        "random_state": ["random_state"],
+        "init_params": [dict, None],
+    }
+
     def __init__(
         self,
         n_components: int = 5,
@@ -231,28 +243,12 @@ class TPGMM(BaseEstimator):
     # ------------------------------------------------------------------ validation
 
     def _check_params(self) -> None:
-        for name, constraint in _PARAMETER_CONSTRAINTS.items():
-            value = getattr(self, name)
-            if isinstance(constraint, set):
-                if value not in constraint:
-                    raise ValueError(f"{name} must be one of {sorted(constraint)}, got {value!r}")
-                continue
-            kind, low, high = constraint
-            if isinstance(value, bool) or not isinstance(value, kind):
-                what = "an integer" if kind is Integral else "a real number"
-                raise ValueError(f"{name} must be {what}, got {value!r}")
-            if (low is not None and value < low) or (high is not None and value > high):
-                upper = "inf" if high is None else high
-                raise ValueError(f"{name} must be in [{low}, {upper}], got {value!r}")
-        try:
-            reg = np.asarray(self.reg_covar, dtype=np.float64)
-        except (TypeError, ValueError):
-            reg = np.array(np.nan)
-        if isinstance(self.reg_covar, bool) or not np.all(np.isfinite(reg) & (reg >= 0)):
-            raise ValueError(
-                f"reg_covar must be in [0, inf] (a number, or an array of them), got "
-                f"{self.reg_covar!r}"
-            )
+        """scikit-learn's checks of ``_parameter_constraints``, then what they cannot say: an
+        array ``reg_covar`` finite and non-negative, ``min_iter <= max_iter``."""
+        self._validate_params()
+        reg = np.asarray(self.reg_covar, dtype=np.float64)
+        if not np.all(np.isfinite(reg) & (reg >= 0)):
+            raise ValueError(f"reg_covar must be finite and >= 0, got {self.reg_covar!r}")
         if self.min_iter > self.max_iter:
             raise ValueError(
                 f"min_iter ({self.min_iter}) must not exceed max_iter ({self.max_iter})"
@@ -289,88 +285,6 @@ class TPGMM(BaseEstimator):
             var = Z.var(axis=0)
             reg *= np.where(var > 0, var, 1.0)
         return reg
-
-    # ------------------------------------------------------------------ initialisation
-
-    def _init_from_params(self, P: int, D: int) -> tuple[Array, Array, Array]:
-        params = self.init_params
-        missing = {"weights", "means", "covariances"} - set(params)
-        if missing:
-            raise ValueError(f"init_params lacks {sorted(missing)}")
-        K = self.n_components
-        w = np.array(params["weights"], dtype=np.float64)
-        mu = np.array(params["means"], dtype=np.float64)
-        S = np.array(params["covariances"], dtype=np.float64)
-        for name, a, shape in (
-            ("weights", w, (K,)),
-            ("means", mu, (K, P, D)),
-            ("covariances", S, (K, P, D, D)),
-        ):
-            if a.shape != shape:
-                raise ValueError(f"Expected init_params[{name!r}] of shape {shape}, got {a.shape}")
-            if not np.all(np.isfinite(a)):
-                raise ValueError(f"init_params[{name!r}] contains NaN or infinity")
-        if np.any(w < 0) or not np.isclose(w.sum(), 1.0, rtol=0.0, atol=1e-8):
-            raise ValueError(f"init_params['weights'] must be non-negative and sum to 1, got {w}")
-        return w, mu, S
-
-    def _init_time(
-        self, Z: Array, reg: Array, quantile: bool = False
-    ) -> tuple[Array, Array, Array]:
-        N, _, D = Z.shape
-        K = self.n_components
-        if self.time_index >= D:
-            raise ValueError(f"time_index {self.time_index} is out of range for D={D}")
-        t = Z[:, 0, self.time_index]
-        t_min, t_max = t.min(), t.max()
-        if not t_max > t_min:
-            raise ValueError("The time coordinate is constant: init='time' needs a time range")
-        if quantile:
-            # Equal-count bins: the rank of each sample in time (stable for ties) over N/K.
-            labels = np.empty(N, dtype=np.intp)
-            labels[np.argsort(t, kind="stable")] = (np.arange(N) * K) // N
-        else:
-            edges = np.linspace(t_min, t_max, K + 1)
-            # Bin k holds edges[k] <= t < edges[k+1], and the maximum goes into the last bin.
-            # (PbDlib's init_tensorGMM_timeBased leaves the maximum out of every bin; on Data02
-            # both give the same figures to the printed precision, see tests/test_pbdlib.py.)
-            labels = np.minimum(np.searchsorted(edges, t, side="right") - 1, K - 1)
-        counts = np.bincount(labels, minlength=K)
-        if counts.min() < 2:
-            k = int(np.argmin(counts))
-            raise ValueError(
-                f"Time bin {k} holds {counts[k]} sample(s); init='time' needs at least 2 per bin. "
-                "Reduce n_components or use init='kmeans'"
-            )
-        # Sample covariance (ddof=1) of the concatenated frame vectors; only its per-frame
-        # diagonal blocks are kept, which is what the scatter per frame computes directly.
-        means, covariances = _weighted_moments(Z, _one_hot(labels, K), counts - 1.0, reg)
-        return counts / N, means, covariances
-
-    def _init_kmeans(self, Z: Array, reg: Array) -> tuple[Array, Array, Array]:
-        N, P, D = Z.shape
-        K = self.n_components
-        X = Z.reshape(N, P * D)
-        # k-means cannot make more clusters than there are distinct points: the surplus
-        # components would be empty (a 0/0 mean and covariance, and a NaN model).
-        n_distinct = np.unique(X, axis=0).shape[0]
-        if n_distinct < K:
-            raise ValueError(
-                f"init='kmeans' needs at least n_components={K} distinct samples, got "
-                f"{n_distinct} (of N={N}). Reduce n_components or check the data for duplicated "
-                "samples"
-            )
-        # One clustering of the concatenated frame coordinates: component k is the same group
-        # of samples in every frame (k-means run per frame would pair unrelated clusters).
-        km = KMeans(n_clusters=K, n_init=1, random_state=self.random_state)
-        labels = km.fit(X).labels_
-        counts = np.bincount(labels, minlength=K).astype(np.float64)
-        if counts.min() < 1:
-            raise ValueError(
-                f"k-means left component {int(np.argmin(counts))} empty; reduce n_components"
-            )
-        means, covariances = _weighted_moments(Z, _one_hot(labels, K), counts, reg)
-        return counts / N, means, covariances
 
     # ------------------------------------------------------------------ EM
 
@@ -417,11 +331,13 @@ class TPGMM(BaseEstimator):
 
         reg = self._regulariser(Z)
         if self.init_params is not None:
-            weights, means, covariances = self._init_from_params(P, D)
+            weights, means, covariances = init_from_params(self.init_params, K, P, D)
         elif self.init in ("time", "quantile"):
-            weights, means, covariances = self._init_time(Z, reg, self.init == "quantile")
+            weights, means, covariances = init_time_bins(
+                Z, K, reg, self.time_index, equal_count=self.init == "quantile"
+            )
         else:
-            weights, means, covariances = self._init_kmeans(Z, reg)
+            weights, means, covariances = init_kmeans(Z, K, reg, self.random_state)
 
         L_inv, log_det = self._factorise(covariances)
         history: list[float] = []
@@ -429,13 +345,13 @@ class TPGMM(BaseEstimator):
         n_iter = 0
         for n_iter in range(1, self.max_iter + 1):
             # E-step, under the parameters before this iteration's M-step.
-            log_prob = _weighted_log_prob(Z, weights, means, L_inv, log_det)  # (K, N)
+            log_prob = weighted_log_prob(Z, weights, means, L_inv, log_det)  # (K, N)
             resp, log_norm = normalise_log_weights(log_prob, axis=0)
             history.append(float(np.mean(log_norm)))
             # M-step (the 10 eps keeps an emptied component finite, as in scikit-learn).
             nk = resp.sum(axis=1) + 10.0 * np.finfo(np.float64).eps
             weights = nk / nk.sum()
-            means, covariances = _weighted_moments(Z, resp, nk, reg)
+            means, covariances = weighted_moments(Z, resp, nk, reg)
             L_inv, log_det = self._factorise(covariances)
             # PbDlib's EM_tensorGMM rule: test only once more than min_iter iterations ran.
             if progress is not None:
@@ -481,7 +397,7 @@ class TPGMM(BaseEstimator):
     def _log_prob(self, Z: ArrayLike) -> Array:
         self._check_is_fitted()
         Z = np.ascontiguousarray(self._check_Z(Z, fitted=True))
-        return _weighted_log_prob(Z, self.weights_, self.means_, self._L_inv, self._log_det)
+        return weighted_log_prob(Z, self.weights_, self.means_, self._L_inv, self._log_det)
 
     def score_samples(self, Z: ArrayLike) -> Array:
         """Log-likelihood of each sample under the fitted model (product over frames).
@@ -547,15 +463,8 @@ class TPGMM(BaseEstimator):
             only the per-frame Gaussians are returned.
         extrapolation : {"gmr", "clamp", "last", "velocity"}, default="gmr"
             What each frame's regression does for an input beyond the training range
-            ``[data_min_, data_max_]`` (one input dimension only, except for ``"gmr"``).
-            ``"gmr"``: plain GMR everywhere (far out, the component widest along the input
-            takes over, whichever it is). ``"clamp"``: GMR at the input clipped to the range
-            (the local output stays at its value at the edge). ``"last"``: from the edge's GMR
-            Gaussian, the mean continues along the regression slope ``S_oi S_ii^{-1}`` of the
-            component whose input mean is nearest that edge (the last one in time).
-            ``"velocity"``: it continues along the GMR mean's own slope at the edge (a finite
-            difference over the last 5 % of the range), so the path leaves the range with the
-            velocity it had. In the last two the covariance stays the edge's.
+            ``[data_min_, data_max_]`` (:mod:`tt_viz.model.extrapolation`; one input
+            dimension only, except for ``"gmr"``).
 
         Returns
         -------
@@ -618,14 +527,18 @@ class TPGMM(BaseEstimator):
         frame_means = np.empty((P, Q, out_i.size))
         frame_covs = np.empty((P, Q, out_i.size, out_i.size))
         resps = np.empty((P, Q, self.n_components))
-        if extrapolation not in EXTRAPOLATION_RULES:
-            raise ValueError(
-                f"extrapolation must be one of {EXTRAPOLATION_RULES}, got {extrapolation!r}"
-            )
-        if extrapolation != "gmr" and in_i.size != 1:
-            raise ValueError(f"extrapolation={extrapolation!r} needs a single input dimension")
         for m in range(P):  # P task frames, each one vectorised GMR over all queries
-            mean, cov, resps[m] = self._frame_gmr(m, x_in, in_i, out_i, reg, extrapolation)
+            mean, cov, resps[m] = extrapolated_gmr(
+                self.weights_,
+                self.means_[:, m],
+                self.covariances_[:, m],
+                x_in,
+                in_i,
+                out_i,
+                (self.data_min_[m, in_i[0]], self.data_max_[m, in_i[0]]),
+                rule=extrapolation,
+                reg=reg,
+            )
             # Global output: A_oo y + A_oi x_in + b_o (the inputs themselves pass unchanged).
             A_oo = A[:, m, out_i[:, None], out_i]  # (Q, O, O)
             A_oi = A[:, m, out_i[:, None], in_i]  # (Q, O, I)
@@ -636,129 +549,3 @@ class TPGMM(BaseEstimator):
         if fuse:
             fused_mean, fused_cov = product_of_gaussians(frame_means, frame_covs, axis=0)
         return Reproduction(fused_mean, fused_cov, frame_means, frame_covs, resps)
-
-    def _frame_gmr(
-        self,
-        m: int,
-        x_in: Array,
-        in_i: NDArray[np.intp],
-        out_i: NDArray[np.intp],
-        reg: float,
-        rule: str,
-    ) -> tuple[Array, Array, Array]:
-        """Local GMR of frame m under the extrapolation ``rule`` (see :meth:`predict`)."""
-        w, mu, S = self.weights_, self.means_[:, m], self.covariances_[:, m]
-        if rule == "gmr":
-            return gmr(w, mu, S, x_in, in_i, out_i, reg=reg)
-        lo, hi = float(self.data_min_[m, in_i[0]]), float(self.data_max_[m, in_i[0]])
-        x = x_in[:, 0]
-        mean, cov, resp = gmr(w, mu, S, np.clip(x_in, lo, hi), in_i, out_i, reg=reg)
-        if rule == "clamp" or not hi > lo:
-            return mean, cov, resp
-        t_mu = mu[:, in_i[0]]
-        for edge, beyond, k in ((hi, x > hi, np.argmax(t_mu)), (lo, x < lo, np.argmin(t_mu))):
-            if not beyond.any():
-                continue
-            if rule == "last":
-                slope = S[k, out_i, in_i[0]] / S[k, in_i[0], in_i[0]]
-            else:  # velocity: the GMR mean's slope over the last 5 % of the range
-                h = 0.05 * (hi - lo) * (1.0 if edge == hi else -1.0)
-                pair = np.array([[edge - h], [edge]])
-                m2 = gmr(w, mu, S, pair, in_i, out_i, return_covariance=False)[0]
-                slope = (m2[1] - m2[0]) / h
-            _continue_beyond(x, edge, beyond, mean, slope)
-        return mean, cov, resp
-
-
-def _continue_beyond(
-    x: Array,
-    edge: float,
-    beyond: NDArray[np.bool_],
-    mean: Array,
-    slope: Array,
-) -> None:
-    """Replace ``mean[beyond]`` (Q, O) by the edge's mean plus ``slope`` (O,) times the distance
-    of the input ``x`` (Q,) from ``edge``; ``mean`` is the GMR at the clipped input (in place)."""
-    mean[beyond] += (x[beyond] - edge)[:, None] * slope
-
-
-def _one_hot(labels: NDArray[np.intp], K: int) -> Array:
-    """Component-major indicator matrix, shape (K, N), of labels of shape (N,)."""
-    resp = np.zeros((K, labels.size))
-    resp[labels, np.arange(labels.size)] = 1.0
-    return resp
-
-
-def _weighted_log_prob(
-    Z: Array, weights: Array, means: Array, L_inv: Array, log_det: Array
-) -> Array:
-    """``log w_k + sum_m log N(Z[n, m] | mu_km, S_km)``, component-major.
-
-    Parameters
-    ----------
-    Z : ndarray, shape (N, P, D)
-        Local observations.
-    weights : ndarray, shape (K,)
-        Mixture weights.
-    means : ndarray, shape (K, P, D)
-        Per-frame means.
-    L_inv : ndarray, shape (P, K, D, D)
-        Inverse Cholesky factors of the per-frame covariances.
-    log_det : ndarray, shape (P, K)
-        Their log-determinants.
-
-    Returns
-    -------
-    log_prob : ndarray, shape (K, N)
-    """
-    N, P, _ = Z.shape
-    with np.errstate(divide="ignore"):
-        log_prob = np.repeat(np.log(weights)[:, None], N, axis=1)
-    for m in range(P):  # a few frames, each one product over all components and samples
-        log_prob += log_density_from_cholesky(
-            np.ascontiguousarray(Z[:, m].T), means[:, m], L_inv[m], log_det[m]
-        )
-    return log_prob
-
-
-def _weighted_moments(
-    Z: Array, resp: Array, denominators: Array, reg_covar: Array
-) -> tuple[Array, Array]:
-    """Per-frame weighted means and scatter matrices of the components.
-
-    Parameters
-    ----------
-    Z : ndarray, shape (N, P, D)
-        Local observations (C-contiguous).
-    resp : ndarray, shape (K, N)
-        Responsibilities (or one-hot labels), component-major.
-    denominators : ndarray, shape (K,)
-        Divisor of each component's scatter (``sum_n resp`` for EM, count - 1 for ddof=1).
-    reg_covar : ndarray, shape (P, D)
-        Added to the diagonal of each frame's covariances.
-
-    Returns
-    -------
-    means : ndarray, shape (K, P, D)
-    covariances : ndarray, shape (K, P, D, D)
-    """
-    N, P, D = Z.shape
-    K = resp.shape[0]
-    nk = resp.sum(axis=1)
-    means = (resp @ Z.reshape(N, P * D)).reshape(K, P, D)
-    means /= np.maximum(nk, np.finfo(np.float64).tiny)[:, None, None]
-    # Centred (two-pass) scatter: one BLAS product per component, all frames batched, into
-    # reused (P, D, N) work arrays (on large N this beats one (K, P, D, N) temporary).
-    ZT = np.ascontiguousarray(np.moveaxis(Z, 0, -1))  # (P, D, N)
-    diff = np.empty_like(ZT)
-    weighted = np.empty_like(ZT)
-    covariances = np.empty((K, P, D, D))
-    for k in range(K):
-        np.subtract(ZT, means[k, :, :, None], out=diff)
-        np.multiply(diff, resp[k], out=weighted)
-        np.matmul(weighted, np.swapaxes(diff, -1, -2), out=covariances[k])
-    covariances /= denominators[:, None, None, None]
-    covariances = 0.5 * (covariances + np.swapaxes(covariances, -1, -2))
-    diag = np.arange(D)
-    covariances[:, :, diag, diag] += reg_covar
-    return means, covariances
