@@ -371,3 +371,28 @@ def test_the_estimator_is_a_scikit_learn_estimator():
             ToolTissueModel(**bad).fit([_line_demo()])
     with pytest.raises(ValueError, match="frames must be distinct names"):
         ToolTissueModel(frames=("tissue", "tissue")).fit([_line_demo()])
+
+
+def test_relative_poses_are_in_the_frame_of_the_model_selection_chose(scenes):
+    # Bug: the relative poses and the tissue scale were computed with the model's settings
+    # before selection chose its own (scale=True here), so they disagreed with the fitted model.
+    from tt_viz.selection import ModelSelection
+
+    selection = ModelSelection(
+        n_components=(4,), reg_covar=(1e-3,), frame_sets=[(("tissue",), True)]
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        run = run_pipeline(
+            _inputs(scenes, held_out_last=True),
+            ToolTissueModel(scale=False),
+            Settings(),
+            selection=selection,
+        )
+    assert run.model.scale is True
+    for r in run.sessions:
+        xy, angle = run.model.tissue_pose(r.demonstration)
+        np.testing.assert_array_equal(r.relative_xy, xy)
+        np.testing.assert_array_equal(r.relative_angle, angle)
+        np.testing.assert_array_equal(r.tissue_scale, tissue_scale(r.frames))
+        assert not np.allclose(r.tissue_scale, 1.0)

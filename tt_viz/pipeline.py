@@ -10,7 +10,7 @@ from __future__ import annotations
 import itertools
 import warnings
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
@@ -122,21 +122,14 @@ class Settings:
     n_clusters: int | None = None
     min_region_points: int = 3
     process_noise_px2: float = PROCESS_NOISE_PX2
-    model: dict[str, object] = field(default_factory=dict)
     horizons: tuple[int, ...] = ()
     online: dict[str, object] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
-class SessionResult:
-    """Everything computed for one session.
-
-    ``relative_xy`` (T, 2) / ``relative_angle`` (T,) are the observed tool pose in the tissue
-    frame as the model measures it (:meth:`ToolTissueModel.tissue_pose`: scaled with the model's
-    ``scale``; NaN where the tool was not seen), ``tissue_scale`` (T,) that frame's scale, and
-    ``predicted_relative_xy`` / ``predicted_relative_angle`` the prediction in the same frame.
-    ``online`` maps each horizon of ``Settings.horizons`` to the online prediction and its errors.
-    """
+class PreparedSession:
+    """A session through the model-independent stages: tracks, tissue regions and their
+    Gaussians, the tissue reference frames, the model's inputs and the test mask (T,)."""
 
     name: str
     held_out: bool
@@ -145,10 +138,25 @@ class SessionResult:
     gaussians: RegionGaussians
     frames: ReferenceFrames
     demonstration: Demonstration
+    test: NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class SessionResult(PreparedSession):
+    """Everything computed for one session: its :class:`PreparedSession` and what the fitted
+    model made of it.
+
+    ``relative_xy`` (T, 2) / ``relative_angle`` (T,) are the observed tool pose in the tissue
+    frame as the fitted model measures it (:meth:`ToolTissueModel.tissue_pose`: scaled with the
+    model's ``scale``; NaN where the tool was not seen), ``tissue_scale`` (T,) that frame's
+    scale, and ``predicted_relative_xy`` / ``predicted_relative_angle`` the prediction in the
+    same frame. ``online`` maps each horizon of ``Settings.horizons`` to the online prediction
+    and its errors.
+    """
+
     relative_xy: Array
     relative_angle: Array
     tissue_scale: Array
-    test: NDArray[np.bool_]
     prediction: PosePrediction
     errors: Errors
     predicted_relative_xy: Array
@@ -248,23 +256,6 @@ class ProgressBar(Protocol):
 
 
 ProgressFactory = Callable[[str, int], ProgressBar]
-
-
-@dataclass(frozen=True)
-class _Prepared:
-    """A session's results before the model exists (SessionResult less prediction, errors)."""
-
-    name: str
-    held_out: bool
-    tracks: Tracks
-    regions: Regions
-    gaussians: RegionGaussians
-    frames: ReferenceFrames
-    demonstration: Demonstration
-    relative_xy: Array
-    relative_angle: Array
-    tissue_scale: Array
-    test: NDArray[np.bool_]
 
 
 def _runs(segments: NDArray[np.integer]) -> list[slice]:
@@ -554,7 +545,7 @@ def run_pipeline(
     names = [s.name for s in sessions]
     if len(set(names)) != len(names):
         raise ValueError(f"session names must be distinct, got {names}")
-    prepared: list[_Prepared] = []
+    prepared: list[PreparedSession] = []
     for s in sessions:
         obs.session_started(s)
         tracks = s.tracks
@@ -578,19 +569,7 @@ def run_pipeline(
         rel_xy, rel_angle = model.tissue_pose(demo)
         obs.tool_ready(s, demo, rel_xy, rel_angle)
         prepared.append(
-            _Prepared(
-                s.name,
-                s.held_out,
-                tracks,
-                regions,
-                gaussians,
-                frames,
-                demo,
-                rel_xy,
-                rel_angle,
-                scale,
-                test,
-            )
+            PreparedSession(s.name, s.held_out, tracks, regions, gaussians, frames, demo, test)
         )
     n_regions = {p.regions.n_regions for p in prepared}
     if len(n_regions) != 1:
@@ -631,9 +610,12 @@ def run_pipeline(
                     o.pose.xy, o.pose.angle, d.tool_xy, d.tool_angle, p.test, seen=d.tool_visible
                 ),
             )
-        prepared_fields = {f.name: getattr(p, f.name) for f in fields(p)}
+        rel_xy, rel_angle = model.tissue_pose(d)
         result = SessionResult(
-            **prepared_fields,
+            **vars(p),
+            relative_xy=rel_xy,
+            relative_angle=rel_angle,
+            tissue_scale=model.tissue_scale(p.frames),
             prediction=pred,
             errors=errors,
             predicted_relative_xy=pred_rel_xy,
