@@ -396,3 +396,12 @@ def test_relative_poses_are_in_the_frame_of_the_model_selection_chose(scenes):
         np.testing.assert_array_equal(r.relative_angle, angle)
         np.testing.assert_array_equal(r.tissue_scale, tissue_scale(r.frames))
         assert not np.allclose(r.tissue_scale, 1.0)
+
+
+def test_a_session_has_one_frame_count(scenes):
+    s = scenes[0]
+    inp = SessionInput(s.name, s.annotation, s.tracks, s.size)
+    assert inp.n_frames == s.tracks.n_frames  # taken from the tracks
+    message = f"the tracks have {N_FRAMES} frames, the session has {N_FRAMES - 1}"
+    with pytest.raises(ValueError, match=message):
+        SessionInput(s.name, s.annotation, s.tracks, s.size, n_frames=N_FRAMES - 1)

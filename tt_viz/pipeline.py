@@ -55,7 +55,8 @@ class SessionInput:
     iter_frames : returns an iterator over the RGB frames (H, W, 3) uint8, in order, or None.
     iter_masks : returns an iterator over the tool masks (H, W) bool, or None without masks.
     fps : frame rate of the video, for the recording's time axis.
-    n_frames : number of frames (needed by a tracker when ``tracks`` is None).
+    n_frames : number of frames (needed by a tracker when ``tracks`` is None; taken from the
+        tracks when they are given, and must agree with them).
     """
 
     name: str
@@ -67,6 +68,18 @@ class SessionInput:
     iter_masks: Callable[[], Iterator[NDArray[np.bool_]]] | None = None
     fps: float = 25.0
     n_frames: int | None = None
+
+    def __post_init__(self) -> None:
+        # One frame count: the tracks' where they are given, checked against the video's.
+        if self.tracks is None:
+            return
+        if self.n_frames is None:
+            object.__setattr__(self, "n_frames", self.tracks.n_frames)
+        elif self.n_frames != self.tracks.n_frames:
+            raise ValueError(
+                f"session {self.name!r}: the tracks have {self.tracks.n_frames} frames, the "
+                f"session has {self.n_frames}"
+            )
 
     @classmethod
     def from_session(
