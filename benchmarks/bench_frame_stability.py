@@ -21,8 +21,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from tt_viz.frames import ReferenceFrames, reference_frames
 from tt_viz.geometry import rotation_matrix, wrap_angle
+from tt_viz.tissue import TissueFrames, tissue_frames
 
 Array = np.ndarray
 
@@ -47,7 +47,7 @@ def layout_means(
     return turned + shift[:, None] + rng.normal(scale=noise, size=turned.shape)
 
 
-def errors(f: ReferenceFrames, theta: Array) -> tuple[float, float]:
+def errors(f: TissueFrames, theta: Array) -> tuple[float, float]:
     """End error of the total rotation and largest step beyond the true one, degrees."""
     got = np.unwrap(f.angle)
     end = np.degrees(wrap_angle((got[-1] - got[0]) - (theta[-1] - theta[0])))
@@ -61,7 +61,7 @@ def spreads(T: int) -> tuple[Array, Array]:
     return 100.0 - 20.0 * s, 80.0 + 20.0 * s
 
 
-def run(frames_fn: Callable[[Array], ReferenceFrames], label: str) -> None:
+def run(frames_fn: Callable[[Array], TissueFrames], label: str) -> None:
     # Four regions on the axes, a constant 45° rotation, no noise; 41 frames, so that the
     # middle one is exactly isotropic.
     T = 41
@@ -101,4 +101,4 @@ def run(frames_fn: Callable[[Array], ReferenceFrames], label: str) -> None:
 
 
 if __name__ == "__main__":
-    run(reference_frames, "tt-viz")
+    run(tissue_frames, "tt-viz")

@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 
 from tt_viz.evaluate import angle_errors_deg, position_errors
-from tt_viz.frames import reference_frames, region_gaussians, tool_pose
 from tt_viz.geometry import apply_transform, transform_from_pose
 from tt_viz.interaction import Demonstration, ToolTissueModel
+from tt_viz.tissue import region_gaussians, tissue_frames, tool_pose
 
 T = 120
 rng = np.random.default_rng(0)
@@ -50,10 +50,10 @@ def demonstration(i: int) -> Demonstration:
     # Stages: region Gaussians from the visible points, PCA frame, tool pose.
     visible = np.ones(tissue.shape[:2], dtype=bool)
     gaussians = region_gaussians(tissue, visible, labels, n_regions=4)
-    frames = reference_frames(gaussians.means)
+    frames = tissue_frames(gaussians.means)
     xy, angle = tool_pose(tip, shaft)
     return Demonstration(
-        name=f"demo_{i}", frame=k, t=t, tool_xy=xy, tool_angle=angle, frames=frames
+        name=f"demo_{i}", frame=k, t=t, tool_xy=xy, tool_angle=angle, tissue_frames=frames
     )
 
 

@@ -123,7 +123,7 @@ def test_run_paper_protocol_single_session(session_dirs, tmp_path):
             str(out),
             "--components",
             "4",
-            "--frames",
+            "--task-frames",
             "tissue,image",
             "--scale",
         ]
@@ -136,8 +136,8 @@ def test_run_paper_protocol_single_session(session_dirs, tmp_path):
     assert metrics["test"]["frames"] == 8 and metrics["settings"]["test_frames"] == 8
     assert metrics["model"]["frames"] == ["tissue", "image"] and metrics["model"]["scale"]
     assert "test/train position error" in res.output
-    bad = _run(["run", str(session_dirs[0]), "--test-frames", "8", "--frames", "tissue,organ"])
-    assert bad.exit_code == 2 and "--frames" in bad.output
+    bad = _run(["run", str(session_dirs[0]), "--test-frames", "8", "--task-frames", "tissue,organ"])
+    assert bad.exit_code == 2 and "--task-frames" in bad.output
 
 
 def test_run_needs_a_test_split(session_dirs, tmp_path):
@@ -154,7 +154,7 @@ def test_demo_runs_end_to_end(tmp_path):
             "demo",
             "--sessions",
             "3",
-            "--frames",
+            "--n-frames",
             "30",
             "--components",
             "4",
@@ -319,3 +319,19 @@ def test_bad_fewer_frames_than_test_frames(one_session, tmp_path):
 
 def test_bad_missing_session_folder(tmp_path):
     _expect_input_error(_run_args(tmp_path / "nowhere", tmp_path), "session folder not found")
+
+
+def test_the_renamed_options_keep_their_old_names_for_one_release(session_dirs, tmp_path):
+    # run --frames (the task frames) is now --task-frames; demo --frames (a count) --n-frames.
+    old = _run(["run", str(session_dirs[0]), "--test-frames", "8", "--frames", "tissue,organ"])
+    assert old.exit_code == 2 and "--task-frames" in old.output
+    assert "warning: --frames is deprecated" in old.output and "use --task-frames" in old.output
+    both = _run(["run", str(session_dirs[0]), "--frames", "tissue", "--task-frames", "image"])
+    assert both.exit_code == 2 and "give only --task-frames" in both.output
+    out = tmp_path / "demo"
+    demo = ["demo", "--sessions", "2", "--frames", "12", "--gt-tracks", "--components", "2"]
+    res = _run([*demo, "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "warning: --frames is deprecated" in res.output and "use --n-frames" in res.output
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["test"]["frames"] == 12  # the held-out session's 12 frames

@@ -13,11 +13,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tt_viz.cli import _isotropic_lines
-from tt_viz.frames import CONDITIONING_THRESHOLD, reference_frames
 from tt_viz.geometry import rotation_matrix, wrap_angle
 from tt_viz.io.landmarks import Annotation, Landmark
 from tt_viz.io.tracks import Tracks
 from tt_viz.pipeline import Settings, frame_conditioning_summary, tissue_stage
+from tt_viz.tissue import CONDITIONING_THRESHOLD, tissue_frames
 from tt_viz.viz.recorder import isotropic_session_lines
 
 DEG = np.pi / 180.0
@@ -87,7 +87,7 @@ def test_frame_follows_the_true_rotation(seed, k, offset, rate_deg, wobble_deg, 
         base -= base.mean(axis=0)
         base /= np.sqrt((base**2).sum(axis=1).mean())  # rms radius 1
     sx, sy = _crossing(T) if crossing else (np.full(T, 100.0), np.full(T, 100.0))
-    f = reference_frames(_means(base, sx, sy, theta, noise, rng))
+    f = tissue_frames(_means(base, sx, sy, theta, noise, rng))
     assert np.isfinite(f.axes).all()
     np.testing.assert_allclose(np.linalg.det(f.axes), 1.0)
     assert _extra_steps_deg(f.angle, theta).max() < 3.0
@@ -101,7 +101,7 @@ def test_issue_45_degree_crossing_layout_no_longer_ends_90_off():
     T = 41
     base = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]]) * np.sqrt(2.0)
     theta = np.full(T, np.pi / 4)
-    f = reference_frames(_means(base, *_crossing(T), theta))
+    f = tissue_frames(_means(base, *_crossing(T), theta))
     np.testing.assert_allclose(wrap_angle(f.angle - np.pi / 4), 0.0, atol=1e-9)
     assert f.reference == 0
     # The first axis stays on the tissue direction that was principal at the start, and is the
@@ -122,7 +122,7 @@ def test_near_isotropic_layout_jitter_is_bounded(ratio):
         theta = np.full(T, rng.uniform(-np.pi, np.pi))
         base = _whitened(rng, int(rng.integers(3, 7)))
         means = _means(base, np.full(T, 100.0), np.full(T, 100.0 * ratio), theta, 0.5, rng)
-        f = reference_frames(means)
+        f = tissue_frames(means)
         worst = max(worst, _extra_steps_deg(f.angle, theta).max())
         assert (f.conditioning < CONDITIONING_THRESHOLD).all()
     assert worst < 1.5  # the old matching jumped by up to 45° per frame here
@@ -145,7 +145,7 @@ def test_rigid_anisotropic_layout_gives_the_papers_pca_axes_exactly(seed, k, off
     T = 50
     theta = offset + np.linspace(0.0, turn, T)
     means = _means(base, np.ones(T), np.ones(T), theta)
-    f = reference_frames(means)
+    f = tissue_frames(means)
     d = means - means.mean(axis=1, keepdims=True)
     evals, evecs = np.linalg.eigh(np.einsum("tki,tkj->tij", d, d) / k)
     major = evecs[..., 1]
@@ -169,7 +169,7 @@ def test_deforming_layout_turns_with_its_rotation_part_and_reports_the_pca_offse
     A = np.tile(np.eye(2), (T, 1, 1))
     A[:, 1, 0] = np.linspace(0.0, 0.1, T)
     means = np.einsum("tij,kj->tki", A, base) + 200.0
-    f = reference_frames(means)
+    f = tissue_frames(means)
     d = means - means.mean(axis=1, keepdims=True)
     major = np.linalg.eigh(np.einsum("tki,tkj->tij", d, d))[1][..., 1]
     pca = np.arctan2(major[:, 1], major[:, 0])
@@ -189,11 +189,11 @@ def test_region_weights_keep_a_carried_region_from_turning_the_frame():
     valid = np.ones((T, 4), dtype=bool)
     valid[10:25, 1] = False
     means[10:25, 1] = means[9, 1]  # carried: the last valid mean, stale
-    weighted = reference_frames(means, weights=valid)
+    weighted = tissue_frames(means, weights=valid)
     np.testing.assert_allclose(
         wrap_angle(weighted.angle - weighted.angle[0] - theta), 0.0, atol=1e-9
     )
-    unweighted = reference_frames(means)
+    unweighted = tissue_frames(means)
     assert np.abs(wrap_angle(unweighted.angle - unweighted.angle[0] - theta)).max() > 0.01
     # The origin and the spreads are still of all the regions' means (carried ones included).
     np.testing.assert_allclose(weighted.origin, means.mean(axis=1))
@@ -208,7 +208,7 @@ def test_non_finite_means_never_give_nan_axes():
     means[5, 0] = np.nan  # one region lost
     means[8] = np.nan  # every region lost
     means[9, :2] = np.inf  # only one left: no rotation can be estimated
-    f = reference_frames(means)
+    f = tissue_frames(means)
     for a in (f.origin, f.angle, f.axes, f.spread, f.conditioning):
         assert np.isfinite(a).all()
     np.testing.assert_array_equal(f.origin[8], f.origin[7])
@@ -219,7 +219,7 @@ def test_non_finite_means_never_give_nan_axes():
     np.testing.assert_allclose(f.angle[[8, 9]], f.angle[7])
     assert np.isnan(f.coherence[[8, 9]]).all()
     with pytest.raises(ValueError, match="no finite"):
-        reference_frames(np.full((3, 2, 2), np.nan))
+        tissue_frames(np.full((3, 2, 2), np.nan))
 
 
 def test_reference_is_the_first_well_conditioned_frame():
@@ -228,7 +228,7 @@ def test_reference_is_the_first_well_conditioned_frame():
     base = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
     sx = np.linspace(80.0, 120.0, T)
     theta = np.full(T, 0.3)
-    f = reference_frames(_means(base, sx, np.full(T, 80.0), theta))
+    f = tissue_frames(_means(base, sx, np.full(T, 80.0), theta))
     assert f.conditioning[0] < CONDITIONING_THRESHOLD
     r = int(np.argmax(f.conditioning >= CONDITIONING_THRESHOLD))
     assert f.reference == r > 0
@@ -249,7 +249,7 @@ def test_one_region_carries_its_orientation_through_isotropy():
     rng = np.random.default_rng(0)
     noise = rng.normal(scale=5.0, size=(T, 2, 2))
     cov = cov + (noise + noise.transpose(0, 2, 1)) / 2
-    f = reference_frames(np.full((T, 1, 2), 100.0), cov[:, None])
+    f = tissue_frames(np.full((T, 1, 2), 100.0), cov[:, None])
     # Well-conditioned frames follow the covariance's axes; the others carry; nothing turns 90°.
     assert np.degrees(np.abs(wrap_angle(f.angle - np.pi / 4))).max() < 1.0
     assert (f.conditioning < CONDITIONING_THRESHOLD).any()
@@ -258,7 +258,7 @@ def test_one_region_carries_its_orientation_through_isotropy():
     theta = np.linspace(0.0, 2.5, T)
     Rt = rotation_matrix(theta)
     cov = np.einsum("tij,jk,tlk->til", Rt, np.diag([400.0, 100.0]), Rt)
-    f = reference_frames(np.zeros((T, 1, 2)), cov[:, None])
+    f = tissue_frames(np.zeros((T, 1, 2)), cov[:, None])
     np.testing.assert_allclose(wrap_angle(f.angle - theta), 0.0, atol=1e-9)
     np.testing.assert_allclose(f.spread, np.tile([20.0, 10.0], (T, 1)), atol=1e-9)
 
@@ -268,7 +268,7 @@ def test_two_regions_frame_is_the_line_through_them():
     theta = np.linspace(-3.0, 3.0, T)  # more than a full half-turn
     base = np.array([[-40.0, 0.0], [40.0, 0.0]])
     means = _means(base, np.ones(T), np.ones(T), theta, 0.0)
-    f = reference_frames(means)
+    f = tissue_frames(means)
     line = means[:, 1] - means[:, 0]
     np.testing.assert_allclose(f.axes[:, :, 0], line / np.linalg.norm(line, axis=1)[:, None])
     np.testing.assert_allclose(f.conditioning, 1.0)
@@ -277,14 +277,14 @@ def test_two_regions_frame_is_the_line_through_them():
 def test_reference_frames_validates_its_arguments():
     means = np.zeros((4, 3, 2)) + np.arange(3)[None, :, None] * [1.0, 0.5]
     with pytest.raises(ValueError, match="min_conditioning"):
-        reference_frames(means, min_conditioning=1.0)
+        tissue_frames(means, min_conditioning=1.0)
     with pytest.raises(ValueError, match="weights of shape"):
-        reference_frames(means, weights=np.ones((4, 2)))
+        tissue_frames(means, weights=np.ones((4, 2)))
     with pytest.raises(ValueError, match=">= 0"):
-        reference_frames(means, weights=-np.ones((4, 3)))
+        tissue_frames(means, weights=-np.ones((4, 3)))
     with pytest.raises(ValueError, match="covariances of shape"):
-        reference_frames(means[:, :1], np.zeros((4, 2, 2, 2)))
-    f = reference_frames(means)
+        tissue_frames(means[:, :1], np.zeros((4, 2, 2, 2)))
+    f = tissue_frames(means)
     sub = f.subset(np.array([True, False, True, False]))
     assert sub.origin.shape == (2, 2) and sub.conditioning.shape == (2,)
     assert sub.reference == f.reference

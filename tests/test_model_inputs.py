@@ -9,12 +9,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from tt_viz.frames import reference_frames
 from tt_viz.interaction import Demonstration, ToolTissueModel, tissue_scale
 from tt_viz.io.landmarks import Annotation, Landmark
 from tt_viz.io.tracks import Tracks
 from tt_viz.pipeline import RunResult, SessionInput, Settings, run_pipeline
 from tt_viz.synthetic import SceneConfig, make_demonstrations, make_session
+from tt_viz.tissue import tissue_frames
 from tt_viz.tracking import MaskPoses, fuse_tool_landmarks
 
 N_FRAMES, N_TEST = 40, 10
@@ -40,7 +40,7 @@ def _inputs(scenes, *, held_out_last: bool, tracks=None) -> list[SessionInput]:
 
 
 def _model(**kw) -> ToolTissueModel:
-    return ToolTissueModel(n_components=4, frames=("tissue", "image"), **kw)
+    return ToolTissueModel(n_components=4, task_frames=("tissue", "image"), **kw)
 
 
 def _run(inputs, settings: Settings | None = None, **kw) -> RunResult:
@@ -65,7 +65,7 @@ def _line_demo(T: int = 30) -> Demonstration:
         [np.column_stack([100 + 5 * t, 200 + 0 * t]), np.column_stack([300 + 5 * t, 200 + 0 * t])],
         axis=1,
     )
-    frames = reference_frames(means)
+    frames = tissue_frames(means)
     assert np.all(frames.spread[:, 1] == 0.0)  # the geometric mean of the spreads is 0
     tool_xy = np.column_stack([150 + 100 * t, 100 + 50 * np.sin(3 * t)])
     return Demonstration("line", k, t, tool_xy, 0.3 * t, frames)
@@ -77,12 +77,12 @@ def test_scale_with_two_regions_is_invertible():
     model = ToolTissueModel(n_components=3, scale=True).fit([demo])
     pred = model.predict(demo)
     assert np.isfinite(pred.xy).all()
-    s = tissue_scale(demo.frames)
-    np.testing.assert_allclose(s, np.sqrt(np.mean(demo.frames.spread**2, axis=1)) / 100.0)
+    s = tissue_scale(demo.tissue_frames)
+    np.testing.assert_allclose(s, np.sqrt(np.mean(demo.tissue_frames.spread**2, axis=1)) / 100.0)
     # The local samples are the image positions seen from a frame scaled by s.
     z = model.local_samples(demo)[:, 0]
-    back = np.einsum("tij,tj->ti", demo.frames.axes, z[:, 1:3]) * s[:, None]
-    np.testing.assert_allclose(back + demo.frames.origin, demo.tool_xy, atol=1e-9)
+    back = np.einsum("tij,tj->ti", demo.tissue_frames.axes, z[:, 1:3]) * s[:, None]
+    np.testing.assert_allclose(back + demo.tissue_frames.origin, demo.tool_xy, atol=1e-9)
     # Through the pipeline: sessions of two regions with --scale.
     scenes = [
         make_session(i, name=f"two_{i}", config=SceneConfig(n_frames=20, n_regions=2))
@@ -90,9 +90,12 @@ def test_scale_with_two_regions_is_invertible():
     ]
     run = _run(_inputs(scenes, held_out_last=True), scale=True)
     assert all(np.isfinite(r.prediction.xy).all() for r in run.sessions)
-    assert all((r.frames.spread[:, 1] < 1e-6 * r.frames.spread[:, 0]).all() for r in run.sessions)
+    assert all(
+        (r.tissue_frames.spread[:, 1] < 1e-6 * r.tissue_frames.spread[:, 0]).all()
+        for r in run.sessions
+    )
     # All region means at one point: refused with a clear message.
-    flat = reference_frames(np.full((4, 2, 2), 50.0))
+    flat = tissue_frames(np.full((4, 2, 2), 50.0))
     with pytest.raises(ValueError, match="no spread at frame 0"):
         tissue_scale(flat)
 
@@ -221,7 +224,7 @@ def test_tool_seen_from_the_landmarks_needs_the_tip_and_a_shaft_landmark(scenes)
 def test_relative_poses_are_the_model_local_samples_with_scale(scenes):
     run = _run(_inputs(scenes, held_out_last=True), scale=True)
     model = run.model
-    m = model.frame_kinds_.index("tissue")
+    m = model.task_frames_.index("tissue")
     for r, z_fit in zip(run.sessions[:2], model.training_samples_, strict=True):
         d = r.demonstration
         z = model.local_samples(d)
@@ -229,12 +232,14 @@ def test_relative_poses_are_the_model_local_samples_with_scale(scenes):
         np.testing.assert_allclose(r.relative_angle, np.arctan2(z[:, m, 4], z[:, m, 3]))
         np.testing.assert_array_equal(z_fit, z[~r.test])
         # The tissue frame's scale, applied to the local pose, gives the image pose back.
-        np.testing.assert_allclose(r.tissue_scale, tissue_scale(r.frames))
-        back = np.einsum("tij,tj->ti", r.frames.axes, r.relative_xy) * r.tissue_scale[:, None]
-        np.testing.assert_allclose(back + r.frames.origin, d.tool_xy, atol=1e-9)
-        pred = np.einsum("tij,tj->ti", r.frames.axes, r.predicted_relative_xy)
+        np.testing.assert_allclose(r.tissue_scale, tissue_scale(r.tissue_frames))
+        back = (
+            np.einsum("tij,tj->ti", r.tissue_frames.axes, r.relative_xy) * r.tissue_scale[:, None]
+        )
+        np.testing.assert_allclose(back + r.tissue_frames.origin, d.tool_xy, atol=1e-9)
+        pred = np.einsum("tij,tj->ti", r.tissue_frames.axes, r.predicted_relative_xy)
         np.testing.assert_allclose(
-            pred * r.tissue_scale[:, None] + r.frames.origin, r.prediction.xy, atol=1e-9
+            pred * r.tissue_scale[:, None] + r.tissue_frames.origin, r.prediction.xy, atol=1e-9
         )
 
 
@@ -298,8 +303,10 @@ def _assert_identical(a: RunResult, b: RunResult) -> None:
         np.testing.assert_array_equal(x, y)  # to the last bit
     for ra, rb in zip(a.sessions, b.sessions, strict=True):
         train = ~ra.test
-        np.testing.assert_array_equal(ra.frames.origin[train], rb.frames.origin[train])
-        np.testing.assert_array_equal(ra.frames.axes[train], rb.frames.axes[train])
+        np.testing.assert_array_equal(
+            ra.tissue_frames.origin[train], rb.tissue_frames.origin[train]
+        )
+        np.testing.assert_array_equal(ra.tissue_frames.axes[train], rb.tissue_frames.axes[train])
 
 
 @pytest.mark.parametrize("protocol", ["test-frames", "test", "both"])
@@ -351,10 +358,10 @@ def test_the_estimator_is_a_scikit_learn_estimator():
     from sklearn.base import clone
     from sklearn.utils._param_validation import InvalidParameterError
 
-    model = ToolTissueModel(6, frames=("tissue", "region:0"), scale=True, reg_covar=1e-4)
+    model = ToolTissueModel(6, task_frames=("tissue", "region:0"), scale=True, reg_covar=1e-4)
     copy = clone(model)
     assert copy.get_params() == model.get_params()
-    assert copy.get_params()["frames"] == ("tissue", "region:0") and copy.n_components == 6
+    assert copy.get_params()["task_frames"] == ("tissue", "region:0") and copy.n_components == 6
     fitted = _model().fit([_line_demo()])
     assert not hasattr(clone(fitted), "tpgmm_")  # clone copies the settings, not the fit
     assert copy.set_params(n_components=3) is copy and copy.n_components == 3
@@ -369,8 +376,8 @@ def test_the_estimator_is_a_scikit_learn_estimator():
     ):
         with pytest.raises(InvalidParameterError, match=message):
             ToolTissueModel(**bad).fit([_line_demo()])
-    with pytest.raises(ValueError, match="frames must be distinct names"):
-        ToolTissueModel(frames=("tissue", "tissue")).fit([_line_demo()])
+    with pytest.raises(ValueError, match="task frames must be distinct names"):
+        ToolTissueModel(task_frames=("tissue", "tissue")).fit([_line_demo()])
 
 
 def test_relative_poses_are_in_the_frame_of_the_model_selection_chose(scenes):
@@ -394,7 +401,7 @@ def test_relative_poses_are_in_the_frame_of_the_model_selection_chose(scenes):
         xy, angle = run.model.tissue_pose(r.demonstration)
         np.testing.assert_array_equal(r.relative_xy, xy)
         np.testing.assert_array_equal(r.relative_angle, angle)
-        np.testing.assert_array_equal(r.tissue_scale, tissue_scale(r.frames))
+        np.testing.assert_array_equal(r.tissue_scale, tissue_scale(r.tissue_frames))
         assert not np.allclose(r.tissue_scale, 1.0)
 
 

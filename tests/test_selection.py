@@ -11,7 +11,6 @@ import pytest
 from sklearn.exceptions import ConvergenceWarning
 
 from tt_viz.benchmark import VARIANTS, loso_splits, paper_split, protocol_rows
-from tt_viz.frames import ReferenceFrames, reference_frames
 from tt_viz.interaction import Demonstration, ToolTissueModel
 from tt_viz.model import TPGMM, gmr
 from tt_viz.pipeline import SessionInput, Settings, run_pipeline
@@ -24,10 +23,11 @@ from tt_viz.selection import (
     training_folds,
 )
 from tt_viz.synthetic import make_demonstrations
+from tt_viz.tissue import TissueFrames, tissue_frames
 
 
-def _identity_frames(T: int) -> ReferenceFrames:
-    return ReferenceFrames(
+def _identity_frames(T: int) -> TissueFrames:
+    return TissueFrames(
         origin=np.zeros((T, 2)),
         angle=np.zeros(T),
         axes=np.broadcast_to(np.eye(2), (T, 2, 2)).copy(),
@@ -266,7 +266,7 @@ def _region_demo(rng: np.random.Generator, name: str, T: int = 60) -> Demonstrat
     r0 = np.array([150.0, 200.0]) + rng.uniform(-20, 20, 2) + 0 * t[:, None]
     r1 = np.array([350.0, 220.0]) + rng.uniform(-20, 20, 2) + drift
     means = np.stack([r0, r1], axis=1)
-    frames = reference_frames(means)
+    frames = tissue_frames(means)
     offset = np.column_stack([-30 + 60 * t, 20 - 10 * t])
     tool = r1 + np.einsum("tij,tj->ti", frames.axes, offset)
     angle = frames.angle + 0.4
@@ -281,7 +281,7 @@ def test_a_tool_fixed_to_one_region_is_predicted_exactly_in_that_region_frame():
     def error(frames):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
-            m = ToolTissueModel(2, frames=frames).fit(demos)
+            m = ToolTissueModel(2, task_frames=frames).fit(demos)
         p = m.predict(new)
         return np.linalg.norm(p.xy - new.tool_xy, axis=1).max(), m
 
@@ -290,7 +290,7 @@ def test_a_tool_fixed_to_one_region_is_predicted_exactly_in_that_region_frame():
     assert err_region < 0.5 and err_tissue > 5.0
     assert not m.predict(new).extrapolated.any()
     with pytest.raises(ValueError, match="2 regions"):
-        ToolTissueModel(2, frames=("region:2",)).fit(demos)
+        ToolTissueModel(2, task_frames=("region:2",)).fit(demos)
 
 
 def test_plain_reference_on_a_small_case():

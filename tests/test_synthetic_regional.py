@@ -14,7 +14,6 @@ import pytest
 from click.testing import CliRunner
 
 from tt_viz.cli import main
-from tt_viz.frames import relative_pose
 from tt_viz.geometry.se2 import apply_transform, invert, wrap_angle
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.io.session import load_session
@@ -27,6 +26,7 @@ from tt_viz.synthetic_regional import (
     make_regional_session,
     write_regional_session,
 )
+from tt_viz.tissue import relative_pose
 
 SHORT = RegionalConfig(n_frames=30)
 CLEAN = RegionalConfig(n_frames=30, noise_sigma=0.0, flicker=0.0, vignette=0.0)

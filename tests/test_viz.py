@@ -273,7 +273,7 @@ def test_reference_frame_arrows_equal_axes_times_spread(recorded):
         rows = read_columns(recorded.path, paths.reference_frame(r.name))
         vectors = _arr(rows["Arrows2D:vectors"])  # (T, 2, 2): e1 * s1, e2 * s2
         origins = _arr(rows["Arrows2D:origins"])
-        f = r.frames
+        f = r.tissue_frames
         np.testing.assert_allclose(vectors[:, 0], f.axes[:, :, 0] * f.spread[:, :1], **F32)
         np.testing.assert_allclose(vectors[:, 1], f.axes[:, :, 1] * f.spread[:, 1:], **F32)
         np.testing.assert_allclose(origins[:, 0], f.origin, **F32)
@@ -316,7 +316,7 @@ def _rotation_rows(rows) -> np.ndarray:
 
 def test_transform_hierarchy_image_tissue_tool(recorded):
     for r in recorded.result.sessions:
-        f = r.frames
+        f = r.tissue_frames
         rows = read_columns(recorded.path, paths.tissue_frame(r.name))
         t = _arr(rows["Transform3D:translation"])[:, 0]
         np.testing.assert_allclose(t[:, :2], f.origin, **F32)
@@ -364,7 +364,9 @@ def test_model_components_and_training_data(recorded):
             if kind == "image":
                 local = d.tool_xy
             else:
-                local = np.einsum("tji,tj->ti", d.frames.axes, d.tool_xy - d.frames.origin)
+                local = np.einsum(
+                    "tji,tj->ti", d.tissue_frames.axes, d.tool_xy - d.tissue_frames.origin
+                )
             expected.append(np.column_stack([local, TIME_SCALE_PX * d.t]))
         np.testing.assert_allclose(data, np.concatenate(expected), rtol=0, atol=5e-3)
         assert data.shape[0] == model.n_training_frames_
@@ -402,7 +404,7 @@ def test_series_equal_gmr_and_observations(recorded):
 
 def test_frame_conditioning_series_and_metrics(recorded):
     for r in recorded.result.sessions:
-        f = r.frames
+        f = r.tissue_frames
         rows = read_columns(recorded.path, paths.frame_plot(r.name, "conditioning"))
         assert rows["frame"] == list(range(N_FRAMES))
         np.testing.assert_array_equal(_arr(rows["Scalars:scalars"])[:, 0], f.conditioning)
@@ -435,7 +437,7 @@ def test_logging_changes_no_numbers(recorded):
         np.testing.assert_array_equal(a.prediction.xy, b.prediction.xy)
         np.testing.assert_array_equal(a.prediction.xy_covariance, b.prediction.xy_covariance)
         np.testing.assert_array_equal(a.prediction.angle, b.prediction.angle)
-        np.testing.assert_array_equal(a.frames.axes, b.frames.axes)
+        np.testing.assert_array_equal(a.tissue_frames.axes, b.tissue_frames.axes)
     np.testing.assert_array_equal(plain.model.tpgmm_.means_, recorded.result.model.tpgmm_.means_)
 
 

@@ -33,10 +33,10 @@ VARIANTS: dict[str, ModelFactory] = {
     "tt-viz default": lambda K: SelectedModel(),
     "tissue": lambda K: ToolTissueModel(K),
     "tissue scaled": lambda K: ToolTissueModel(K, scale=True),
-    "tissue+image": lambda K: ToolTissueModel(K, frames=("tissue", "image"), scale=True),
-    "region:0": lambda K: ToolTissueModel(K, frames=("region:0",), scale=True),
-    "tissue+region:0": lambda K: ToolTissueModel(K, frames=("tissue", "region:0"), scale=True),
-    "image only": lambda K: ToolTissueModel(K, frames=("image",)),
+    "tissue+image": lambda K: ToolTissueModel(K, task_frames=("tissue", "image"), scale=True),
+    "region:0": lambda K: ToolTissueModel(K, task_frames=("region:0",), scale=True),
+    "tissue+region:0": lambda K: ToolTissueModel(K, task_frames=("tissue", "region:0"), scale=True),
+    "image only": lambda K: ToolTissueModel(K, task_frames=("image",)),
 }
 """The models of each table, by row label (``tt-viz default`` is the selected model)."""
 

@@ -13,7 +13,7 @@ import click
 import numpy as np
 from numpy.typing import NDArray
 
-from tt_viz.interaction import ToolTissueModel, check_frame_kinds
+from tt_viz.interaction import ToolTissueModel, check_task_frames
 from tt_viz.io.atomic import atomic_copy
 from tt_viz.io.errors import InputError
 from tt_viz.io.outputs import (
@@ -63,19 +63,20 @@ def _model_options(f):
         help="TP-GMM components (default: chosen by model selection; 8 with --no-select).",
     )(f)
     f = click.option(
-        "--frames",
-        "frame_kinds",
+        "--task-frames",
+        "task_frames",
         default=None,
         help="Task frames, comma-separated from: tissue, image, region:J (region J, 0-based) "
         "(default: chosen by model selection; tissue with --no-select).",
     )(f)
+    f = _deprecated_alias("--frames", "task_frames_old", "--task-frames")(f)
     f = click.option(
         "--select/--no-select",
         default=True,
         show_default=True,
         help="Choose components, regularisation and task frames (one session: also the "
         "extrapolation rule) by held-out prediction error on the training data (--components, "
-        "--frames, --scale fix their part).",
+        "--task-frames, --scale fix their part).",
     )(f)
     f = click.option(
         "--clusters",
@@ -94,25 +95,45 @@ def _model_options(f):
     return f
 
 
-def _parse_frames(value: str) -> tuple[str, ...]:
+def _deprecated_alias(old: str, dest: str, new: str, **kwargs: object):
+    """A hidden option ``old`` kept for one release beside its new name ``new``: read it with
+    :func:`_renamed`, which warns."""
+    return click.option(old, dest, default=None, hidden=True, help=f"Deprecated: {new}.", **kwargs)
+
+
+def _renamed(new_value, old_value, old: str, new: str):
+    """The value of an option renamed from ``old`` to ``new`` (the new name wins when both are
+    given); warns on stderr when the old name is used."""
+    if old_value is None:
+        return new_value
+    click.echo(
+        f"warning: {old} is deprecated and will be removed in the next release; use {new}",
+        err=True,
+    )
+    if new_value is not None and new_value != old_value:
+        raise click.UsageError(f"{old} and {new} name the same option; give only {new}")
+    return old_value
+
+
+def _parse_task_frames(value: str) -> tuple[str, ...]:
     kinds = tuple(k.strip() for k in value.split(",") if k.strip())
     try:
-        return check_frame_kinds(kinds)
+        return check_task_frames(kinds)
     except ValueError:
         raise click.BadParameter(
             f"expected distinct names from tissue, image, region:J; got {value!r}",
-            param_hint="--frames",
+            param_hint="--task-frames",
         ) from None
 
 
 def _model_and_selection(
-    n_components: int | None, frame_kinds: str | None, scale: bool | None, select: bool
+    n_components: int | None, task_frames: str | None, scale: bool | None, select: bool
 ) -> tuple[ToolTissueModel, ModelSelection | None]:
     """The model, and the selection that sets what the user did not fix (None: no selection)."""
-    kinds = _parse_frames(frame_kinds) if frame_kinds is not None else None
+    kinds = _parse_task_frames(task_frames) if task_frames is not None else None
     model = ToolTissueModel(
         n_components=n_components if n_components is not None else 8,
-        frames=kinds if kinds is not None else ("tissue",),
+        task_frames=kinds if kinds is not None else ("tissue",),
         scale=bool(scale),
     )
     if not select:
@@ -356,7 +377,7 @@ def _execute(
             spawn,
             connect,
             [s.name for s in sessions],
-            model.frames,
+            model.task_frames,
         )
         result = run_pipeline(
             sessions,
@@ -443,7 +464,10 @@ def main() -> None:
     help="Output folder.",
 )
 @click.option("--sessions", "n_sessions", type=click.IntRange(2, 20), default=5, show_default=True)
-@click.option("--frames", "n_frames", type=click.IntRange(10, 2000), default=156, show_default=True)
+@click.option(
+    "--n-frames", "n_frames", type=click.IntRange(10, 2000), default=None, help="[default: 156]"
+)
+@_deprecated_alias("--frames", "n_frames_old", "--n-frames", type=click.IntRange(10, 2000))
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option(
     "--components", "n_components", type=click.IntRange(1, 200), default=8, show_default=True
@@ -456,7 +480,8 @@ def main() -> None:
 def demo(
     out: Path,
     n_sessions: int,
-    n_frames: int,
+    n_frames: int | None,
+    n_frames_old: int | None,
     seed: int,
     n_components: int,
     gt_tracks: bool,
@@ -472,6 +497,7 @@ def demo(
     """
     from tt_viz.synthetic import make_demonstrations
 
+    n_frames = _renamed(n_frames, n_frames_old, "--frames", "--n-frames") or 156
     echo = _Echo(quiet)
     echo(f"tt-viz demo: {n_sessions} synthetic sessions x {n_frames} frames (seed {seed})")
     scenes = make_demonstrations(n_sessions, n_frames=n_frames, seed=seed)
@@ -536,7 +562,8 @@ def run(
     video: Path | None,
     out: Path,
     n_components: int | None,
-    frame_kinds: str | None,
+    task_frames: str | None,
+    task_frames_old: str | None,
     select: bool,
     n_clusters: int | None,
     scale: bool | None,
@@ -549,7 +576,8 @@ def run(
     from tt_viz.io.session import load_session
 
     echo = _Echo(quiet)
-    model, selection = _model_and_selection(n_components, frame_kinds, scale, select)
+    task_frames = _renamed(task_frames, task_frames_old, "--frames", "--task-frames")
+    model, selection = _model_and_selection(n_components, task_frames, scale, select)
     if not test_sessions and test_frames is None:
         raise click.UsageError("nothing to test: give --test SESSION or --test-frames N")
     if video is not None and len(sessions) + len(test_sessions) != 1:

@@ -17,7 +17,7 @@ affine map ``x = A_m z + b_m`` from its local coordinates to the image:
 The rotation of a region frame is deliberately the tissue frame's, not the region's own: a
 region's own orientation (its landmarks' PCA, or a Kabsch fit of them) is ill-conditioned for
 the small, near-isotropic groups of landmarks a region holds, while the tissue frame's is
-estimated from all region means (see :func:`tt_viz.frames.reference_frames`).
+estimated from all region means (see :func:`tt_viz.tissue.tissue_frames`).
 
 Reproduction for a new demonstration runs GMR on ``t`` in each frame, maps each result into the
 image with that demonstration's frames and fuses them by a product of Gaussians. The predicted
@@ -35,13 +35,13 @@ from numbers import Integral, Real
 from typing import Any, ClassVar
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from sklearn.base import BaseEstimator
 from sklearn.utils._param_validation import Interval, StrOptions
 
-from tt_viz.frames import ReferenceFrames
 from tt_viz.model import TPGMM, angle_gaussian_from_direction, to_local
 from tt_viz.model.extrapolation import EXTRAPOLATION_RULES
+from tt_viz.tissue import TissueFrames
 
 Array = NDArray[np.float64]
 FRAME_KINDS = ("tissue", "image")
@@ -69,7 +69,7 @@ def region_index(kind: str) -> int | None:
     return int(tail)
 
 
-def check_frame_kinds(kinds: Sequence[str]) -> tuple[str, ...]:
+def check_task_frames(kinds: Sequence[str]) -> tuple[str, ...]:
     """Validate a task-frame list: non-empty, distinct, each ``"tissue"``, ``"image"`` or
     ``"region:j"``; returns it as a tuple."""
     kinds = tuple(kinds)
@@ -79,7 +79,8 @@ def check_frame_kinds(kinds: Sequence[str]) -> tuple[str, ...]:
             ok = ok and region_index(k) is not None
     if not ok:
         raise ValueError(
-            f"frames must be distinct names from {FRAME_KINDS} or 'region:<index>', got {kinds}"
+            f"task frames must be distinct names from {FRAME_KINDS} or 'region:<index>', "
+            f"got {kinds}"
         )
     return kinds
 
@@ -87,6 +88,12 @@ def check_frame_kinds(kinds: Sequence[str]) -> tuple[str, ...]:
 _D = 5  # t, x, y, cos, sin
 _OUT = (1, 2, 3, 4)
 SCALE_REF = 100.0  # px: with scale=True, local positions are in units of (tissue spread / 100)
+
+
+def normalised_time(frame: ArrayLike, n_frames: int) -> Array:
+    """Normalised time ``t = frame / (n_frames - 1)`` in [0, 1] of frame numbers (0-based), the
+    model's input (0 for a one-frame session)."""
+    return np.asarray(frame, dtype=np.float64) / max(int(n_frames) - 1, 1)
 
 
 @dataclass(frozen=True)
@@ -100,7 +107,7 @@ class Demonstration:
     t : shape (T,), normalised time ``frame / (n_frames - 1)``.
     tool_xy : shape (T, 2), tool tip in pixels; NaN allowed where ``tool_visible`` is False.
     tool_angle : shape (T,), tool angle, radians; NaN allowed where ``tool_visible`` is False.
-    frames : the tissue reference frames at those frames.
+    tissue_frames : the tissue reference frames at those frames.
     tool_visible : shape (T,), whether the tool pose was seen (a mask gave it, or the point
         tracker saw the tip and shaft); the model is fitted and scored on these frames only and
         predicts every frame. None (the default) means seen in every frame.
@@ -115,7 +122,7 @@ class Demonstration:
     t: Array
     tool_xy: Array
     tool_angle: Array
-    frames: ReferenceFrames
+    tissue_frames: TissueFrames
     # None is replaced by the default arrays on construction: never None afterwards.
     tool_visible: NDArray[np.bool_] | None = None
     tool_confidence: Array | None = None
@@ -150,14 +157,14 @@ class Demonstration:
 
     def subset(self, mask: NDArray[np.bool_]) -> Demonstration:
         """The frames where ``mask`` (shape (T,)) is True (times are kept, not renormalised)."""
-        f = self.frames
+        f = self.tissue_frames
         return Demonstration(
             name=self.name,
             frame=self.frame[mask],
             t=self.t[mask],
             tool_xy=self.tool_xy[mask],
             tool_angle=self.tool_angle[mask],
-            frames=ReferenceFrames(
+            tissue_frames=TissueFrames(
                 origin=f.origin[mask], angle=f.angle[mask], axes=f.axes[mask], spread=f.spread[mask]
             ),
             tool_visible=self.tool_visible[mask],
@@ -202,7 +209,7 @@ def samples(demo: Demonstration) -> Array:
     return np.column_stack([demo.t, demo.tool_xy, np.cos(demo.tool_angle), np.sin(demo.tool_angle)])
 
 
-def tissue_scale(frames: ReferenceFrames) -> Array:
+def tissue_scale(frames: TissueFrames) -> Array:
     """Scale of the tissue frame's position block with ``scale=True``, shape (T,), unitless.
 
     The root mean square of the tissue's two principal spreads, divided by ``SCALE_REF`` pixels:
@@ -247,7 +254,7 @@ def task_parameters(
                 f"unknown task frame {kind!r}; expected one of {FRAME_KINDS} or 'region:<index>'"
             )
         if j is None:
-            origin = demo.frames.origin
+            origin = demo.tissue_frames.origin
         else:
             if demo.region_means is None:
                 raise ValueError(f"task frame {kind!r} needs the demonstration's region_means")
@@ -257,9 +264,9 @@ def task_parameters(
                     f"{demo.region_means.shape[1]} regions"
                 )
             origin = demo.region_means[:, j]
-        R = demo.frames.axes
+        R = demo.tissue_frames.axes
         if s is None:
-            s = tissue_scale(demo.frames) if scale else np.ones(T)
+            s = tissue_scale(demo.tissue_frames) if scale else np.ones(T)
         A[:, m, 1:3, 1:3] = R * s[:, None, None]
         A[:, m, 3:5, 3:5] = R
         b[:, m, 1:3] = origin
@@ -295,7 +302,8 @@ class ToolTissueModel(BaseEstimator):
     Parameters
     ----------
     n_components : number of Gaussian components.
-    frames : task frames, a subset of ``("tissue", "image")`` in any order. The default is the
+    task_frames : the task frames, distinct names among ``"tissue"``, ``"image"`` and
+        ``"region:j"``, in any order. The default is the
         paper's: the tissue frame alone. Adding the image frame makes the reproduction a product
         of both frames' Gaussians (Calinon's TP-GMM); with only a few demonstrations the image
         frame's covariances are underestimated and pull the fused prediction towards the
@@ -318,7 +326,7 @@ class ToolTissueModel(BaseEstimator):
 
     _parameter_constraints: ClassVar[dict[str, list[Any]]] = {
         "n_components": [Interval(Integral, 1, None, closed="left")],
-        "frames": ["array-like"],
+        "task_frames": ["array-like"],
         "init": [StrOptions({"quantile", "time", "kmeans"})],
         "reg_covar": [Interval(Real, 0.0, None, closed="left")],
         "reg_type": [StrOptions({"relative", "absolute"})],
@@ -334,7 +342,7 @@ class ToolTissueModel(BaseEstimator):
         self,
         n_components: int = 8,
         *,
-        frames: Sequence[str] = ("tissue",),
+        task_frames: Sequence[str] = ("tissue",),
         init: str = "quantile",
         reg_covar: float = 1e-3,
         reg_type: str = "relative",
@@ -346,7 +354,7 @@ class ToolTissueModel(BaseEstimator):
         random_state: int | None = 0,
     ) -> None:
         self.n_components = n_components
-        self.frames = frames
+        self.task_frames = task_frames
         self.init = init
         self.reg_covar = reg_covar
         self.reg_type = reg_type
@@ -357,19 +365,19 @@ class ToolTissueModel(BaseEstimator):
         self.tol = tol
         self.random_state = random_state
 
-    def _check_frames(self) -> tuple[str, ...]:
-        return check_frame_kinds(self.frames)
+    def _check_task_frames(self) -> tuple[str, ...]:
+        return check_task_frames(self.task_frames)
 
     def local_samples(self, demo: Demonstration) -> Array:
         """The demonstration's samples in each of the model's task frames, shape (T, P, 5).
 
-        Row ``[t, x, y, cos, sin]`` per frame and task frame (``frames`` order), with positions
+        Row ``[t, x, y, cos, sin]`` per frame and task frame (``task_frames`` order), with positions
         in that frame's units (pixels; with ``scale``, tissue-spread units in the tissue frame).
         These are exactly what :meth:`fit` runs EM on; rows where the tool was not seen are NaN.
         """
-        return _local_samples(demo, self._check_frames(), self.scale)
+        return _local_samples(demo, self._check_task_frames(), self.scale)
 
-    def tissue_scale(self, frames: ReferenceFrames) -> Array:
+    def tissue_scale(self, frames: TissueFrames) -> Array:
         """Scale of the tissue frame's positions per frame, shape (T,): :func:`tissue_scale`
         with ``scale``, else 1 (a frame's local position ``p`` is at ``origin + s R p``)."""
         return tissue_scale(frames) if self.scale else np.ones(frames.origin.shape[0])
@@ -409,7 +417,7 @@ class ToolTissueModel(BaseEstimator):
         Attributes set
         --------------
         tpgmm_ : the fitted :class:`tt_viz.model.TPGMM`.
-        frame_kinds_ : the task frames, in order.
+        task_frames_ : the task frames, in order.
         training_samples_ : tuple of arrays of shape (n_i, P, 5), per demonstration the local
             samples EM ran on (see :meth:`local_samples`; seen frames only).
         training_frames_ : tuple of arrays of shape (n_i,), their frame numbers.
@@ -421,7 +429,7 @@ class ToolTissueModel(BaseEstimator):
         self._validate_params()
         if not demos:
             raise ValueError("fit needs at least one demonstration")
-        kinds = self._check_frames()
+        kinds = self._check_task_frames()
         local = [_local_samples(d, kinds, self.scale) for d in demos]
         seen = [
             d.tool_visible & np.isfinite(z).all(axis=(1, 2))
@@ -443,7 +451,7 @@ class ToolTissueModel(BaseEstimator):
             tol=self.tol,
             random_state=self.random_state,
         ).fit(Z, progress=progress)
-        self.frame_kinds_ = kinds
+        self.task_frames_ = kinds
         self.training_samples_ = per_demo
         self.training_frames_ = tuple(d.frame[ok] for d, ok in zip(demos, seen, strict=True))
         self.n_training_frames_ = int(Z.shape[0])
@@ -459,7 +467,7 @@ class ToolTissueModel(BaseEstimator):
         """Predict the tool pose at every one of the demonstration's times from its tissue
         frames alone (the observed tool pose is not used, seen or not)."""
         self._check_fitted()
-        A, b = task_parameters(demo, self.frame_kinds_, scale=self.scale)
+        A, b = task_parameters(demo, self.task_frames_, scale=self.scale)
         rep = self.tpgmm_.predict(
             demo.t[:, None],
             A,

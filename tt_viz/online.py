@@ -388,7 +388,7 @@ class OnlinePredictor(BaseEstimator):
                 ),
             )
         if self.offset:
-            A, _ = task_parameters(demo, self.model_.frame_kinds_, scale=self.model_.scale)
+            A, _ = task_parameters(demo, self.model_.task_frames_, scale=self.model_.scale)
             shift = np.einsum("tij,tj->ti", A[:, 0, 1:3, 1:3], plan["offset_xy"])
             pose = replace(
                 pose,

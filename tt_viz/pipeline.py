@@ -17,22 +17,22 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tt_viz.evaluate import Errors, holdout_last, session_errors, summarise
-from tt_viz.frames import (
-    PROCESS_NOISE_PX2,
-    ReferenceFrames,
-    RegionGaussians,
-    Regions,
-    assign_regions,
-    frame_ranges,
-    reference_frames,
-    region_gaussians,
-)
 from tt_viz.geometry import angle_from_direction
-from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel
+from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel, normalised_time
 from tt_viz.io.landmarks import Annotation
 from tt_viz.io.tracks import ToolPose, Tracks
 from tt_viz.online import OnlinePrediction, OnlinePredictor
 from tt_viz.selection import ModelSelection, SelectionResult
+from tt_viz.tissue import (
+    PROCESS_NOISE_PX2,
+    RegionGaussians,
+    Regions,
+    TissueFrames,
+    assign_regions,
+    frame_ranges,
+    region_gaussians,
+    tissue_frames,
+)
 
 if TYPE_CHECKING:
     from tt_viz.io.session import Session
@@ -149,7 +149,7 @@ class PreparedSession:
     tracks: Tracks
     regions: Regions
     gaussians: RegionGaussians
-    frames: ReferenceFrames
+    tissue_frames: TissueFrames
     demonstration: Demonstration
     test: NDArray[np.bool_]
 
@@ -202,7 +202,7 @@ class Observer(Protocol):
         session: SessionInput,
         regions: Regions,
         gaussians: RegionGaussians,
-        frames: ReferenceFrames,
+        frames: TissueFrames,
         tissue_scale: Array | None = None,
     ) -> None: ...
     def tool_ready(
@@ -231,7 +231,7 @@ class NullObserver:
         session: SessionInput,
         regions: Regions,
         gaussians: RegionGaussians,
-        frames: ReferenceFrames,
+        frames: TissueFrames,
         tissue_scale: Array | None = None,
     ) -> None:
         pass
@@ -285,11 +285,11 @@ def tissue_stage(
     *,
     session: str | None = None,
     segments: NDArray[np.integer] | None = None,
-) -> tuple[Regions, RegionGaussians, ReferenceFrames]:
+) -> tuple[Regions, RegionGaussians, TissueFrames]:
     """Regions, per-region Gaussians and the PCA reference frame of one session's tracks.
 
     Never raises because points are hidden: regions with too few visible points keep their last
-    Gaussian (see :func:`tt_viz.frames.region_gaussians`) and do not turn the reference frame
+    Gaussian (see :func:`tt_viz.tissue.region_gaussians`) and do not turn the reference frame
     (their ``valid`` flags weight the rotation estimate). ``session`` names the session in the
     warnings about a region never valid and about a layout too isotropic for a PCA frame (see
     :func:`frame_conditioning_summary`). With ``segments`` (T,) (e.g. 0 for training frames, 1
@@ -315,7 +315,7 @@ def tissue_stage(
     gaussians = parts[0] if len(parts) == 1 else _concatenate_gaussians(parts)
     candidates = np.zeros(tracks.n_frames, dtype=bool)
     candidates[runs[0]] = True
-    frames = reference_frames(
+    frames = tissue_frames(
         gaussians.means, gaussians.covariances, weights=gaussians.valid, candidates=candidates
     )
     summary = frame_conditioning_summary(frames)
@@ -336,12 +336,12 @@ def _concatenate_gaussians(parts: Sequence[RegionGaussians]) -> RegionGaussians:
     )
 
 
-def frame_conditioning_summary(frames: ReferenceFrames) -> dict[str, object]:
+def frame_conditioning_summary(frames: TissueFrames) -> dict[str, object]:
     """How well the region layout defines PCA axes over a session (metrics ``frame_conditioning``).
 
     Keys: ``threshold`` (the frames' ``min_conditioning``); ``min``, ``median``, ``max`` of the
     per-frame conditioning ``(l1 - l2) / (l1 + l2)`` (0 isotropic, 1 collinear; see
-    :attr:`tt_viz.frames.ReferenceFrames.conditioning`); ``fraction_below`` the threshold;
+    :attr:`tt_viz.tissue.TissueFrames.conditioning`); ``fraction_below`` the threshold;
     ``reference_frame`` (whose PCA axes define the orientation); ``coherence_min`` (the worst
     Kabsch fit of a frame's layout to the reference's, None for one region);
     ``pca_offset_max_deg`` (the largest angle between the frame and its own PCA axes where those
@@ -370,7 +370,7 @@ def frame_conditioning_summary(frames: ReferenceFrames) -> dict[str, object]:
     }
 
 
-def _isotropy_message(session: str | None, frames: ReferenceFrames) -> str:
+def _isotropy_message(session: str | None, frames: TissueFrames) -> str:
     """The warning for a session whose layout is too isotropic for a PCA frame."""
     c, threshold = np.asarray(frames.conditioning), frames.min_conditioning
     who = f"session {session!r}" if session else "the session"
@@ -423,7 +423,7 @@ def tool_stage(
     name: str,
     annotation: Annotation,
     tracks: Tracks,
-    frames: ReferenceFrames,
+    frames: TissueFrames,
     region_means: Array | None = None,
 ) -> Demonstration:
     """The demonstration of one session: times, the observed tool pose (seen flags and
@@ -435,10 +435,10 @@ def tool_stage(
     return Demonstration(
         name=name,
         frame=k,
-        t=k / max(T - 1, 1),
+        t=normalised_time(k, T),
         tool_xy=pose.tip,
         tool_angle=pose.angle,
-        frames=frames,
+        tissue_frames=frames,
         tool_visible=pose.seen,
         tool_confidence=pose.confidence,
         region_means=region_means,
@@ -487,6 +487,13 @@ def _check_horizons(horizons: Sequence[int]) -> tuple[int, ...]:
     if any(not isinstance(k, int | np.integer) or k < 1 for k in ks):
         raise ValueError(f"horizons must be integers >= 1 frame, got {list(horizons)}")
     return tuple(int(k) for k in ks)
+
+
+def model_settings(model: ToolTissueModel) -> dict[str, object]:
+    """The model's parameters as metrics.json's ``model`` block holds them: the task frames as a
+    list under the file's key ``frames``."""
+    params = model.get_params()
+    return {"frames": list(params.pop("task_frames")), **params}
 
 
 def online_summary(
@@ -628,7 +635,7 @@ def run_pipeline(
             **vars(p),
             relative_xy=rel_xy,
             relative_angle=rel_angle,
-            tissue_scale=model.tissue_scale(p.frames),
+            tissue_scale=model.tissue_scale(p.tissue_frames),
             prediction=pred,
             errors=errors,
             predicted_relative_xy=pred_rel_xy,
@@ -663,13 +670,12 @@ def run_pipeline(
                 },
                 "extrapolated_frames": _extrapolated(r),
                 "tracking": _tracking_summary(r),
-                "frame_conditioning": frame_conditioning_summary(r.frames),
+                "frame_conditioning": frame_conditioning_summary(r.tissue_frames),
             }
             for r in results
         },
         "model": {
-            **model.get_params(),
-            "frames": list(model.frames),
+            **model_settings(model),
             "n_iter": int(model.tpgmm_.n_iter_),
             "converged": bool(model.tpgmm_.converged_),
             "training_frames": model.n_training_frames_,

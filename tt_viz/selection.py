@@ -61,28 +61,34 @@ class Candidate:
 
     n_components: int
     reg_covar: float
-    frames: tuple[str, ...]
+    task_frames: tuple[str, ...]
     scale: bool
     extrapolation: str = "velocity"
 
     @property
     def frames_label(self) -> str:
         """``"tissue+region:0 (scaled)"``: the frame set as shown in tables."""
-        return "+".join(self.frames) + (" (scaled)" if self.scale else "")
+        return "+".join(self.task_frames) + (" (scaled)" if self.scale else "")
 
     @property
     def n_parameters(self) -> int:
         """Free parameters of the TP-GMM: K - 1 weights, per component and frame a mean (5)
         and a symmetric covariance (15)."""
-        P = len(self.frames)
+        P = len(self.task_frames)
         return (self.n_components - 1) + self.n_components * P * (_D + _D * (_D + 1) // 2)
+
+    def to_json(self) -> dict[str, object]:
+        """As in metrics.json's ``model_selection.chosen``: :meth:`params` with the task frames
+        as a list under ``frames`` (the file's key)."""
+        p = self.params()
+        return {"frames": list(p.pop("task_frames")), **p}
 
     def params(self) -> dict[str, object]:
         """The :class:`ToolTissueModel` parameters it sets."""
         return {
             "n_components": self.n_components,
             "reg_covar": self.reg_covar,
-            "frames": self.frames,
+            "task_frames": self.task_frames,
             "scale": self.scale,
             "extrapolation": self.extrapolation,
         }
@@ -138,12 +144,12 @@ class SelectionResult:
             "training_frames": self.n_training_frames,
             "tie_tolerance": self.tie_tolerance,
             "overridden": list(self.overridden),
-            "chosen": {**self.best.params(), "frames": list(self.best.frames)},
+            "chosen": self.best.to_json(),
             "candidates": [
                 {
                     "n_components": s.candidate.n_components,
                     "reg_covar": s.candidate.reg_covar,
-                    "frames": list(s.candidate.frames),
+                    "frames": list(s.candidate.task_frames),
                     "scale": s.candidate.scale,
                     "extrapolation": s.candidate.extrapolation,
                     "n_parameters": s.candidate.n_parameters,
@@ -497,9 +503,9 @@ class ModelSelection(BaseEstimator):
             stage1 = self._rank(
                 [self._score(Candidate(K0, r0, f, s, rule), folds, demos, 1) for f, s in sets]
             )
-            p1 = None if pref is None else Candidate(K0, r0, pref.frames, pref.scale, rule)
+            p1 = None if pref is None else Candidate(K0, r0, pref.task_frames, pref.scale, rule)
             chosen = self._pick(stage1, p1)
-            frames, scale = chosen.frames, chosen.scale
+            frames, scale = chosen.task_frames, chosen.scale
         else:
             frames, scale = sets[0]
         # Stage 2: K x regularisation for that frame set (stage 1's scores reused).

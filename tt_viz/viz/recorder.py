@@ -25,12 +25,12 @@ import numpy as np
 import rerun as rr
 from numpy.typing import NDArray
 
-from tt_viz.frames import ReferenceFrames, RegionGaussians, Regions, frame_ranges
 from tt_viz.interaction import Demonstration, ToolTissueModel
 from tt_viz.io.tracks import Tracks
 from tt_viz.model import gmr
 from tt_viz.pipeline import RunResult, SessionInput, SessionResult
 from tt_viz.selection import SelectionResult
+from tt_viz.tissue import RegionGaussians, Regions, TissueFrames, frame_ranges
 from tt_viz.viz import paths, shapes
 from tt_viz.viz.blueprint import make_blueprint
 from tt_viz.viz.columns import Columns, log_rows, send, t_permille, time_indexes
@@ -318,7 +318,7 @@ class RecordingObserver:
         session: SessionInput,
         regions: Regions,
         gaussians: RegionGaussians,
-        frames: ReferenceFrames,
+        frames: TissueFrames,
         tissue_scale: Array | None = None,
     ) -> None:
         """Landmarks (with their regions), region Gaussians, the PCA frame, 2D and 3D (the 3D
@@ -390,12 +390,12 @@ class RecordingObserver:
         )
         if result.selection is not None:
             self._log_selection(result.selection)
-        kinds = tuple(result.model.frame_kinds_)
+        kinds = tuple(result.model.task_frames_)
         stale = self._blueprint_kinds is not None and kinds != self._blueprint_kinds
         if not self._blueprint_sent or stale:  # selection may have chosen other task frames
             names = [s.name for s in result.sessions]
             self.rec.send_blueprint(
-                make_blueprint(names, frame_kinds=result.model.frame_kinds_),
+                make_blueprint(names, frame_kinds=result.model.task_frames_),
                 make_active=True,
                 make_default=True,
             )
@@ -612,7 +612,7 @@ class RecordingObserver:
                 width=width,
             )
 
-    def _log_reference_frame(self, name: str, frames: ReferenceFrames) -> None:
+    def _log_reference_frame(self, name: str, frames: TissueFrames) -> None:
         """The PCA frame as two arrows from its centre: spread_1 e1 and spread_2 e2."""
         T = frames.origin.shape[0]
         entity = paths.reference_frame(name)
@@ -634,7 +634,7 @@ class RecordingObserver:
             )
         )
 
-    def _log_frame_conditioning(self, name: str, frames: ReferenceFrames) -> None:
+    def _log_frame_conditioning(self, name: str, frames: TissueFrames) -> None:
         """The frame's conditioning per frame (0 isotropic, 1 collinear) and its threshold."""
         if frames.conditioning is None:
             return
@@ -659,7 +659,7 @@ class RecordingObserver:
         name: str,
         regions: Regions,
         gaussians: RegionGaussians,
-        frames: ReferenceFrames,
+        frames: TissueFrames,
         tissue_scale: Array | None = None,
     ) -> None:
         """Transform3D image -> tissue reference frame per frame (with the model's scale, so
@@ -836,7 +836,7 @@ class RecordingObserver:
     def _log_model(self, model: ToolTissueModel, training: Sequence[Demonstration]) -> None:
         """Per task frame: components over (x, y, t·s), their directions, data and GMR mean."""
         tp = model.tpgmm_
-        kinds = tuple(model.frame_kinds_)
+        kinds = tuple(model.task_frames_)
         self._frame_kinds = kinds
         local = model.training_samples_  # per demonstration, (n, P, 5): what EM ran on
         for m, kind in enumerate(kinds):
@@ -1190,7 +1190,7 @@ def open_recording(
     if connect is not None:
         if not spawn or connect != f"rerun+http://127.0.0.1:{spawn_port}/proxy":
             sinks.append(rr.GrpcSink(connect))
-    kinds = tuple(frame_kinds) if frame_kinds is not None else tuple(ToolTissueModel().frames)
+    kinds = tuple(frame_kinds) if frame_kinds is not None else tuple(ToolTissueModel().task_frames)
     blueprint = make_blueprint(sessions, frame_kinds=kinds) if sessions else None
     if sinks:
         rec.set_sinks(*sinks, default_blueprint=blueprint)

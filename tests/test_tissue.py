@@ -3,17 +3,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tt_viz.frames import (
+from tt_viz.geometry import apply_transform, rotation_matrix, transform_from_pose, wrap_angle
+from tt_viz.io.landmarks import Annotation, Landmark
+from tt_viz.tissue import (
     absolute_pose,
     assign_regions,
     frame_ranges,
-    reference_frames,
     region_gaussians,
     relative_pose,
+    tissue_frames,
     tool_pose,
 )
-from tt_viz.geometry import apply_transform, rotation_matrix, transform_from_pose, wrap_angle
-from tt_viz.io.landmarks import Annotation, Landmark
 
 
 def _annotation(points, clusters):
@@ -167,7 +167,7 @@ def test_reference_frame_recovers_rigid_motion():
     shift = np.stack([np.linspace(300, 350, T), np.linspace(250, 200, T)], -1)
     G = transform_from_pose(shift, angles)
     means = apply_transform(G, np.repeat(means0[None], T, 0))
-    f = reference_frames(means)
+    f = tissue_frames(means)
     np.testing.assert_allclose(
         f.origin, apply_transform(G, means0.mean(0)[None, None])[:, 0], atol=1e-9
     )
@@ -199,7 +199,7 @@ def test_reference_frame_never_flips_under_noise(seed, noise):
     means = apply_transform(G, np.repeat(means0[None], T, 0)) + rng.normal(
         scale=noise, size=(T, 4, 2)
     )
-    f = reference_frames(means)
+    f = tissue_frames(means)
     step = np.degrees(np.abs(wrap_angle(np.diff(f.angle))))
     assert step.max() < 20.0  # noise moves it a little, never by 90° or 180°
     np.testing.assert_allclose(wrap_angle(f.angle - f.angle[0] - (angles - angles[0])), 0, atol=0.1)
@@ -223,21 +223,21 @@ def test_reference_frame_keeps_axis_order_when_spreads_cross():
         )
         + 200.0
     )
-    f = reference_frames(means)
+    f = tissue_frames(means)
     np.testing.assert_allclose(np.abs(f.axes[:, :, 0] @ [1.0, 0.0]), 1.0, atol=1e-9)
 
 
 def test_reference_frame_two_regions_and_one_region():
     means = np.array([[[100.0, 100.0], [200.0, 200.0]]])
-    f = reference_frames(means)
+    f = tissue_frames(means)
     np.testing.assert_allclose(f.axes[0, :, 0], np.array([1, 1]) / np.sqrt(2))
     np.testing.assert_allclose(f.origin[0], [150, 150])
     cov = (rotation_matrix(0.4) @ np.diag([25.0, 4.0]) @ rotation_matrix(0.4).T)[None, None]
-    f1 = reference_frames(np.array([[[10.0, 20.0]]]), cov)
+    f1 = tissue_frames(np.array([[[10.0, 20.0]]]), cov)
     assert np.isclose(abs(np.cos(f1.angle[0] - 0.4)), 1.0)
     np.testing.assert_allclose(f1.spread[0], [5.0, 2.0])
     with pytest.raises(ValueError, match="covariances"):
-        reference_frames(np.array([[[10.0, 20.0]]]))
+        tissue_frames(np.array([[[10.0, 20.0]]]))
 
 
 def test_tool_pose_convention():

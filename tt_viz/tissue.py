@@ -244,7 +244,7 @@ def frame_ranges(flags: NDArray[np.bool_]) -> NDArray[np.intp]:
 
 
 CONDITIONING_THRESHOLD = 0.2
-"""Conditioning below which a frame's PCA axes are not trusted (see :func:`reference_frames`).
+"""Conditioning below which a frame's PCA axes are not trusted (see :func:`tissue_frames`).
 
 Conditioning is ``(l1 - l2) / (l1 + l2)`` of the scatter's eigenvalues ``l1 >= l2``: 0 for an
 isotropic layout (every direction is principal), 1 for collinear region means. 0.2 is a spread
@@ -279,8 +279,8 @@ def _principal(scatter: Array) -> tuple[Array, Array]:
 
 
 @dataclass(frozen=True)
-class ReferenceFrames:
-    """The tissue reference frame T_ref(t) per frame (see :func:`reference_frames`).
+class TissueFrames:
+    """The tissue reference frame T_ref(t) per frame (see :func:`tissue_frames`).
 
     Attributes
     ----------
@@ -296,7 +296,7 @@ class ReferenceFrames:
         together by hand.
     coherence : shape (T,), how well a rotation (with scale) about the centroid maps the
         reference frame's layout onto each frame's, in [0, 1] (1: a similarity motion; see
-        :func:`reference_frames`); NaN where it could not be estimated and for one region.
+        :func:`tissue_frames`); NaN where it could not be estimated and for one region.
         None for frames put together by hand.
     pca_offset : shape (T,), radians in [-pi/4, pi/4): from the frame's axes to the nearest
         axis of its own per-frame PCA, where the conditioning is at least the threshold (NaN
@@ -330,13 +330,13 @@ class ReferenceFrames:
         lo, hi = self.spread.min(axis=-1), self.spread.max(axis=-1)
         return lo / np.maximum(hi, 1e-12)
 
-    def subset(self, mask: NDArray[np.bool_] | NDArray[np.intp]) -> ReferenceFrames:
+    def subset(self, mask: NDArray[np.bool_] | NDArray[np.intp]) -> TissueFrames:
         """The frames selected by ``mask`` (a boolean mask or indices along T)."""
 
         def pick(a: Array | None) -> Array | None:
             return None if a is None else a[mask]
 
-        return ReferenceFrames(
+        return TissueFrames(
             origin=self.origin[mask],
             angle=self.angle[mask],
             axes=self.axes[mask],
@@ -349,14 +349,14 @@ class ReferenceFrames:
         )
 
 
-def reference_frames(
+def tissue_frames(
     region_means: Array,
     region_covariances: Array | None = None,
     *,
     weights: Array | None = None,
     min_conditioning: float = CONDITIONING_THRESHOLD,
     candidates: NDArray[np.bool_] | None = None,
-) -> ReferenceFrames:
+) -> TissueFrames:
     """The tissue reference frame per frame: PCA axes where they are defined, carried by the
     layout's rotation where they are not.
 
@@ -401,7 +401,7 @@ def reference_frames(
         e.g. :attr:`RegionGaussians.valid`, so that a region whose Gaussian is carried (its
         motion unobserved) does not turn the frame. A frame pair with fewer than two weighted
         regions falls back to all finite ones. Default: 1 for every finite mean.
-    min_conditioning : conditioning (see :attr:`ReferenceFrames.conditioning`) below which a
+    min_conditioning : conditioning (see :attr:`TissueFrames.conditioning`) below which a
         frame's PCA axes are not used, in [0, 1).
     candidates : shape (T,) bool, the frames that may be the reference ``r`` (default: all).
         The pipeline allows only training frames of a session, so that no training frame's axes
@@ -409,7 +409,7 @@ def reference_frames(
 
     Returns
     -------
-    ReferenceFrames, with the per-frame conditioning, the Kabsch coherence
+    TissueFrames, with the per-frame conditioning, the Kabsch coherence
     ``|sum_k w conj(z(r)) z(t)| / sqrt(sum_k w |z(r)|^2 sum_k w |z(t)|^2)``, the offset from
     the per-frame PCA axes and ``r``.
 
@@ -479,7 +479,7 @@ def reference_frames(
     pca_offset = np.where(good, _wrap_quarter(theta_pca - angle), np.nan)
     axes = rotation_matrix(angle)
     spread = np.sqrt(np.maximum(np.einsum("tia,tij,tja->ta", axes, scatter, axes), 0.0))
-    return ReferenceFrames(
+    return TissueFrames(
         origin=origin,
         angle=angle,
         axes=axes,
@@ -557,14 +557,14 @@ def tool_pose(tip: Array, shaft: Array) -> tuple[Array, Array]:
     return tip.copy(), angle_from_direction(tip - centroid)
 
 
-def relative_pose(xy: Array, angle: Array, frames: ReferenceFrames) -> tuple[Array, Array]:
+def relative_pose(xy: Array, angle: Array, frames: TissueFrames) -> tuple[Array, Array]:
     """Tool pose in the tissue frame: ``p_rel = R^T (xy - origin)``, ``angle_rel`` in (-pi, pi]."""
     d = np.asarray(xy, dtype=np.float64) - frames.origin
     p_rel = np.einsum("tji,tj->ti", frames.axes, d)
     return p_rel, wrap_angle(np.asarray(angle) - frames.angle)
 
 
-def absolute_pose(p_rel: Array, angle_rel: Array, frames: ReferenceFrames) -> tuple[Array, Array]:
+def absolute_pose(p_rel: Array, angle_rel: Array, frames: TissueFrames) -> tuple[Array, Array]:
     """Inverse of :func:`relative_pose`: tissue-frame pose back to image pixels and radians."""
     xy = np.einsum("tij,tj->ti", frames.axes, np.asarray(p_rel, dtype=np.float64)) + frames.origin
     return xy, wrap_angle(np.asarray(angle_rel) + frames.angle)
