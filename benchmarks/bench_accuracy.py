@@ -4,7 +4,7 @@ Run by hand: ``python benchmarks/bench_accuracy.py [--family own|regional] [--tr
 [--sessions 5] [--online]``.
 
 ``--family own`` (the default) makes the scenes with :mod:`tt_viz.synthetic`, whose assumptions
-match the model's; ``--family regional`` with :mod:`tt_viz.synthetic_regional`, which breaks them
+match the model's; ``--family regional`` with :mod:`tt_viz.synthetic.regional`, which breaks them
 (region-local motion, the tool defined in the working region's frame, paces within +-10 %, a
 camera zoom).
 
@@ -39,8 +39,7 @@ from tt_viz.evaluate import session_errors
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.online import OnlinePredictor
 from tt_viz.pipeline import SessionInput, Settings, run_pipeline
-from tt_viz.synthetic import make_demonstrations
-from tt_viz.synthetic_regional import make_regional_demonstrations
+from tt_viz.synthetic import make_demonstrations, make_regional_demonstrations, session_input
 
 FAMILIES = {"own": make_demonstrations, "regional": make_regional_demonstrations}
 
@@ -89,7 +88,7 @@ def _checks(rows: list[Row], checks_px: float | None) -> None:
 
 def _inputs(scenes, held_out: int | None, tracks: dict) -> list[SessionInput]:
     return [
-        replace(SessionInput.from_scene(s, held_out=i == held_out), tracks=tracks[s.name])
+        replace(session_input(s, held_out=i == held_out), tracks=tracks[s.name])
         for i, s in enumerate(scenes)
     ]
 

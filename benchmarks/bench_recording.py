@@ -26,7 +26,7 @@ import rerun as rr
 
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.pipeline import SessionInput, run_pipeline
-from tt_viz.synthetic import make_demonstrations
+from tt_viz.synthetic import make_demonstrations, session_input
 from tt_viz.viz import RecordingObserver, inspect_recording
 from tt_viz.viz.columns import Columns, log_rows, send
 
@@ -59,7 +59,7 @@ class Tape:
 
 def demo_sessions(n_sessions: int, n_frames: int) -> list[SessionInput]:
     scenes = make_demonstrations(n_sessions, n_frames=n_frames, seed=0)
-    return [SessionInput.from_scene(s, held_out=i == n_sessions - 1) for i, s in enumerate(scenes)]
+    return [session_input(s, held_out=i == n_sessions - 1) for i, s in enumerate(scenes)]
 
 
 def recording(path: Path, recording_id: str) -> rr.RecordingStream:

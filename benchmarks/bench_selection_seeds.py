@@ -19,8 +19,7 @@ import argparse
 from tt_viz.benchmark import loso_splits, paper_split, protocol_rows
 from tt_viz.reference_model import PlainReferenceModel
 from tt_viz.selection import ModelSelection, SelectedModel
-from tt_viz.synthetic import make_demonstrations
-from tt_viz.synthetic_regional import make_regional_demonstrations
+from tt_viz.synthetic import make_demonstrations, make_regional_demonstrations
 
 FAMILIES = {"own": make_demonstrations, "regional": make_regional_demonstrations}
 

@@ -12,7 +12,7 @@ Two sets, each with exact ground truth:
 - *real texture*: real in-vivo frames (the frame shipped in the package, and the shared clip's
   frames where ``../shared`` is there) under known smooth non-rigid motion, with illumination
   changes, moving specular highlights, blur and haze, and a composited tool with its mask
-  (``tt_viz.texture_scenes.real_texture_suite``: one sequence per stress and one with all).
+  (``tt_viz.synthetic.real_texture_suite``: one sequence per stress and one with all).
 
 Candidates: tt-viz's ``LKTracker`` with the tool masks and without them; plain pyramidal LK
 (21 x 21, 3 levels, no checks); OpenCV's RLOF (contrib, one point per call); DIS (ultrafast,
@@ -43,8 +43,13 @@ import numpy as np
 
 from tt_viz.geometry import wrap_angle
 from tt_viz.io.frames import ImageFolder, numbered_images, read_mask
-from tt_viz.synthetic import SceneConfig, make_demonstrations, write_session
-from tt_viz.texture_scenes import default_bases, real_texture_suite
+from tt_viz.synthetic import (
+    SceneConfig,
+    default_bases,
+    make_demonstrations,
+    real_texture_suite,
+    write_session,
+)
 from tt_viz.tracking import LKTracker, fuse_tool_landmarks, tool_poses_from_masks
 from tt_viz.tracking.base import PointTracker
 from tt_viz.tracking.baselines import CSRTTracker, DenseFlowTracker, PlainLKTracker, RLOFTracker

@@ -2,7 +2,7 @@
 
     python examples/real_texture_sequences.py OUT [--frames 60] [--names motion tool ...]
 
-Each sequence of ``tt_viz.texture_scenes.real_texture_suite`` (a real in-vivo frame warped by a
+Each sequence of ``tt_viz.synthetic.real_texture_suite`` (a real in-vivo frame warped by a
 known smooth non-rigid motion, with illumination change, moving highlights, blur and haze or a
 tool, one stress at a time and all together) lands in ``OUT/<name>/`` laid out like an EndoNeRF
 sequence:
@@ -30,7 +30,7 @@ import numpy as np
 
 from tt_viz.io.landmarks import Annotation, Landmark, write_landmarks
 from tt_viz.io.tracks import Tracks, write_tracks
-from tt_viz.texture_scenes import WarpedSequence, real_texture_suite, suite_configs
+from tt_viz.synthetic import WarpedSequence, real_texture_suite, suite_configs
 
 SHAFT_PX = (60.0, 120.0)  # tool_shaft landmarks: distances from the tip along the shaft
 PNG = [cv2.IMWRITE_PNG_COMPRESSION, 1]

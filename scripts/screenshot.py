@@ -15,8 +15,8 @@ import tempfile
 from pathlib import Path
 
 from tt_viz.interaction import ToolTissueModel
-from tt_viz.pipeline import SessionInput, run_pipeline
-from tt_viz.synthetic import make_demonstrations
+from tt_viz.pipeline import run_pipeline
+from tt_viz.synthetic import make_demonstrations, session_input
 from tt_viz.viz import open_recording, serve_web
 from tt_viz.viz.browser import capture_viewer
 from tt_viz.viz.replay import free_port
@@ -25,9 +25,7 @@ from tt_viz.viz.replay import free_port
 def demo_recording(path: Path, n_sessions: int = 5, n_frames: int = 156) -> None:
     """Run the pipeline on synthetic sessions and save the recording to ``path``."""
     scenes = make_demonstrations(n_sessions, n_frames=n_frames, seed=0)
-    sessions = [
-        SessionInput.from_scene(s, held_out=i == n_sessions - 1) for i, s in enumerate(scenes)
-    ]
+    sessions = [session_input(s, held_out=i == n_sessions - 1) for i, s in enumerate(scenes)]
     obs = open_recording(save=path, sessions=[s.name for s in sessions])
     run_pipeline(sessions, ToolTissueModel(n_components=8), observer=obs)
     obs.close()

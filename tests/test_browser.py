@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 
 from tt_viz.interaction import ToolTissueModel
-from tt_viz.pipeline import SessionInput, run_pipeline
-from tt_viz.synthetic import make_demonstrations
+from tt_viz.pipeline import run_pipeline
+from tt_viz.synthetic import make_demonstrations, session_input
 from tt_viz.viz import open_recording, serve_web
 from tt_viz.viz.browser import CHROMIUM, capture_viewer, png_to_rgb, region_stats
 from tt_viz.viz.replay import free_port
@@ -33,9 +33,7 @@ def _demo_recording(path: Path) -> None:
     # 26 frames: the viewer opens on the last one, a keyframe (one per second at 25 fps), so
     # software decoding in the headless browser has one frame to decode, not a whole GOP.
     scenes = make_demonstrations(2, n_frames=26, seed=0)
-    sessions = [
-        SessionInput.from_scene(s, held_out=i == len(scenes) - 1) for i, s in enumerate(scenes)
-    ]
+    sessions = [session_input(s, held_out=i == len(scenes) - 1) for i, s in enumerate(scenes)]
     obs = open_recording(save=path, sessions=[s.name for s in sessions])
     run_pipeline(sessions, ToolTissueModel(n_components=4), observer=obs)
     obs.close()

@@ -14,7 +14,7 @@ from tt_viz.cli import main
 from tt_viz.io import read_tracks, write_tracks
 from tt_viz.io.landmarks import read_landmarks
 from tt_viz.io.tracks import Tracks
-from tt_viz.synthetic import SceneConfig, make_session, write_session
+from tt_viz.synthetic import SceneConfig, make_session, session_input, write_session
 from tt_viz.viz import paths
 from tt_viz.viz.inspect import read_columns
 from tt_viz.viz.recorder import CARRIED_COLOR, region_color
@@ -129,7 +129,7 @@ def test_region_never_seen_falls_back_and_is_reported():
 
     from tt_viz.cli import _unreliable_lines
     from tt_viz.interaction import ToolTissueModel
-    from tt_viz.pipeline import SessionInput, run_pipeline
+    from tt_viz.pipeline import run_pipeline
 
     scene = make_session(4, name="blind", config=SceneConfig(n_frames=20))
     region_1 = scene.annotation.indices("tissue")[
@@ -138,13 +138,13 @@ def test_region_never_seen_falls_back_and_is_reported():
     visible = scene.tracks.visible.copy()
     visible[:, region_1] = False  # region_1 is never seen
     visible[:, scene.annotation.roles != "tissue"] = False  # nor the tool
-    s = replace(SessionInput.from_scene(scene), tracks=replace(scene.tracks, visible=visible))
+    s = replace(session_input(scene), tracks=replace(scene.tracks, visible=visible))
     s = replace(s, iter_frames=None)
     # A session whose tool is never seen gives EM nothing: another session must.
     with pytest.warns(UserWarning, match="never have 3 visible"):
         with pytest.raises(ValueError, match="0 training frames with the tool seen"):
             run_pipeline([s], ToolTissueModel(n_components=2))
-    seen = SessionInput.from_scene(make_session(5, name="seen", config=SceneConfig(n_frames=20)))
+    seen = session_input(make_session(5, name="seen", config=SceneConfig(n_frames=20)))
     with pytest.warns(UserWarning, match=r"\['blind/region_1'\] never have 3 visible points"):
         run = run_pipeline([s, replace(seen, iter_frames=None)], ToolTissueModel(n_components=2))
     r = run.sessions[0]

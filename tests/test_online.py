@@ -16,16 +16,21 @@ from tt_viz.cli import main
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.io.outputs import ONLINE_PREDICTION_COLUMNS
 from tt_viz.online import OnlinePredictor
-from tt_viz.pipeline import SessionInput, Settings, run_pipeline
-from tt_viz.synthetic import make_demonstrations, write_session
-from tt_viz.synthetic_regional import make_regional_demonstrations, make_regional_session
+from tt_viz.pipeline import Settings, run_pipeline
+from tt_viz.synthetic import (
+    make_demonstrations,
+    make_regional_demonstrations,
+    make_regional_session,
+    session_input,
+    write_session,
+)
 from tt_viz.viz import inspect_recording, paths
 from tt_viz.viz.inspect import read_columns
 
 
 def _fit(scenes, held_out):
     run = run_pipeline(
-        [SessionInput.from_scene(s, held_out=i == held_out) for i, s in enumerate(scenes)],
+        [session_input(s, held_out=i == held_out) for i, s in enumerate(scenes)],
         ToolTissueModel(n_components=6),
     )
     train = [r.demonstration.subset(~r.test) for r in run.sessions if (~r.test).any()]
@@ -81,7 +86,7 @@ def test_estimated_phase_tracks_a_slowed_down_training_demonstration():
     ref = scenes[0]
     slow = make_regional_session(ref.seed, name="slow", config=ref.config, pace=0.85 * ref.pace)
     res = run_pipeline(
-        [SessionInput.from_scene(s, held_out=i == 4) for i, s in enumerate([*scenes, slow])],
+        [session_input(s, held_out=i == 4) for i, s in enumerate([*scenes, slow])],
         ToolTissueModel(n_components=6),
     ).sessions[4]
     idx, phase = pred.observed_phase(res.demonstration)
@@ -117,7 +122,7 @@ def test_the_last_observations_offset_beats_a_long_mean_offset(paced):
 def test_pipeline_reports_online_errors_per_horizon(paced):
     scenes, _, _ = paced
     run = run_pipeline(
-        [SessionInput.from_scene(s, held_out=i == 3) for i, s in enumerate(scenes)],
+        [session_input(s, held_out=i == 3) for i, s in enumerate(scenes)],
         ToolTissueModel(n_components=6),
         Settings(horizons=(10, 5)),
     )
@@ -130,7 +135,7 @@ def test_pipeline_reports_online_errors_per_horizon(paced):
     assert online["settings"]["method"] == "dtw"
     with pytest.raises(ValueError, match="horizons"):
         run_pipeline(
-            [SessionInput.from_scene(s) for s in scenes[:2]],
+            [session_input(s) for s in scenes[:2]],
             ToolTissueModel(n_components=3),
             Settings(test_frames=10, horizons=(0,)),
         )

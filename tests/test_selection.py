@@ -14,7 +14,7 @@ from tt_viz.benchmark import VARIANTS, loso_splits, paper_split, protocol_rows
 from tt_viz.frames import ReferenceFrames, reference_frames
 from tt_viz.interaction import Demonstration, ToolTissueModel
 from tt_viz.model import TPGMM, gmr
-from tt_viz.pipeline import SessionInput, Settings, run_pipeline
+from tt_viz.pipeline import Settings, run_pipeline
 from tt_viz.reference_model import PlainReferenceModel
 from tt_viz.selection import (
     Candidate,
@@ -23,7 +23,7 @@ from tt_viz.selection import (
     forward_folds,
     training_folds,
 )
-from tt_viz.synthetic import make_demonstrations
+from tt_viz.synthetic import make_demonstrations, session_input
 
 
 def _identity_frames(T: int) -> ReferenceFrames:
@@ -168,16 +168,12 @@ def test_selection_and_fit_never_see_held_out_data(protocol):
     def run(shift: float):
         if protocol == "paper":
             s = scenes[0]
-            inputs = [
-                replace(
-                    SessionInput.from_scene(s), tracks=_perturb_tool(s, slice(-10, None), shift)
-                )
-            ]
+            inputs = [replace(session_input(s), tracks=_perturb_tool(s, slice(-10, None), shift))]
             settings = Settings(test_frames=10)
         else:
             inputs = [
                 replace(
-                    SessionInput.from_scene(s, held_out=i == 2),
+                    session_input(s, held_out=i == 2),
                     tracks=_perturb_tool(s, slice(None), shift) if i == 2 else s.tracks,
                 )
                 for i, s in enumerate(scenes)

@@ -18,14 +18,17 @@ from tt_viz.frames import relative_pose
 from tt_viz.geometry.se2 import apply_transform, invert, wrap_angle
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.io.session import load_session
-from tt_viz.pipeline import SessionInput, Settings, run_pipeline, tissue_stage, tool_stage
-from tt_viz.synthetic import SceneConfig, SyntheticSession, write_session
-from tt_viz.synthetic_regional import (
+from tt_viz.pipeline import Settings, run_pipeline, tissue_stage, tool_stage
+from tt_viz.synthetic import (
     RegionalConfig,
     RegionalSession,
+    SceneConfig,
+    SyntheticSession,
     make_regional_demonstrations,
     make_regional_session,
+    session_input,
     write_regional_session,
+    write_session,
 )
 
 SHORT = RegionalConfig(n_frames=30)
@@ -113,7 +116,7 @@ def test_same_outward_shape_as_the_own_family(session: RegionalSession) -> None:
     w, h = session.size
     assert (tracks.xy >= 0).all() and (tracks.xy[..., 0] < w).all()
     assert (tracks.xy[..., 1] < h).all()
-    inp = SessionInput.from_scene(session)
+    inp = session_input(session)
     assert inp.n_frames == 30 and inp.image_size == (640, 512)
     frames = inp.iter_frames()
     masks = inp.iter_masks()
@@ -366,7 +369,7 @@ def test_tissue_distances_scale_by_the_zoom(demos: list[RegionalSession]) -> Non
 # ---------------------------------------------------------------------- (g, h) the pipeline
 def test_pipeline_runs_on_regional_sessions() -> None:
     scenes = make_regional_demonstrations(3, n_frames=40, seed=1)
-    inputs = [SessionInput.from_scene(s, held_out=i == 2) for i, s in enumerate(scenes)]
+    inputs = [session_input(s, held_out=i == 2) for i, s in enumerate(scenes)]
     run = run_pipeline(inputs, ToolTissueModel(n_components=4))
     m = run.metrics
     for split in ("train", "test"):

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tt_viz.texture_scenes import (
+from tt_viz.synthetic import (
     BUNDLED_FRAME,
     SHARED_CLIP,
     WarpConfig,

@@ -22,7 +22,7 @@ from scipy.spatial.transform import Rotation
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.model import gmr
 from tt_viz.pipeline import NullObserver, RunResult, SessionInput, run_pipeline
-from tt_viz.synthetic import make_demonstrations
+from tt_viz.synthetic import make_demonstrations, session_input
 from tt_viz.viz import (
     RecordingError,
     RecordingObserver,
@@ -61,7 +61,7 @@ def _model() -> ToolTissueModel:
 
 def _inputs(scenes) -> list[SessionInput]:
     last = len(scenes) - 1
-    return [SessionInput.from_scene(s, held_out=i == last) for i, s in enumerate(scenes)]
+    return [session_input(s, held_out=i == last) for i, s in enumerate(scenes)]
 
 
 @dataclass(frozen=True)

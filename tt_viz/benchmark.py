@@ -24,6 +24,7 @@ from tt_viz.io.tracks import Tracks
 from tt_viz.pipeline import SessionInput, Settings, run_pipeline
 from tt_viz.reference_model import PlainReferenceModel
 from tt_viz.selection import SelectedModel
+from tt_viz.synthetic import session_input
 
 ModelFactory = Callable[[int], PoseModel]
 """Makes a fresh model given the benchmark's fixed number of components."""
@@ -76,7 +77,7 @@ def loso_splits(scenes: Sequence, tracks: dict[str, Tracks] | None = None) -> li
     for h in range(len(scenes)):
         inputs = [
             replace(
-                SessionInput.from_scene(s, held_out=i == h),
+                session_input(s, held_out=i == h),
                 tracks=(tracks or {}).get(s.name, s.tracks),
             )
             for i, s in enumerate(scenes)
@@ -87,7 +88,7 @@ def loso_splits(scenes: Sequence, tracks: dict[str, Tracks] | None = None) -> li
 
 def paper_split(scene, n_test: int = 28, tracks: Tracks | None = None) -> Split:
     """One session with its last ``n_test`` frames held out (the paper's protocol)."""
-    inputs = [replace(SessionInput.from_scene(scene), tracks=tracks or scene.tracks)]
+    inputs = [replace(session_input(scene), tracks=tracks or scene.tracks)]
     return _demonstrations(inputs, Settings(test_frames=n_test))
 
 

@@ -470,13 +470,13 @@ def demo(
     The landmarks are tracked through the rendered frames (Lucas-Kanade with the tool masks),
     as for a real session, unless --gt-tracks is given.
     """
-    from tt_viz.synthetic import make_demonstrations
+    from tt_viz.synthetic import make_demonstrations, session_input
 
     echo = _Echo(quiet)
     echo(f"tt-viz demo: {n_sessions} synthetic sessions x {n_frames} frames (seed {seed})")
     scenes = make_demonstrations(n_sessions, n_frames=n_frames, seed=seed)
     sessions = [
-        SessionInput.from_scene(s, held_out=i == n_sessions - 1, exact_tracks=gt_tracks)
+        session_input(s, held_out=i == n_sessions - 1, exact_tracks=gt_tracks)
         for i, s in enumerate(scenes)
     ]
     model = ToolTissueModel(n_components=n_components)

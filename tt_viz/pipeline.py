@@ -36,7 +36,6 @@ from tt_viz.selection import ModelSelection, SelectionResult
 
 if TYPE_CHECKING:
     from tt_viz.io.session import Session
-    from tt_viz.synthetic import SyntheticSession
 
 Array = NDArray[np.float64]
 
@@ -83,23 +82,6 @@ class SessionInput:
             iter_masks=session.iter_masks if session.mask_paths is not None else None,
             fps=session.fps,
             n_frames=session.n_frames,
-        )
-
-    @classmethod
-    def from_scene(
-        cls, scene: SyntheticSession, *, held_out: bool = False, exact_tracks: bool = True
-    ) -> SessionInput:
-        """A synthetic scene rendered on demand; with ``exact_tracks`` its ground-truth tracks,
-        otherwise none (the landmarks are then tracked through the rendered frames)."""
-        return cls(
-            name=scene.name,
-            annotation=scene.annotation,
-            tracks=scene.tracks if exact_tracks else None,
-            image_size=scene.size,
-            held_out=held_out,
-            iter_frames=lambda: (rgb for rgb, _ in scene.iter_frames()),
-            iter_masks=scene.iter_masks,
-            n_frames=scene.n_frames,
         )
 
 

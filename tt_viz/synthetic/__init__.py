@@ -1,0 +1,65 @@
+"""Synthetic scenes with exact ground truth, in three families.
+
+- The *own* family (:mod:`~tt_viz.synthetic.session`): procedural tissue under one similarity and
+  a few pixels of smooth waves, a rigid tool on a task in the tissue frame (the model's
+  assumptions). Its parts: :mod:`~tt_viz.synthetic.scene` (settings, task, global motion),
+  :mod:`~tt_viz.synthetic.deformation`, :mod:`~tt_viz.synthetic.texture`,
+  :mod:`~tt_viz.synthetic.tool` (the sprite), :mod:`~tt_viz.synthetic.appearance` (vignette,
+  noise, glints), :mod:`~tt_viz.synthetic.landmarks` and :mod:`~tt_viz.synthetic.writer`.
+- The *regional* family (:mod:`~tt_viz.synthetic.regional`): the same scene parts, with
+  region-local motion, a task in the working region's frame, paces and a zoom (breaking them).
+- *Real texture* (:mod:`~tt_viz.synthetic.real_texture`): a real frame warped by a known motion,
+  with light, highlights, blur, haze, a tool and noise, for scoring point trackers.
+
+:func:`session_input` hands a scene of the first two families to the pipeline.
+"""
+
+from tt_viz.synthetic.inputs import session_input
+from tt_viz.synthetic.real_config import WarpConfig
+from tt_viz.synthetic.real_frames import (
+    BUNDLED_FRAME,
+    SHARED_CLIP,
+    bundled_frame,
+    default_bases,
+    load_real_frames,
+)
+from tt_viz.synthetic.real_suite import real_texture_suite, suite_configs
+from tt_viz.synthetic.real_texture import WarpedSequence, make_sequence
+from tt_viz.synthetic.real_warp import TissueWarp
+from tt_viz.synthetic.regional import (
+    RegionalSession,
+    make_regional_demonstrations,
+    make_regional_session,
+    write_regional_session,
+)
+from tt_viz.synthetic.regional_scene import REGIONAL_VARIATION, RegionalConfig
+from tt_viz.synthetic.scene import SceneConfig, Variation
+from tt_viz.synthetic.session import SyntheticSession, make_demonstrations, make_session
+from tt_viz.synthetic.writer import write_session
+
+__all__ = [
+    "BUNDLED_FRAME",
+    "REGIONAL_VARIATION",
+    "SHARED_CLIP",
+    "RegionalConfig",
+    "RegionalSession",
+    "SceneConfig",
+    "SyntheticSession",
+    "TissueWarp",
+    "Variation",
+    "WarpConfig",
+    "WarpedSequence",
+    "bundled_frame",
+    "default_bases",
+    "load_real_frames",
+    "make_demonstrations",
+    "make_regional_demonstrations",
+    "make_regional_session",
+    "make_sequence",
+    "make_session",
+    "real_texture_suite",
+    "session_input",
+    "suite_configs",
+    "write_regional_session",
+    "write_session",
+]
