@@ -4,7 +4,8 @@ A real endoscopic frame (the *base*) is warped by a known smooth non-rigid motio
 harder, one effect at a time: global and local illumination change, specular highlights that move
 with the light rather than with the tissue, blur and haze, a composited tool with its exact mask,
 sensor noise. Every sequence knows where each tracked point is in every frame, so a point tracker
-can be scored on real texture, which the procedural texture of :mod:`tt_viz.synthetic` is not.
+can be scored on real texture, which the procedural texture of :mod:`tt_viz.synthetic.texture`
+is not.
 
 Coordinates
 -----------

@@ -1,9 +1,9 @@
 """A second family of synthetic scenes, built to break the assumptions of tt-viz's own model.
 
-:mod:`tt_viz.synthetic` makes scenes the way the model sees the world: the tissue moves by one
-similarity (plus a few pixels of smooth waves), the tool is defined in the tissue's global frame,
-and every demonstration runs the task at the same pace. Here, with the same image size, texture,
-tool, masks, annotation and exact ground truth, four things differ:
+:mod:`tt_viz.synthetic.session` makes scenes the way the model sees the world: the tissue moves by
+one similarity (plus a few pixels of smooth waves), the tool is defined in the tissue's global
+frame, and every demonstration runs the task at the same pace. Here, with the same image size,
+texture, tool, masks, annotation and exact ground truth, four things differ:
 
 - **Local deformation.** Each expert region moves by its own smooth similarity (a translation of
   5-20 px, a rotation of a few degrees and a bulge of a few per cent, varying in time) on top of
@@ -21,7 +21,7 @@ tool, masks, annotation and exact ground truth, four things differ:
 Coordinates
 -----------
 *Tissue* (canonical) coordinates are the texture's pixel coordinates, as in
-:mod:`tt_viz.synthetic`. Frame ``k`` maps a tissue point ``u`` to the image by::
+:mod:`tt_viz.synthetic.session`. Frame ``k`` maps a tissue point ``u`` to the image by::
 
     p = G(k) q,   q = W_k^-1(v),   v = F_k(u) = u + sum_r h_r(u) [(S_r(k) - I)(u - c_r) + t_r(k)]
 
@@ -30,7 +30,7 @@ Coordinates
   region's *core* (a disc around ``c_r`` holding all its landmarks) and falls smoothly to 0 before
   the next region's core. On a core, ``F_k`` is exactly the similarity
   ``L_r(k): u -> c_r + t_r + S_r (u - c_r)``.
-- ``W_k`` is the plane-wave field of :mod:`tt_viz.synthetic` in its backward form
+- ``W_k`` is the plane-wave field of :mod:`tt_viz.synthetic.deformation` in its backward form
   (``SceneConfig.deform_px``; 0 by default here, so the cores move exactly by similarities).
 - ``G(k) = Z(k) M(k)``: ``M`` the global tissue similarity (as in the own family) and ``Z`` the
   camera zoom about the image centre.
