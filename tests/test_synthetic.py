@@ -48,11 +48,53 @@ def _rotation(G: np.ndarray) -> np.ndarray:
     return np.arctan2(G[..., 1, 0], G[..., 0, 0])
 
 
+def _fit_similarity(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Least-squares similarity (3, 3) mapping points src (N, 2) onto dst (N, 2)."""
+    ms, md = src.mean(axis=0), dst.mean(axis=0)
+    a, b = src - ms, dst - md
+    za, zb = a[:, 0] + 1j * a[:, 1], b[:, 0] + 1j * b[:, 1]
+    z = (np.conj(za) * zb).sum() / (np.abs(za) ** 2).sum()
+    T = np.eye(3)
+    T[0, 0] = T[1, 1] = z.real
+    T[1, 0], T[0, 1] = z.imag, -z.imag
+    T[:2, 2] = md - T[:2, :2] @ ms
+    return T
+
+
 def _sample(img: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """Bilinear samples of a grey image at points (..., 2) given in pixel-corner coordinates."""
     m = (np.asarray(xy, np.float32) - 0.5).reshape(1, -1, 2)
     out = cv2.remap(img.astype(np.float32), m, None, cv2.INTER_LINEAR, cv2.BORDER_REFLECT_101)
     return out.reshape(xy.shape[:-1])
+
+
+def _tool_outline(
+    mask: np.ndarray, tip: np.ndarray, angle: float, scale: float = 1.0
+) -> tuple[float, np.ndarray, np.ndarray]:
+    """Measured on a tool mask: how far it reaches past ``tip`` along the axis at ``angle``, and
+    the centre offsets and widths (px) of its cross-sections 60-130 px (times ``scale``) behind
+    the tip (those inside the image)."""
+    d = np.array([np.cos(angle), np.sin(angle)])
+    n = np.array([-d[1], d[0]])
+    h, w = mask.shape
+
+    def on(p: np.ndarray) -> np.ndarray:
+        px = np.floor(p).astype(int)
+        ok = (px >= 0).all(-1) & (px[:, 0] < w) & (px[:, 1] < h)
+        return np.where(ok, mask[np.clip(px[:, 1], 0, h - 1), np.clip(px[:, 0], 0, w - 1)], False)
+
+    t = np.arange(-10.0, 10.0, 0.25)
+    far = float(t[on(tip + t[:, None] * d)].max())
+    offsets, widths = [], []
+    b = np.arange(-40.0, 40.0, 0.25) * scale
+    for a in np.arange(60.0, 131.0, 10.0) * scale:
+        p = tip - a * d + b[:, None] * n
+        if not ((p >= 0).all() and (p[:, 0] < w).all() and (p[:, 1] < h).all()):
+            continue
+        inside = b[on(p)]
+        offsets.append(0.5 * (inside.min() + inside.max()))
+        widths.append(inside.max() - inside.min())
+    return far, np.array(offsets), np.array(widths)
 
 
 def test_deterministic_from_seed(session: SyntheticSession) -> None:
@@ -183,21 +225,69 @@ def test_visibility_is_the_mask_at_the_landmark(session: SyntheticSession) -> No
         assert session.tracks.visible[k, tool].all()
 
 
+def test_visibility_matches_the_rendered_pixels(clean: SyntheticSession) -> None:
+    """A visible tissue point away from the tool's edge shows the bare tissue in the rendered
+    frame; a hidden one well inside the tool shows the tool (far from the tissue's colour)."""
+    idx = _tissue(clean)
+    hidden_diffs = []
+    for k in range(0, clean.n_frames, 3):
+        img, mask = clean.render(k)
+        tissue = clean.render_tissue(k)
+        m8 = mask.astype(np.uint8)
+        near = cv2.dilate(m8, np.ones((5, 5), np.uint8)) > 0
+        core = cv2.erode(m8, np.ones((5, 5), np.uint8)) > 0
+        px = np.floor(clean.tracks.xy[k, idx]).astype(int)
+        seen = clean.tracks.visible[k, idx]
+        a, b = img[px[:, 1], px[:, 0]], tissue[px[:, 1], px[:, 0]]
+        away = seen & ~near[px[:, 1], px[:, 0]]
+        assert away.sum() >= 0.8 * len(idx)
+        np.testing.assert_array_equal(a[away], b[away])
+        deep = ~seen & core[px[:, 1], px[:, 0]]
+        hidden_diffs.extend(np.abs(a[deep].astype(int) - b[deep].astype(int)).max(axis=-1))
+    assert len(hidden_diffs) >= 3 and min(hidden_diffs) > 40
+
+
+def test_landmarks_lie_in_their_regions_on_texture(session: SyntheticSession) -> None:
+    """Each region's landmarks lie within its blob (30 px) around its centre, their mean on the
+    centre, and on textured spots (high Shi-Tomasi score on the texture)."""
+    P = session.config.points_per_region
+    u = session.tissue_xy_tissue.reshape(-1, P, 2)
+    centres = session.region_centres_tissue
+    assert np.linalg.norm(u - centres[:, None], axis=-1).max() <= 30.0
+    assert np.linalg.norm(u.mean(axis=1) - centres, axis=-1).max() < 1.0
+    grey = cv2.cvtColor(session.texture, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    score = cv2.cornerMinEigenVal(grey, blockSize=7, ksize=3)
+    ix = session.tissue_xy_tissue.astype(int)
+    at = score[ix[:, 1], ix[:, 0]]
+    assert (score < np.median(at)).mean() > 0.65  # most of the texture is less textured
+    # And the tracked points are those tissue points in the image (frame 0).
+    back = session.image_to_tissue(0, session.annotation.xy[_tissue(session)])
+    assert np.abs(back - session.tissue_xy_tissue).max() < 1e-6
+
+
 def test_masks_from_iter_masks(session: SyntheticSession) -> None:
     masks = list(session.iter_masks())
     assert len(masks) == session.n_frames
     np.testing.assert_array_equal(masks[4], session.render(4)[1])
 
 
-def test_tool_pose_equals_the_tool_landmarks(session: SyntheticSession) -> None:
+def test_tool_pose_is_where_the_tool_is_drawn(session: SyntheticSession) -> None:
+    """The tool pose and the tool landmarks agree with the rendered mask: the jaws end about 3 px
+    past the tip, and the shaft (44 px wide) is centred on the line through the tip at the tool
+    angle, for the pose and for the landmarks' own tip and shaft direction alike."""
     ids = session.tracks.ids.tolist()
     xy = session.tracks.xy
     tip = xy[:, ids.index("tool_tip")]
     shaft = xy[:, [ids.index("tool_shaft_0"), ids.index("tool_shaft_1")]]
-    np.testing.assert_array_equal(tip, session.tool_xy)
     d = tip - shaft.mean(axis=1)
     angle = np.arctan2(d[:, 1], d[:, 0])
-    assert np.abs(wrap_angle(angle - session.tool_angle)).max() < 1e-9
+    for k in range(0, session.n_frames, 3):
+        mask = session.render(k)[1]
+        for p, a in ((session.tool_xy[k], session.tool_angle[k]), (tip[k], angle[k])):
+            far, offsets, widths = _tool_outline(mask, p, a)
+            assert 1.5 <= far <= 4.0, (k, far)
+            assert len(offsets) >= 3 and np.abs(offsets).max() < 0.75, (k, offsets)
+            assert np.abs(widths - 44.0).max() < 1.5, (k, widths)
     # The tool is rigid: its landmarks keep their distances whatever the tissue scale.
     np.testing.assert_allclose(np.linalg.norm(shaft[:, 0] - tip, axis=-1), 60.0, atol=1e-9)
     np.testing.assert_allclose(np.linalg.norm(shaft[:, 1] - tip, axis=-1), 120.0, atol=1e-9)
@@ -220,11 +310,16 @@ def test_the_tool_occludes_tissue_landmarks(demos: list[SyntheticSession]) -> No
 
 
 def test_tool_pose_in_tissue_coordinates(session: SyntheticSession) -> None:
-    G = session.tissue_transform
-    back = apply_transform(invert(G), session.tool_xy[:, None])[:, 0]
-    np.testing.assert_allclose(back, session.tool_xy_tissue, atol=1e-9)
-    rel = wrap_angle(session.tool_angle - _rotation(G))
-    assert np.abs(wrap_angle(rel - session.tool_angle_tissue)).max() < 1e-12
+    """The tool pose in tissue coordinates, carried by the similarity fitted to the tissue
+    landmarks' tracks (the tissue as an observer sees it, deformation included), lands on the
+    tool pose in the image within the deformation's few pixels."""
+    idx = _tissue(session)
+    for k in range(session.n_frames):
+        F = _fit_similarity(session.tissue_xy_tissue, session.tracks.xy[k, idx])
+        there = apply_transform(F, session.tool_xy_tissue[k][None])[0]
+        assert np.linalg.norm(there - session.tool_xy[k]) < 3.0, k
+        rel = wrap_angle(session.tool_angle[k] - _rotation(F))
+        assert np.rad2deg(abs(wrap_angle(rel - session.tool_angle_tissue[k]))) < 1.0, k
     # The relative angle varies smoothly by some tens of degrees over the stroke.
     span = np.rad2deg(np.ptp(np.unwrap(session.tool_angle_tissue)))
     assert 10.0 < span < 40.0
