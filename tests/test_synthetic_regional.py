@@ -90,6 +90,35 @@ def _ncc(a: np.ndarray, b: np.ndarray) -> float:
     return float((a * b).sum() / np.sqrt((a * a).sum() * (b * b).sum()))
 
 
+def _tool_outline(
+    mask: np.ndarray, tip: np.ndarray, angle: float, scale: float = 1.0
+) -> tuple[float, np.ndarray, np.ndarray]:
+    """Measured on a tool mask: how far it reaches past ``tip`` along the axis at ``angle``, and
+    the centre offsets and widths (px) of its cross-sections 60-130 px (times ``scale``) behind
+    the tip (those inside the image)."""
+    d = np.array([np.cos(angle), np.sin(angle)])
+    n = np.array([-d[1], d[0]])
+    h, w = mask.shape
+
+    def on(p: np.ndarray) -> np.ndarray:
+        px = np.floor(p).astype(int)
+        ok = (px >= 0).all(-1) & (px[:, 0] < w) & (px[:, 1] < h)
+        return np.where(ok, mask[np.clip(px[:, 1], 0, h - 1), np.clip(px[:, 0], 0, w - 1)], False)
+
+    t = np.arange(-10.0, 10.0, 0.25)
+    far = float(t[on(tip + t[:, None] * d)].max())
+    offsets, widths = [], []
+    b = np.arange(-40.0, 40.0, 0.25) * scale
+    for a in np.arange(60.0, 131.0, 10.0) * scale:
+        p = tip - a * d + b[:, None] * n
+        if not ((p >= 0).all() and (p[:, 0] < w).all() and (p[:, 1] < h).all()):
+            continue
+        inside = b[on(p)]
+        offsets.append(0.5 * (inside.min() + inside.max()))
+        widths.append(inside.max() - inside.min())
+    return far, np.array(offsets), np.array(widths)
+
+
 def _at_phase(s: RegionalSession, values: np.ndarray, phases: np.ndarray) -> np.ndarray:
     """``values`` (T, ...) of a session interpolated at task phases (before the task holds)."""
     end = int(np.argmax(s.phase)) + 1  # first frame at the largest phase
@@ -165,6 +194,20 @@ def test_patches_follow_the_tracked_points(clean: RegionalSession) -> None:
         assert len(good) >= 20
         assert np.median(good) > 0.98 and min(good) > 0.9
         assert np.median(shifted) < np.median(good) - 0.1
+
+
+def test_landmarks_lie_in_their_regions_on_texture(session: RegionalSession) -> None:
+    """Each region's landmarks lie within its blob (24 px) around its rest centre, their mean on
+    the centre, and on textured spots (Shi-Tomasi score above most of the texture's)."""
+    P = session.config.points_per_region
+    u = session.tissue_xy_tissue.reshape(-1, P, 2)
+    centres = session.region_centres_tissue
+    assert np.linalg.norm(u - centres[:, None], axis=-1).max() <= 24.0
+    assert np.linalg.norm(u.mean(axis=1) - centres, axis=-1).max() < 1.0
+    grey = cv2.cvtColor(session.texture, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    score = cv2.cornerMinEigenVal(grey, blockSize=7, ksize=3)
+    ix = session.tissue_xy_tissue.astype(int)
+    assert (score < np.median(score[ix[:, 1], ix[:, 0]])).mean() > 0.45
 
 
 def test_lk_from_frame_zero_lands_on_the_ground_truth(clean: RegionalSession) -> None:
@@ -246,13 +289,22 @@ def test_mask_holds_the_tool_landmarks_and_ends_at_the_tip(session: RegionalSess
         np.testing.assert_array_equal(session.tracks.visible[k, idx], ~mask[px[:, 1], px[:, 0]])
 
 
-def test_tool_pose_equals_the_tool_landmarks(session: RegionalSession) -> None:
+def test_tool_pose_is_where_the_tool_is_drawn(session: RegionalSession) -> None:
+    """The tool pose and the tool landmarks agree with the rendered mask at the frame's zoom: the
+    jaws end about 3 zoomed px past the tip, the shaft (44 zoomed px wide) is centred on the line
+    through the tip at the tool angle."""
     ids = session.tracks.ids.tolist()
     tip = session.tracks.xy[:, ids.index("tool_tip")]
     shaft = session.tracks.xy[:, [ids.index("tool_shaft_0"), ids.index("tool_shaft_1")]]
-    np.testing.assert_array_equal(tip, session.tool_xy)
     d = tip - shaft.mean(axis=1)
-    assert np.abs(wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - session.tool_angle)).max() < 1e-9
+    angle = np.arctan2(d[:, 1], d[:, 0])
+    for k in range(0, session.n_frames, 4):
+        mask, z = session.render(k)[1], session.zoom[k]
+        for p, a in ((session.tool_xy[k], session.tool_angle[k]), (tip[k], angle[k])):
+            far, offsets, widths = _tool_outline(mask, p, a, z)
+            assert 1.5 * z <= far <= 4.0 * z, (k, far)
+            assert len(offsets) >= 3 and np.abs(offsets).max() < 0.75, (k, offsets)
+            assert np.abs(widths - 44.0 * z).max() < 1.5, (k, widths)
     # The camera zooms: the tool's image (and its shaft landmarks) scale with it.
     dist = np.linalg.norm(shaft - tip[:, None], axis=-1)
     np.testing.assert_allclose(dist, session.zoom[:, None] * [60.0, 120.0], atol=1e-9)

@@ -247,6 +247,32 @@ def test_tool_mask_and_occlusion(suite, base):
         assert (diff[~near] == 0).all()
 
 
+def test_tool_pose_is_where_the_tool_is_drawn(suite):
+    """The tool tip and angle agree with the exact mask: it ends about 3 px past the tip, and its
+    44 px shaft is centred on the line through the tip at the tool angle."""
+    seq = suite["tool"]
+    h, w = seq.masks.shape[1:]
+    d = np.stack([np.cos(seq.tool_angle), np.sin(seq.tool_angle)], -1)
+    n = np.stack([-d[:, 1], d[:, 0]], -1)
+    t = np.arange(-10.0, 10.0, 0.25)
+    b = np.arange(-40.0, 40.0, 0.25)
+    for k in range(0, T, 3):
+        mask, tip = seq.masks[k], seq.tool_xy[k]
+        along = np.floor(tip + t[:, None] * d[k]).astype(int)
+        assert 1.5 <= t[mask[along[:, 1], along[:, 0]]].max() <= 4.0
+        checked = 0
+        for a in np.arange(60.0, 131.0, 10.0):
+            p = tip - a * d[k] + b[:, None] * n[k]
+            if not ((p >= 0).all() and (p[:, 0] < w).all() and (p[:, 1] < h).all()):
+                continue
+            px = np.floor(p).astype(int)
+            inside = b[mask[px[:, 1], px[:, 0]]]
+            assert abs(0.5 * (inside.min() + inside.max())) < 0.75, (k, a)
+            assert abs(inside.max() - inside.min() - 44.0) < 1.5, (k, a)
+            checked += 1
+        assert checked >= 3
+
+
 @pytest.mark.parametrize("name", ["motion", "illumination", "highlights", "blur_haze"])
 def test_only_the_tool_hides_points(suite, name):
     seq = suite[name]
