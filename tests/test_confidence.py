@@ -31,7 +31,9 @@ class FixedTracker:
     def __init__(self, visible: np.ndarray, confidence: np.ndarray | None) -> None:
         self.visible, self.confidence = visible, confidence
 
-    def track(self, frames, n_frames, query_xy, query_frame=0, masks=None, progress=None):
+    def track(
+        self, frames, n_frames, query_xy, query_frame=0, masks=None, progress=None, *, groups=None
+    ):
         if masks is not None:
             for _ in masks():  # a real tracker reads the masks; the pose recorder needs that
                 pass

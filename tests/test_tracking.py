@@ -13,9 +13,9 @@ from hypothesis import strategies as st
 from tt_viz.io.frames import VideoFile
 from tt_viz.io.landmarks import Annotation
 from tt_viz.synthetic import SceneConfig, make_session
-from tt_viz.tracking import LKTracker, PointTracker, TrackResult, track_landmarks
+from tt_viz.tracking import LKSettings, LKTracker, PointTracker, TrackResult, track_landmarks
 from tt_viz.tracking.base import ProgressReporter, check_queries, reversed_before
-from tt_viz.tracking.lk import neighbour_displacement
+from tt_viz.tracking.neighbours import neighbour_displacement
 
 N_FRAMES = 48
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
@@ -132,7 +132,7 @@ def test_query_frame_after_zero_tracks_backward(clips):
     assert np.median(err[:q][clip.gt_visible[:q]]) <= 1.0
     assert np.median(err[q:][clip.gt_visible[q:]]) <= 1.0
     # A tiny memory budget forces chunked backward reading: same answer.
-    small = clip.track(LKTracker(memory_mb=2.0), query_frame=q)
+    small = clip.track(LKTracker(settings=LKSettings(memory_mb=2.0)), query_frame=q)
     np.testing.assert_allclose(small.xy, res.xy)
     np.testing.assert_array_equal(small.visible, res.visible)
 

@@ -10,8 +10,8 @@ import pytest
 from tt_viz.texture_scenes import WarpConfig, bundled_frame, make_sequence, real_texture_suite
 from tt_viz.tracking import LKTracker, PointTracker
 from tt_viz.tracking.baselines import CSRTTracker, DenseFlowTracker, PlainLKTracker, RLOFTracker
-from tt_viz.tracking.lk import glare_mask, local_mean, normalise_contrast
 from tt_viz.tracking.metrics import score_tracks
+from tt_viz.tracking.preprocess import glare_mask, local_mean, normalise_contrast
 
 N_FRAMES = 30
 

@@ -74,6 +74,8 @@ class PointTracker(Protocol):
         query_frame: int = 0,
         masks: MaskSource | None = None,
         progress: Progress | None = None,
+        *,
+        groups: NDArray[np.intp] | None = None,
     ) -> TrackResult:
         """Track ``query_xy`` (given on frame ``query_frame``) through all ``n_frames`` frames.
 
@@ -94,11 +96,16 @@ class PointTracker(Protocol):
         progress : callable or tqdm-like, optional
             Told how many frames are done: ``progress(n_done)`` for a callable, or ``update(n)``
             increments on an object that has an ``update`` method (tqdm).
+        groups : ndarray of int, shape (N,), optional
+            A label per point: points of different groups move independently (e.g. tissue and
+            tool landmarks tracked together without masks). Trackers that track each point on
+            its own ignore them.
 
         Returns
         -------
         TrackResult
-            With ``xy`` of shape (T, N, 2) and ``visible`` of shape (T, N).
+            With ``xy`` of shape (T, N, 2), ``visible`` of shape (T, N) and, where the tracker
+            has one, ``confidence`` of shape (T, N) (None otherwise).
         """
         ...
 

@@ -137,8 +137,11 @@ class PlainLKTracker:
         query_frame: int = 0,
         masks: MaskSource | None = None,
         progress: Progress | None = None,
+        *,
+        groups: NDArray[np.intp] | None = None,
     ) -> TrackResult:
-        """See :class:`~tt_viz.tracking.base.PointTracker`; ``masks`` are ignored."""
+        """See :class:`~tt_viz.tracking.base.PointTracker`; ``masks`` and ``groups`` are
+        ignored."""
         params = {"winSize": (self.window, self.window), "maxLevel": self.levels}
 
         def make_step(_first: object, _q: Array) -> _Step:
@@ -164,8 +167,11 @@ class RLOFTracker:
         query_frame: int = 0,
         masks: MaskSource | None = None,
         progress: Progress | None = None,
+        *,
+        groups: NDArray[np.intp] | None = None,
     ) -> TrackResult:
-        """See :class:`~tt_viz.tracking.base.PointTracker`; ``masks`` are ignored."""
+        """See :class:`~tt_viz.tracking.base.PointTracker`; ``masks`` and ``groups`` are
+        ignored."""
         if not hasattr(cv2, "optflow"):
             raise RuntimeError("RLOF needs OpenCV's contrib build (opencv-contrib-python-headless)")
 
@@ -231,8 +237,11 @@ class DenseFlowTracker:
         query_frame: int = 0,
         masks: MaskSource | None = None,
         progress: Progress | None = None,
+        *,
+        groups: NDArray[np.intp] | None = None,
     ) -> TrackResult:
-        """See :class:`~tt_viz.tracking.base.PointTracker`; ``masks`` are ignored."""
+        """See :class:`~tt_viz.tracking.base.PointTracker`; ``masks`` and ``groups`` are
+        ignored."""
 
         def make_step(_first: object, _q: Array) -> _Step:
             flow_of = self._flow()
@@ -268,8 +277,11 @@ class CSRTTracker:
         query_frame: int = 0,
         masks: MaskSource | None = None,
         progress: Progress | None = None,
+        *,
+        groups: NDArray[np.intp] | None = None,
     ) -> TrackResult:
-        """See :class:`~tt_viz.tracking.base.PointTracker`; ``masks`` are ignored."""
+        """See :class:`~tt_viz.tracking.base.PointTracker`; ``masks`` and ``groups`` are
+        ignored."""
         half = self.patch / 2.0
 
         def prepare(rgb: NDArray[np.uint8]) -> NDArray[np.uint8]:

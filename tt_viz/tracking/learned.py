@@ -310,9 +310,12 @@ class TorchPointTracker:
         query_frame: int = 0,
         masks: MaskSource | None = None,
         progress: Progress | None = None,
+        *,
+        groups: NDArray[np.intp] | None = None,
     ) -> TrackResult:
         """Track ``query_xy`` on frame ``query_frame``; ``masks`` are not used (the model
-        predicts occlusion itself). See :class:`tt_viz.tracking.base.PointTracker`."""
+        predicts occlusion itself), nor are ``groups`` (each point is tracked on its own). See
+        :class:`tt_viz.tracking.base.PointTracker`."""
         q = check_queries(query_xy, query_frame, n_frames)
         report = ProgressReporter(progress)
         T, N = n_frames, q.shape[0]
