@@ -187,7 +187,7 @@ class TrackState:
         start = new_xy[idx]
         linear = self.linear[idx].copy()
         if src.size >= 3:
-            _, g = self._neighbours(src, idx, self.q_xy, new_xy, return_gradient=True)
+            _, g = self._neighbours(src, idx, self.q_xy, new_xy)
             linear = np.eye(2) + g
         found = np.zeros(idx.size, bool)
         for templates in (self.adaptive, self.templates):
@@ -203,18 +203,18 @@ class TrackState:
         retry = np.flatnonzero(~found)
         if retry.size == 0:
             return found
-        ids, st = idx[retry], start[retry]
-        guess = st.copy()
+        ids, est = idx[retry], start[retry]
+        guess = est.copy()
         wide = np.ones(retry.size, bool)
         if frame.mask is not None:
-            wide = ~touches(frame.mask, st, self.off_wide)
+            wide = ~touches(frame.mask, est, self.off_wide)
         for sel, levels in ((wide, settings.refind_levels), (~wide, 0)):
             if not sel.any():
                 continue
-            a, good = self._lk_from_query(frame.gray, ids[sel], st[sel], levels)
-            good &= np.linalg.norm(a - st[sel], axis=1) < settings.refind_radius
+            a, good = self._lk_from_query(frame.gray, ids[sel], est[sel], levels)
+            good &= np.linalg.norm(a - est[sel], axis=1) < settings.refind_radius
             guess[np.flatnonzero(sel)[good]] = a[good]
-        moved = np.linalg.norm(guess - st, axis=1) > 0.5
+        moved = np.linalg.norm(guess - est, axis=1) > 0.5
         if moved.any():
             sub = retry[moved]
             ok2, m2 = self._match(
@@ -232,11 +232,10 @@ class TrackState:
         to_xy: Array,
         *,
         leave_out: bool = False,
-        return_gradient: bool = False,
     ) -> tuple[Array, Array]:
         """Displacement (``to - from``) at points ``dst`` interpolated from points ``src``, within
-        each group only. Returns displacements (D, 2) and gradients (D, 2, 2) (zeros unless
-        ``return_gradient``). ``leave_out``: a point in both sets does not predict itself."""
+        each group only. Returns displacements (D, 2) and their gradients (D, 2, 2) (zero for a
+        group without sources). ``leave_out``: a point in both sets does not predict itself."""
         settings = self.settings
         disp = np.zeros((dst.size, 2))
         grad = np.zeros((dst.size, 2, 2))
@@ -296,6 +295,8 @@ class TrackState:
         return out
 
     def first(self) -> Step:
+        """The query frame: each point where it was given, visible (confidence 1) where it has a
+        template."""
         vis = self.has_template.copy()
         return Step(self.q_xy.copy(), vis, vis.astype(np.float64))
 
