@@ -55,14 +55,16 @@ def test_run_tracks_landmarks_from_the_annotation(scenes, dirs, tmp_path):
         tracks = read_tracks(out / "tracks" / f"{scene.name}.npz")
         np.testing.assert_array_equal(tracks.ids, scene.annotation.ids)
         err = _tissue_error(tracks, scene)
-        assert np.median(err) < 0.5 and np.percentile(err, 95) < 2.0
+        # Measured medians 0.042-0.049 px, p95 0.099-0.107 px.
+        assert np.median(err) < 0.15 and np.percentile(err, 95) < 0.35
         # Tissue points under the tool are found hidden (the masks are used).
         tissue = scene.annotation.indices("tissue")
         hidden = ~scene.tracks.visible[:, tissue]
         if hidden.any():
-            assert (~tracks.visible[:, tissue][hidden]).mean() > 0.95
+            assert (~tracks.visible[:, tissue][hidden]).mean() > 0.97  # measured 1.000
         tip = scene.annotation.indices("tool_tip")[0]
-        assert np.median(np.linalg.norm(tracks.xy[:, tip] - scene.tool_xy, axis=-1)) < 3.0
+        # Measured 0.11-0.21 px.
+        assert np.median(np.linalg.norm(tracks.xy[:, tip] - scene.tool_xy, axis=-1)) < 0.65
     # metrics.json measures predictions.csv against the tracked tool landmarks in tracks/.
     metrics = json.loads((out / "metrics.json").read_text())
     rows = [ln.split(",") for ln in (out / "predictions.csv").read_text().splitlines()[1:]]
@@ -105,7 +107,8 @@ def test_run_on_a_video_file(scenes, dirs, tmp_path):
     assert res.exit_code == 0, res.output
     tracks = read_tracks(out / "tracks" / "video_session.npz")
     assert tracks.n_frames == N_FRAMES
-    assert np.median(_tissue_error(tracks, scene)) < 1.0  # through H.264 compression
+    # Through H.264 compression: measured 0.049 px.
+    assert np.median(_tissue_error(tracks, scene)) < 0.15
     # --video with several sessions is a usage error.
     res = CliRunner().invoke(
         main,

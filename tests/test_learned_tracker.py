@@ -8,7 +8,12 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from tt_viz.io.landmarks import Annotation, Landmark  # noqa: E402
-from tt_viz.tracking import PointTracker, TorchPointTracker, track_landmarks  # noqa: E402
+from tt_viz.tracking import (  # noqa: E402
+    PointTracker,
+    TorchPointTracker,
+    TrackResult,
+    track_landmarks,
+)
 from tt_viz.tracking.learned import load_torch_model  # noqa: E402
 
 T = 30
@@ -266,9 +271,20 @@ def test_adapter_plugs_into_track_landmarks():
             Landmark("s0", "tool_shaft", (70.0, 12.0)),
         ),
     )
-    tracker = TorchPointTracker(LocoShift(), window=12, overlap=4, resize=(48, 32))
-    assert isinstance(tracker, PointTracker)
+    tracker: PointTracker = TorchPointTracker(LocoShift(), window=12, overlap=4, resize=(48, 32))
     tracks = track_landmarks(ann, lambda: iter(frames), T, tracker=tracker)
     np.testing.assert_array_equal(tracks.ids, ["t0", "t1", "tip", "s0"])
     xy, _ = _expected(0, (0.5, 0.5))
     np.testing.assert_allclose(tracks.xy[:, :3], xy, atol=1e-3)
+    # The whole PointTracker signature: masks and groups are accepted (and ignored).
+    no_tool = [np.zeros(f.shape[:2], bool) for f in frames]
+    res = tracker.track(
+        lambda: iter(frames), T, ann.xy, 0, lambda: iter(no_tool), None, groups=np.r_[0, 0, 1, 1]
+    )
+    assert isinstance(res, TrackResult)
+    assert res.xy.shape == (T, 4, 2) and res.xy.dtype == np.float64
+    assert res.visible.shape == (T, 4) and res.visible.dtype == np.bool_
+    assert res.confidence is not None and res.confidence.shape == (T, 4)
+    assert ((res.confidence >= 0) & (res.confidence <= 1)).all()
+    np.testing.assert_array_equal(res.xy, tracks.xy)
+    np.testing.assert_array_equal(res.visible, tracks.visible)

@@ -33,7 +33,7 @@ def test_straight_tool_pose(angle_deg):
     tip = np.array([320.0, 256.0])
     got_tip, got_angle, ok = tool_pose_from_mask(_bar(tip, a))
     assert ok
-    assert abs(wrap_angle(got_angle - a)) < np.deg2rad(0.5)
+    assert abs(wrap_angle(got_angle - a)) < np.deg2rad(0.35)  # measured at most 0.11 deg
     assert np.linalg.norm(got_tip - tip) < 1.5
 
 
@@ -97,12 +97,13 @@ def test_synthetic_tool_pose_from_masks(session, poses):
     assert poses.ok.all()
     raw = np.linalg.norm(poses.tip - session.tool_xy, axis=1)
     # The extreme mask point is the jaws' end, 3 px past the tip landmark.
-    assert np.median(raw) <= 4.0
+    assert np.median(raw) <= 3.5  # measured 3.12 px
     u = np.stack([np.cos(session.tool_angle), np.sin(session.tool_angle)], axis=-1)
     along = ((poses.tip - session.tool_xy) * u).sum(axis=1)
-    assert 2.0 <= np.median(along) <= 4.0
+    assert 2.75 <= np.median(along) <= 3.5  # measured 3.12 px: 3x its 0.12 px off 3 px
     angle_err = np.degrees(np.abs(wrap_angle(poses.angle - session.tool_angle)))
-    assert np.median(angle_err) <= 0.5 and angle_err.max() <= 2.0
+    # Measured median 0.0069 deg, largest 0.064 deg.
+    assert np.median(angle_err) <= 0.02 and angle_err.max() <= 0.2
 
 
 def test_fused_tool_landmarks_match_ground_truth(session, poses):
@@ -114,8 +115,8 @@ def test_fused_tool_landmarks_match_ground_truth(session, poses):
     gt = session.tracks.xy[:, fused.index]
     err = np.linalg.norm(fused.xy - gt, axis=-1)
     # The annotated offset from the jaws' end is kept: the tip lands on the tip landmark.
-    assert np.median(err[:, 0]) <= 1.0  # target 3 px
-    assert np.median(err[:, 1:]) <= 1.5
+    assert np.median(err[:, 0]) <= 0.65  # target 3 px; measured 0.21 px
+    assert np.median(err[:, 1:]) <= 0.6  # measured 0.20 px
     assert fused.visible.all() and fused.from_mask.all()
     # The shaft landmarks lie on the axis: the DESIGN.md angle equals the mask angle.
     d = fused.xy[:, 0] - fused.xy[:, 1:].mean(axis=1)

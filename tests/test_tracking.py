@@ -67,8 +67,32 @@ def _epe(res: TrackResult, clip: Clip) -> np.ndarray:
     return np.linalg.norm(res.xy - clip.gt, axis=-1)
 
 
-def test_lk_is_a_point_tracker():
-    assert isinstance(LKTracker(), PointTracker)
+def test_lk_tracker_honours_the_point_tracker_signature(clips):
+    """Called through the whole :class:`PointTracker` signature (masks, progress, groups), the
+    LK tracker returns a TrackResult of the right shapes and dtypes, and plausible values."""
+    clip = clips[0]
+    T, N = 6, clip.tissue.size
+    tracker: PointTracker = LKTracker()
+    seen: list[int] = []
+    res = tracker.track(
+        lambda: iter(clip.frames[:T]),
+        T,
+        clip.gt[0],
+        0,
+        lambda: iter(clip.masks[:T]),
+        seen.append,
+        groups=np.zeros(N, np.intp),
+    )
+    assert isinstance(res, TrackResult)
+    assert res.xy.shape == (T, N, 2) and res.xy.dtype == np.float64
+    assert res.visible.shape == (T, N) and res.visible.dtype == np.bool_
+    assert res.confidence is not None and res.confidence.dtype == np.float64
+    assert res.confidence.shape == (T, N)
+    assert ((res.confidence >= 0) & (res.confidence <= 1)).all()
+    assert (res.confidence[~res.visible] == 0).all()
+    assert np.isfinite(res.xy).all() and seen[-1] == T
+    err = np.linalg.norm(res.xy - clip.gt[:T], axis=-1)
+    assert err[clip.gt_visible[:T]].max() <= 0.4  # measured 0.14 px
 
 
 def test_tissue_error_with_masks(clips, masked):
@@ -77,10 +101,12 @@ def test_tissue_error_with_masks(clips, masked):
         assert res.visible.shape == (clip.T, clip.tissue.size)
         assert np.isfinite(res.xy).all()
         err = _epe(res, clip)
-        assert np.median(err[clip.gt_visible]) <= 1.0
-        assert np.percentile(err[clip.gt_visible], 95) <= 1.0
-        # Hidden points carry an estimate, and a good one (they move with their neighbours).
-        assert np.median(err[~clip.gt_visible]) <= 2.0
+        # Bounds about 3x the measured errors (median 0.046 / 0.052 px, p95 0.12 / 0.11 px).
+        assert np.median(err[clip.gt_visible]) <= 0.16
+        assert np.percentile(err[clip.gt_visible], 95) <= 0.4
+        # Hidden points carry an estimate, and a good one (they move with their neighbours):
+        # measured 0.24 / 0.18 px.
+        assert np.median(err[~clip.gt_visible]) <= 0.75
         # The query frame is reproduced exactly.
         np.testing.assert_allclose(res.xy[0], clip.gt[0])
 
@@ -89,11 +115,11 @@ def test_occluded_points_are_marked_hidden(clips, masked):
     for clip, res in zip(clips, masked, strict=True):
         hidden = ~clip.gt_visible
         assert hidden.sum() > 20, "the clip should have the tool hide some tissue points"
-        # 39 of 40 and 38 of 38 hidden pairs are caught here (1.000 pooled over 2 x 156 frames
-        # in the benchmark); the miss is 2 px beside the tool's edge.
-        assert (~res.visible[hidden]).mean() >= 0.95
-        # And few visible points are called hidden (only right at the tool's edge).
-        assert (~res.visible[clip.gt_visible]).mean() <= 0.05
+        # Every hidden pair is caught here (1.000 pooled over 2 x 156 frames in the benchmark).
+        assert (~res.visible[hidden]).mean() >= 0.98
+        # And few visible points are called hidden (only right at the tool's edge): measured
+        # 0.002 / 0.004, so three times as many fail.
+        assert (~res.visible[clip.gt_visible]).mean() <= 0.01
 
 
 def test_tracking_resumes_after_occlusion(clips, masked):
@@ -109,8 +135,9 @@ def test_tracking_resumes_after_occlusion(clips, masked):
             if after.size < 3:
                 continue
             checked += 1
-            assert res.visible[after, i].mean() >= 0.9, f"point {i} not re-found"
-            assert np.median(err[after, i]) <= 1.0, f"point {i} off after reappearing"
+            # Measured: every point visible again, median errors 0.025-0.085 px.
+            assert res.visible[after, i].mean() >= 0.95, f"point {i} not re-found"
+            assert np.median(err[after, i]) <= 0.25, f"point {i} off after reappearing"
     assert checked >= 4
 
 
@@ -118,9 +145,10 @@ def test_without_masks_tissue_still_accurate(clips):
     clip = clips[0]
     res = clip.track(masks=False)
     err = _epe(res, clip)
-    assert np.median(err[clip.gt_visible]) <= 1.0
-    # The forward-backward, coherence and appearance checks catch most occlusions.
-    assert (~res.visible[~clip.gt_visible]).mean() >= 0.8
+    assert np.median(err[clip.gt_visible]) <= 0.15  # measured 0.046 px
+    # The forward-backward, coherence and appearance checks catch most occlusions: measured
+    # 0.95 (a miss rate of 0.05; three times that fails).
+    assert (~res.visible[~clip.gt_visible]).mean() >= 0.88
 
 
 def test_query_frame_after_zero_tracks_backward(clips):
@@ -129,8 +157,9 @@ def test_query_frame_after_zero_tracks_backward(clips):
     res = clip.track(query_frame=q)
     err = _epe(res, clip)
     np.testing.assert_allclose(res.xy[q], clip.gt[q])
-    assert np.median(err[:q][clip.gt_visible[:q]]) <= 1.0
-    assert np.median(err[q:][clip.gt_visible[q:]]) <= 1.0
+    # Measured 0.050 and 0.048 px.
+    assert np.median(err[:q][clip.gt_visible[:q]]) <= 0.15
+    assert np.median(err[q:][clip.gt_visible[q:]]) <= 0.15
     # A tiny memory budget forces chunked backward reading: same answer.
     small = clip.track(LKTracker(settings=LKSettings(memory_mb=2.0)), query_frame=q)
     np.testing.assert_allclose(small.xy, res.xy)
@@ -163,7 +192,8 @@ def test_points_leaving_the_image_are_not_visible(clips):
     assert res.visible[0].all()
     assert not res.visible[5:, 0].any()
     assert np.isfinite(res.xy).all()
-    np.testing.assert_allclose(res.xy[:, 1, 0], 300.0 + 8.0 * np.arange(20), atol=0.5)
+    # Whole-pixel shifts: measured within 1.2e-4 px.
+    np.testing.assert_allclose(res.xy[:, 1, 0], 300.0 + 8.0 * np.arange(20), atol=4e-4)
 
 
 def test_track_landmarks_with_masks(clips):
@@ -175,12 +205,12 @@ def test_track_landmarks_with_masks(clips):
     tip = s.annotation.indices("tool_tip")[0]
     shaft = s.annotation.indices("tool_shaft")
     tip_err = np.linalg.norm(tracks.xy[:, tip] - s.tracks.xy[:, tip], axis=1)
-    assert np.median(tip_err) <= 3.0
+    assert np.median(tip_err) <= 0.65  # measured 0.21 px
     shaft_err = np.linalg.norm(tracks.xy[:, shaft] - s.tracks.xy[:, shaft], axis=-1)
-    assert np.median(shaft_err) <= 3.0
+    assert np.median(shaft_err) <= 0.6  # measured 0.20 px
     assert tracks.visible[:, tip].all()
     tissue_err = np.linalg.norm(tracks.xy[:, clip.tissue] - clip.gt, axis=-1)
-    assert np.median(tissue_err[clip.gt_visible]) <= 1.0
+    assert np.median(tissue_err[clip.gt_visible]) <= 0.15  # measured 0.046 px
 
 
 def test_track_landmarks_annotated_later_without_masks(clips):
@@ -195,10 +225,10 @@ def test_track_landmarks_annotated_later_without_masks(clips):
     tracks = track_landmarks(ann, clip.frame_source(), clip.T, None)
     np.testing.assert_allclose(tracks.xy[q], s.tracks.xy[q])
     err = np.linalg.norm(tracks.xy - s.tracks.xy, axis=-1)
-    assert np.median(err[:, clip.tissue][clip.gt_visible]) <= 1.0
-    # The shaft has texture (rings): LK follows it without masks.
+    assert np.median(err[:, clip.tissue][clip.gt_visible]) <= 0.15  # measured 0.049 px
+    # The shaft has texture (rings): LK follows it without masks (measured 0.56 px).
     shaft = s.annotation.indices("tool_shaft")
-    assert np.median(err[:, shaft]) <= 3.0
+    assert np.median(err[:, shaft]) <= 1.7
 
 
 def test_frame_source_too_short_is_an_error(clips):
@@ -295,10 +325,12 @@ def test_forward_backward_round_trip_on_real_clip():
     grid = np.stack([gx.ravel(), gy.ravel()], axis=-1)
     fw = LKTracker().track(lambda: iter(frames), T, grid, 0)
     bw = LKTracker().track(lambda: iter(frames), T, fw.xy[-1], T - 1)
+    # Measured: 0.975 of the points seen throughout, round-trip median 0.091 px, 0.923 of them
+    # within 1 px (bounds that three times the misses, or the median, fail).
     seen = fw.visible.all(axis=0) & bw.visible.all(axis=0)
-    assert seen.mean() >= 0.75
+    assert seen.mean() >= 0.95
     rt = np.linalg.norm(bw.xy[0] - grid, axis=1)[seen]
-    assert np.median(rt) <= 0.5
-    assert (rt <= 1.0).mean() >= 0.8
+    assert np.median(rt) <= 0.3
+    assert (rt <= 1.0).mean() >= 0.85
     # The tissue did move (the round trip is not trivial).
     assert np.median(np.linalg.norm(fw.xy[-1] - grid, axis=1)[seen]) >= 5.0

@@ -34,16 +34,25 @@ def _scores(res, s):
 
 
 @pytest.mark.parametrize(
-    "name", ["motion", "illumination", "highlights", "blur_haze", "all", "deformation"]
+    ("name", "bound"),
+    # About 3x the median errors measured here (0.033, 0.047, 0.032, 0.15, 0.11, 0.050 px):
+    # a tenfold regression fails.
+    [
+        ("motion", 0.1),
+        ("illumination", 0.15),
+        ("highlights", 0.1),
+        ("blur_haze", 0.45),
+        ("all", 0.35),
+        ("deformation", 0.15),
+    ],
 )
-def test_at_least_as_good_as_plain_lk(suite, name):
+def test_at_least_as_good_as_plain_lk(suite, name, bound):
     s = suite[name]
     ours = _scores(_track(LKTracker(), s, masks=True), s)
     plain = _scores(_track(PlainLKTracker(), s), s)
     assert ours.delta_avg >= plain.delta_avg
     assert ours.median_px <= plain.median_px
-    # About 3x the benchmark's figures (0.03-0.11 px): a tenfold regression fails.
-    assert ours.median_px < 0.35
+    assert ours.median_px < bound
 
 
 @pytest.mark.parametrize("name", ["illumination", "highlights", "blur_haze", "deformation"])
@@ -53,7 +62,8 @@ def test_appearance_change_is_not_occlusion(suite, name):
     s = suite[name]
     assert s.visible.all()
     res = _track(LKTracker(), s)
-    assert _scores(res, s).visible_recall >= 0.95
+    # Measured 1.000, 0.997, 1.000, 0.994: three times the largest miss rate fails.
+    assert _scores(res, s).visible_recall >= 0.985
     assert (res.confidence[res.visible] > 0).all()
 
 
@@ -62,9 +72,9 @@ def test_tool_occlusion_is_caught_with_masks(suite):
     assert (~s.visible).any()
     res = _track(LKTracker(), s, masks=True)
     sc = _scores(res, s)
-    assert sc.occlusion_recall >= 0.9
-    assert sc.visible_recall >= 0.95
-    assert sc.median_px < 0.15  # 3x the measured 0.04 px
+    assert sc.occlusion_recall >= 0.97  # measured 1.000
+    assert sc.visible_recall >= 0.98  # measured 0.993: three times the misses fail
+    assert sc.median_px < 0.13  # 3x the measured 0.043 px
     assert (res.confidence[~res.visible] == 0).all()
     assert ((res.confidence >= 0) & (res.confidence <= 1)).all()
 
@@ -85,12 +95,12 @@ def test_tool_landmarks_without_masks_get_plain_lk():
     err = np.median(np.linalg.norm(res.xy[:, -2:] - tool, axis=-1), axis=0)
     still = np.median(np.linalg.norm(tool - tool[0], axis=-1), axis=0)
     assert (still > 150.0).all()
-    assert (err < 20.0).all()  # measured 13.8 and 3.4 px
+    assert (err < [20.0, 10.0]).all()  # measured 13.8 and 3.4 px
     # The tissue beside it is tracked as without the tool points.
     alone = LKTracker().track(lambda: iter(s.frames), s.n_frames, s.query_xy)
     sc = score_tracks(res.xy[:, :-2], res.visible[:, :-2], s.points, s.visible, exclude_frame=0)
     sc0 = score_tracks(alone.xy, alone.visible, s.points, s.visible, exclude_frame=0)
-    assert sc.median_px == pytest.approx(sc0.median_px, abs=0.01)
+    assert sc.median_px == pytest.approx(sc0.median_px, abs=0.001)  # measured equal
 
 
 def test_synthetic_scenes_no_worse_than_before():
@@ -108,9 +118,9 @@ def test_synthetic_scenes_no_worse_than_before():
         lambda: (m for _, m in rendered),
     )
     sc = score_tracks(res.xy, res.visible, gt, gv, exclude_frame=0)
-    assert sc.median_px <= 0.1  # measured 0.047 px
-    assert sc.occlusion_recall >= 0.9
-    assert sc.visible_recall >= 0.95
+    assert sc.median_px <= 0.1  # measured 0.051 px
+    assert sc.occlusion_recall >= 0.97  # measured 1.000
+    assert sc.visible_recall >= 0.993  # measured 0.9975: three times the misses fail
 
 
 # --- preprocessing ----------------------------------------------------------------------------
@@ -139,8 +149,9 @@ def test_normalise_contrast_cancels_a_local_gain_and_offset():
     a = normalise_contrast(np.clip(base, 0, 255).astype(np.uint8), 24.0, 2.0).astype(float)
     b = normalise_contrast(np.clip(lit, 0, 255).astype(np.uint8), 24.0, 2.0).astype(float)
     inner = (slice(40, -40), slice(40, -40))
-    assert np.median(np.abs(a - b)[inner]) < 2.0
-    assert np.corrcoef(a[inner].ravel(), b[inner].ravel())[0, 1] > 0.98
+    # Measured: median difference 0, correlation 0.9998 (three times its shortfall fails).
+    assert np.median(np.abs(a - b)[inner]) <= 0.5
+    assert np.corrcoef(a[inner].ravel(), b[inner].ravel())[0, 1] > 0.9995
 
 
 def test_local_mean_of_constants_and_ramps():
@@ -148,7 +159,8 @@ def test_local_mean_of_constants_and_ramps():
     np.testing.assert_allclose(local_mean(c, 24.0), 7.5, rtol=1e-5)
     ramp = np.tile(np.arange(160, dtype=np.float32), (128, 1))
     m = local_mean(ramp, 8.0)
-    np.testing.assert_allclose(m[40:-40, 40:-40], ramp[40:-40, 40:-40], atol=0.6)
+    # Measured within 1.5e-5 (one float32 step at these values).
+    np.testing.assert_allclose(m[40:-40, 40:-40], ramp[40:-40, 40:-40], atol=5e-5)
 
 
 # --- the candidates ---------------------------------------------------------------------------
@@ -165,19 +177,25 @@ def _shifted(n_frames: int = 6, step=(2, 1)):
 
 @pytest.mark.parametrize(
     ("tracker", "tol"),
+    # Measured largest errors: 0.008, 0.33, 0.049, 0.049, 1.5 px.
     [
-        (PlainLKTracker(), 0.1),
+        (PlainLKTracker(), 0.025),
         (DenseFlowTracker("dis-medium"), 0.5),
-        (DenseFlowTracker("farneback"), 0.5),
-        (RLOFTracker(), 0.2),
+        (DenseFlowTracker("farneback"), 0.15),
+        (RLOFTracker(), 0.15),
         (CSRTTracker(), 2.0),  # whole-pixel boxes
     ],
     ids=["plain-lk", "dis", "farneback", "rlof", "csrt"],
 )
 def test_candidates_follow_a_translation(tracker, tol):
     frames, q, truth = _shifted()
-    assert isinstance(tracker, PointTracker)
-    res = tracker.track(lambda: iter(frames), len(frames), q)
+    # The whole PointTracker signature: masks and groups are accepted (and ignored).
+    tracker_: PointTracker = tracker
+    res = tracker_.track(
+        lambda: iter(frames), len(frames), q, 0, None, None, groups=np.zeros(len(q), np.intp)
+    )
+    assert res.xy.shape == truth.shape and res.xy.dtype == np.float64
+    assert res.visible.shape == truth.shape[:2] and res.visible.dtype == np.bool_
     assert np.abs(res.xy - truth).max() < tol
     assert res.visible.all()
 
@@ -185,7 +203,7 @@ def test_candidates_follow_a_translation(tracker, tol):
 def test_candidates_track_backward_from_a_later_query_frame():
     frames, _, truth = _shifted()
     res = PlainLKTracker().track(lambda: iter(frames), len(frames), truth[3], 3)
-    assert np.abs(res.xy - truth).max() < 0.1
+    assert np.abs(res.xy - truth).max() < 0.015  # measured 0.004 px
 
 
 def test_plain_lk_is_opencv_lk_without_checks():
