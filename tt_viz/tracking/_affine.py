@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-Array = NDArray[np.float64]
+from tt_viz.tracking.base import Array
 
 
 def _sample(img: NDArray[np.float32], xy: NDArray[np.float32]) -> NDArray[np.float32]:
