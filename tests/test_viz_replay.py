@@ -29,8 +29,9 @@ from tt_viz.viz import (
     replay,
     serve_web,
 )
+from tt_viz.viz.binary import rerun_binary
 from tt_viz.viz.inspect import validate_recording
-from tt_viz.viz.replay import WebServer, free_port, rerun_binary, stop_process_group, web_url
+from tt_viz.viz.replay import WebServer, free_port, stop_process_group, web_url
 
 pytestmark = pytest.mark.skipif(
     not sys.platform.startswith("linux"), reason="reads /proc/net/tcp (Linux)"

@@ -18,6 +18,7 @@ import pyarrow.compute as pc
 from rerun.chunk import RrdReader
 
 from tt_viz.viz import paths
+from tt_viz.viz.binary import rerun_binary
 
 RRD_MAGIC = (b"RRF0", b"RRF1", b"RRF2")
 """First four bytes of an .rrd file (RRF2 is what rerun 0.41 writes)."""
@@ -259,8 +260,6 @@ def verify_recording(path: str | Path, *, timeout: float = 300.0) -> str:
     RecordingError
         If the file is missing or verification fails (with rerun's report).
     """
-    from tt_viz.viz.replay import rerun_binary
-
     p = Path(path)
     if not p.is_file():
         raise RecordingError(f"{p}: file not found")

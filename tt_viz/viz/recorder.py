@@ -34,7 +34,8 @@ from tt_viz.selection import SelectionResult
 from tt_viz.viz import paths, shapes
 from tt_viz.viz.blueprint import make_blueprint
 from tt_viz.viz.columns import Columns, log_rows, send, t_permille, time_indexes
-from tt_viz.viz.replay import ViewerError, has_display, rerun_binary
+from tt_viz.viz.binary import rerun_binary
+from tt_viz.viz.replay import ViewerError, has_display
 from tt_viz.viz.video import EncodingError, encode_h264, jpeg_frames
 
 log = logging.getLogger(__name__)

@@ -10,9 +10,7 @@ process is left behind.
 from __future__ import annotations
 
 import contextlib
-import importlib.util
 import os
-import shutil
 import signal
 import socket
 import subprocess
@@ -25,6 +23,7 @@ from pathlib import Path
 from types import FrameType
 from urllib.parse import quote
 
+from tt_viz.viz.binary import rerun_binary
 from tt_viz.viz.inspect import RecordingError, validate_recording
 
 LOOPBACK = "127.0.0.1"
@@ -35,27 +34,6 @@ class ViewerError(RuntimeError):
 
 
 STOP_GRACE_S = 10.0
-
-
-def rerun_binary() -> Path:
-    """The viewer binary of the installed rerun-sdk (``rerun_cli/rerun``), else ``rerun`` on PATH.
-
-    Raises
-    ------
-    FileNotFoundError
-        If neither exists.
-    """
-    spec = importlib.util.find_spec("rerun_cli")
-    if spec is not None and spec.origin is not None:
-        exe = Path(spec.origin).parent / (
-            "rerun.exe" if sys.platform.startswith("win") else "rerun"
-        )
-        if exe.is_file():
-            return exe
-    found = shutil.which("rerun")
-    if found is None:
-        raise FileNotFoundError("the rerun viewer binary was not found (is rerun-sdk installed?)")
-    return Path(found)
 
 
 def web_url(web_port: int, grpc_port: int, host: str = LOOPBACK) -> str:
@@ -307,7 +285,6 @@ __all__ = [
     "free_port",
     "has_display",
     "replay",
-    "rerun_binary",
     "serve_web",
     "stop_process_group",
     "web_url",
