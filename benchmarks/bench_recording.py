@@ -25,20 +25,14 @@ from typing import Any
 import rerun as rr
 
 from tt_viz.interaction import ToolTissueModel
-from tt_viz.pipeline import SessionInput, run_pipeline
+from tt_viz.pipeline import Observer, SessionInput, run_pipeline
 from tt_viz.synthetic import make_demonstrations
 from tt_viz.viz import RecordingObserver, inspect_recording
 from tt_viz.viz.columns import Columns, log_rows, send
+from tt_viz.viz.writer import Writer
 
-HOOKS = (
-    "session_started",
-    "tracks_ready",
-    "tissue_ready",
-    "tool_ready",
-    "model_fitted",
-    "prediction_ready",
-    "run_finished",
-)
+HOOKS = tuple(name for name in vars(Observer) if not name.startswith("_"))
+"""The pipeline's stages, as :class:`~tt_viz.pipeline.Observer` names them."""
 
 
 class Tape:
@@ -83,9 +77,7 @@ class _Collect(RecordingObserver):
     def __init__(self, rec: rr.RecordingStream) -> None:
         super().__init__(rec, blueprint_sent=True, video="none")
         self.collected: list[Columns] = []
-
-    def _send(self, cols: Columns) -> None:
-        self.collected.append(cols)
+        self.out = Writer(rec, lambda _rec, cols: self.collected.append(cols))
 
 
 def time_sending(columns: list[Columns], path: Path, sender: Callable[..., None]) -> float:

@@ -17,7 +17,7 @@ from tt_viz.io.tracks import Tracks
 from tt_viz.synthetic import SceneConfig, make_session, write_session
 from tt_viz.viz import paths
 from tt_viz.viz.inspect import read_columns
-from tt_viz.viz.recorder import CARRIED_COLOR, region_color
+from tt_viz.viz.style import CARRIED_COLOR, region_color
 
 N_FRAMES = 30
 # Frames (inclusive) where each region's points are all hidden; frames 10-12 hide every tissue
@@ -127,9 +127,9 @@ def test_run_with_every_region_lost_for_a_while(session, tmp_path):
 def test_region_never_seen_falls_back_and_is_reported():
     from dataclasses import replace
 
-    from tt_viz.cli import _unreliable_lines
     from tt_viz.interaction import ToolTissueModel
     from tt_viz.pipeline import SessionInput, run_pipeline
+    from tt_viz.report import unreliable_lines
 
     scene = make_session(4, name="blind", config=SceneConfig(n_frames=20))
     region_1 = scene.annotation.indices("tissue")[
@@ -154,7 +154,7 @@ def test_region_never_seen_falls_back_and_is_reported():
     assert tr["regions_never_valid"] == ["region_1"]
     assert tr["region_carried_ranges"]["region_1"] == [[0, 19]]
     assert tr["tool_visible"] == 0.0
-    lines = _unreliable_lines(run.metrics)
+    lines = unreliable_lines(run.metrics)
     assert (
         "  blind / region_1: never 3 visible points: all 20 frames (Gaussian of its points' "
         "estimates)" in lines

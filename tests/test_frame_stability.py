@@ -12,13 +12,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tt_viz.cli import _isotropic_lines
 from tt_viz.frames import CONDITIONING_THRESHOLD, reference_frames
 from tt_viz.geometry import rotation_matrix, wrap_angle
 from tt_viz.io.landmarks import Annotation, Landmark
 from tt_viz.io.tracks import Tracks
 from tt_viz.pipeline import Settings, frame_conditioning_summary, tissue_stage
-from tt_viz.viz.recorder import isotropic_session_lines
+from tt_viz.report import isotropic_lines
 
 DEG = np.pi / 180.0
 
@@ -326,8 +325,10 @@ def test_tissue_stage_warns_when_the_layout_is_too_isotropic_for_a_pca_frame():
     assert 0.9 < s["coherence_min"] <= 1.0 and s["pca_offset_max_deg"] is None
     # The CLI and the recording's summary name the session.
     metrics = {"sessions": {"iso": {"frames": 30, "frame_conditioning": s}}}
-    assert "iso: layout too isotropic" in "\n".join(_isotropic_lines(metrics))
-    assert any("iso: conditioning below 0.2" in line for line in isotropic_session_lines(metrics))
+    assert "iso: layout too isotropic" in "\n".join(isotropic_lines(metrics))
+    assert any(
+        "iso: conditioning below 0.2" in line for line in isotropic_lines(metrics, markdown=True)
+    )
     # A clearly anisotropic layout: no warning, nothing listed.
     line = np.array([[100.0, 200.0], [200.0, 210.0], [300.0, 190.0], [400.0, 200.0]])
     annotation, tracks = _session(line)
@@ -338,4 +339,4 @@ def test_tissue_stage_warns_when_the_layout_is_too_isotropic_for_a_pca_frame():
     assert not s["too_isotropic"] and s["fraction_below"] == 0.0 and s["reference_frame"] == 0
     assert s["pca_offset_max_deg"] < 1.0
     metrics = {"sessions": {"line": {"frames": 30, "frame_conditioning": s}}}
-    assert _isotropic_lines(metrics) == [] and isotropic_session_lines(metrics) == []
+    assert isotropic_lines(metrics) == [] and isotropic_lines(metrics, markdown=True) == []

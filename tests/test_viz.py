@@ -37,15 +37,14 @@ from tt_viz.viz import (
 )
 from tt_viz.viz.columns import t_permille
 from tt_viz.viz.inspect import read_columns
-from tt_viz.viz.recorder import (
+from tt_viz.viz.log_model import model_space, model_space_covariance
+from tt_viz.viz.style import (
     CLASS_REGION,
     CLASS_TOOL_SHAFT,
     CLASS_TOOL_TIP,
     HIDDEN,
     TIME_SCALE_PX,
     TOOL_ARROW_PX,
-    model_space,
-    model_space_covariance,
 )
 
 N_SESSIONS, N_FRAMES = 3, 24
@@ -481,12 +480,12 @@ def _tiny_session(
 
 
 def test_jpeg_fallback_when_h264_fails(recorded, tmp_path, monkeypatch):
-    from tt_viz.viz import recorder, video
+    from tt_viz.viz import log_video, video
 
     def broken(*args, **kwargs):
         raise video.EncodingError("no encoder here")
 
-    monkeypatch.setattr(recorder, "encode_h264", broken)
+    monkeypatch.setattr(log_video, "encode_h264", broken)
     path = tmp_path / "jpeg.rrd"
     obs = open_recording(save=path)
     obs.session_started(_tiny_session("tiny one", recorded.sessions[0].annotation))

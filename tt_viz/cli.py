@@ -25,6 +25,7 @@ from tt_viz.io.outputs import (
 )
 from tt_viz.io.tracks import Tracks, write_tracks
 from tt_viz.pipeline import Observer, RunResult, SessionInput, Settings, run_pipeline
+from tt_viz.report import json_safe, summary_lines
 from tt_viz.selection import ModelSelection
 
 
@@ -203,117 +204,10 @@ def _write_outputs(tmp: Path, result: RunResult) -> None:
     write_metrics(tmp / "metrics.json", result.metrics)
 
 
-def _fmt(v: object, unit: str) -> str:
-    return "-" if v is None else f"{v:.2f}{unit}"
-
-
-MAX_RANGES_SHOWN = 8
-"""Frame ranges listed per unreliable region in the run summary (the rest are counted)."""
-
-
-def _compact_ranges(ranges: Sequence[Sequence[int]]) -> str:
-    """``[[5, 9], [12, 12]]`` as ``5-9, 12``; more than :data:`MAX_RANGES_SHOWN` are counted."""
-    parts = [f"{a}" if a == b else f"{a}-{b}" for a, b in ranges[:MAX_RANGES_SHOWN]]
-    if len(ranges) > MAX_RANGES_SHOWN:
-        parts.append(f"+{len(ranges) - MAX_RANGES_SHOWN} more")
-    return ", ".join(parts)
-
-
-def _unreliable_lines(metrics: dict[str, object]) -> list[str]:
-    """One line per (session, region) whose Gaussian was carried somewhere: where, how long."""
-    lines: list[str] = []
-    sessions = metrics.get("sessions", {})
-    assert isinstance(sessions, dict)
-    for name, s in sessions.items():
-        tr = s.get("tracking", {})
-        never = set(tr.get("regions_never_valid", []))
-        need = tr.get("region_min_visible", {})
-        for region, ranges in tr.get("region_carried_ranges", {}).items():
-            if not ranges:
-                continue
-            n = tr["region_frames_carried"][region]
-            if region in never:
-                what = (
-                    f"never {need.get(region, '?')} visible points: all {n} frames "
-                    "(Gaussian of its points' estimates)"
-                )
-            else:
-                word = "frame" if n == 1 else "frames"
-                what = f"{word} {_compact_ranges(ranges)} ({n} of {s['frames']} carried)"
-            lines.append(f"  {name} / {region}: {what}")
-    if lines:
-        lines.insert(0, "  unreliable regions (too few visible points; last Gaussian carried):")
-        lines.insert(0, "")
-    return lines
-
-
-def _isotropic_lines(metrics: dict[str, object]) -> list[str]:
-    """One line per session whose region layout is too isotropic for a PCA frame."""
-    lines: list[str] = []
-    sessions = metrics.get("sessions", {})
-    assert isinstance(sessions, dict)
-    for name, s in sessions.items():
-        fc = s.get("frame_conditioning") or {}
-        if fc.get("too_isotropic"):
-            lines.append(
-                f"  {name}: layout too isotropic for a PCA frame in {fc['fraction_below']:.0%} "
-                f"of frames (conditioning median {fc['median']:.2f} < {fc['threshold']})"
-            )
-    return ["", *lines] if lines else []
-
-
-def _online_lines(metrics: dict[str, object]) -> list[str]:
-    """One line per online horizon: train and test errors, offline/online on test, fallbacks."""
-    online = metrics.get("online")
-    if not isinstance(online, dict):
-        return []
-    lines = [""]
-    for k, h in online["horizons"].items():
-        tr, te = h["train"], h["test"]
-        ratio = h["offline_over_online"]["test"]
-        fallback = tr["frames_fallback"] + te["frames_fallback"]
-        lines.append(
-            f"  online {k:>3} ahead  train {_fmt(tr['position_px'], ' px')} / "
-            f"{_fmt(tr['angle_deg'], '°')}  test {_fmt(te['position_px'], ' px')} / "
-            f"{_fmt(te['angle_deg'], '°')}  offline/online test "
-            f"{'-' if ratio is None else f'{ratio:.2f}x'}  ({fallback} frames offline: "
-            "too few poses seen)"
-        )
-    return lines
-
-
 def _summary(result: RunResult, out: Path, extra_rrd: Path | None) -> str:
+    """The run summary for the terminal, then where the outputs are."""
     m = result.metrics
-    lines = ["", "tt-viz: done", ""]
-    lines.append(f"  {'split':<8}{'frames':>8}{'position':>12}{'angle':>10}")
-    for split in ("train", "test"):
-        s = m[split]
-        lines.append(
-            f"  {split:<8}{s['frames']:>8}{_fmt(s['position_px'], ' px'):>12}"
-            f"{_fmt(s['angle_deg'], '°'):>10}"
-        )
-    unseen = {split: m[split].get("frames_unseen", 0) for split in ("train", "test")}
-    if any(unseen.values()):
-        lines.append(
-            f"  tool not seen (left out of EM and the errors): {unseen['train']} train, "
-            f"{unseen['test']} test frames"
-        )
-    ratio = m["test"].get("position_ratio")
-    if ratio is not None:
-        lines.append(f"  test/train position error: {ratio:.2f}x")
-    lines += _online_lines(m)
-    ext = m.get("extrapolation") or {}
-    n_ext = (ext.get("frames") or {}).get("test", 0)
-    if n_ext:
-        lo, hi = ext["training_time_range"]
-        lines.append(
-            f"  {n_ext} test frames lie outside the training times t in [{lo:.3f}, {hi:.3f}]: "
-            f"their predictions are extrapolations ({ext['rule']} rule)"
-        )
-    if result.selection is not None:
-        lines += ["", *(f"  {line}" for line in result.selection.table_lines())]
-    lines += _unreliable_lines(m)
-    lines += _isotropic_lines(m)
+    lines = ["", "tt-viz: done", "", *summary_lines(result, markdown=False)]
     lines += [
         "",
         f"  predictions  {out / 'predictions.csv'}",
@@ -874,17 +768,9 @@ def inspect(file: Path, as_json: bool) -> None:
         click.echo(f"Error: {err}", err=True)
         sys.exit(1)
     if as_json:
-        click.echo(json.dumps(summary, indent=2, default=_json_default))
+        click.echo(json.dumps(json_safe(summary), indent=2))
     else:
         click.echo(format_summary(summary))
-
-
-def _json_default(obj: object) -> object:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -167,43 +167,20 @@ class RunResult:
     selection: SelectionResult | None = None
 
 
-class Observer(Protocol):
-    """Receives each stage's result as it is computed.
+class Observer:
+    """Receives each stage's result as it is computed; this base class does nothing with them.
 
-    ``tissue_scale`` (T,) is the scale of the model's tissue frame (1 without ``scale``; None
-    from callers without a model); ``relative_xy`` / ``relative_angle`` are in that frame.
+    Loggers subclass it and override the stages they draw (:class:`NullObserver` is this class
+    under the name that says so). ``tissue_scale`` (T,) is the scale of the model's tissue frame
+    (1 without ``scale``; None from callers without a model); ``relative_xy`` /
+    ``relative_angle`` are in that frame.
     """
 
-    def session_started(self, session: SessionInput) -> None: ...
-    def tracks_ready(self, session: SessionInput, tracks: Tracks) -> None: ...
-    def tissue_ready(
-        self,
-        session: SessionInput,
-        regions: Regions,
-        gaussians: RegionGaussians,
-        frames: ReferenceFrames,
-        tissue_scale: Array | None = None,
-    ) -> None: ...
-    def tool_ready(
-        self,
-        session: SessionInput,
-        demonstration: Demonstration,
-        relative_xy: Array,
-        relative_angle: Array,
-    ) -> None: ...
-    def model_fitted(self, model: ToolTissueModel, training: Sequence[Demonstration]) -> None: ...
-    def prediction_ready(self, result: SessionResult) -> None: ...
-    def run_finished(self, result: RunResult) -> None: ...
-
-
-class NullObserver:
-    """Logs nothing."""
-
     def session_started(self, session: SessionInput) -> None:
-        pass
+        """A session's inputs, before tracking."""
 
     def tracks_ready(self, session: SessionInput, tracks: Tracks) -> None:
-        pass
+        """The session's landmark tracks."""
 
     def tissue_ready(
         self,
@@ -213,7 +190,7 @@ class NullObserver:
         frames: ReferenceFrames,
         tissue_scale: Array | None = None,
     ) -> None:
-        pass
+        """The session's tissue regions, their Gaussians per frame and the reference frames."""
 
     def tool_ready(
         self,
@@ -222,16 +199,20 @@ class NullObserver:
         relative_xy: Array,
         relative_angle: Array,
     ) -> None:
-        pass
+        """The observed tool pose, in the image and in the model's tissue frame."""
 
     def model_fitted(self, model: ToolTissueModel, training: Sequence[Demonstration]) -> None:
-        pass
+        """The model fitted on the training demonstrations."""
 
     def prediction_ready(self, result: SessionResult) -> None:
-        pass
+        """A session's predictions and errors."""
 
     def run_finished(self, result: RunResult) -> None:
-        pass
+        """Every session, the model and the metrics."""
+
+
+class NullObserver(Observer):
+    """Logs nothing."""
 
 
 Tracker = Callable[[SessionInput, "NDArray[np.intp] | None"], Tracks]

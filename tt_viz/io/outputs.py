@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -17,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tt_viz.io.atomic import atomic_write_text
+from tt_viz.report import metrics_json
 
 PREDICTION_COLUMNS = ("session", "frame", "t", "split", "x", "y", "theta_deg", "x_std", "y_std")
 ONLINE_PREDICTION_COLUMNS = (*PREDICTION_COLUMNS[:4], "horizon", *PREDICTION_COLUMNS[4:])
@@ -78,5 +78,5 @@ def write_predictions(
 
 
 def write_metrics(path: str | Path, metrics: dict[str, object]) -> None:
-    """Write ``metrics.json`` (indented, NaN refused)."""
-    atomic_write_text(path, json.dumps(metrics, indent=2, allow_nan=False) + "\n")
+    """Write ``metrics.json`` (indented, in the pipeline's key order; NaN / infinity as null)."""
+    atomic_write_text(path, metrics_json(metrics, sort_keys=False) + "\n")

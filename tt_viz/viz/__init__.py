@@ -15,8 +15,9 @@ from tt_viz.viz.inspect import (
     validate_recording,
     verify_recording,
 )
-from tt_viz.viz.recorder import RecordingObserver, open_recording
+from tt_viz.viz.observer import RecordingObserver
 from tt_viz.viz.replay import ViewerError, replay, serve_web
+from tt_viz.viz.sinks import open_recording
 
 __all__ = [
     "RecordingError",

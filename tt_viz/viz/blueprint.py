@@ -43,7 +43,7 @@ def series_views(name: str) -> rrb.Grid:
     units = {"x": "x (px)", "y": "y (px)", "angle": "angle (°)"}
     views: list[rrb.TimeSeriesView] = [
         rrb.TimeSeriesView(
-            origin=f"{paths.plots(name)}/{q}",
+            origin=paths.quantity_plots(name, q),
             name=f"{name}: {units[q]}, observed (yellow) vs GMR ±2σ (blue)",
             plot_legend=rrb.PlotLegend(visible=False),
         )
@@ -51,7 +51,7 @@ def series_views(name: str) -> rrb.Grid:
     ]
     views.append(
         rrb.TimeSeriesView(
-            origin=f"{paths.plots(name)}/error",
+            origin=paths.error_plots(name),
             name=f"{name}: position (px) and angle (°) errors, train / test",
             plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop),
         )

@@ -145,7 +145,7 @@ def plots(name: str) -> str:
 
 def plot(name: str, quantity: str, series: str) -> str:
     """``plots/<s>/<quantity>/<series>``; quantity ``x``, ``y``, ``angle``."""
-    return f"{plots(name)}/{quantity}/{series}"
+    return f"{quantity_plots(name, quantity)}/{series}"
 
 
 REGION_SERIES = ("visible_points", "reliable")
@@ -175,7 +175,7 @@ def frame_plot(name: str, series: str) -> str:
 
 def error_plot(name: str, kind: str, split: str) -> str:
     """``plots/<s>/error/<kind>/<split>``; kind ``position_px`` or ``angle_deg``."""
-    return f"{plots(name)}/error/{kind}/{split}"
+    return f"{error_plots(name)}/{kind}/{split}"
 
 
 MODEL_SELECTION = f"{PLOTS}/model_selection"
@@ -187,3 +187,41 @@ def selection_plot(score: str, series: str) -> str:
     ``reg_<level>`` or ``frames/<set>`` (parts escaped)."""
     parts = "/".join(part(p) for p in series.split("/", 1))
     return f"{MODEL_SELECTION}/{score}/{parts}"
+
+
+def tool_path(name: str, which: str) -> str:
+    """The whole observed or predicted trajectory (static): ``.../tool/<which>/path``."""
+    return f"{tool(name, which)}/path"
+
+
+def tool_covariance(name: str) -> str:
+    """1σ and 2σ ellipses of the predicted position: ``.../tool/predicted/covariance``."""
+    return f"{tool(name, 'predicted')}/covariance"
+
+
+def tool_frames(name: str) -> str:
+    """Each task frame's prediction before fusion: ``.../tool/predicted/frames``."""
+    return f"{tool(name, 'predicted')}/frames"
+
+
+def online_covariance(name: str, horizon: int) -> str:
+    """The online prediction's position ellipses: ``.../predicted_online/h<K>/covariance``."""
+    return f"{tool_online(name, horizon)}/covariance"
+
+
+MODEL_PARTS = ("components", "orientation", "data", "gmr")
+
+
+def model_part(kind: str, what: str) -> str:
+    """``model/<kind>/<what>``; what in :data:`MODEL_PARTS`."""
+    return f"{model(kind)}/{what}"
+
+
+def quantity_plots(name: str, quantity: str) -> str:
+    """``plots/<s>/<quantity>``: the series of one quantity (x, y, angle)."""
+    return f"{plots(name)}/{quantity}"
+
+
+def error_plots(name: str) -> str:
+    """``plots/<s>/error``: the per-frame errors."""
+    return f"{plots(name)}/error"

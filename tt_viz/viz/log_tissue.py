@@ -1,0 +1,258 @@
+"""Logging the tissue stages: tracked landmarks, region Gaussians, the PCA reference frame (2D,
+its conditioning, and the 3D tissue frame).
+
+Pure functions of the stage results, written through a :class:`~tt_viz.viz.writer.Writer`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import rerun as rr
+from numpy.typing import NDArray
+
+from tt_viz.frames import ReferenceFrames, RegionGaussians, Regions
+from tt_viz.io.tracks import Tracks
+from tt_viz.viz import paths, shapes
+from tt_viz.viz.columns import Columns
+from tt_viz.viz.style import (
+    CARRIED_COLOR,
+    CLASS_REGION,
+    E1_COLOR,
+    E2_COLOR,
+    HIDDEN,
+    LANDMARK_RADIUS,
+    SIGMAS,
+    TRAIL_FRAMES,
+    region_color,
+)
+from tt_viz.viz.writer import Array, Writer
+
+
+def log_tracks(out: Writer, name: str, tracks: Tracks) -> None:
+    """What the tracks give before any region exists: each landmark's label (static) and its
+    trail, its last :data:`TRAIL_FRAMES` positions, per frame."""
+    T, N = tracks.visible.shape
+    out.static(
+        paths.landmarks(name),
+        rr.Points2D.from_fields(
+            labels=tracks.ids.tolist(), radii=[LANDMARK_RADIUS], show_labels=False
+        ),
+    )
+    strips = shapes.trails(tracks.xy, TRAIL_FRAMES)
+    out.send(
+        Columns.of(
+            paths.trails(name),
+            rr.LineStrips2D,
+            {"strips": strips.reshape(T * N, TRAIL_FRAMES + 1, 2)},
+            np.arange(T),
+            T,
+            np.full(T, N),
+        )
+    )
+
+
+def log_landmarks(out: Writer, name: str, tracks: Tracks, classes: NDArray[np.uint16]) -> None:
+    """Landmarks per frame coloured by confidence, with their classes ``classes`` (N,) (tool
+    part or region, dimmed and the point transparent where hidden); hidden ones as hollow
+    circles at their estimates; the trails' classes (static)."""
+    T, N = tracks.visible.shape
+    k = np.arange(T)
+    vis = tracks.visible
+    conf = tracks.effective_confidence
+    cls = np.where(vis, classes[None, :], classes[None, :] + HIDDEN)
+    colors = shapes.confidence_colors(conf, np.where(vis, 255, 0))
+    out.send(
+        Columns.of(
+            paths.landmarks(name),
+            rr.Points2D,
+            {
+                "positions": tracks.xy.reshape(-1, 2),
+                "class_ids": cls.reshape(-1),
+                "colors": colors.reshape(-1, 4),
+            },
+            k,
+            T,
+            np.full(T, N),
+        )
+    )
+    # Hidden points: a ring at the estimate, as many per frame as are hidden (0 clears).
+    lost_entity = paths.lost(name)
+    out.static(lost_entity, rr.Ellipses2D.from_fields(line_radii=[1.0]))
+    hidden = ~vis  # row-major: frame by frame, like the rows
+    n_hidden = hidden.sum(axis=1)
+    out.send(
+        Columns.of(
+            lost_entity,
+            rr.Ellipses2D,
+            {
+                "centers": tracks.xy[hidden],
+                "half_sizes": np.full((int(n_hidden.sum()), 2), LANDMARK_RADIUS),
+                "colors": shapes.confidence_colors(conf[hidden]),
+                "class_ids": np.broadcast_to(classes[None, :], (T, N))[hidden],
+            },
+            k,
+            T,
+            n_hidden,
+        )
+    )
+    out.static(paths.trails(name), rr.LineStrips2D.from_fields(class_ids=classes, radii=[1.0]))
+
+
+def log_region_gaussians(
+    out: Writer, name: str, regions: Regions, gaussians: RegionGaussians
+) -> None:
+    """Per region: its 1σ and 2σ ellipses (closed polylines) and its mean, per frame, in the
+    region's colour where the Gaussian is valid and grey where it is carried."""
+    T = gaussians.means.shape[0]
+    k = np.arange(T)
+    for r, region_name in enumerate(regions.names):
+        mean = gaussians.means[:, r]
+        cov = gaussians.covariances[:, r]
+        color = np.where(
+            gaussians.valid[:, r, None], np.array(region_color(r)), np.array(CARRIED_COLOR)
+        ).astype(np.uint8)  # (T, 3)
+        entity = paths.region(name, region_name)
+        cid = CLASS_REGION + r
+        out.static(
+            entity,
+            rr.LineStrips2D.from_fields(
+                class_ids=[cid] * len(SIGMAS),
+                labels=[f"{region_name} {s:g}σ" for s in SIGMAS],
+                radii=[1.5, 1.0],
+                show_labels=False,
+            ),
+        )
+        strips = np.stack([shapes.ellipse_polylines(mean, cov, s) for s in SIGMAS], axis=1)
+        out.send(
+            Columns.of(
+                entity,
+                rr.LineStrips2D,
+                {
+                    "strips": strips.reshape(T * len(SIGMAS), -1, 2),
+                    "colors": np.repeat(color, len(SIGMAS), axis=0),
+                },
+                k,
+                T,
+                np.full(T, len(SIGMAS)),
+            )
+        )
+        mean_entity = paths.region_mean(name, region_name)
+        out.static(
+            mean_entity,
+            rr.Points2D.from_fields(
+                class_ids=[cid], labels=[region_name], radii=[6.0], show_labels=False
+            ),
+        )
+        out.send(Columns.of(mean_entity, rr.Points2D, {"positions": mean, "colors": color}, k, T))
+        log_region_series(out, name, r, region_name, gaussians)
+
+
+def log_region_series(
+    out: Writer, name: str, r: int, region_name: str, gaussians: RegionGaussians
+) -> None:
+    """The region's visible landmarks per frame and its reliability (1 valid, 0 carried)."""
+    T = gaussians.means.shape[0]
+    k = np.arange(T)
+    for series, values, width in (
+        ("visible_points", gaussians.n_visible[:, r].astype(np.float64), 2.0),
+        ("reliable", gaussians.valid[:, r].astype(np.float64), 1.0),
+    ):
+        out.series(
+            paths.region_plot(name, region_name, series),
+            values,
+            k,
+            T,
+            label=f"{region_name} {series.replace('_', ' ')}",
+            color=region_color(r),
+            width=width,
+        )
+
+
+def log_reference_frame(out: Writer, name: str, frames: ReferenceFrames) -> None:
+    """The PCA frame as two arrows from its centre: spread_1 e1 and spread_2 e2."""
+    T = frames.origin.shape[0]
+    entity = paths.reference_frame(name)
+    out.static(
+        entity,
+        rr.Arrows2D.from_fields(
+            colors=[E1_COLOR, E2_COLOR], labels=["e1", "e2"], radii=[2.5], show_labels=True
+        ),
+    )
+    origins, vectors = shapes.frame_arrows(frames.origin, frames.axes, frames.spread)
+    out.send(
+        Columns.of(
+            entity,
+            rr.Arrows2D,
+            {"origins": origins.reshape(-1, 2), "vectors": vectors.reshape(-1, 2)},
+            np.arange(T),
+            T,
+            np.full(T, 2),
+        )
+    )
+
+
+def log_frame_conditioning(out: Writer, name: str, frames: ReferenceFrames) -> None:
+    """The frame's conditioning per frame (0 isotropic, 1 collinear) and its threshold."""
+    if frames.conditioning is None:
+        return
+    T = frames.origin.shape[0]
+    k = np.arange(T)
+    for series, values, color, width in (
+        ("conditioning", frames.conditioning, E1_COLOR, 2.0),
+        ("threshold", np.full(T, frames.min_conditioning), CARRIED_COLOR, 1.0),
+    ):
+        out.series(
+            paths.frame_plot(name, series),
+            values,
+            k,
+            T,
+            label=f"frame {series}",
+            color=color,
+            width=width,
+        )
+
+
+def log_tissue_frame_3d(
+    out: Writer,
+    name: str,
+    regions: Regions,
+    gaussians: RegionGaussians,
+    frames: ReferenceFrames,
+    tissue_scale: Array | None = None,
+) -> None:
+    """Transform3D image -> tissue reference frame per frame (with the model's scale, so
+    the tool poses under it are the model's own local coordinates), and the region means
+    in 3D."""
+    T = frames.origin.shape[0]
+    k = np.arange(T)
+    entity = paths.tissue_frame(name)
+    out.static(entity, rr.TransformAxes3D(axis_length=80.0))
+    translation = np.column_stack([frames.origin, np.zeros(T)])
+    s = np.ones(T) if tissue_scale is None else np.asarray(tissue_scale, dtype=np.float64)
+    out.send(
+        Columns.of(
+            entity,
+            rr.Transform3D,
+            {
+                "translation": translation,
+                "quaternion": shapes.quaternions_about_z(frames.angle),
+                "scale": np.repeat(s[:, None], 3, axis=1),
+            },
+            k,
+            T,
+        )
+    )
+    K = regions.n_regions
+    means_entity = paths.region_means_3d(name)
+    out.static(
+        means_entity,
+        rr.Points3D.from_fields(
+            class_ids=CLASS_REGION + np.arange(K), labels=list(regions.names), radii=[5.0]
+        ),
+    )
+    xyz = np.concatenate([gaussians.means, np.zeros((T, K, 1))], axis=-1)
+    out.send(
+        Columns.of(
+            means_entity, rr.Points3D, {"positions": xyz.reshape(-1, 3)}, k, T, np.full(T, K)
+        )
+    )

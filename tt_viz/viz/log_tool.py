@@ -1,0 +1,235 @@
+"""Logging the tool: observed and predicted poses over the video (arrow, tip, trajectory, the
+prediction's ellipses and per-task-frame predictions), in the tissue frame (3D), and as time
+series with the per-frame errors.
+
+Pure functions of the stage results, written through a :class:`~tt_viz.viz.writer.Writer`.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+
+import numpy as np
+import rerun as rr
+from numpy.typing import NDArray
+
+from tt_viz.frames import frame_ranges
+from tt_viz.interaction import Demonstration
+from tt_viz.pipeline import SessionResult
+from tt_viz.viz import paths, shapes
+from tt_viz.viz.columns import Columns
+from tt_viz.viz.style import (
+    ERROR_COLORS,
+    FRAME_KIND_COLORS,
+    OBSERVED_COLOR,
+    PREDICTED_COLOR,
+    SIGMAS,
+    TOOL_ARROW_PX,
+)
+from tt_viz.viz.writer import Array, Writer
+
+
+def log_tool_pose(
+    out: Writer,
+    name: str,
+    which: str,
+    frames: NDArray[np.integer],
+    n_frames: int,
+    xy: Array,
+    angle: Array,
+    seen: NDArray[np.bool_] | None = None,
+) -> None:
+    """Tool pose per frame: an arrow along the shaft angle ending at the tip, and the tip.
+
+    ``frames`` (F,) are the frames drawn, ``xy`` (F, 2) and ``angle`` (F,) their poses; with
+    ``seen`` (n_frames,) the static path is broken where the tool was not seen."""
+    entity = paths.tool(name, which)
+    color = OBSERVED_COLOR if which == "observed" else PREDICTED_COLOR
+    out.static(
+        entity,
+        rr.Arrows2D.from_fields(
+            colors=[color], radii=[3.0], labels=[f"tool {which}"], show_labels=False
+        ),
+        rr.Points2D.from_fields(
+            colors=[color], radii=[5.0], labels=[f"tip {which}"], show_labels=False
+        ),
+    )
+    # The whole trajectory, as in the paper's figure (observed vs predicted), one strip per
+    # run of frames where the tool was seen.
+    strips = [np.asarray(xy)]
+    if seen is not None:
+        runs = frame_ranges(seen)
+        first = np.cumsum(np.concatenate([[0], runs[:, 1] - runs[:, 0] + 1]))
+        strips = [np.asarray(xy)[a:b] for a, b in itertools.pairwise(first)]
+    out.static(paths.tool_path(name, which), rr.LineStrips2D(strips, colors=[color], radii=[1.0]))
+    origins, vectors = shapes.pose_arrows(xy, angle, TOOL_ARROW_PX)
+    parts = (
+        (rr.Arrows2D, {"origins": origins, "vectors": vectors}),
+        (rr.Points2D, {"positions": np.asarray(xy)}),
+    )
+    out.send(Columns(entity, parts, frames, n_frames))
+
+
+def log_predicted_covariance(
+    out: Writer, name: str, frames: NDArray[np.integer], n_frames: int, xy: Array, cov: Array
+) -> None:
+    """1σ and 2σ ellipses of the predicted tip position, per frame."""
+    entity = paths.tool_covariance(name)
+    out.static(
+        entity,
+        rr.LineStrips2D.from_fields(
+            colors=[PREDICTED_COLOR],
+            radii=[1.5, 1.0],
+            labels=[f"{s:g}σ" for s in SIGMAS],
+            show_labels=False,
+        ),
+    )
+    strips = np.stack([shapes.ellipse_polylines(xy, cov, s) for s in SIGMAS], axis=1)
+    T = len(frames)
+    out.send(
+        Columns.of(
+            entity,
+            rr.LineStrips2D,
+            {"strips": strips.reshape(T * len(SIGMAS), -1, 2)},
+            frames,
+            n_frames,
+            np.full(T, len(SIGMAS)),
+        )
+    )
+
+
+def log_frame_predictions(
+    out: Writer,
+    name: str,
+    frames: NDArray[np.integer],
+    n_frames: int,
+    frame_xy: Array,
+    kinds: Sequence[str] = (),
+) -> None:
+    """Each task frame's own position prediction (before the product), per frame: ``frame_xy``
+    (P, F, 2); ``kinds`` (P,) name the task frames (``frame_<m>`` when not given)."""
+    P, T = frame_xy.shape[:2]
+    kinds = tuple(kinds) or tuple(f"frame_{m}" for m in range(P))
+    entity = paths.tool_frames(name)
+    out.static(
+        entity,
+        rr.Points2D.from_fields(
+            labels=[f"{kind} frame" for kind in kinds],
+            show_labels=False,
+            colors=[FRAME_KIND_COLORS.get(kind, (255, 255, 255)) for kind in kinds],
+            radii=[3.0],
+        ),
+    )
+    xy = np.swapaxes(frame_xy, 0, 1).reshape(T * P, 2)
+    out.send(Columns.of(entity, rr.Points2D, {"positions": xy}, frames, n_frames, np.full(T, P)))
+
+
+def log_tool_3d(
+    out: Writer,
+    name: str,
+    which: str,
+    frames: NDArray[np.integer],
+    n_frames: int,
+    rel_xy: Array,
+    rel_angle: Array,
+) -> None:
+    """Transform3D tissue frame -> tool (tip at the origin, x along the shaft), per frame."""
+    entity = paths.tool_3d(name, which)
+    color = OBSERVED_COLOR if which == "observed" else PREDICTED_COLOR
+    out.static(
+        entity,
+        rr.Arrows3D(
+            origins=[[-TOOL_ARROW_PX, 0.0, 0.0]],
+            vectors=[[TOOL_ARROW_PX, 0.0, 0.0]],
+            colors=[color],
+            radii=[2.5],
+            labels=[f"tool {which}"],
+            show_labels=False,
+        ),
+        rr.TransformAxes3D(axis_length=25.0),
+    )
+    T = len(frames)
+    out.send(
+        Columns.of(
+            entity,
+            rr.Transform3D,
+            {
+                "translation": np.column_stack([rel_xy, np.zeros(T)]),
+                "quaternion": shapes.quaternions_about_z(rel_angle),
+            },
+            frames,
+            n_frames,
+        )
+    )
+
+
+def log_observed_series(out: Writer, name: str, demo: Demonstration) -> None:
+    """Observed x, y (px) and angle (degrees) over time, where the tool was seen."""
+    T = len(demo)
+    seen = demo.tool_visible
+    values = {
+        "x": demo.tool_xy[seen, 0],
+        "y": demo.tool_xy[seen, 1],
+        "angle": np.degrees(demo.tool_angle[seen]),
+    }
+    for q in paths.QUANTITIES:
+        out.series(
+            paths.plot(name, q, "observed"),
+            values[q],
+            demo.frame[seen],
+            T,
+            label=f"{q} observed",
+            color=OBSERVED_COLOR,
+            width=2.0,
+        )
+
+
+def log_gmr_series(out: Writer, name: str, result: SessionResult) -> None:
+    """GMR mean and ±2σ bands of x, y (px) and angle (degrees) over time."""
+    d, p = result.demonstration, result.prediction
+    T = len(d)
+    std = p.xy_std
+    bands = {
+        "x": (p.xy[:, 0], std[:, 0]),
+        "y": (p.xy[:, 1], std[:, 1]),
+        "angle": (np.degrees(p.angle), np.degrees(p.angle_std)),
+    }
+    for q in paths.QUANTITIES:
+        mean, sd = bands[q]
+        for series, values, label, width in (
+            ("gmr_mean", mean, f"{q} GMR mean", 2.0),
+            ("gmr_upper", mean + 2.0 * sd, f"{q} GMR +2σ", 1.0),
+            ("gmr_lower", mean - 2.0 * sd, f"{q} GMR −2σ", 1.0),
+        ):
+            out.series(
+                paths.plot(name, q, series),
+                values,
+                d.frame,
+                T,
+                label=label,
+                color=PREDICTED_COLOR,
+                width=width,
+            )
+
+
+def log_errors(out: Writer, name: str, result: SessionResult) -> None:
+    """Per-frame position (px) and angle (degrees) errors, train and test frames apart, in
+    the frames scored (the tool seen)."""
+    d, e = result.demonstration, result.errors
+    T = len(d)
+    for kind, values in (("position_px", e.position_px), ("angle_deg", e.angle_deg)):
+        for split, mask in (
+            ("train", ~result.test & e.scored),
+            ("test", result.test & e.scored),
+        ):
+            if not mask.any():
+                continue
+            out.series(
+                paths.error_plot(name, kind, split),
+                values[mask],
+                d.frame[mask],
+                T,
+                label=f"{kind} {split}",
+                color=ERROR_COLORS[kind, split],
+            )

@@ -1,0 +1,105 @@
+"""How a recording looks: sizes, the palette, and the class ids of the annotation context.
+
+Every logging module draws with these; ``tests`` and ``benchmarks`` read them to check colours.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import rerun as rr
+from numpy.typing import NDArray
+
+from tt_viz.frames import Regions
+
+TIME_SCALE_PX = 400.0
+"""Pixels per unit of normalised time in the model views: t in [0, 1] is drawn over 400 px."""
+TRAIL_FRAMES = 8
+"""Frames in a landmark's trail."""
+TOOL_ARROW_PX = 60.0
+"""Length of the drawn tool arrows (pixels); the arrow ends at the tip."""
+
+# Class ids of the annotation context logged at each session's root.
+CLASS_TOOL_TIP = 1
+CLASS_TOOL_SHAFT = 2
+CLASS_REGION = 10
+"""Region r has class ``CLASS_REGION + r``."""
+HIDDEN = 1000
+"""Added to a landmark's class where it is not visible (drawn dimmed)."""
+LANDMARK_RADIUS = 4.0
+"""Radius of a drawn landmark, pixels; a hidden one is a hollow circle of this radius."""
+CARRIED_COLOR = (150, 150, 150)
+"""A region's ellipses and mean where its Gaussian is carried (unreliable)."""
+
+REGION_COLORS = (
+    (46, 204, 113),
+    (155, 89, 255),
+    (52, 172, 255),
+    (255, 105, 200),
+    (190, 255, 60),
+    (0, 210, 180),
+    (235, 235, 235),
+    (255, 150, 40),
+)
+TOOL_TIP_COLOR = (255, 210, 0)
+TOOL_SHAFT_COLOR = (0, 230, 255)
+OBSERVED_COLOR = (255, 210, 0)
+PREDICTED_COLOR = (40, 120, 255)
+ONLINE_COLORS = ((0, 200, 200), (200, 0, 200), (255, 120, 0), (120, 220, 80))
+"""Online predictions, by horizon rank (cycled)."""
+FRAME_KIND_COLORS = {"tissue": (255, 0, 255), "image": (200, 200, 200)}
+E1_COLOR, E2_COLOR = (255, 60, 60), (60, 255, 60)
+ERROR_COLORS = {
+    ("position_px", "train"): (40, 200, 90),
+    ("position_px", "test"): (255, 80, 40),
+    ("angle_deg", "train"): (150, 110, 255),
+    ("angle_deg", "test"): (255, 200, 50),
+}
+SESSION_COLORS = (
+    (255, 99, 71),
+    (65, 105, 225),
+    (50, 205, 50),
+    (238, 130, 238),
+    (255, 165, 0),
+    (0, 206, 209),
+    (218, 165, 32),
+    (199, 21, 133),
+)
+SIGMAS = (1.0, 2.0)
+
+
+def region_color(r: int) -> tuple[int, int, int]:
+    """Colour of region (or component, or series) ``r``, cycling through the palette."""
+    return REGION_COLORS[r % len(REGION_COLORS)]
+
+
+def landmark_classes(
+    roles: Sequence[str], regions: Regions | None, n_landmarks: int
+) -> NDArray[np.uint16]:
+    """Class id of each landmark, shape (N,): tool tip, tool shaft, or its tissue region."""
+    cls = np.zeros(n_landmarks, dtype=np.uint16)
+    for i, role in enumerate(roles):
+        if role == "tool_tip":
+            cls[i] = CLASS_TOOL_TIP
+        elif role == "tool_shaft":
+            cls[i] = CLASS_TOOL_SHAFT
+    if regions is not None:
+        cls[regions.landmark_index] = CLASS_REGION + regions.labels
+    return cls
+
+
+def annotation_context(regions: Regions) -> rr.AnnotationContext:
+    """Class names and colours: tool parts and regions, each also dimmed as ``(hidden)``."""
+    classes = [
+        (CLASS_TOOL_TIP, "tool tip", TOOL_TIP_COLOR),
+        (CLASS_TOOL_SHAFT, "tool shaft", TOOL_SHAFT_COLOR),
+    ]
+    classes += [(CLASS_REGION + r, name, region_color(r)) for r, name in enumerate(regions.names)]
+    descriptions = []
+    for cid, label, color in classes:
+        descriptions.append(rr.AnnotationInfo(id=cid, label=label, color=(*color, 255)))
+        descriptions.append(
+            rr.AnnotationInfo(id=cid + HIDDEN, label=f"{label} (hidden)", color=(*color, 70))
+        )
+    return rr.AnnotationContext(descriptions)
