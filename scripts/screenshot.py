@@ -4,7 +4,8 @@
 
 Without ``--rrd`` a demo recording (5 synthetic sessions x 156 frames, the last held out) is made
 in a temporary folder first. The web viewer is served on 127.0.0.1 only and stopped at the end.
-Needs ``/usr/bin/chromium`` and the ``playwright`` package.
+Needs a Chromium (on PATH, or named by ``$TT_VIZ_CHROMIUM``) and the ``playwright`` package; the
+browser helper is the browser test's, ``tests/browser.py``.
 """
 
 from __future__ import annotations
@@ -18,8 +19,10 @@ from tt_viz.interaction import ToolTissueModel
 from tt_viz.pipeline import SessionInput, run_pipeline
 from tt_viz.synthetic import make_demonstrations
 from tt_viz.viz import open_recording, serve_web
-from tt_viz.viz.browser import capture_viewer
 from tt_viz.viz.replay import free_port
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from browser import capture_viewer
 
 
 def demo_recording(path: Path, n_sessions: int = 5, n_frames: int = 156) -> None:

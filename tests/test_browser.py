@@ -1,8 +1,9 @@
 """The web viewer in a real browser: a demo recording served on loopback, opened in Debian's
 headless Chromium through Playwright, and its frame view checked to be drawn.
 
-Needs ``/usr/bin/chromium`` (``apt-get install -y chromium``) and the ``playwright`` package
-(``pip install playwright``; its own browser download, ``playwright install``, is not used).
+Needs a Chromium (``apt-get install -y chromium``; found on PATH or named by ``$TT_VIZ_CHROMIUM``,
+see ``browser.py`` beside this file) and the ``playwright`` package (``pip install playwright``;
+its own browser download, ``playwright install``, is not used).
 Software WebGL makes the viewer take tens of seconds of real time to draw the video.
 """
 
@@ -12,17 +13,19 @@ import importlib.util
 from pathlib import Path
 
 import pytest
+from browser import CHROMIUM_ENV, capture_viewer, find_chromium, png_to_rgb, region_stats
 
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.pipeline import SessionInput, run_pipeline
 from tt_viz.synthetic import make_demonstrations
 from tt_viz.viz import open_recording, serve_web
-from tt_viz.viz.browser import CHROMIUM, capture_viewer, png_to_rgb, region_stats
 from tt_viz.viz.replay import free_port
 
 pytestmark = [
     pytest.mark.browser,
-    pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"{CHROMIUM} is not installed"),
+    pytest.mark.skipif(
+        find_chromium() is None, reason=f"no Chromium on PATH and {CHROMIUM_ENV} unset"
+    ),
     pytest.mark.skipif(
         importlib.util.find_spec("playwright") is None, reason="playwright is not installed"
     ),

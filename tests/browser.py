@@ -1,8 +1,9 @@
 """Headless-Chromium screenshots of the web viewer, and a check that its frame view is drawn.
 
-For the browser test and ``scripts/screenshot.py``; needs the optional ``playwright`` package
-(``pip install tt-viz[browser]``) and a Chromium binary (Debian: ``apt-get install chromium``).
-Playwright drives the system Chromium (``executable_path``); ``playwright install`` is not needed.
+A helper of ``tests/test_browser.py`` and ``scripts/screenshot.py`` (not part of the package);
+needs the optional ``playwright`` package (``pip install tt-viz[browser]``) and a Chromium binary
+(Debian: ``apt-get install chromium``), found by :func:`find_chromium`. Playwright drives that
+Chromium (``executable_path``); ``playwright install`` is not needed.
 
 The web viewer renders with software WebGL in a headless browser and needs tens of seconds of
 real time before the video is decoded and drawn, so :func:`capture_viewer` polls screenshots
@@ -12,6 +13,8 @@ until the frame view shows the tissue, instead of relying on Chromium's virtual 
 from __future__ import annotations
 
 import io
+import os
+import shutil
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -20,16 +23,42 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ENV = "TT_VIZ_CHROMIUM"
+"""Environment variable naming the Chromium binary; otherwise it is looked up on PATH."""
+CHROMIUM_NAMES = ("chromium", "chromium-browser")
 CHROMIUM_ARGS = (
     "--headless",
-    "--no-sandbox",
     "--disable-gpu",
     "--disable-background-networking",
     "--disable-component-update",
     "--disable-sync",
     "--no-first-run",
 )
+
+
+def find_chromium() -> str | None:
+    """The Chromium binary: ``$TT_VIZ_CHROMIUM`` if set, else the first of
+    :data:`CHROMIUM_NAMES` on PATH; None when there is none."""
+    given = os.environ.get(CHROMIUM_ENV)
+    if given:
+        return given
+    for name in CHROMIUM_NAMES:
+        found = shutil.which(name)
+        if found is not None:
+            return found
+    return None
+
+
+def chromium_args() -> list[str]:
+    """Chromium's command-line flags here."""
+    args = list(CHROMIUM_ARGS)
+    # Chromium refuses to start as root with its sandbox on (containers, CI runners): only
+    # there is it turned off. The page it opens is the viewer served on 127.0.0.1.
+    if hasattr(os, "geteuid") and os.geteuid() == 0:
+        args.append("--no-sandbox")
+    return args
+
+
 VIEWPORT = (1600, 1000)
 FRAME_VIEW_BOX = (0.02, 0.08, 0.58, 0.50)
 """Where the default blueprint puts the frame view: (left, top, right, bottom) as fractions of
@@ -119,17 +148,28 @@ def capture_viewer(
     poll_s: float = 3.0,
     settle_s: float = 3.0,
     viewport: tuple[int, int] = VIEWPORT,
-    chromium: str = CHROMIUM,
+    chromium: str | None = None,
 ) -> Capture:
     """Open ``url`` in headless Chromium, wait in real time until the frame view is drawn, and
     save a screenshot to ``out``.
 
     Polls a screenshot every ``poll_s`` seconds until :attr:`ViewStats.rendered` (or
     ``timeout_s``), waits ``settle_s`` more and takes the final one. A fresh user-data directory
-    is used and removed afterwards; the browser is always closed.
+    is used and removed afterwards; the browser is always closed. ``chromium`` is the binary
+    (default: :func:`find_chromium`).
+
+    Raises
+    ------
+    FileNotFoundError
+        If no Chromium binary is given or found.
     """
     from playwright.sync_api import sync_playwright
 
+    chromium = chromium or find_chromium()
+    if chromium is None:
+        raise FileNotFoundError(
+            f"no Chromium found: set {CHROMIUM_ENV} or put one of {CHROMIUM_NAMES} on PATH"
+        )
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     history: list[tuple[float, ViewStats]] = []
@@ -138,7 +178,7 @@ def capture_viewer(
             profile,
             executable_path=chromium,
             headless=True,
-            args=list(CHROMIUM_ARGS),
+            args=chromium_args(),
             viewport={"width": viewport[0], "height": viewport[1]},
         )
         try:
