@@ -548,6 +548,55 @@ def test_blueprint_for_one_and_several_sessions():
         make_blueprint([])
 
 
+def _views(container) -> list[tuple[str, str, tuple[str, ...]]]:
+    """(kind, origin, contents) of every view under a blueprint container, in order."""
+    out = []
+    for c in container.contents:
+        if hasattr(c, "class_identifier"):
+            contents = (c.contents,) if isinstance(c.contents, str) else tuple(c.contents)
+            out.append((c.class_identifier, str(c.origin), contents))
+        else:
+            out += _views(c)
+    return out
+
+
+def test_blueprint_layout_views_origins_and_session_order(recorded):
+    names = [s.name for s in recorded.sessions]
+    assert recorded.sessions[-1].held_out and not any(s.held_out for s in recorded.sessions[:-1])
+    bp = make_blueprint(names, frame_kinds=KINDS)
+    left, right = bp.root_container.contents
+    frames_tabs, series_tabs = left.contents
+    ref_tabs, model_tabs, text_tabs = right.contents
+    for tabs, name in (
+        (frames_tabs, "frames"),
+        (series_tabs, "time series"),
+        (ref_tabs, "reference frames"),
+        (model_tabs, "model"),
+        (text_tabs, "text"),
+    ):
+        assert tabs.name == name
+        assert tabs.active_tab is None  # the first tab (session / frame) is shown first
+    # Per session, in the order given: the held-out session is the last tab, as the others.
+    assert _views(frames_tabs) == [("2D", paths.video(n), ("$origin/**",)) for n in names]
+    assert [g.name for g in series_tabs.contents] == [f"{n}: plots" for n in names]
+    for grid, n in zip(series_tabs.contents, names, strict=True):
+        expected = [("TimeSeries", paths.quantity_plots(n, q)) for q in paths.QUANTITIES]
+        expected += [("TimeSeries", paths.error_plots(n)), ("TimeSeries", paths.region_plots(n))]
+        views = _views(grid)
+        assert [(kind, origin) for kind, origin, _ in views] == expected
+        assert f"+ /{paths.frame_plots(n)}/**" in views[-1][2]  # conditioning with the regions
+    assert _views(ref_tabs) == [
+        ("3D", paths.session(n), ("+ $origin/tissue_frame/**", "+ $origin/region_means/**"))
+        for n in names
+    ]
+    assert [(k, o) for k, o, _ in _views(model_tabs)] == [("3D", paths.model(k)) for k in KINDS]
+    assert [(k, o) for k, o, _ in _views(text_tabs)] == [
+        ("TextDocument", paths.SUMMARY),
+        ("TextDocument", paths.README),
+    ]
+    assert bp.auto_views is False
+
+
 # --- drawing helpers ---------------------------------------------------------------------------
 
 
