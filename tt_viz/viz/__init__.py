@@ -1,6 +1,7 @@
 """The logging layer: the only code that imports rerun.
 
-- :class:`RecordingObserver` / :func:`open_recording`: every pipeline stage into a recording.
+- :class:`RecordingObserver` / :func:`open_recording`: every pipeline stage into a recording
+  (the observer dispatches to the ``log_*`` modules; :mod:`~tt_viz.viz.sinks` sets the sinks).
 - :func:`make_blueprint`: the viewer layout stored in the ``.rrd``.
 - :func:`inspect_recording`, :func:`format_summary`, :func:`verify_recording`: headless reading.
 - :func:`replay`, :func:`serve_web`: the native viewer, or the web viewer on 127.0.0.1 only.

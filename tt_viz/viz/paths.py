@@ -1,4 +1,4 @@
-"""Entity paths of a tt-viz recording, in one place (the recorder, blueprint and tests share them).
+"""Entity paths of a tt-viz recording, in one place (logging modules, blueprint and tests).
 
 The tree (``<s>`` a session, ``<r>`` a region, ``<q>`` a quantity, ``<kind>`` a task frame)::
 

@@ -1,7 +1,7 @@
 """Pure numpy geometry for drawing: ellipses, ellipsoids, arrows, trails (no rerun here).
 
-Everything is vectorised over leading axes, so the recorder turns whole sessions into columns at
-once and the tests recompute the same arrays to compare with what a recording holds.
+Everything is vectorised over leading axes, so the logging modules turn whole sessions into
+columns at once and the tests recompute the same arrays to compare with what a recording holds.
 """
 
 from __future__ import annotations
