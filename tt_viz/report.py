@@ -19,7 +19,9 @@ if TYPE_CHECKING:
     from tt_viz.pipeline import RunResult
 
 MISSING = "–"
-"""How :func:`fmt` writes a missing value (None) by default."""
+"""How :func:`fmt` writes a missing value (None) by default (markdown)."""
+TEXT_MISSING = "-"
+"""A missing value in the terminal's text."""
 MAX_RANGES_SHOWN = 8
 """Frame ranges listed per unreliable region in the run summary (the rest are counted)."""
 ISOTROPIC_TITLE = "Layouts too isotropic for a PCA frame"
@@ -88,10 +90,9 @@ def error_table(metrics: dict[str, object], *, markdown: bool) -> list[str]:
         lines += [f"| {a} | {n} | {fmt(p, ' px')} | {fmt(g, '°')} |" for a, n, p, g in rows]
         return lines
     lines = [f"  {'split':<8}{'frames':>8}{'position':>12}{'angle':>10}"]
-    lines += [
-        f"  {a:<8}{n:>8}{fmt(p, ' px', missing='-'):>12}{fmt(g, '°', missing='-'):>10}"
-        for a, n, p, g in rows
-    ]
+    for a, n, p, g in rows:
+        pos, ang = fmt(p, " px", missing=TEXT_MISSING), fmt(g, "°", missing=TEXT_MISSING)
+        lines.append(f"  {a:<8}{n:>8}{pos:>12}{ang:>10}")
     return lines
 
 
@@ -124,10 +125,10 @@ def online_lines(metrics: dict[str, object]) -> list[str]:
         ratio = h["offline_over_online"]["test"]
         fallback = tr["frames_fallback"] + te["frames_fallback"]
         lines.append(
-            f"online {k:>3} ahead  train {fmt(tr['position_px'], ' px', missing='-')} / "
-            f"{fmt(tr['angle_deg'], '°', missing='-')}  test "
-            f"{fmt(te['position_px'], ' px', missing='-')} / "
-            f"{fmt(te['angle_deg'], '°', missing='-')}  offline/online test "
+            f"online {k:>3} ahead  train {fmt(tr['position_px'], ' px', missing=TEXT_MISSING)} / "
+            f"{fmt(tr['angle_deg'], '°', missing=TEXT_MISSING)}  test "
+            f"{fmt(te['position_px'], ' px', missing=TEXT_MISSING)} / "
+            f"{fmt(te['angle_deg'], '°', missing=TEXT_MISSING)}  offline/online test "
             f"{'-' if ratio is None else f'{ratio:.2f}x'}  ({fallback} frames offline: "
             "too few poses seen)"
         )
