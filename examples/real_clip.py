@@ -68,7 +68,7 @@ def main() -> None:
     try:
         observer.session_started(session)
         observer.tracks_ready(session, tracks)
-        observer.tissue_ready(session, regions, gaussians, frames)
+        observer.tissue_ready(session, tracks, regions, gaussians, frames)
     finally:
         observer.close()
     turn = np.degrees(np.ptp(np.unwrap(frames.angle)))

@@ -37,15 +37,14 @@ from tt_viz.viz import (
 )
 from tt_viz.viz.columns import t_permille
 from tt_viz.viz.inspect import read_columns
-from tt_viz.viz.recorder import (
+from tt_viz.viz.log_model import model_space, model_space_covariance
+from tt_viz.viz.style import (
     CLASS_REGION,
     CLASS_TOOL_SHAFT,
     CLASS_TOOL_TIP,
     HIDDEN,
     TIME_SCALE_PX,
     TOOL_ARROW_PX,
-    model_space,
-    model_space_covariance,
 )
 
 N_SESSIONS, N_FRAMES = 3, 24
@@ -56,7 +55,7 @@ KINDS = ("tissue", "image")  # both task frames, so both model views are checked
 
 
 def _model() -> ToolTissueModel:
-    return ToolTissueModel(n_components=5, frames=KINDS)
+    return ToolTissueModel(n_components=5, task_frames=KINDS)
 
 
 def _inputs(scenes) -> list[SessionInput]:
@@ -185,7 +184,7 @@ def test_entities_archetypes_and_row_counts(recorded, summary):
             assert e["rows"] == rows, ep
             if rows:
                 assert e["timelines"]["frame"][1] <= T - 1, ep
-    assert tuple(recorded.result.model.frame_kinds_) == KINDS
+    assert tuple(recorded.result.model.task_frames_) == KINDS
     for kind in KINDS:
         for child in ("components", "orientation", "data", "gmr"):
             assert ents[f"/{paths.model(kind)}/{child}"]["static_rows"] >= 1
@@ -341,7 +340,7 @@ def test_model_components_and_training_data(recorded):
     model = recorded.result.model
     tp = model.tpgmm_
     train = [r for r in recorded.result.sessions if (~r.test).any()]
-    for m, kind in enumerate(model.frame_kinds_):
+    for m, kind in enumerate(model.task_frames_):
         comp = read_columns(recorded.path, f"{paths.model(kind)}/components", static=True)
         centers = _arr(comp["Ellipsoids3D:centers"][0])
         mu = tp.means_[:, m]
@@ -483,12 +482,12 @@ def _tiny_session(
 
 
 def test_jpeg_fallback_when_h264_fails(recorded, tmp_path, monkeypatch):
-    from tt_viz.viz import recorder, video
+    from tt_viz.viz import log_video, video
 
     def broken(*args, **kwargs):
         raise video.EncodingError("no encoder here")
 
-    monkeypatch.setattr(recorder, "encode_h264", broken)
+    monkeypatch.setattr(log_video, "encode_h264", broken)
     path = tmp_path / "jpeg.rrd"
     obs = open_recording(save=path)
     obs.session_started(_tiny_session("tiny one", recorded.sessions[0].annotation))
@@ -549,6 +548,55 @@ def test_blueprint_for_one_and_several_sessions():
     assert isinstance(make_blueprint(["a", "b c"], frame_kinds=("tissue",)), rrb.Blueprint)
     with pytest.raises(ValueError, match="at least one"):
         make_blueprint([])
+
+
+def _views(container) -> list[tuple[str, str, tuple[str, ...]]]:
+    """(kind, origin, contents) of every view under a blueprint container, in order."""
+    out = []
+    for c in container.contents:
+        if hasattr(c, "class_identifier"):
+            contents = (c.contents,) if isinstance(c.contents, str) else tuple(c.contents)
+            out.append((c.class_identifier, str(c.origin), contents))
+        else:
+            out += _views(c)
+    return out
+
+
+def test_blueprint_layout_views_origins_and_session_order(recorded):
+    names = [s.name for s in recorded.sessions]
+    assert recorded.sessions[-1].held_out and not any(s.held_out for s in recorded.sessions[:-1])
+    bp = make_blueprint(names, frame_kinds=KINDS)
+    left, right = bp.root_container.contents
+    frames_tabs, series_tabs = left.contents
+    ref_tabs, model_tabs, text_tabs = right.contents
+    for tabs, name in (
+        (frames_tabs, "frames"),
+        (series_tabs, "time series"),
+        (ref_tabs, "reference frames"),
+        (model_tabs, "model"),
+        (text_tabs, "text"),
+    ):
+        assert tabs.name == name
+        assert tabs.active_tab is None  # the first tab (session / frame) is shown first
+    # Per session, in the order given: the held-out session is the last tab, as the others.
+    assert _views(frames_tabs) == [("2D", paths.video(n), ("$origin/**",)) for n in names]
+    assert [g.name for g in series_tabs.contents] == [f"{n}: plots" for n in names]
+    for grid, n in zip(series_tabs.contents, names, strict=True):
+        expected = [("TimeSeries", paths.quantity_plots(n, q)) for q in paths.QUANTITIES]
+        expected += [("TimeSeries", paths.error_plots(n)), ("TimeSeries", paths.region_plots(n))]
+        views = _views(grid)
+        assert [(kind, origin) for kind, origin, _ in views] == expected
+        assert f"+ /{paths.frame_plots(n)}/**" in views[-1][2]  # conditioning with the regions
+    assert _views(ref_tabs) == [
+        ("3D", paths.session(n), ("+ $origin/tissue_frame/**", "+ $origin/region_means/**"))
+        for n in names
+    ]
+    assert [(k, o) for k, o, _ in _views(model_tabs)] == [("3D", paths.model(k)) for k in KINDS]
+    assert [(k, o) for k, o, _ in _views(text_tabs)] == [
+        ("TextDocument", paths.SUMMARY),
+        ("TextDocument", paths.README),
+    ]
+    assert bp.auto_views is False
 
 
 # --- drawing helpers ---------------------------------------------------------------------------

@@ -170,71 +170,47 @@ class RunResult:
     selection: SelectionResult | None = None
 
 
-class Observer(Protocol):
-    """Receives each stage's result as it is computed.
+class Observer:
+    """Receives each stage's result as it is computed; this base class does nothing with them.
 
-    ``tissue_scale`` (T,) is the scale of the model's tissue frame (1 without ``scale``; None
-    from callers without a model); ``relative_xy`` / ``relative_angle`` are in that frame.
+    Loggers subclass it and override the stages they draw (:class:`NullObserver` is this class
+    under the name that says so). Each event carries what its stage made, nothing computed
+    later: what depends on the fitted model (the pose in the model's tissue frame, that frame's
+    scale) arrives with :meth:`prediction_ready`, since model selection may change the frame.
     """
 
-    def session_started(self, session: SessionInput) -> None: ...
-    def tracks_ready(self, session: SessionInput, tracks: Tracks) -> None: ...
-    def tissue_ready(
-        self,
-        session: SessionInput,
-        regions: Regions,
-        gaussians: RegionGaussians,
-        frames: TissueFrames,
-        tissue_scale: Array | None = None,
-    ) -> None: ...
-    def tool_ready(
-        self,
-        session: SessionInput,
-        demonstration: Demonstration,
-        relative_xy: Array,
-        relative_angle: Array,
-    ) -> None: ...
-    def model_fitted(self, model: ToolTissueModel, training: Sequence[Demonstration]) -> None: ...
-    def prediction_ready(self, result: SessionResult) -> None: ...
-    def run_finished(self, result: RunResult) -> None: ...
-
-
-class NullObserver:
-    """Logs nothing."""
-
     def session_started(self, session: SessionInput) -> None:
-        pass
+        """A session's inputs, before tracking."""
 
     def tracks_ready(self, session: SessionInput, tracks: Tracks) -> None:
-        pass
+        """The session's landmark tracks."""
 
     def tissue_ready(
         self,
         session: SessionInput,
+        tracks: Tracks,
         regions: Regions,
         gaussians: RegionGaussians,
-        frames: TissueFrames,
-        tissue_scale: Array | None = None,
+        tissue_frames: TissueFrames,
     ) -> None:
-        pass
+        """The session's tissue regions (with the tracks they group), their Gaussians per frame
+        and the tissue reference frames."""
 
-    def tool_ready(
-        self,
-        session: SessionInput,
-        demonstration: Demonstration,
-        relative_xy: Array,
-        relative_angle: Array,
-    ) -> None:
-        pass
+    def tool_ready(self, session: SessionInput, demonstration: Demonstration) -> None:
+        """The model's inputs: times and the observed tool pose in the image."""
 
     def model_fitted(self, model: ToolTissueModel, training: Sequence[Demonstration]) -> None:
-        pass
+        """The model fitted on the training demonstrations."""
 
     def prediction_ready(self, result: SessionResult) -> None:
-        pass
+        """A session's predictions and errors."""
 
     def run_finished(self, result: RunResult) -> None:
-        pass
+        """Every session, the model and the metrics."""
+
+
+class NullObserver(Observer):
+    """Logs nothing."""
 
 
 Tracker = Callable[[SessionInput, "NDArray[np.intp] | None"], Tracks]
@@ -565,11 +541,9 @@ def run_pipeline(
         regions, gaussians, frames = tissue_stage(
             s.annotation, tracks, settings, session=s.name, segments=test.astype(np.intp)
         )
-        scale = model.tissue_scale(frames)
-        obs.tissue_ready(s, regions, gaussians, frames, scale)
+        obs.tissue_ready(s, tracks, regions, gaussians, frames)
         demo = tool_stage(s.name, s.annotation, tracks, frames, gaussians.means)
-        rel_xy, rel_angle = model.tissue_pose(demo)
-        obs.tool_ready(s, demo, rel_xy, rel_angle)
+        obs.tool_ready(s, demo)
         prepared.append(
             PreparedSession(s.name, s.held_out, tracks, regions, gaussians, frames, demo, test)
         )

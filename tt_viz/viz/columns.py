@@ -16,6 +16,8 @@ import numpy as np
 import rerun as rr
 from numpy.typing import NDArray
 
+from tt_viz.interaction import normalised_time
+
 FRAME = "frame"
 """Sequence timeline: the frame number k (0-based)."""
 TIME = "t"
@@ -23,9 +25,9 @@ TIME = "t"
 
 
 def t_permille(frames: NDArray[np.integer], n_frames: int) -> NDArray[np.int64]:
-    """Normalised time of frame numbers in per-mille: ``round(1000 k / (T - 1))``, shape (R,)."""
-    k = np.asarray(frames, dtype=np.float64)
-    return np.rint(1000.0 * k / max(n_frames - 1, 1)).astype(np.int64)
+    """Normalised time of frame numbers in per-mille: ``round(1000 k / (T - 1))``, shape (R,)
+    (the model's time, :func:`tt_viz.interaction.normalised_time`)."""
+    return np.rint(1000.0 * normalised_time(frames, n_frames)).astype(np.int64)
 
 
 def time_indexes(frames: NDArray[np.integer], n_frames: int) -> list[rr.TimeColumn]:
