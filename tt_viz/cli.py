@@ -3,29 +3,18 @@
 from __future__ import annotations
 
 import json
-import shutil
 import sys
-import tempfile
-from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import click
 import numpy as np
-from numpy.typing import NDArray
 
 from tt_viz.interaction import ToolTissueModel, check_task_frames
-from tt_viz.io.atomic import atomic_copy
 from tt_viz.io.errors import InputError
-from tt_viz.io.outputs import (
-    ONLINE_PREDICTION_COLUMNS,
-    online_prediction_rows,
-    prediction_rows,
-    write_metrics,
-    write_predictions,
-)
-from tt_viz.io.tracks import Tracks, write_tracks
-from tt_viz.pipeline import Observer, RunResult, SessionInput, Settings, run_pipeline
-from tt_viz.report import json_safe, summary_lines
+from tt_viz.io.tracks import write_tracks
+from tt_viz.pipeline import SessionInput, Settings
+from tt_viz.report import json_safe
+from tt_viz.runner import execute, model_and_selection
 from tt_viz.selection import ModelSelection
 
 
@@ -127,130 +116,6 @@ def _parse_task_frames(value: str) -> tuple[str, ...]:
         ) from None
 
 
-def _model_and_selection(
-    n_components: int | None, task_frames: str | None, scale: bool | None, select: bool
-) -> tuple[ToolTissueModel, ModelSelection | None]:
-    """The model, and the selection that sets what the user did not fix (None: no selection)."""
-    kinds = _parse_task_frames(task_frames) if task_frames is not None else None
-    model = ToolTissueModel(
-        n_components=n_components if n_components is not None else 8,
-        task_frames=kinds if kinds is not None else ("tissue",),
-        scale=bool(scale),
-    )
-    if not select:
-        return model, None
-    grid: dict[str, object] = {}
-    if n_components is not None:
-        grid["n_components"] = (n_components,)
-    if kinds is not None:
-        both = [(kinds, False), (kinds, True)] if kinds != ("image",) else [(kinds, False)]
-        grid["frame_sets"] = [(kinds, scale)] if scale is not None else both
-    else:
-        grid["fixed_scale"] = scale
-    return model, ModelSelection(**grid)
-
-
-class _Outputs:
-    """Collects the run's files in a temporary folder and moves them into OUT at the end."""
-
-    def __init__(self, out: Path) -> None:
-        self.out = out
-        out.mkdir(parents=True, exist_ok=True)
-        self.tmp = Path(tempfile.mkdtemp(prefix=".tt-viz-run.", dir=out))
-
-    def commit(self) -> None:
-        # tracks/ holds exactly this run's sessions: drop those an earlier run left there.
-        if (self.tmp / "tracks").is_dir() and (self.out / "tracks").is_dir():
-            for stale in (self.out / "tracks").glob("*.npz"):
-                if not (self.tmp / "tracks" / stale.name).exists():
-                    stale.unlink()
-        for item in sorted(self.tmp.rglob("*")):
-            if item.is_file():
-                dest = self.out / item.relative_to(self.tmp)
-                dest.parent.mkdir(parents=True, exist_ok=True)
-                item.replace(dest)
-        shutil.rmtree(self.tmp, ignore_errors=True)
-
-    def discard(self) -> None:
-        shutil.rmtree(self.tmp, ignore_errors=True)
-
-
-def _open_observer(
-    rrd: Path, spawn: bool, connect: str | None, names: Sequence[str], kinds: Sequence[str]
-) -> Observer:
-    from tt_viz.viz import ViewerError, open_recording
-
-    try:
-        return open_recording(
-            save=rrd, spawn=spawn, connect=connect, sessions=names, frame_kinds=tuple(kinds)
-        )
-    except ViewerError as err:
-        raise click.ClickException(str(err)) from None
-
-
-def _write_outputs(tmp: Path, result: RunResult) -> None:
-    rows = []
-    for r in result.sessions:
-        d = r.demonstration
-        rows.extend(
-            prediction_rows(
-                r.name,
-                d.frame,
-                d.t,
-                r.test,
-                r.prediction.xy,
-                r.prediction.angle,
-                r.prediction.xy_std,
-            )
-        )
-        write_tracks(tmp / "tracks" / f"{r.name}.npz", r.tracks)
-    write_predictions(tmp / "predictions.csv", rows)
-    online = [
-        row
-        for r in result.sessions
-        for k, (o, _) in r.online.items()
-        for row in online_prediction_rows(
-            r.name,
-            r.demonstration.frame,
-            r.demonstration.t,
-            r.test,
-            k,
-            o.pose.xy,
-            o.pose.angle,
-            o.pose.xy_std,
-        )
-    ]
-    if any(r.online for r in result.sessions):
-        write_predictions(tmp / "predictions_online.csv", online, ONLINE_PREDICTION_COLUMNS)
-    write_metrics(tmp / "metrics.json", result.metrics)
-
-
-def _summary(result: RunResult, out: Path, extra_rrd: Path | None) -> str:
-    """The run summary for the terminal, then where the outputs are."""
-    m = result.metrics
-    lines = ["", "tt-viz: done", "", *summary_lines(result, markdown=False)]
-    lines += [
-        "",
-        f"  predictions  {out / 'predictions.csv'}",
-        *(
-            [f"  online       {out / 'predictions_online.csv'}"]
-            if isinstance(m.get("online"), dict)
-            else []
-        ),
-        f"  metrics      {out / 'metrics.json'}",
-        f"  tracks       {out / 'tracks'}/",
-        f"  recording    {out / 'recording.rrd'}",
-    ]
-    if extra_rrd is not None:
-        lines.append(f"               {extra_rrd}")
-    lines += [
-        "",
-        f"  open it with:  tt-viz replay {out / 'recording.rrd'}   (add --web headless)",
-        "",
-    ]
-    return "\n".join(lines)
-
-
 def _execute(
     sessions: list[SessionInput],
     model: ToolTissueModel,
@@ -262,80 +127,25 @@ def _execute(
     echo: _Echo,
     track: bool = False,
     selection: ModelSelection | None = None,
-) -> RunResult:
-    outputs = _Outputs(out)
-    observer = None
+) -> None:
+    from tt_viz.viz import ViewerError
+
     try:
-        observer = _open_observer(
-            outputs.tmp / "recording.rrd",
-            spawn,
-            connect,
-            [s.name for s in sessions],
-            model.task_frames,
-        )
-        result = run_pipeline(
+        execute(
             sessions,
             model,
             settings,
-            observer=observer,
-            tracker=_tracker(echo.quiet) if track else None,
-            progress=_progress_factory(echo.quiet),
+            out,
+            save=save,
+            spawn=spawn,
+            connect=connect,
+            echo=echo,
+            quiet=echo.quiet,
+            track=track,
             selection=selection,
         )
-        observer.close()
-        observer = None
-        _write_outputs(outputs.tmp, result)
-        outputs.commit()
-        if save is not None:
-            atomic_copy(out / "recording.rrd", save)
-    except BaseException:
-        if observer is not None:
-            observer.close()
-        outputs.discard()
-        raise
-    echo(_summary(result, out, save))
-    return result
-
-
-def _progress_factory(quiet: bool) -> Callable[[str, int], object]:
-    from tqdm import tqdm
-
-    def make(description: str, total: int) -> tqdm:
-        return tqdm(
-            total=total, desc=description, unit="it", file=sys.stderr, disable=quiet, leave=False
-        )
-
-    return make
-
-
-def _tracker(quiet: bool) -> Callable[[SessionInput, NDArray[np.intp] | None], Tracks]:
-    """Track landmarks from landmarks.json through the frames, with a progress bar; tool
-    landmarks without a mask pose are filled within their split only."""
-    from tqdm import tqdm
-
-    from tt_viz.tracking import track_landmarks
-
-    def track(session: SessionInput, segments: NDArray[np.intp] | None) -> Tracks:
-        if session.iter_frames is None or session.n_frames is None:
-            raise ValueError(f"session {session.name!r} has no frames to track")
-        with tqdm(
-            total=session.n_frames,
-            desc=f"tracking {session.name}",
-            unit="frame",
-            file=sys.stderr,
-            disable=quiet,
-            leave=False,
-        ) as bar:
-            return track_landmarks(
-                session.annotation,
-                session.iter_frames,
-                session.n_frames,
-                session.iter_masks,
-                progress=bar,
-                segments=segments,
-            )
-
-    return track
+    except ViewerError as err:
+        raise click.ClickException(str(err)) from None
 
 
 def _fail_on_input(err: Exception) -> None:
@@ -471,7 +281,8 @@ def run(
 
     echo = _Echo(quiet)
     task_frames = _renamed(task_frames, task_frames_old, "--frames", "--task-frames")
-    model, selection = _model_and_selection(n_components, task_frames, scale, select)
+    kinds = _parse_task_frames(task_frames) if task_frames is not None else None
+    model, selection = model_and_selection(n_components, kinds, scale, select)
     if not test_sessions and test_frames is None:
         raise click.UsageError("nothing to test: give --test SESSION or --test-frames N")
     if video is not None and len(sessions) + len(test_sessions) != 1:
