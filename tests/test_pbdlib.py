@@ -63,6 +63,9 @@ def test_em_figures(model):
     assert tpgmm.n_iter_ == 6 and tpgmm.converged_
     assert tpgmm.lower_bound_ == pytest.approx(1.98, abs=1e-2)
     assert tpgmm.score(Z) == pytest.approx(1.98, abs=1e-2)
+    # The two values of the docstring, 6e-4 apart: a tolerance of 2e-4 tells them apart.
+    assert tpgmm.lower_bound_ == pytest.approx(1.9800, abs=2e-4)  # the last E-step
+    assert tpgmm.score(Z) == pytest.approx(1.9794, abs=2e-4)  # the final parameters
 
 
 def test_reproduction_rmse(model, demos):
