@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+REAL = EXAMPLES.parents[1] / "shared" / "data" / "real"  # ../shared/data/real, where present
 
 
 def _run(script: str, *args: str, cwd: Path) -> str:
@@ -53,12 +54,18 @@ def test_import_locotrack(tmp_path):
 def test_video_file(tmp_path):
     out = _run("video_file.py", cwd=tmp_path)
     assert _number_after(out, "median error") < 1.0
-    if "skipping the real clip" not in out:
-        assert _number_after(out, "forward-backward error median") < 0.5
+    if not (REAL / "surgt_in_vivo_stereo_10f.mp4").is_file():
+        assert "skipping the real clip" in out
+        pytest.skip(
+            "../shared/data/real is absent: the real-clip part of video_file.py was skipped"
+        )
+    assert "skipping the real clip" not in out
+    assert "real clip (10 frames" in out
+    assert _number_after(out, "forward-backward error median") < 0.5
 
 
-@pytest.mark.parametrize("n", [2])
-def test_make_synthetic_sessions(tmp_path, n):
+@pytest.mark.parametrize("n", [1, 2])
+def test_make_synthetic_sessions(tmp_path, capsys, n):
     sys.path.insert(0, str(EXAMPLES))
     try:
         import make_synthetic_sessions
@@ -67,12 +74,15 @@ def test_make_synthetic_sessions(tmp_path, n):
     written = make_synthetic_sessions.main(tmp_path / "s", n)
     assert len(written) == n
     assert all((p / "landmarks.json").is_file() and (p / "tracks.npz").is_file() for p in written)
+    assert [p.name for p in written] == [f"synthetic_{i:02d}" for i in range(n)]
+    assert sorted(p.name for p in (tmp_path / "s").iterdir()) == [p.name for p in written]
+    assert len(capsys.readouterr().out.splitlines()) == n  # one line per session
 
 
 def test_real_clip_recording(tmp_path):
     from tt_viz.viz import inspect_recording
 
-    clip = EXAMPLES.parents[1] / "shared" / "data" / "real" / "surgt_in_vivo_stereo_10f.mp4"
+    clip = REAL / "surgt_in_vivo_stereo_10f.mp4"
     if not clip.is_file():
         pytest.skip("../shared/data/real is absent")
     out = _run("real_clip.py", "--out", str(tmp_path / "real.rrd"), cwd=tmp_path)
