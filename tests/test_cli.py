@@ -19,6 +19,9 @@ from tt_viz.synthetic import SceneConfig, make_demonstrations, make_session, wri
 N_FRAMES = 40
 
 
+pytestmark = pytest.mark.slow  # the whole pipeline through the command line
+
+
 @pytest.fixture(scope="module")
 def scenes():
     return make_demonstrations(4, n_frames=N_FRAMES, seed=3)

@@ -33,6 +33,9 @@ HIDDEN = {
 TOOL_HIDDEN = (18, 24)
 
 
+pytestmark = pytest.mark.slow  # the whole pipeline through the command line on hard tracking
+
+
 @pytest.fixture(scope="module")
 def session(tmp_path_factory):
     scene = make_session(11, name="hard", config=SceneConfig(n_frames=N_FRAMES))

@@ -16,6 +16,9 @@ from tt_viz.synthetic import make_demonstrations, write_session
 N_FRAMES = 30
 
 
+pytestmark = pytest.mark.slow  # the whole pipeline through the command line, tracking included
+
+
 @pytest.fixture(scope="module")
 def scenes():
     return make_demonstrations(3, n_frames=N_FRAMES, seed=7)

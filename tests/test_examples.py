@@ -12,6 +12,9 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 REAL = EXAMPLES.parents[1] / "shared" / "data" / "real"  # ../shared/data/real, where present
 
 
+pytestmark = pytest.mark.slow  # the example scripts, each run as a user would run it
+
+
 def _run(script: str, *args: str, cwd: Path) -> str:
     proc = subprocess.run(
         [sys.executable, str(EXAMPLES / script), *args],

@@ -188,6 +188,7 @@ def test_visibility_threshold_combines_occlusion_and_distance():
     np.testing.assert_allclose(res.confidence[0, 0], (1 - 1 / (1 + np.exp(2))) ** 2, rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_checkpoints_load_locally(tmp_path):
     frames = _video()
     ref = TorchPointTracker(LocoShift(), window=None).track(lambda: iter(frames), T, QUERIES, 0)

@@ -71,6 +71,7 @@ def _line_demo(T: int = 30) -> Demonstration:
     return Demonstration("line", k, t, tool_xy, 0.3 * t, frames)
 
 
+@pytest.mark.slow
 def test_scale_with_two_regions_is_invertible():
     # Bug: --scale used the geometric mean of the two spreads, 0 for two regions: A singular.
     demo = _line_demo()

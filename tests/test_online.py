@@ -40,6 +40,7 @@ def paced():
     return scenes, run, train
 
 
+@pytest.mark.slow
 def test_prediction_for_a_frame_ignores_tool_poses_after_frame_minus_horizon(paced):
     _, run, train = paced
     d = run.sessions[3].demonstration
@@ -63,6 +64,7 @@ def test_prediction_for_a_frame_ignores_tool_poses_after_frame_minus_horizon(pac
             assert other.n_observations[f] == base.n_observations[f]
 
 
+@pytest.mark.slow
 def test_too_few_observations_fall_back_to_the_offline_prediction(paced):
     _, run, train = paced
     d = run.sessions[3].demonstration
@@ -74,6 +76,7 @@ def test_too_few_observations_fall_back_to_the_offline_prediction(paced):
     np.testing.assert_array_equal(o.phase[o.fallback], d.t[o.fallback])
 
 
+@pytest.mark.slow
 def test_estimated_phase_tracks_a_slowed_down_training_demonstration():
     scenes = make_regional_demonstrations(4, n_frames=80, seed=2)
     run, train = _fit(scenes, None)
@@ -94,6 +97,7 @@ def test_estimated_phase_tracks_a_slowed_down_training_demonstration():
     assert err.mean() < 0.5 * time_err.mean()
 
 
+@pytest.mark.slow
 def test_online_beats_offline_on_sessions_of_different_paces(paced):
     _, run, train = paced
     r = run.sessions[3]
@@ -104,6 +108,7 @@ def test_online_beats_offline_on_sessions_of_different_paces(paced):
     assert online < 0.8 * offline
 
 
+@pytest.mark.slow
 def test_the_last_observations_offset_beats_a_long_mean_offset(paced):
     _, run, train = paced
     d = run.sessions[3].demonstration
@@ -114,6 +119,7 @@ def test_the_last_observations_offset_beats_a_long_mean_offset(paced):
     assert errors[0] < 0.9 * errors[1]
 
 
+@pytest.mark.slow
 def test_pipeline_reports_online_errors_per_horizon(paced):
     scenes, _, _ = paced
     run = run_pipeline(
@@ -136,6 +142,7 @@ def test_pipeline_reports_online_errors_per_horizon(paced):
         )
 
 
+@pytest.mark.slow
 def test_bad_parameters_are_refused(paced):
     _, run, _ = paced
     with pytest.raises(ValueError, match="method"):
@@ -160,6 +167,7 @@ def cli_run(tmp_path_factory):
     return res, out
 
 
+@pytest.mark.slow
 def test_cli_writes_predictions_online_csv(cli_run):
     res, out = cli_run
     assert res.exit_code == 0, res.output
@@ -174,6 +182,7 @@ def test_cli_writes_predictions_online_csv(cli_run):
     assert all(np.isfinite(float(v)) for r in body for v in r[5:])
 
 
+@pytest.mark.slow
 def test_cli_metrics_and_summary_have_the_online_errors(cli_run):
     res, out = cli_run
     metrics = json.loads((out / "metrics.json").read_text())
@@ -188,12 +197,14 @@ def test_cli_metrics_and_summary_have_the_online_errors(cli_run):
     assert len(lines) == 2 and "offline/online test" in lines[0]
 
 
+@pytest.mark.slow
 def test_cli_refuses_a_horizon_below_one(cli_run, tmp_path):
     _, out = cli_run
     res = CliRunner().invoke(main, ["run", str(out), "--horizon", "0", "--test-frames", "5"])
     assert res.exit_code == 2
 
 
+@pytest.mark.slow
 def test_recording_has_the_online_prediction(cli_run):
     _, out = cli_run
     rrd = Path(out / "recording.rrd")
@@ -215,6 +226,7 @@ def test_recording_has_the_online_prediction(cli_run):
     np.testing.assert_allclose(xy, expected, atol=2e-3)
 
 
+@pytest.mark.slow
 def test_benchmark_online_rows_on_a_small_case():
     import importlib.util
 

@@ -161,6 +161,7 @@ def _perturb_tool(scene, frames: slice, shift: float):
     return replace(tr, xy=xy, tool_pose=pose)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("protocol", ["paper", "loso"])
 def test_selection_and_fit_never_see_held_out_data(protocol):
     scenes = _small_scenes(3)
@@ -293,6 +294,7 @@ def test_a_tool_fixed_to_one_region_is_predicted_exactly_in_that_region_frame():
         ToolTissueModel(2, frames=("region:2",)).fit(demos)
 
 
+@pytest.mark.slow
 def test_plain_reference_on_a_small_case():
     rng = np.random.default_rng(2)
     demos = [_region_demo(rng, f"d{i}") for i in range(3)]
@@ -307,6 +309,7 @@ def test_plain_reference_on_a_small_case():
         PlainReferenceModel().predict(demos[0])
 
 
+@pytest.mark.slow
 def test_every_benchmark_row_on_a_small_case():
     scenes = _small_scenes(3, 40)
     loso = protocol_rows(loso_splits(scenes), n_components=3)

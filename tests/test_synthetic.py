@@ -55,6 +55,7 @@ def _sample(img: np.ndarray, xy: np.ndarray) -> np.ndarray:
     return out.reshape(xy.shape[:-1])
 
 
+@pytest.mark.slow
 def test_deterministic_from_seed(session: SyntheticSession) -> None:
     again = make_session(7, config=SHORT)
     assert again.annotation == session.annotation
@@ -300,6 +301,7 @@ def test_texture_is_trackable_by_lk(clean: SyntheticSession) -> None:
     assert np.median(err) < 0.1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("layout", "image_format", "image_name", "mask_name"),
     [
@@ -341,6 +343,7 @@ def test_write_session_reads_back(tmp_path, layout, image_format, image_name, ma
         assert gt["tissue_ids"].tolist() == s.tracks.ids[_tissue(s)].tolist()
 
 
+@pytest.mark.slow
 def test_write_session_replaces_an_earlier_write(tmp_path) -> None:
     folder = tmp_path / "s"
     write_session(make_session(3, config=SceneConfig(n_frames=6)), folder)
@@ -354,6 +357,7 @@ def test_write_session_replaces_an_earlier_write(tmp_path) -> None:
         write_session(short, tmp_path / "t", layout="endonerf2")
 
 
+@pytest.mark.slow
 def test_make_demonstrations_settings() -> None:
     demos = make_demonstrations(2, config=SceneConfig(n_frames=5, n_regions=3))
     assert [s.name for s in demos] == ["synthetic_00", "synthetic_01"]

@@ -121,6 +121,7 @@ def test_same_outward_shape_as_the_own_family(session: RegionalSession) -> None:
     assert session.phase.shape == (30,) and session.stroke_time is not None
 
 
+@pytest.mark.slow
 def test_deterministic_from_seed(session: RegionalSession) -> None:
     again = make_regional_session(7, config=SHORT)
     assert again.annotation == session.annotation
@@ -140,6 +141,7 @@ def test_deterministic_from_seed(session: RegionalSession) -> None:
 
 
 # ---------------------------------------------------------------------- (a) tissue ground truth
+@pytest.mark.slow
 def test_patches_follow_the_tracked_points(clean: RegionalSession) -> None:
     """The frame-k patch around each tissue point is the frame-0 patch carried by the similarity
     fitted to its region's tracks (NCC near 1; a 2 px offset makes it much worse)."""
@@ -164,6 +166,7 @@ def test_patches_follow_the_tracked_points(clean: RegionalSession) -> None:
         assert np.median(shifted) < np.median(good) - 0.1
 
 
+@pytest.mark.slow
 def test_lk_from_frame_zero_lands_on_the_ground_truth(clean: RegionalSession) -> None:
     idx = _tissue(clean)
     grey = [cv2.cvtColor(clean.render(k)[0], cv2.COLOR_RGB2GRAY) for k in range(0, 13)]
@@ -201,6 +204,7 @@ def test_landmarks_invert_the_render_map(session: RegionalSession) -> None:
         np.testing.assert_allclose(dense, there, atol=0.01)
 
 
+@pytest.mark.slow
 def test_local_motion_is_5_to_20_px_and_keeps_the_tissue_unfolded(
     demos: list[RegionalSession],
 ) -> None:
@@ -256,6 +260,7 @@ def test_tool_pose_equals_the_tool_landmarks(session: RegionalSession) -> None:
     assert abs(session.tool_mask(0).sum() - session.tool_mask(29).sum()) > 0
 
 
+@pytest.mark.slow
 def test_the_tool_occludes_tissue_landmarks(demos: list[RegionalSession]) -> None:
     for s in demos:
         hidden = ~s.tracks.visible[:, _tissue(s)]
@@ -263,6 +268,7 @@ def test_the_tool_occludes_tissue_landmarks(demos: list[RegionalSession]) -> Non
 
 
 # ---------------------------------------------------------------------- (c) the defining property
+@pytest.mark.slow
 def test_tool_follows_the_task_in_the_working_region_frame(demos: list[RegionalSession]) -> None:
     """Fitted to the working region's tracks, the region's frame carries the task exactly; at one
     phase the tip in that frame agrees across demonstrations, not in the model's PCA frame."""
@@ -295,6 +301,7 @@ def test_tool_follows_the_task_in_the_working_region_frame(demos: list[RegionalS
     assert spread["global"] > 2.0 * spread["local"], spread
 
 
+@pytest.mark.slow
 def test_region_means_move_relative_to_each_other(demos: list[RegionalSession]) -> None:
     for s in demos:
         means = np.stack([s.tracks.xy[:, _region(s, r)].mean(axis=1) for r in range(4)], 1)
@@ -307,6 +314,7 @@ def test_region_means_move_relative_to_each_other(demos: list[RegionalSession]) 
 
 
 # ---------------------------------------------------------------------- (d) paces
+@pytest.mark.slow
 def test_paces_differ_and_the_phase_is_monotone(demos: list[RegionalSession]) -> None:
     paces = np.array([s.pace for s in demos])
     assert ((paces >= 0.9) & (paces <= 1.1)).all()
@@ -335,6 +343,7 @@ def test_paces_differ_and_the_phase_is_monotone(demos: list[RegionalSession]) ->
 
 
 # ---------------------------------------------------------------------- (e) the zoom
+@pytest.mark.slow
 def test_tissue_distances_scale_by_the_zoom(demos: list[RegionalSession]) -> None:
     zooms = []
     for s in demos:
@@ -364,6 +373,7 @@ def test_tissue_distances_scale_by_the_zoom(demos: list[RegionalSession]) -> Non
 
 
 # ---------------------------------------------------------------------- (g, h) the pipeline
+@pytest.mark.slow
 def test_pipeline_runs_on_regional_sessions() -> None:
     scenes = make_regional_demonstrations(3, n_frames=40, seed=1)
     inputs = [SessionInput.from_scene(s, held_out=i == 2) for i, s in enumerate(scenes)]
@@ -376,6 +386,7 @@ def test_pipeline_runs_on_regional_sessions() -> None:
         assert np.isfinite(r.prediction.xy).all() and np.isfinite(r.errors.position_px).all()
 
 
+@pytest.mark.slow
 def test_written_sessions_run_through_the_cli(tmp_path) -> None:
     scenes = make_regional_demonstrations(3, n_frames=12, seed=2)
     folders = [write_regional_session(s, tmp_path / s.name) for s in scenes[:2]]

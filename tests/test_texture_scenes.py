@@ -228,6 +228,7 @@ def test_points_are_textured_inside_and_off_the_base_highlights(motion):
     assert gaps[~np.eye(30, dtype=bool)].min() > 20.0  # spread out
 
 
+@pytest.mark.slow
 def test_tool_mask_and_occlusion(suite, base):
     seq = suite["tool"]
     assert seq.masks.any(axis=(1, 2)).all()  # the tool is in every frame
@@ -247,6 +248,7 @@ def test_tool_mask_and_occlusion(suite, base):
         assert (diff[~near] == 0).all()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["motion", "illumination", "highlights", "blur_haze"])
 def test_only_the_tool_hides_points(suite, name):
     seq = suite[name]
@@ -255,6 +257,7 @@ def test_only_the_tool_hides_points(suite, name):
     assert np.isnan(seq.tool_xy).all()
 
 
+@pytest.mark.slow
 def test_illumination_changes_globally_and_locally(base):
     cfg = suite_configs(60)["illumination"]
     lit = make_sequence(base, cfg, seed=1)
@@ -271,6 +274,7 @@ def test_illumination_changes_globally_and_locally(base):
     assert len(set(brightest)) == len(brightest)
 
 
+@pytest.mark.slow
 def test_highlights_are_saturated_and_move_with_the_light(suite):
     seq = suite["highlights"]
     plain = make_sequence(seq.base, dataclasses.replace(seq.config, highlights=0), seed=seq.seed)
@@ -297,6 +301,7 @@ def test_highlights_are_saturated_and_move_with_the_light(suite):
     assert (apart > 5.0).mean() > 0.7
 
 
+@pytest.mark.slow
 def test_blur_and_haze_soften_the_frames(suite):
     seq = suite["blur_haze"]
     ref = make_sequence(
@@ -315,6 +320,7 @@ def test_blur_and_haze_soften_the_frames(suite):
 
 
 # ---------------------------------------------------------------------- the suite
+@pytest.mark.slow
 def test_suite_sequences(suite):
     assert list(suite) == [
         "motion",
@@ -335,6 +341,7 @@ def test_suite_sequences(suite):
     assert (~suite["all"].visible).any()
 
 
+@pytest.mark.slow
 def test_suite_subset_is_the_same_as_in_the_whole_suite(suite, base):
     (tool,) = real_texture_suite([base], n_frames=T, seed=1, names=["tool"])
     assert np.array_equal(tool.frames, suite["tool"].frames)
@@ -342,6 +349,7 @@ def test_suite_subset_is_the_same_as_in_the_whole_suite(suite, base):
         real_texture_suite([base], names=["nope"])
 
 
+@pytest.mark.slow
 def test_suite_motion_is_endoscopic():
     speed = {}
     for name in ("motion", "all"):

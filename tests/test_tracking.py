@@ -123,6 +123,7 @@ def test_without_masks_tissue_still_accurate(clips):
     assert (~res.visible[~clip.gt_visible]).mean() >= 0.8
 
 
+@pytest.mark.slow
 def test_query_frame_after_zero_tracks_backward(clips):
     clip = clips[1]
     q = clip.T // 2
@@ -137,6 +138,7 @@ def test_query_frame_after_zero_tracks_backward(clips):
     np.testing.assert_array_equal(small.visible, res.visible)
 
 
+@pytest.mark.slow
 def test_progress_callable_and_tqdm_like(clips):
     clip = clips[0]
     seen: list[int] = []
@@ -166,6 +168,7 @@ def test_points_leaving_the_image_are_not_visible(clips):
     np.testing.assert_allclose(res.xy[:, 1, 0], 300.0 + 8.0 * np.arange(20), atol=0.5)
 
 
+@pytest.mark.slow
 def test_track_landmarks_with_masks(clips):
     clip = clips[0]
     s = clip.s
@@ -183,6 +186,7 @@ def test_track_landmarks_with_masks(clips):
     assert np.median(tissue_err[clip.gt_visible]) <= 1.0
 
 
+@pytest.mark.slow
 def test_track_landmarks_annotated_later_without_masks(clips):
     clip = clips[1]
     s = clip.s
@@ -283,6 +287,7 @@ def test_neighbour_displacement_edge_cases():
     assert abs(loo[3, 0] - 1.0) < 1e-6  # the outlier is predicted from the others
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(
     not (REAL / "surgt_in_vivo_stereo_10f.mp4").is_file(), reason="real clip not present"
 )

@@ -33,6 +33,7 @@ def _scores(res, s):
     return score_tracks(res.xy, res.visible, s.points, s.visible, exclude_frame=0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "name", ["motion", "illumination", "highlights", "blur_haze", "all", "deformation"]
 )
@@ -46,6 +47,7 @@ def test_at_least_as_good_as_plain_lk(suite, name):
     assert ours.median_px < 0.35
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["illumination", "highlights", "blur_haze", "deformation"])
 def test_appearance_change_is_not_occlusion(suite, name):
     """Nothing occludes a point in these sequences: illumination, highlights, blur and haze must
@@ -57,6 +59,7 @@ def test_appearance_change_is_not_occlusion(suite, name):
     assert (res.confidence[res.visible] > 0).all()
 
 
+@pytest.mark.slow
 def test_tool_occlusion_is_caught_with_masks(suite):
     s = suite["tool"]
     assert (~s.visible).any()
@@ -69,6 +72,7 @@ def test_tool_occlusion_is_caught_with_masks(suite):
     assert ((res.confidence >= 0) & (res.confidence <= 1)).all()
 
 
+@pytest.mark.slow
 def test_tool_landmarks_without_masks_get_plain_lk():
     """Tool landmarks tracked without masks, as their own small group beside the tissue, are
     too few to check one another: they get exactly plain LK's answer (never worse than it), and
@@ -93,6 +97,7 @@ def test_tool_landmarks_without_masks_get_plain_lk():
     assert sc.median_px == pytest.approx(sc0.median_px, abs=0.01)
 
 
+@pytest.mark.slow
 def test_synthetic_scenes_no_worse_than_before():
     from tt_viz.synthetic import SceneConfig, make_session
 

@@ -55,6 +55,9 @@ F32 = {"rtol": 0.0, "atol": 2e-3}  # positions are stored as float32: ~6e-5 px a
 KINDS = ("tissue", "image")  # both task frames, so both model views are checked
 
 
+pytestmark = pytest.mark.slow  # recordings written and read back
+
+
 def _model() -> ToolTissueModel:
     return ToolTissueModel(n_components=5, frames=KINDS)
 

@@ -32,9 +32,10 @@ from tt_viz.viz import (
 from tt_viz.viz.inspect import validate_recording
 from tt_viz.viz.replay import WebServer, free_port, rerun_binary, stop_process_group, web_url
 
-pytestmark = pytest.mark.skipif(
-    not sys.platform.startswith("linux"), reason="reads /proc/net/tcp (Linux)"
-)
+pytestmark = [
+    pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/net/tcp (Linux)"),
+    pytest.mark.slow,  # rerun's viewer and servers started, recordings read back
+]
 
 
 @pytest.fixture(scope="module")
