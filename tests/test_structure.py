@@ -26,6 +26,7 @@ The rules, as checked:
 from __future__ import annotations
 
 import ast
+import functools
 import re
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -70,10 +71,14 @@ def _resolve(module: str | None, level: int, importer: str, is_package: bool) ->
 
 def read_imports(path: Path, root: Path) -> list[Import]:
     """Every import in the file at ``path`` (a module of the package folder ``root``)."""
-    importer = module_name(path, root)
-    is_package = path.name == "__init__.py"
+    text = path.read_text(encoding="utf-8")
+    return list(_imports(text, module_name(path, root), path.name == "__init__.py"))
+
+
+@functools.cache
+def _imports(text: str, importer: str, is_package: bool) -> tuple[Import, ...]:
     out: list[Import] = []
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
+    for node in ast.walk(ast.parse(text)):
         if isinstance(node, ast.Import):
             out += [Import(node.lineno, alias.name) for alias in node.names]
         elif isinstance(node, ast.ImportFrom):
@@ -87,7 +92,7 @@ def read_imports(path: Path, root: Path) -> list[Import]:
             and isinstance(node.args[0].value, str)
         ):
             out.append(Import(node.lineno, node.args[0].value))
-    return out
+    return tuple(out)
 
 
 def _call_name(func: ast.expr) -> str:
