@@ -33,9 +33,10 @@ from tt_viz.viz.binary import rerun_binary
 from tt_viz.viz.inspect import validate_recording
 from tt_viz.viz.replay import WebServer, free_port, stop_process_group, web_url
 
-pytestmark = pytest.mark.skipif(
-    not sys.platform.startswith("linux"), reason="reads /proc/net/tcp (Linux)"
-)
+pytestmark = [
+    pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/net/tcp (Linux)"),
+    pytest.mark.slow,  # rerun's viewer and servers started, recordings read back
+]
 
 
 @pytest.fixture(scope="module")
