@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from tool_outline import tool_outline
 
 from tt_viz.cli import main
 from tt_viz.geometry.se2 import apply_transform, invert, wrap_angle
@@ -88,35 +89,6 @@ def _sample(img: np.ndarray, xy: np.ndarray) -> np.ndarray:
 def _ncc(a: np.ndarray, b: np.ndarray) -> float:
     a, b = a - a.mean(), b - b.mean()
     return float((a * b).sum() / np.sqrt((a * a).sum() * (b * b).sum()))
-
-
-def _tool_outline(
-    mask: np.ndarray, tip: np.ndarray, angle: float, scale: float = 1.0
-) -> tuple[float, np.ndarray, np.ndarray]:
-    """Measured on a tool mask: how far it reaches past ``tip`` along the axis at ``angle``, and
-    the centre offsets and widths (px) of its cross-sections 60-130 px (times ``scale``) behind
-    the tip (those inside the image)."""
-    d = np.array([np.cos(angle), np.sin(angle)])
-    n = np.array([-d[1], d[0]])
-    h, w = mask.shape
-
-    def on(p: np.ndarray) -> np.ndarray:
-        px = np.floor(p).astype(int)
-        ok = (px >= 0).all(-1) & (px[:, 0] < w) & (px[:, 1] < h)
-        return np.where(ok, mask[np.clip(px[:, 1], 0, h - 1), np.clip(px[:, 0], 0, w - 1)], False)
-
-    t = np.arange(-10.0, 10.0, 0.25)
-    far = float(t[on(tip + t[:, None] * d)].max())
-    offsets, widths = [], []
-    b = np.arange(-40.0, 40.0, 0.25) * scale
-    for a in np.arange(60.0, 131.0, 10.0) * scale:
-        p = tip - a * d + b[:, None] * n
-        if not ((p >= 0).all() and (p[:, 0] < w).all() and (p[:, 1] < h).all()):
-            continue
-        inside = b[on(p)]
-        offsets.append(0.5 * (inside.min() + inside.max()))
-        widths.append(inside.max() - inside.min())
-    return far, np.array(offsets), np.array(widths)
 
 
 def _at_phase(s: RegionalSession, values: np.ndarray, phases: np.ndarray) -> np.ndarray:
@@ -305,7 +277,7 @@ def test_tool_pose_is_where_the_tool_is_drawn(session: RegionalSession) -> None:
     for k in range(0, session.n_frames, 4):
         mask, z = session.render(k)[1], session.zoom[k]
         for p, a in ((session.tool_xy[k], session.tool_angle[k]), (tip[k], angle[k])):
-            far, offsets, widths = _tool_outline(mask, p, a, z)
+            far, offsets, widths = tool_outline(mask, p, a, z)
             assert 1.5 * z <= far <= 4.0 * z, (k, far)
             assert len(offsets) >= 3 and np.abs(offsets).max() < 0.75, (k, offsets)
             assert np.abs(widths - 44.0 * z).max() < 1.5, (k, widths)
