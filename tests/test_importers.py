@@ -48,6 +48,11 @@ def _logits(visible: np.ndarray) -> np.ndarray:
     return np.where(visible, -6.0, 6.0)
 
 
+def _co(xy: np.ndarray) -> np.ndarray:
+    """Our pixel coordinates in CoTracker's convention (pixel centres at integers)."""
+    return xy - 0.5
+
+
 def test_locotrack_arrays_round_trip(truth):
     tracks, visible = truth
     ids = [f"p{i}" for i in range(N)]
@@ -79,14 +84,14 @@ def test_locotrack_visibility_combines_occlusion_and_distance():
 
 def test_cotracker_arrays_and_scale(truth):
     tracks, visible = truth
-    ct = tracks[None]  # (1, T, N, 2)
+    ct = _co(tracks)[None]  # (1, T, N, 2)
     out = tracks_from_cotracker(ct, visible[None].astype(np.float32) * 0.9)
     np.testing.assert_allclose(out.xy, tracks)
     np.testing.assert_array_equal(out.visible, visible)
     assert out.ids[0] == "point_0"
-    scaled = tracks_from_cotracker(tracks / [2.5, 2.0], visible, scale=(2.5, 2.0))
+    scaled = tracks_from_cotracker(_co(tracks / [2.5, 2.0]), visible, scale=(2.5, 2.0))
     np.testing.assert_allclose(scaled.xy, tracks)
-    assert tracks_from_cotracker(tracks).visible.all()
+    assert tracks_from_cotracker(_co(tracks)).visible.all()
 
 
 @pytest.mark.parametrize(
@@ -148,9 +153,9 @@ def test_import_matches_queries_in_each_convention(tmp_path, truth):
     co = _save(
         tmp_path,
         "co.npz",
-        pred_tracks=model_tracks[None],
+        pred_tracks=_co(model_tracks)[None],
         pred_visibility=model_vis[None],
-        queries=np.concatenate([t, qxy], axis=1)[None],  # (t, x, y)
+        queries=np.concatenate([t, _co(qxy)], axis=1)[None],  # (t, x, y)
     )
     for path, fmt in ((loco, "locotrack"), (loco, "tapir"), (co, "cotracker")):
         out = import_tracks(path, fmt, ann)
@@ -172,8 +177,8 @@ def test_import_matches_queries_in_each_convention(tmp_path, truth):
 def test_import_queries_off_the_annotated_frame_use_the_tracks(tmp_path, truth):
     tracks, visible = truth
     ann = _annotation(tracks[5], frame=5)
-    q = np.concatenate([np.zeros((N, 1)), tracks[0]], axis=1)  # queried on frame 0, (t, x, y)
-    path = _save(tmp_path, "co.npz", tracks=tracks, visibility=visible, queries=q)
+    q = np.concatenate([np.zeros((N, 1)), _co(tracks[0])], axis=1)  # on frame 0, (t, x, y)
+    path = _save(tmp_path, "co.npz", tracks=_co(tracks), visibility=visible, queries=q)
     out = import_tracks(path, "cotracker", ann, match="queries")
     np.testing.assert_allclose(out.xy, tracks)
 
@@ -204,7 +209,9 @@ def test_import_by_ids_and_npy(tmp_path, truth):
     tracks, visible = truth
     ann = _annotation(tracks[0])
     ids = ann.ids[::-1]
-    path = _save(tmp_path, "co.npz", tracks=tracks[:, ::-1], visibility=visible[:, ::-1], ids=ids)
+    path = _save(
+        tmp_path, "co.npz", tracks=_co(tracks[:, ::-1]), visibility=visible[:, ::-1], ids=ids
+    )
     out = import_tracks(path, "cotracker", ann)
     np.testing.assert_allclose(out.xy, tracks)
     np.testing.assert_array_equal(out.visible, visible)
@@ -255,3 +262,96 @@ def test_import_errors_name_the_file(tmp_path, truth):
         import_tracks(_save(tmp_path, "g.npz", **good), "locotrack", ann, n_frames=99)
     with pytest.raises(InputError, match="no 'queries'"):
         import_tracks(_save(tmp_path, "h.npz", **good), "locotrack", ann, match="queries")
+
+
+def test_every_matching_checks_the_annotated_positions(tmp_path, truth):
+    tracks, visible = truth
+    ann = _annotation(tracks[0])
+    # CoTracker output with every point at (0, 0) and no queries: matched by order, then refused.
+    zeros = _save(tmp_path, "zeros.npz", pred_tracks=np.zeros((1, T, N, 2)))
+    with pytest.raises(InputError) as err:
+        import_tracks(zeros, "cotracker", ann)
+    msg = str(err.value)
+    assert "\n" not in msg
+    assert msg.startswith(f"{zeros}: 5 of 5 imported points lie more than 3 px")
+    d = np.linalg.norm(tracks[0] - 0.5, axis=-1)  # (0, 0) in CoTracker's convention is (0.5, 0.5)
+    assert f"largest {d.max():.1f} px, at 'lm_{int(np.argmax(d))}'" in msg
+    assert f"median {np.median(d):.1f} px" in msg
+    # By ids: two points swapped by their ids are refused; the tolerance decides.
+    moved = tracks.copy()
+    moved[:, 1] += [2.0, 0.0]  # 2 px off on the annotated frame
+    path = _save(tmp_path, "ids.npz", tracks=_co(moved), ids=ann.ids[[1, 0, 2, 3, 4]])
+    with pytest.raises(InputError, match=r"2 of 5 imported points lie more than 3 px"):
+        import_tracks(path, "cotracker", ann)
+    path = _save(tmp_path, "ids2.npz", tracks=_co(moved), ids=ann.ids)
+    np.testing.assert_allclose(import_tracks(path, "cotracker", ann).xy, moved)
+    with pytest.raises(InputError, match=r"1 of 5 .* more than 1\.5 px"):
+        import_tracks(path, "cotracker", ann, tolerance=1.5)
+    # By queries: the queries match, but the tracks on the annotated frame do not.
+    off = tracks.copy()
+    off[0] += 10.0
+    q = np.concatenate([np.zeros((N, 1)), tracks[0][:, ::-1]], axis=1)  # (t, y, x)
+    path = _save(
+        tmp_path, "q.npz", tracks=off.transpose(1, 0, 2), occlusion=_logits(visible).T, queries=q
+    )
+    with pytest.raises(InputError, match=r"5 of 5 .*annotated frame 0 .*matched by queries"):
+        import_tracks(path, "locotrack", ann)
+
+
+def test_model_coordinates_one_conversion():
+    from tt_viz.io.model_coords import from_model_xy, model_scale, to_model_xy
+
+    xy = np.array([[0.5, 0.5], [639.5, 511.5], [100.25, 3.0]])  # pixel centres and a point
+    s = model_scale((640, 512), (256, 256))
+    np.testing.assert_allclose(s, [2.5, 2.0])
+    # CoTracker: centre of pixel 0 at 0; the last pixel's centre at 255 on the 256-wide video.
+    co = to_model_xy(xy, "cotracker", s)
+    np.testing.assert_allclose(co[:2], [[-0.3, -0.25], [255.3, 255.25]])
+    np.testing.assert_allclose(to_model_xy([[1.25, 1.0]], "cotracker", s), [[0.0, 0.0]])
+    np.testing.assert_allclose(from_model_xy(co, "cotracker", s), xy)
+    # LocoTrack / TAPIR share this project's corner convention: only the scale.
+    for conv in ("locotrack", "tapir"):
+        np.testing.assert_allclose(to_model_xy(xy, conv, s), xy / s)
+        np.testing.assert_allclose(from_model_xy(xy / s, conv, s), xy)
+    np.testing.assert_array_equal(from_model_xy(xy, "cotracker"), xy + 0.5)
+    with pytest.raises(ValueError, match="convention"):
+        from_model_xy(xy, "raft")
+    with pytest.raises(ValueError, match="scale"):
+        from_model_xy(xy, "cotracker", (0.0, 1.0))
+
+
+@pytest.mark.parametrize("convention", ["cotracker", "locotrack"])
+def test_adapter_and_importer_agree_on_the_same_raw_output(tmp_path, convention):
+    torch = pytest.importorskip("torch")
+    from tt_viz.tracking.learned import TorchPointTracker
+
+    t, size, model_size = 6, (80, 48), (40, 24)
+    rng = np.random.default_rng(3)
+    ann = _annotation(rng.uniform([4, 4], [76, 44], (N, 2)))
+    model_xy = np.empty((t, N, 2), np.float32)  # what the model answers, its coordinates
+
+    class Fixed(torch.nn.Module):
+        """Answers its queries on their frame and drifts 0.3 px per frame (model pixels)."""
+
+        def forward(self, video, queries):
+            q = queries[0].numpy().astype(np.float64)
+            xy = q[:, [1, 2]] if convention == "cotracker" else q[:, [2, 1]]
+            model_xy[:] = (xy[None] + 0.3 * np.arange(t)[:, None, None]).astype(np.float32)
+            if convention == "cotracker":
+                return torch.from_numpy(model_xy[None]), torch.ones(1, t, N, dtype=torch.bool)
+            return {
+                "tracks": torch.from_numpy(model_xy.transpose(1, 0, 2)[None]),
+                "occlusion": torch.full((1, N, t), -9.0),
+            }
+
+    frames = [np.full((size[1], size[0], 3), 128, np.uint8)] * t
+    tracker = TorchPointTracker(Fixed(), convention=convention, window=None, resize=model_size)
+    adapted = tracker.track(lambda: iter(frames), t, ann.xy, 0).xy
+    if convention == "cotracker":
+        arrays = {"pred_tracks": model_xy[None]}
+    else:
+        arrays = {"tracks": model_xy.transpose(1, 0, 2), "occlusion": np.full((N, t), -9.0)}
+    path = _save(tmp_path, "raw.npz", video_size=np.array(model_size), **arrays)
+    imported = import_tracks(path, convention, ann, frame_size=size, match="order").xy
+    np.testing.assert_array_equal(imported, adapted)  # bit for bit: one conversion
+    np.testing.assert_allclose(imported[0], ann.xy, atol=1e-9)  # the queries come back

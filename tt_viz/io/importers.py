@@ -22,8 +22,12 @@ cotracker   (T, N, 2) or           ``visibility`` (T, N) or (1, T, N): bool,  ``
             (1, T, N, 2), (x, y)   or a probability (visible above 0.5)
 =========== ====================== ========================================= ==============
 
-Coordinates are taken as given (x right, y down, pixels); no half-pixel shift is applied, so
-tracks queried at this project's landmark coordinates come back matching them.
+Coordinates (x right, y down, pixels) are converted from each model's pixel convention by
+:func:`tt_viz.io.model_coords.from_model_xy`, the function the torch adapter uses: LocoTrack and
+TAPIR put pixel centres at half-integers, as this project does (unchanged); CoTracker puts them at
+integers (its bilinear sampling and its own resizing, ``align_corners=True``), so CoTracker's
+tracks and queries gain half a pixel. Query CoTracker at ``landmark - 0.5`` (what the adapter
+does) to track the annotated points exactly.
 
 Files
 -----
@@ -48,10 +52,20 @@ Points are matched to the annotation's landmarks (``match=``):
 - ``"order"``: the i-th point is the i-th landmark (counts must agree);
 - ``"auto"`` (default): ids if the file has them, else queries if it has them, else order.
 
+Whatever the matching, the imported positions on the annotated frame must then lie within
+``tolerance`` pixels of the annotated ones (every point, seen there or not), else the file is
+refused with how many points disagree and by how much: a file of another video, of another query
+set or in another convention (say CoTracker output with every point at (0, 0)) is not matched
+quietly by order.
+
 Resized coordinates: models are often run on a resized video (LocoTrack's demo: 256 x 256). Give
 ``video_size=(w, h)`` of that video (or store it in the file) and ``frame_size=(W, H)`` of the
 session's frames; coordinates (tracks and queries) are scaled by ``(W / w, H / h)`` (pixel-corner
 convention: the image's edges map onto each other).
+
+``format="cluster-csv"``: the CSV of a LocoTrack click-to-cluster front end, read by
+:mod:`tt_viz.io.cluster_csv` (see there; its clusters and the tool landmarks need more than
+``Tracks``: :func:`tt_viz.io.cluster_csv.import_cluster_csv` returns them).
 """
 
 from __future__ import annotations
@@ -62,10 +76,11 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import linear_sum_assignment
 
 from tt_viz.io.errors import InputError
 from tt_viz.io.landmarks import Annotation
+from tt_viz.io.matching import check_annotated_positions, match_nearest
+from tt_viz.io.model_coords import from_model_xy, import_scale
 from tt_viz.io.tracks import Tracks
 
 __all__ = [
@@ -123,15 +138,6 @@ def _ids(ids: Sequence[str] | NDArray | None, n: int, source: str) -> NDArray[np
     return out
 
 
-def _scaled(xy: NDArray[np.float64], scale: ArrayLike | None) -> NDArray[np.float64]:
-    if scale is None:
-        return xy
-    s = np.broadcast_to(np.asarray(scale, dtype=np.float64), (2,))
-    if not (np.isfinite(s).all() and (s > 0).all()):
-        raise ValueError(f"Expected a positive scale (sx, sy), got {scale}")
-    return xy * s
-
-
 def _sigmoid(x: NDArray) -> NDArray[np.float64]:
     return 0.5 * (1.0 + np.tanh(0.5 * np.asarray(x, dtype=np.float64)))
 
@@ -151,7 +157,7 @@ def tracks_from_locotrack(
     Parameters
     ----------
     tracks : array, shape (N, T, 2) or (1, N, T, 2)
-        Positions ``(x, y)`` in pixels.
+        Positions ``(x, y)`` in pixels, pixel centres at half-integers (as here).
     occlusion : array, shape (N, T) or (1, N, T)
         Occlusion logits, or booleans (True = occluded).
     expected_dist : array, shape (N, T) or (1, N, T), optional
@@ -203,7 +209,7 @@ def tracks_from_locotrack(
     _check_finite(xy, "tracks", source)
     visible = p > threshold
     return Tracks(
-        xy=_scaled(xy.transpose(1, 0, 2).copy(), scale),
+        xy=from_model_xy(xy.transpose(1, 0, 2), "locotrack", scale),
         visible=visible.T.copy(),
         ids=_ids(ids, n, source),
         confidence=np.clip(p.T, 0.0, 1.0) if has_probability else None,
@@ -248,7 +254,9 @@ def tracks_from_cotracker(
     Parameters
     ----------
     tracks : array, shape (T, N, 2) or (1, T, N, 2)
-        Positions ``(x, y)`` in pixels (``pred_tracks``).
+        Positions ``(x, y)`` in pixels (``pred_tracks``), pixel centres at integers (CoTracker's
+        convention): half a pixel is added, then ``scale`` applied
+        (:func:`tt_viz.io.model_coords.from_model_xy`).
     visibility : array, shape (T, N) or (1, T, N), optional
         Booleans, or probabilities (visible above ``threshold``; kept, clipped to [0, 1], as the
         tracks' ``confidence``); all visible if None.
@@ -274,7 +282,7 @@ def tracks_from_cotracker(
             confidence = np.clip(vf, 0.0, 1.0)
     _check_finite(xy, "tracks", source)
     return Tracks(
-        xy=_scaled(xy.copy(), scale),
+        xy=from_model_xy(xy, "cotracker", scale),
         visible=visible,
         ids=_ids(ids, n, source),
         confidence=confidence,
@@ -328,7 +336,8 @@ def import_tracks(
     annotation : the session's landmarks; the result has its ids, in its order.
     match : ``"auto"``, ``"ids"``, ``"queries"`` or ``"order"``.
     tolerance : largest distance (pixels, after rescaling) between a landmark and the imported
-        point matched to it on the annotated frame.
+        point matched to it on the annotated frame, in matching by queries and in the check that
+        follows every matching.
     video_size : ``(width, height)`` of the video the model saw (overrides a ``video_size`` key).
     frame_size : ``(width, height)`` of the session's frames; needed with ``video_size``.
     n_frames : the session's frame count, checked when given.
@@ -360,20 +369,13 @@ def import_tracks(
         if vs.shape != (2,):
             raise InputError(f"{source}: 'video_size' must be [width, height], got {vs.tolist()}")
         video_size = (float(vs[0]), float(vs[1]))
-    scale = None
-    if video_size is not None:
-        if frame_size is None:
-            raise InputError(f"{source}: video_size given but not the frames' size (frame_size)")
-        if min(video_size) <= 0:
-            raise InputError(f"{source}: video_size must be positive, got {video_size}")
-        scale = (frame_size[0] / video_size[0], frame_size[1] / video_size[1])
+    scale = import_scale(video_size, frame_size, source)
 
     queries = _get(data, "queries")
     if format == "cotracker":
         tracks = tracks_from_cotracker(
             tr, _get(data, "visibles"), scale=scale, threshold=threshold, source=source
         )
-        q_order = (1, 2)  # (t, x, y)
     else:
         occ = _get(data, "occlusion")
         if occ is None and path.suffix.lower() == ".npy":
@@ -402,9 +404,8 @@ def import_tracks(
             threshold=threshold,
             source=source,
         )
-        q_order = (2, 1)  # (t, y, x)
 
-    T, n = tracks.xy.shape[:2]
+    T = tracks.n_frames
     if n_frames is not None and T != n_frames:
         raise InputError(f"{source}: tracks have {T} frames, the session has {n_frames}")
     if annotation.frame >= T:
@@ -416,6 +417,36 @@ def import_tracks(
     file_ids = data.get("ids")
     if match == "auto":
         match = "ids" if file_ids is not None else "queries" if queries is not None else "order"
+    convention = "cotracker" if format == "cotracker" else "locotrack"
+    q_layout = "(t, x, y)" if format == "cotracker" else "(t, y, x)"
+    matched = _match(
+        tracks, annotation, match, file_ids, queries, convention, scale, tolerance, source, q_layout
+    )
+    check_annotated_positions(
+        matched,
+        annotation,
+        tolerance,
+        source,
+        hint=f"matched by {match}: check the format ({format}: queries {q_layout}), the video size "
+        "and the point order (or store 'queries' or 'ids' in the file)",
+    )
+    return matched
+
+
+def _match(
+    tracks: Tracks,
+    annotation: Annotation,
+    match: str,
+    file_ids: NDArray | None,
+    queries: NDArray | None,
+    convention: str,
+    scale: NDArray[np.float64] | None,
+    tolerance: float,
+    source: str,
+    q_layout: str,
+) -> Tracks:
+    """``tracks`` matched to the landmarks (by ids, order or queries), in their order."""
+    n = tracks.xy.shape[1]
     ann_ids = annotation.ids
     if match == "ids":
         if file_ids is None:
@@ -441,24 +472,21 @@ def import_tracks(
         raise InputError(f"{source}: 'queries' must have shape ({n}, 3), got {qa.shape}")
     _check_finite(qa, "queries", source)
     q_t = qa[:, 0]
-    q_xy = _scaled(qa[:, list(q_order)], scale)
+    q_xy = from_model_xy(qa[:, [1, 2] if convention == "cotracker" else [2, 1]], convention, scale)
     on_frame = np.abs(q_t - annotation.frame) < 0.5
     cand = np.where(on_frame[:, None], q_xy, tracks.xy[annotation.frame])
-    dist = np.linalg.norm(annotation.xy[:, None, :] - cand[None, :, :], axis=-1)  # (L, n)
     if n < ann_ids.size:
         raise InputError(
             f"{source}: {n} tracked points for {ann_ids.size} landmarks; every landmark needs one"
         )
-    rows, cols = linear_sum_assignment(dist)
-    order = np.empty(ann_ids.size, dtype=np.intp)
-    order[rows] = cols
+    order, dist = match_nearest(annotation.xy, cand)
     far = dist[np.arange(ann_ids.size), order] > tolerance
     if far.any():
         i = int(np.flatnonzero(far)[0])
+        lid = str(ann_ids[i])
         raise InputError(
-            f"{source}: landmark {ann_ids[i]!r} has no imported point within {tolerance:g} px on "
+            f"{source}: landmark {lid!r} has no imported point within {tolerance:g} px on "
             f"frame {annotation.frame} (nearest {dist[i].min():.1f} px); check the query "
-            f"convention ({'(t, x, y)' if format == 'cotracker' else '(t, y, x)'} for {format}) "
-            "and video_size"
+            f"convention ({q_layout} for this format) and video_size"
         )
     return replace(tracks.select(tracks.ids[order], source), ids=ann_ids).validate(source)

@@ -27,6 +27,9 @@ Call conventions (``convention=``):
     probability (times the confidence, when given) above ``threshold`` is visible. Pixel centres
     sit at integers (``x = column``), so half a pixel is added and removed on the way.
 
+Coordinates go to and from the model through :mod:`tt_viz.io.model_coords`, the conversion
+``tt-viz import-tracks`` uses too.
+
 Frames are resized to ``resize`` (width, height) before they reach the model and coordinates are
 scaled back (``None`` keeps the frame size; for LocoTrack the frames are then padded at the
 bottom and right to multiples of 8, which leaves coordinates unchanged).
@@ -53,6 +56,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from tt_viz.io.model_coords import from_model_xy, model_scale, to_model_xy
 from tt_viz.tracking.base import (
     Array,
     FrameSource,
@@ -222,22 +226,15 @@ class TorchPointTracker:
             return (w, h), (8 * math.ceil(w / 8), 8 * math.ceil(h / 8))
         return (w, h), (w, h)
 
-    @property
-    def _offset(self) -> float:
-        """Model coordinate of a pixel's left edge minus ours: 0 (LocoTrack), -0.5 (CoTracker)."""
-        return -0.5 if self.convention == "cotracker" else 0.0
-
     def to_model(self, xy: Array, size: tuple[int, int]) -> Array:
         """Our pixel coordinates (..., 2) on frames of ``size`` -> the model's (x, y)."""
-        (w, h), _ = self._model_size(size)
-        scale = np.array([w / size[0], h / size[1]])
-        return np.asarray(xy, dtype=np.float64) * scale + self._offset
+        resized, _ = self._model_size(size)
+        return to_model_xy(xy, self.convention, model_scale(size, resized))
 
     def from_model(self, xy: Array, size: tuple[int, int]) -> Array:
         """The model's (x, y) (..., 2) -> our pixel coordinates on frames of ``size``."""
-        (w, h), _ = self._model_size(size)
-        scale = np.array([w / size[0], h / size[1]])
-        return (np.asarray(xy, dtype=np.float64) - self._offset) / scale
+        resized, _ = self._model_size(size)
+        return from_model_xy(xy, self.convention, model_scale(size, resized))
 
     def _prepare(self, rgb: NDArray[np.uint8], size: tuple[int, int]) -> NDArray[np.uint8]:
         (w, h), (pw, ph) = self._model_size(size)
