@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -355,3 +357,176 @@ def test_adapter_and_importer_agree_on_the_same_raw_output(tmp_path, convention)
     imported = import_tracks(path, convention, ann, frame_size=size, match="order").xy
     np.testing.assert_array_equal(imported, adapted)  # bit for bit: one conversion
     np.testing.assert_allclose(imported[0], ann.xy, atol=1e-9)  # the queries come back
+
+
+# --------------------------------------------------------------------- the front end's cluster CSV
+HEADER = "frame,cluster,point_id,x,y,translation_x,translation_y,rotation_rad"
+
+
+def _session(clusters=("r0", "r0", "r0", "r1", "r1", "r1"), frame=2, t=8):
+    """Six tissue landmarks in two regions, a tip and a shaft; their true tracks (t, 8, 2)."""
+    rng = np.random.default_rng(5)
+    xy0 = rng.uniform([30, 30], [610, 480], (8, 2))
+    tracks = xy0[None] + np.cumsum(rng.normal(0, 1.5, (t, 8, 2)), axis=0)
+    tracks += xy0 - tracks[frame]  # the annotation is on `frame`
+    roles = ["tissue"] * 6 + ["tool_tip", "tool_shaft"]
+    lms = tuple(
+        Landmark(
+            id=f"lm_{i}",
+            role=roles[i],
+            xy=(float(p[0]), float(p[1])),
+            cluster=clusters[i] if i < 6 else None,
+        )
+        for i, p in enumerate(xy0)
+    )
+    return Annotation(frame=frame, landmarks=lms), tracks
+
+
+def _csv(path, tracks, names, skip=(), extra=None):
+    """Write the front end's CSV for tissue points (T, n, 2) named (cluster, point_id)."""
+    lines = [HEADER]
+    for t in range(tracks.shape[0]):
+        for i, (c, p) in enumerate(names):
+            if (t, i) in skip:
+                continue
+            x, y = tracks[t, i]
+            lines.append(f"{t},{c},{p},{float(x)!r},{float(y)!r},1.5,-0.5,0.01")
+    if extra:
+        lines += extra
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _tool(tracks, ann):
+    from tt_viz.io.tracks import Tracks
+
+    t = tracks.shape[0]
+    return Tracks(xy=tracks.copy(), visible=np.ones((t, 8), bool), ids=ann.ids).select(
+        ["lm_6", "lm_7"]
+    )
+
+
+def test_cluster_csv_becomes_tracks_and_checks_the_regions(tmp_path):
+    from tt_viz.io.cluster_csv import import_cluster_csv
+
+    ann, tracks = _session()
+    # The file's order differs; point ids count within each cluster; two rows are missing.
+    perm = [4, 0, 5, 2, 3, 1]
+    names = [("B" if k >= 3 else "A", str(j)) for j, k in enumerate(perm)]
+    path = _csv(tmp_path / "c.csv", tracks[:, perm], names, skip={(0, 1), (5, 2), (6, 2)})
+    res = import_cluster_csv(path, ann, n_frames=8, tool_tracks=_tool(tracks, ann))
+    out = res.tracks
+    np.testing.assert_array_equal(out.ids, ann.ids)
+    expected = tracks.copy()
+    # Missing rows: not visible, positions held at the ends and interpolated inside.
+    lm0, lm5 = 0, 5  # file point 1 is lm_0 (missing on frame 0), point 2 is lm_5 (frames 5, 6)
+    expected[0, lm0] = tracks[1, lm0]
+    expected[5, lm5] = tracks[4, lm5] + (tracks[7, lm5] - tracks[4, lm5]) / 3
+    expected[6, lm5] = tracks[4, lm5] + 2 * (tracks[7, lm5] - tracks[4, lm5]) / 3
+    np.testing.assert_allclose(out.xy, expected, atol=1e-9)
+    hidden = np.zeros((8, 8), bool)
+    hidden[0, lm0] = hidden[5, lm5] = hidden[6, lm5] = True
+    np.testing.assert_array_equal(out.visible, ~hidden)
+    assert out.confidence is None
+    # landmarks.json's regions r0/r1 are the file's A/B: the same grouping, nothing new.
+    assert res.clusters == {f"lm_{i}": "A" if i < 3 else "B" for i in range(6)}
+    assert not res.new_clusters and res.dropped == ()
+    # Through import_tracks: the same tracks.
+    same = import_tracks(path, "cluster-csv", ann, n_frames=8, tool_tracks=_tool(tracks, ann))
+    np.testing.assert_array_equal(same.xy, out.xy)
+
+    # Without clusters in landmarks.json the file's become the regions (point ids global here).
+    bare, _ = _session(clusters=(None,) * 6)
+    names_global = [(c, str(10 + j)) for j, (c, _) in enumerate(names)]
+    path2 = _csv(tmp_path / "g.csv", tracks[:, perm], names_global)
+    res2 = import_cluster_csv(path2, bare, tool_tracks=_tool(tracks, ann))
+    assert res2.new_clusters
+    assert [lm.cluster for lm in res2.annotated(bare).landmarks] == [*"AAABBB", None, None]
+    res2.annotated(bare).validate()
+
+    # A grouping that disagrees: lm_0 and lm_3 swapped between the file's clusters.
+    crossed = [("A", "0"), ("A", "1"), ("A", "2"), ("B", "0"), ("B", "1"), ("B", "2")]
+    path3 = _csv(tmp_path / "x.csv", tracks[:, [3, 1, 2, 0, 4, 5]], crossed)
+    with pytest.raises(
+        InputError, match=r"x\.csv: .*region 'r0' is split over the file's clusters 'B' and 'A' "
+    ):
+        import_cluster_csv(path3, ann, tool_tracks=_tool(tracks, ann))
+    merged, _ = _session(clusters=("r0", "r0", "r1", "r1", "r1", "r1"))
+    with pytest.raises(InputError, match=r"cluster 'A' holds .* regions 'r0' and 'r1' .*'lm_2'"):
+        import_cluster_csv(path2, merged, tool_tracks=_tool(tracks, ann))
+    half, _ = _session(clusters=("r0", "r0", None, None, "r1", "r1"))
+    with pytest.raises(InputError, match=r"gives a cluster to 4 of the 6 tissue landmarks"):
+        import_cluster_csv(path2, half, tool_tracks=_tool(tracks, ann))
+
+
+def test_cluster_csv_matching_and_errors(tmp_path):
+    from tt_viz.io.cluster_csv import import_cluster_csv, read_cluster_csv
+
+    ann, tracks = _session()
+    names = [("A", "0"), ("A", "1"), ("A", "2"), ("B", "0"), ("B", "1"), ("B", "2")]
+    tool = _tool(tracks, ann)
+    # An extra point nobody annotated is dropped; coordinates rescale from the front end's video.
+    small = np.concatenate([tracks[:, :6], tracks[:, :1] + 50.0], axis=1) * [0.4, 0.5]
+    path = _csv(tmp_path / "s.csv", small, [*names, ("C", "0")])
+    res = import_cluster_csv(
+        path, ann, video_size=(256, 256), frame_size=(640, 512), tool_tracks=tool
+    )
+    np.testing.assert_allclose(res.tracks.xy, tracks, atol=1e-9)
+    assert res.dropped == ("C/0",)
+    # The tool landmarks need tracks from elsewhere.
+    good = _csv(tmp_path / "good.csv", tracks[:, :6], names)
+    with pytest.raises(InputError, match=r"good\.csv: the file tracks tissue only.*'lm_6', 'lm_7'"):
+        import_cluster_csv(good, ann)
+    with pytest.raises(InputError, match=r"tool tracks have 8 frames, .*good\.csv 9"):
+        import_cluster_csv(good, ann, n_frames=9, tool_tracks=tool)
+    # Tool tracks of another session: refused by the check on the annotated frame.
+    moved = replace(tool, xy=tool.xy + 20.0)
+    with pytest.raises(InputError, match=r"2 of 8 imported points lie more than 3 px"):
+        import_cluster_csv(good, ann, tool_tracks=moved)
+    # A point too far from its landmark.
+    off = tracks[:, :6].copy()
+    off[:, 4] += [4.0, 0.0]
+    with pytest.raises(
+        InputError, match=r"landmark 'lm_4' has no point of the file within 3 px .*'B/1', 4\.0 px"
+    ):
+        import_cluster_csv(_csv(tmp_path / "off.csv", off, names), ann, tool_tracks=tool)
+    assert import_cluster_csv(tmp_path / "off.csv", ann, tool_tracks=tool, tolerance=5).tracks
+    # Fewer points than tissue landmarks; a cluster left with one point.
+    with pytest.raises(InputError, match=r"5 points for 6 tissue landmarks"):
+        import_cluster_csv(
+            _csv(tmp_path / "few.csv", tracks[:, :5], names[:5]), ann, tool_tracks=tool
+        )
+    bare, _ = _session(clusters=(None,) * 6)
+    lone = [("A", "0"), ("A", "1"), ("A", "2"), ("A", "3"), ("A", "4"), ("B", "0")]
+    with pytest.raises(InputError, match=r"cluster\(s\) \['B'\] keep fewer than 2 points"):
+        import_cluster_csv(_csv(tmp_path / "lone.csv", tracks[:, :6], lone), bare, tool_tracks=tool)
+    # Malformed files.
+    cases = {
+        "frame,cluster,x,y\n0,A,1,2\n": r"missing column\(s\) \['point_id'\]",
+        f"{HEADER}\n": "no rows",
+        f"{HEADER}\n0,A,0,1,2,0,0,0\n0,A,0,3,4,0,0,0\n": (
+            r"line 3: point '0' of cluster 'A' has a second row"
+        ),
+        f"{HEADER}\n0.5,A,0,1,2,0,0,0\n": r"line 2: 'frame' must be a non-negative integer",
+        f"{HEADER}\n-1,A,0,1,2,0,0,0\n": r"line 2: 'frame' must be a non-negative integer",
+        f"{HEADER}\n0,A,0,nan,2,0,0,0\n": r"line 2: 'x' is not finite",
+        f"{HEADER}\n0,A,0,1,y,0,0,0\n": r"line 2: 'y' is not a number",
+        f"{HEADER}\n0,,0,1,2,0,0,0\n": r"line 2: empty 'cluster'",
+        "frame,cluster,point_id,x,y\n0,A,0,1\n": r"line 2 has not as many fields",
+    }
+    for i, (text, match) in enumerate(cases.items()):
+        p = tmp_path / f"bad{i}.csv"
+        p.write_text(text)
+        with pytest.raises(InputError, match=rf"bad{i}\.csv: {match}"):
+            read_cluster_csv(p)
+    with pytest.raises(InputError, match=r"rows for frame 7, but the session has 5 frames"):
+        read_cluster_csv(good, n_frames=5)
+    with pytest.raises(InputError, match=r"missing\.csv: file not found"):
+        read_cluster_csv(tmp_path / "missing.csv")
+    # Only the five columns: the motion columns are optional; point ids sort 2 before 10.
+    p = tmp_path / "min.csv"
+    p.write_text("frame,cluster,point_id,x,y\n0,A,10,1,2\n0,A,2,3,4\n1,A,2,5,6\n")
+    table = read_cluster_csv(p)
+    assert table.names() == ["A/2", "A/10"]
+    np.testing.assert_array_equal(table.visible, [[True, True], [True, False]])
+    np.testing.assert_allclose(table.xy[1], [[5, 6], [1, 2]])

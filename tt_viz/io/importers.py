@@ -52,6 +52,8 @@ Points are matched to the annotation's landmarks (``match=``):
 - ``"order"``: the i-th point is the i-th landmark (counts must agree);
 - ``"auto"`` (default): ids if the file has them, else queries if it has them, else order.
 
+(``cluster-csv`` files are matched by position, see :mod:`tt_viz.io.cluster_csv`.)
+
 Whatever the matching, the imported positions on the annotated frame must then lie within
 ``tolerance`` pixels of the annotated ones (every point, seen there or not), else the file is
 refused with how many points disagree and by how much: a file of another video, of another query
@@ -77,6 +79,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from tt_viz.io.cluster_csv import import_cluster_csv
 from tt_viz.io.errors import InputError
 from tt_viz.io.landmarks import Annotation
 from tt_viz.io.matching import check_annotated_positions, match_nearest
@@ -91,7 +94,7 @@ __all__ = [
     "tracks_from_tapir",
 ]
 
-FORMATS = ("locotrack", "tapir", "cotracker")
+FORMATS = ("locotrack", "tapir", "cotracker", "cluster-csv")
 MATCH = ("auto", "ids", "queries", "order")
 
 _KEYS = {
@@ -324,15 +327,19 @@ def import_tracks(
     frame_size: tuple[int, int] | None = None,
     n_frames: int | None = None,
     threshold: float = 0.5,
+    tool_tracks: Tracks | None = None,
 ) -> Tracks:
-    """Read LocoTrack / TAPIR / CoTracker output from ``path`` as ``Tracks`` of ``annotation``.
+    """Read LocoTrack / TAPIR / CoTracker output (or a cluster CSV) from ``path`` as ``Tracks``
+    of ``annotation``.
 
     See the module docstring for the keys per format and the matching rules.
 
     Parameters
     ----------
     path : an ``.npz`` (or ``.npy`` with only the tracks).
-    format : ``"locotrack"``, ``"tapir"`` or ``"cotracker"``.
+    format : ``"locotrack"``, ``"tapir"``, ``"cotracker"`` or ``"cluster-csv"`` (which matches by
+        position and ignores ``match`` and ``threshold``: see :mod:`tt_viz.io.cluster_csv`;
+        :func:`tt_viz.io.cluster_csv.import_cluster_csv` also gives its clusters).
     annotation : the session's landmarks; the result has its ids, in its order.
     match : ``"auto"``, ``"ids"``, ``"queries"`` or ``"order"``.
     tolerance : largest distance (pixels, after rescaling) between a landmark and the imported
@@ -342,6 +349,7 @@ def import_tracks(
     frame_size : ``(width, height)`` of the session's frames; needed with ``video_size``.
     n_frames : the session's frame count, checked when given.
     threshold : visibility threshold on probabilities.
+    tool_tracks : cluster-csv only: tracks of the non-tissue landmarks.
 
     Raises
     ------
@@ -353,6 +361,16 @@ def import_tracks(
     source = str(path)
     if format not in FORMATS:
         raise InputError(f"{source}: unknown format {format!r}; expected one of {list(FORMATS)}")
+    if format == "cluster-csv":
+        return import_cluster_csv(
+            path,
+            annotation,
+            tolerance=tolerance,
+            video_size=video_size,
+            frame_size=frame_size,
+            n_frames=n_frames,
+            tool_tracks=tool_tracks,
+        ).tracks
     if match not in MATCH:
         raise InputError(f"{source}: unknown match {match!r}; expected one of {list(MATCH)}")
     data = _read(path)
