@@ -530,3 +530,90 @@ def test_cluster_csv_matching_and_errors(tmp_path):
     assert table.names() == ["A/2", "A/10"]
     np.testing.assert_array_equal(table.visible, [[True, True], [True, False]])
     np.testing.assert_allclose(table.xy[1], [[5, 6], [1, 2]])
+
+
+# --------------------------------------------------------------------- the command
+def _session_dir(tmp_path, ann, t=8, size=(640, 512)):
+    import cv2
+
+    from tt_viz.io.landmarks import write_landmarks
+
+    d = tmp_path / "sess"
+    (d / "images").mkdir(parents=True)
+    img = np.full((size[1], size[0], 3), 90, np.uint8)
+    for k in range(t):
+        cv2.imwrite(str(d / "images" / f"{k:06d}.png"), img)
+    write_landmarks(d / "landmarks.json", ann)
+    return d
+
+
+def _invoke(*args):
+    from click.testing import CliRunner
+
+    from tt_viz.cli import main
+
+    return CliRunner().invoke(main, ["import-tracks", *map(str, args)])
+
+
+def _one_line_error(res, *parts):
+    assert res.exit_code == 2, res.output
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("Error: "), res.output
+    assert "Traceback" not in res.output
+    for part in parts:
+        assert part in lines[0], lines[0]
+
+
+def test_command_refuses_files_that_do_not_fit_and_prints_the_next_command(tmp_path):
+    from tt_viz.io.tracks import read_tracks
+
+    ann, tracks = _session()
+    d = _session_dir(tmp_path, ann)
+    zeros = _save(tmp_path, "zeros.npz", pred_tracks=np.zeros((1, 8, 8, 2)))
+    res = _invoke(zeros, "--format", "cotracker", "--session", d)
+    _one_line_error(res, "zeros.npz", "8 of 8 imported points lie more than 3 px", "largest")
+    assert not (d / "tracks.npz").exists()
+
+    good = _save(tmp_path, "co.npz", pred_tracks=_co(tracks)[None])
+    out = tmp_path / "elsewhere" / "t.npz"
+    res = _invoke(good, "--format", "cotracker", "--session", d, "--out", out)
+    assert res.exit_code == 0, res.output
+    np.testing.assert_allclose(read_tracks(out).xy, tracks, atol=1e-9)
+    lines = res.output.strip().splitlines()
+    assert lines[0].startswith(f"wrote {out}: 8 landmarks x 8 frames")
+    assert lines[-1] == f"use it with: cp {out} {d / 'tracks.npz'} && tt-viz run {d} --use-tracks"
+    res = _invoke(good, "--format", "cotracker", "--session", d)
+    assert res.exit_code == 0, res.output
+    assert res.output.strip().splitlines()[-1] == f"use it with: tt-viz run {d} --use-tracks"
+    res = _invoke(good, "--format", "cotracker", "--session", d, "--out", d / "tracks.npz")
+    assert res.output.strip().splitlines()[-1] == f"use it with: tt-viz run {d} --use-tracks"
+    res = _invoke(good, "--format", "cotracker", "--session", d, "--tool-tracks", out)
+    assert res.exit_code == 2 and "only with --format cluster-csv" in res.output
+
+
+def test_command_cluster_csv_writes_tracks_and_regions(tmp_path):
+    from tt_viz.io.landmarks import read_landmarks
+    from tt_viz.io.tracks import read_tracks, write_tracks
+
+    ann, tracks = _session(clusters=(None,) * 6)
+    d = _session_dir(tmp_path, ann)
+    names = [("A", "0"), ("A", "1"), ("A", "2"), ("B", "0"), ("B", "1"), ("B", "2")]
+    csv = _csv(tmp_path / "front.csv", tracks[:, :6], names, extra=["3,C,0,5.0,5.0,0,0,0"])
+    res = _invoke(csv, "--format", "cluster-csv", "--session", d)
+    _one_line_error(res, "front.csv", "tissue only", "'lm_6', 'lm_7'")
+    assert read_landmarks(d / "landmarks.json").clusters == [None] * 8  # nothing written
+    tool = tmp_path / "tool.npz"
+    write_tracks(tool, _tool(tracks, ann))
+    res = _invoke(csv, "--format", "cluster-csv", "--session", d, "--tool-tracks", tool)
+    assert res.exit_code == 0, res.output
+    np.testing.assert_allclose(read_tracks(d / "tracks.npz").xy, tracks, atol=1e-9)
+    assert read_landmarks(d / "landmarks.json").clusters == [*"AAABBB", None, None]
+    assert f"wrote the file's clusters ['A', 'B'] into {d / 'landmarks.json'}" in res.output
+    assert "left out 1 point(s)" in res.output and "['C/0']" in res.output
+    # Again: now landmarks.json has the same regions, so nothing more is written.
+    res = _invoke(csv, "--format", "cluster-csv", "--session", d, "--tool-tracks", tool)
+    assert res.exit_code == 0 and "clusters" not in res.output.split("left out")[0]
+    # A grouping that disagrees with them: exit 2, one line.
+    crossed = _csv(tmp_path / "x.csv", tracks[:, [3, 1, 2, 0, 4, 5]], names)
+    res = _invoke(crossed, "--format", "cluster-csv", "--session", d, "--tool-tracks", tool)
+    _one_line_error(res, "x.csv", "the two groupings must agree")

@@ -591,9 +591,10 @@ def run(
 @click.option(
     "--format",
     "fmt",
-    type=click.Choice(["locotrack", "tapir", "cotracker"]),
+    type=click.Choice(["locotrack", "tapir", "cotracker", "cluster-csv"]),
     required=True,
-    help="The tracker that wrote FILE (its array layout and query convention).",
+    help="The tracker that wrote FILE (its array layout and query convention); cluster-csv: the "
+    "CSV of the LocoTrack click-to-cluster front end.",
 )
 @click.option(
     "--session",
@@ -607,20 +608,28 @@ def run(
     type=click.Choice(["auto", "ids", "queries", "order"]),
     default="auto",
     show_default=True,
-    help="How imported points are matched to the landmarks.",
+    help="How imported points are matched to the landmarks (cluster-csv: always by position).",
 )
 @click.option(
     "--tolerance",
     type=click.FloatRange(0, None, min_open=True),
     default=3.0,
     show_default=True,
-    help="Largest query-to-landmark distance (px) when matching by queries.",
+    help="Largest distance (px) between a landmark and its imported point on the annotated "
+    "frame: for matching by position and for the check after every matching.",
 )
 @click.option(
     "--video-size",
     default=None,
     metavar="WxH",
     help="Size of the video the tracker saw (e.g. 256x256), to rescale to the frames.",
+)
+@click.option(
+    "--tool-tracks",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="cluster-csv: a tracks.npz with the tool landmarks (e.g. OUT/tracks/SESSION.npz of a "
+    "tt-viz run); the CSV holds tissue points only.",
 )
 @click.option(
     "--out",
@@ -636,12 +645,20 @@ def import_tracks_command(
     match: str,
     tolerance: float,
     video_size: str | None,
+    tool_tracks: Path | None,
     out: Path | None,
     quiet: bool,
 ) -> None:
-    """Bring LocoTrack / TAPIR / CoTracker output in as a session's tracks.npz."""
+    """Bring LocoTrack / TAPIR / CoTracker output (or the cluster-CSV front end's) in as a
+    session's tracks.npz."""
+    import shlex
+
+    from tt_viz.io.atomic import atomic_destination
+    from tt_viz.io.cluster_csv import import_cluster_csv
     from tt_viz.io.importers import import_tracks
+    from tt_viz.io.landmarks import write_landmarks
     from tt_viz.io.session import load_session
+    from tt_viz.io.tracks import read_tracks
 
     size = None
     if video_size is not None:
@@ -652,27 +669,62 @@ def import_tracks_command(
                 f"expected WxH such as 256x256, got {video_size!r}", param_hint="--video-size"
             ) from None
         size = (w, h)
+    if tool_tracks is not None and fmt != "cluster-csv":
+        raise click.BadParameter("only with --format cluster-csv", param_hint="--tool-tracks")
+    echo = _Echo(quiet)
+    notes: list[str] = []
     try:
         s = load_session(session_dir)
-        tracks = import_tracks(
-            file,
-            fmt,
-            s.annotation,
-            match=match,
-            tolerance=tolerance,
-            video_size=size,
-            frame_size=s.size,
-            n_frames=s.n_frames,
-        )
         dest = out if out is not None else session_dir / "tracks.npz"
-        write_tracks(dest, tracks)
+        if fmt == "cluster-csv":
+            res = import_cluster_csv(
+                file,
+                s.annotation,
+                tolerance=tolerance,
+                video_size=size,
+                frame_size=s.size,
+                n_frames=s.n_frames,
+                tool_tracks=None if tool_tracks is None else read_tracks(tool_tracks),
+            )
+            tracks = res.tracks
+            write_tracks(dest, tracks)
+            if res.new_clusters:
+                landmarks = s.path / "landmarks.json"
+                with atomic_destination(landmarks, suffix=".json") as tmp:
+                    write_landmarks(tmp, res.annotated(s.annotation))
+                names = sorted(set(res.clusters.values()))
+                notes.append(f"wrote the file's clusters {names} into {landmarks} as the regions")
+            if res.dropped:
+                notes.append(
+                    f"left out {len(res.dropped)} point(s) of {file} matched to no landmark: "
+                    f"{list(res.dropped[:5])}"
+                )
+        else:
+            tracks = import_tracks(
+                file,
+                fmt,
+                s.annotation,
+                match=match,
+                tolerance=tolerance,
+                video_size=size,
+                frame_size=s.size,
+                n_frames=s.n_frames,
+            )
+            write_tracks(dest, tracks)
     except InputError as err:
         _fail_on_input(err)
     n_vis = float(tracks.visible.mean())
-    _Echo(quiet)(
+    echo(
         f"wrote {dest}: {tracks.xy.shape[1]} landmarks x {tracks.n_frames} frames "
-        f"({100 * n_vis:.1f}% visible); use it with: tt-viz run {session_dir} --use-tracks ..."
+        f"({100 * n_vis:.1f}% visible)"
     )
+    for note in notes:
+        echo(note)
+    session_tracks = session_dir / "tracks.npz"
+    run = f"tt-viz run {shlex.quote(str(session_dir))} --use-tracks"
+    if dest.resolve() != session_tracks.resolve():  # run --use-tracks reads SESSION/tracks.npz
+        run = f"cp {shlex.quote(str(dest))} {shlex.quote(str(session_tracks))} && {run}"
+    echo(f"use it with: {run}")
 
 
 def _parse_size(value: str, hint: str) -> tuple[int, int]:
