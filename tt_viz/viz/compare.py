@@ -1,0 +1,283 @@
+"""Two recordings compared: their embedded metrics side by side, and a merged recording.
+
+rerun's viewer shows one recording at a time, so the merged recording holds both runs' entity
+trees under ``base/`` and ``new/`` (every chunk re-sent with the prefix, static data such as the
+video assets included, on the same ``frame`` and ``t`` timelines), plus::
+
+    diff/<s>/<kind>/<series>     new - base of the per-frame error plots/<s>/error/<kind>/<series>
+                                 (frames both runs scored; kind position_px or angle_deg)
+    run/comparison               the metric table (text)
+
+and its own blueprint: per session, the two runs' frame views side by side above their error
+plots and the error difference.
+"""
+
+from __future__ import annotations
+
+import re
+import uuid
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from tt_viz.comparison import Comparison, compare_metrics, format_comparison
+from tt_viz.io.atomic import atomic_destination
+from tt_viz.viz import paths
+from tt_viz.viz.columns import FRAME, TIME
+from tt_viz.viz.inspect import RecordingError, read_columns, read_metrics, validate_recording
+
+SIDES = ("base", "new")
+"""The two runs' entity-path prefixes in the merged recording."""
+DIFF = "diff"
+COMPARISON = "run/comparison"
+SCALARS = "Scalars:scalars"
+
+_ERROR_SERIES = re.compile(r"^/plots/([^/]+)/error/([^/]+)/([^/]+)$")
+"""``/plots/<s>/error/<kind>/<series>`` with the session part still escaped."""
+
+
+def side(prefix: str, entity: str) -> str:
+    """An entity path of one run inside the merged recording: ``<prefix>/<entity>``."""
+    return f"{prefix}/{entity.lstrip('/')}"
+
+
+def diff_plot(name: str, kind: str, series: str) -> str:
+    """``diff/<s>/<kind>/<series>``: the new run's error minus the base run's."""
+    return f"{DIFF}/{paths.part(name)}/{kind}/{series}"
+
+
+@dataclass(frozen=True)
+class CompareResult:
+    """What :func:`compare_recordings` found.
+
+    Attributes
+    ----------
+    comparison : the metrics key by key, with the gate.
+    text : the table for people (:func:`~tt_viz.comparison.format_comparison`).
+    merged : the merged recording written, or None.
+    diff_series : entity paths of the error differences in it.
+    """
+
+    comparison: Comparison
+    text: str
+    merged: Path | None = None
+    diff_series: tuple[str, ...] = ()
+
+    @property
+    def exit_code(self) -> int:
+        return self.comparison.exit_code
+
+
+def metrics_of(path: str | Path) -> dict[str, Any]:
+    """A recording's embedded metrics.
+
+    Raises
+    ------
+    RecordingError
+        For an unreadable file, or one without metrics (its run did not finish).
+    """
+    try:
+        metrics = read_metrics(path)
+    except ValueError as err:  # RecordingError, or run/metrics that is not JSON
+        if isinstance(err, RecordingError):
+            raise
+        raise RecordingError(f"{path}: run/metrics is not valid JSON ({err})") from None
+    if metrics is None:
+        raise RecordingError(f"{path}: no metrics in the recording (did its run finish?)")
+    return metrics
+
+
+def compare_recordings(
+    base: str | Path,
+    new: str | Path,
+    *,
+    out: str | Path | None = None,
+    fail_if_worse: float | None = None,
+) -> CompareResult:
+    """Compare two recordings' metrics; with ``out``, also write the merged recording.
+
+    Parameters
+    ----------
+    base, new : the two ``.rrd`` files.
+    out : where to write the merged recording (atomically), or None.
+    fail_if_worse : the gate's threshold in percent (see :mod:`tt_viz.comparison`).
+
+    Raises
+    ------
+    RecordingError
+        For a missing or unreadable file, or one without metrics.
+    """
+    mb, mn = metrics_of(base), metrics_of(new)
+    comparison = compare_metrics(mb, mn, fail_if_worse=fail_if_worse)
+    text = format_comparison(comparison, (str(base), str(new)))
+    if out is None:
+        return CompareResult(comparison, text)
+    names = _session_names(mb, mn)
+    diffs = merge_recordings(base, new, out, session_names=names, summary=text)
+    return CompareResult(comparison, text, Path(out), diffs)
+
+
+def _session_names(*metrics: dict[str, Any]) -> list[str]:
+    """Session names of either run, the base's first."""
+    names: list[str] = []
+    for m in metrics:
+        names += [n for n in m.get("sessions") or {} if n not in names]
+    return names
+
+
+def merge_recordings(
+    base: str | Path,
+    new: str | Path,
+    out: str | Path,
+    *,
+    session_names: Sequence[str],
+    summary: str = "",
+) -> tuple[str, ...]:
+    """Write one recording holding both runs under ``base/`` and ``new/``, the error differences
+    and ``summary`` (text at ``run/comparison``), with the side-by-side blueprint.
+
+    Returns
+    -------
+    The entity paths of the error differences written (``diff/<s>/<kind>/<series>``).
+
+    Raises
+    ------
+    RecordingError
+        For a missing or unreadable input.
+    """
+    readers = {s: validate_recording(p) for s, p in zip(SIDES, (base, new), strict=True)}
+    stores = {}
+    for s, reader in readers.items():
+        recs = reader.recordings()
+        if not recs:
+            raise RecordingError(f"{reader.path}: the file holds no recording")
+        stores[s] = recs[0]
+    out = Path(out)
+    blueprint = compare_blueprint(session_names)
+    rec = rr.RecordingStream(
+        application_id=stores["base"].application_id, recording_id=str(uuid.uuid4())
+    )
+    entities: dict[str, set[str]] = {}
+    with atomic_destination(out) as tmp:
+        rec.save(tmp, default_blueprint=blueprint)
+        try:
+            rr.send_recording_name(f"compare {Path(base).name} vs {Path(new).name}", recording=rec)
+            for s, reader in readers.items():
+                entities[s] = _resend(reader, stores[s], s, rec)
+            diffs = _send_differences(base, new, entities, rec)
+            rr.log(COMPARISON, rr.TextDocument(summary), static=True, recording=rec)
+            rec.flush()
+        except (RuntimeError, OSError) as err:
+            raise RecordingError(
+                f"{out}: the merged recording could not be written ({err})"
+            ) from None
+        finally:
+            rec.disconnect()
+    return diffs
+
+
+def _resend(reader: Any, store: Any, prefix: str, rec: rr.RecordingStream) -> set[str]:
+    """Send every chunk of the recording under ``/<prefix>``; return the entity paths seen.
+
+    Reserved entities (``/__properties``: the source's recording properties) stay behind.
+    """
+    seen: set[str] = set()
+    try:
+        chunks = []
+        for chunk in reader.stream(store=store):
+            ep = chunk.entity_path
+            if ep.startswith("/__"):
+                continue
+            seen.add(ep)
+            chunks.append(chunk.with_entity_path(f"/{prefix}{ep}"))
+    except (RuntimeError, ValueError, OSError) as err:
+        raise RecordingError(f"{reader.path}: unreadable .rrd file ({err})") from None
+    rr.send_chunks(chunks, recording=rec)
+    return seen
+
+
+def _scalars(path: str | Path, entity: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An error series' frames, normalised times and values, shape (R,) each."""
+    cols = read_columns(path, entity)
+    times = cols.get(TIME, cols[FRAME])
+    rows = [(f, t, v[0]) for f, t, v in zip(cols[FRAME], times, cols[SCALARS], strict=True) if v]
+    if not rows:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    f, t, v = zip(*rows, strict=True)
+    return np.asarray(f, np.int64), np.asarray(t, np.int64), np.asarray(v, np.float64)
+
+
+def _send_differences(
+    base: str | Path, new: str | Path, entities: dict[str, set[str]], rec: rr.RecordingStream
+) -> tuple[str, ...]:
+    """``diff/<s>/<kind>/<series>`` = new - base at the frames both runs scored."""
+    written = []
+    for ep in sorted(entities["base"] & entities["new"]):
+        m = _ERROR_SERIES.match(ep)
+        if m is None:
+            continue
+        fb, tb, vb = _scalars(base, ep)
+        fn, _, vn = _scalars(new, ep)
+        common, ib, i_n = np.intersect1d(fb, fn, assume_unique=True, return_indices=True)
+        if not len(common):
+            continue
+        target = f"{DIFF}/{m[1]}/{m[2]}/{m[3]}"
+        rr.send_columns(
+            target,
+            indexes=[
+                rr.TimeColumn(FRAME, sequence=common),
+                rr.TimeColumn(TIME, sequence=tb[ib]),
+            ],
+            columns=rr.Scalars.columns(scalars=vn[i_n] - vb[ib]),
+            recording=rec,
+        )
+        written.append(target)
+    return tuple(written)
+
+
+def session_view(name: str) -> rrb.Vertical:
+    """One session of both runs: frame views side by side above the error plots and their
+    difference."""
+    frames = rrb.Horizontal(
+        *[rrb.Spatial2DView(origin=side(s, paths.video(name)), name=f"{s}: {name}") for s in SIDES]
+    )
+    errors = rrb.Horizontal(
+        *[
+            rrb.TimeSeriesView(
+                origin=side(s, f"{paths.plots(name)}/error"),
+                name=f"{s}: {name} errors, position (px) and angle (°)",
+                plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop),
+            )
+            for s in SIDES
+        ],
+        rrb.TimeSeriesView(
+            origin=f"{DIFF}/{paths.part(name)}",
+            name=f"{name}: error new - base (below 0: new is better)",
+            plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop),
+        ),
+    )
+    return rrb.Vertical(frames, errors, row_shares=[3, 2], name=name)
+
+
+def compare_blueprint(session_names: Sequence[str]) -> rrb.Blueprint:
+    """The merged recording's layout: one tab per session (:func:`session_view`) above the
+    metric table."""
+    names = list(session_names)
+    if not names:
+        raise ValueError("compare_blueprint needs at least one session name")
+    return rrb.Blueprint(
+        rrb.Vertical(
+            rrb.Tabs(*[session_view(n) for n in names], name="sessions: base | new"),
+            rrb.TextDocumentView(origin=COMPARISON, name="metrics: base vs new"),
+            row_shares=[4, 1],
+        ),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline=FRAME),
+        auto_views=False,
+    )
