@@ -612,5 +612,36 @@ def inspect(file: Path, as_json: bool) -> None:
         click.echo(format_summary(summary))
 
 
+@main.command()
+@click.argument("base", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("new", type=click.Path(dir_okay=False, path_type=Path))
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Also write a recording with both runs side by side (base/ and new/).",
+)
+@click.option(
+    "--fail-if-worse",
+    type=click.FloatRange(min=0),
+    default=None,
+    metavar="PCT",
+    help="Exit 1 when a test error of NEW is more than PCT percent above BASE's.",
+)
+def compare(base: Path, new: Path, out: Path | None, fail_if_worse: float | None) -> None:
+    """Compare two recordings' metrics (exit 1: a test error got worse; 2: unreadable input)."""
+    from tt_viz.viz import RecordingError
+    from tt_viz.viz.compare import compare_recordings
+
+    try:
+        result = compare_recordings(base, new, out=out, fail_if_worse=fail_if_worse)
+    except RecordingError as err:
+        _fail_on_input(err)
+    click.echo(result.text)
+    if result.merged is not None:
+        click.echo(f"merged recording: {result.merged}  (tt-viz replay {result.merged})")
+    sys.exit(result.exit_code)
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

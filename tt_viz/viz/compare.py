@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import re
 import uuid
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,7 +37,8 @@ DIFF = "diff"
 COMPARISON = "run/comparison"
 SCALARS = "Scalars:scalars"
 
-_ERROR_SERIES = re.compile(r"^/plots/([^/]+)/error/([^/]+)/([^/]+)$")
+_PART = r"((?:\\.|[^/\\])+)"
+_ERROR_SERIES = re.compile(rf"^/{paths.PLOTS}/{_PART}/error/{_PART}/{_PART}$")
 """``/plots/<s>/error/<kind>/<series>`` with the session part still escaped."""
 
 
@@ -158,6 +159,8 @@ def merge_recordings(
             raise RecordingError(f"{reader.path}: the file holds no recording")
         stores[s] = recs[0]
     out = Path(out)
+    if any(out.resolve() == Path(p).resolve() for p in (base, new)):
+        raise RecordingError(f"{out}: the merged recording would overwrite an input")
     blueprint = compare_blueprint(session_names)
     rec = rr.RecordingStream(
         application_id=stores["base"].application_id, recording_id=str(uuid.uuid4())
@@ -170,7 +173,8 @@ def merge_recordings(
             for s, reader in readers.items():
                 entities[s] = _resend(reader, stores[s], s, rec)
             diffs = _send_differences(base, new, entities, rec)
-            rr.log(COMPARISON, rr.TextDocument(summary), static=True, recording=rec)
+            doc = rr.TextDocument(f"```\n{summary}\n```", media_type=rr.MediaType.MARKDOWN)
+            rr.log(COMPARISON, doc, static=True, recording=rec)
             rec.flush()
         except (RuntimeError, OSError) as err:
             raise RecordingError(
@@ -182,22 +186,24 @@ def merge_recordings(
 
 
 def _resend(reader: Any, store: Any, prefix: str, rec: rr.RecordingStream) -> set[str]:
-    """Send every chunk of the recording under ``/<prefix>``; return the entity paths seen.
+    """Send every chunk of the recording under ``/<prefix>``, one at a time; return the entity
+    paths seen.
 
     Reserved entities (``/__properties``: the source's recording properties) stay behind.
     """
     seen: set[str] = set()
-    try:
-        chunks = []
+
+    def prefixed() -> Iterator[Any]:
         for chunk in reader.stream(store=store):
             ep = chunk.entity_path
-            if ep.startswith("/__"):
-                continue
-            seen.add(ep)
-            chunks.append(chunk.with_entity_path(f"/{prefix}{ep}"))
+            if not ep.startswith("/__"):
+                seen.add(ep)
+                yield chunk.with_entity_path(f"/{prefix}{ep}")
+
+    try:
+        rr.send_chunks(prefixed(), recording=rec)
     except (RuntimeError, ValueError, OSError) as err:
         raise RecordingError(f"{reader.path}: unreadable .rrd file ({err})") from None
-    rr.send_chunks(chunks, recording=rec)
     return seen
 
 
