@@ -3,13 +3,16 @@
 Run by hand::
 
     .venv/bin/python benchmarks/bench_selection_seeds.py [--family own|regional] [--seeds 1,2]
+        [--default-only]
 
 ``bench_accuracy.py`` reports seed 0; the selection's own settings (the tie tolerance, the
 regularisation grid) are compared here on other seeds, so that the default is not tuned on the
 figures it is reported with. For each seed and protocol (leave one of 5 sessions out; each
 session alone with its last 28 of 156 frames held out) it prints the test position (px) and
 angle (°) of the plain reference and of the selected model under each setting, and counts, per
-setting, the cases where it is no worse than the reference on both.
+setting, the cases where it is no worse than the reference on both. With ``--default-only``
+and ``--seeds 0,1,2,3,4`` it shows how the default fares against the reference beyond the one
+seed ``bench_accuracy.py`` reports.
 """
 
 from __future__ import annotations
@@ -32,9 +35,9 @@ SETTINGS = {
 }
 
 
-def variants() -> dict:
+def variants(names: list[str]) -> dict:
     out = {"plain reference": lambda K: PlainReferenceModel(K)}
-    for name, kw in SETTINGS.items():
+    for name, kw in ((n, SETTINGS[n]) for n in names):
         out[name] = lambda K, kw=kw: SelectedModel(ModelSelection(**kw))
     return out
 
@@ -43,8 +46,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--family", choices=tuple(FAMILIES), default="own")
     ap.add_argument("--seeds", default="1,2")
+    ap.add_argument(
+        "--default-only",
+        action="store_true",
+        help="Only the default setting beside the reference (e.g. over --seeds 0,1,2,3,4).",
+    )
     args = ap.parse_args()
-    wins = dict.fromkeys(SETTINGS, 0)
+    names = [next(iter(SETTINGS))] if args.default_only else list(SETTINGS)
+    wins = dict.fromkeys(names, 0)
     cases = 0
     for seed in (int(s) for s in args.seeds.split(",")):
         scenes = FAMILIES[args.family](5, n_frames=156, seed=seed)
@@ -54,7 +63,7 @@ def main() -> None:
             "paper (last 28)": [paper_split(s, 28, tracks[s.name]) for s in scenes],
         }
         for proto, splits in protocols.items():
-            rows = {r.model: r for r in protocol_rows(splits, 8, variants())}
+            rows = {r.model: r for r in protocol_rows(splits, 8, variants(names))}
             ref = rows["plain reference"]
             print(f"\n{args.family}, seed {seed}, {proto}: test px / deg")
             for name, r in rows.items():
