@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import sys
 from pathlib import Path
@@ -16,6 +17,7 @@ from tt_viz.pipeline import SessionInput, Settings
 from tt_viz.report import json_safe
 from tt_viz.runner import execute, model_and_selection
 from tt_viz.selection import ModelSelection
+from tt_viz.tracking.choice import Tracking, choose_tracker
 
 
 class _Echo:
@@ -42,6 +44,32 @@ def _recording_options(f):
         help="Also save the recording here (e.g. recordings/run.rrd).",
     )(f)
     return f
+
+
+_FOLDER = click.Path(file_okay=False, path_type=Path)
+CLUSTERS_HELP = "Automatic regions for tissue landmarks that have no expert 'cluster'."
+
+
+def _tracker_options(f):
+    """--tracker and a torch tracker's settings; the command gets ``tracking`` instead."""
+
+    @functools.wraps(f)
+    def wrapper(*args, tracker, device, window, overlap, model_size, **kwargs):
+        try:
+            tracking = choose_tracker(tracker, device, window or None, overlap, model_size)
+        except InputError as err:
+            _fail_on_input(err)
+        return f(*args, tracking=tracking, **kwargs)
+
+    for name, d, t, h in [
+        ("--model-size", "256x256", str, "WxH the torch model sees, or frame: the frame size."),
+        ("--overlap", 8, click.IntRange(1, None), "Frames shared by consecutive torch windows."),
+        ("--window", 64, click.IntRange(0, None), "Frames per torch call (0: the whole video)."),
+        ("--device", "cpu", str, "Where a torch tracker runs: cpu, cuda or cuda:N."),
+        ("--tracker", "lk", str, "lk (Lucas-Kanade) or torch:CHECKPOINT[:locotrack|cotracker]."),
+    ]:
+        wrapper = click.option(name, default=d, type=t, show_default=True, help=h)(wrapper)
+    return wrapper
 
 
 def _model_options(f):
@@ -127,6 +155,7 @@ def _execute(
     echo: _Echo,
     track: bool = False,
     selection: ModelSelection | None = None,
+    tracking: Tracking | None = None,
 ) -> None:
     from tt_viz.viz import ViewerError
 
@@ -143,6 +172,7 @@ def _execute(
             quiet=echo.quiet,
             track=track,
             selection=selection,
+            point_tracker=tracking.tracker if tracking is not None else None,
         )
     except ViewerError as err:
         raise click.ClickException(str(err)) from None
@@ -181,6 +211,7 @@ def main() -> None:
 )
 @click.option("--quiet", "-q", is_flag=True, help="No status output.")
 @_recording_options
+@_tracker_options
 def demo(
     out: Path,
     n_sessions: int,
@@ -193,6 +224,7 @@ def demo(
     save: Path | None,
     spawn: bool,
     connect: str | None,
+    tracking: Tracking,
 ) -> None:
     """Run the whole pipeline on synthetic sessions made on the fly (the last one held out).
 
@@ -202,6 +234,8 @@ def demo(
     from tt_viz.synthetic import make_demonstrations, session_input
 
     n_frames = _renamed(n_frames, n_frames_old, "--frames", "--n-frames") or 156
+    if gt_tracks and tracking.tracker is not None:
+        raise click.UsageError("--tracker tracks the frames; --gt-tracks uses exact tracks")
     echo = _Echo(quiet)
     echo(f"tt-viz demo: {n_sessions} synthetic sessions x {n_frames} frames (seed {seed})")
     scenes = make_demonstrations(n_sessions, n_frames=n_frames, seed=seed)
@@ -210,7 +244,9 @@ def demo(
         for i, s in enumerate(scenes)
     ]
     model = ToolTissueModel(n_components=n_components)
-    _execute(sessions, model, Settings(), out, save, spawn, connect, echo, track=not gt_tracks)
+    _execute(
+        sessions, model, Settings(), out, save, spawn, connect, echo, not gt_tracks, None, tracking
+    )
 
 
 @main.command()
@@ -257,6 +293,7 @@ def demo(
 )
 @_model_options
 @_recording_options
+@_tracker_options
 def run(
     sessions: tuple[Path, ...],
     test_sessions: tuple[Path, ...],
@@ -275,6 +312,7 @@ def run(
     save: Path | None,
     spawn: bool,
     connect: str | None,
+    tracking: Tracking,
 ) -> None:
     """Fit on SESSION folders and predict every frame; write predictions, metrics, recording."""
     from tt_viz.io.session import load_session
@@ -287,6 +325,8 @@ def run(
         raise click.UsageError("nothing to test: give --test SESSION or --test-frames N")
     if video is not None and len(sessions) + len(test_sessions) != 1:
         raise click.UsageError("--video takes the frames of a single session")
+    if use_tracks and tracking.tracker is not None:
+        raise click.UsageError("--tracker tracks the landmarks; --use-tracks reads tracks.npz")
     inputs: list[SessionInput] = []
     try:
         for path, held_out in [(p, False) for p in sessions] + [(p, True) for p in test_sessions]:
@@ -312,11 +352,55 @@ def run(
             echo,
             track=not use_tracks,
             selection=selection,
+            tracking=tracking,
         )
     except InputError as err:
         _fail_on_input(err)
     except ValueError as err:
         raise click.ClickException(str(err)) from None
+
+
+@main.command()
+@click.argument("session", type=_FOLDER)
+@click.option("--video", type=click.Path(dir_okay=False, path_type=Path), help="Frames from FILE.")
+@click.option(
+    "--crop",
+    metavar="left|right|x,y,w,h",
+    help="Crop every frame (and mask) before tracking: the left or right half of a side-by-side "
+    "stereo frame, or w x h pixels at x,y; landmarks.json is in the cropped image's pixels.",
+)
+@click.option("--clusters", "n_clusters", type=click.IntRange(1, 100), help=CLUSTERS_HELP)
+@click.option("--out", type=_FOLDER, default=Path("out/track"), help="Output folder: out/track.")
+@click.option("--quiet", "-q", is_flag=True, help="No status output.")
+@_recording_options
+@_tracker_options
+def track(
+    session: Path,
+    video: Path | None,
+    crop: str | None,
+    n_clusters: int | None,
+    out: Path,
+    quiet: bool,
+    save: Path | None,
+    spawn: bool,
+    connect: str | None,
+    tracking: Tracking,
+) -> None:
+    """Tissue only, no tool needed: track SESSION's landmarks, group the tissue ones in regions,
+    build the tissue reference frame; write OUT/tracks/SESSION.npz, OUT/tissue.json (visible
+    fractions, regions, frames carried, frame conditioning) and OUT/recording.rrd."""
+    from tt_viz.track_session import execute_track, load_tissue_session
+    from tt_viz.viz import ViewerError
+
+    echo = _Echo(quiet)
+    try:
+        s, cut = load_tissue_session(session, video=video, crop=crop, n_clusters=n_clusters)
+        settings = Settings(n_clusters=n_clusters)
+        execute_track(s, settings, out, save, spawn, connect, echo, quiet, tracking, cut)
+    except ViewerError as err:
+        raise click.ClickException(str(err)) from None
+    except (InputError, ValueError) as err:  # also regions that cannot be formed
+        _fail_on_input(err)
 
 
 @main.command("import-tracks")

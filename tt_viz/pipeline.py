@@ -414,22 +414,39 @@ def split_of(n_frames: int, held_out: bool, settings: Settings) -> NDArray[np.bo
 
 
 def _tracking_summary(r: SessionResult) -> dict[str, object]:
+    seen = r.demonstration.tool_visible
+    return tracking_summary(r.tracks, r.regions, r.gaussians, seen)
+
+
+def tracking_summary(
+    tracks: Tracks,
+    regions: Regions,
+    gaussians: RegionGaussians,
+    tool_seen: NDArray[np.bool_] | None = None,
+) -> dict[str, object]:
     """How much of the session was seen: visible fractions, and per region the frames whose
     Gaussian was carried from another frame (too few visible points): their count and inclusive
-    ``[start, end]`` ranges; regions never reliable in the session are listed apart."""
-    vis = r.tracks.visible
-    tissue = r.regions.landmark_index
+    ``[start, end]`` ranges; regions never reliable in the session are listed apart. With
+    ``tool_seen`` (T,), the share of frames with a tool pose and the ranges without one."""
+    vis = tracks.visible
+    tissue = regions.landmark_index
     tool = np.setdiff1d(np.arange(vis.shape[1]), tissue)
-    g = r.gaussians
+    g = gaussians
     carried = (~g.valid).sum(axis=0)
-    names = r.regions.names
-    seen = r.demonstration.tool_visible
+    names = regions.names
+    seen = (
+        {}
+        if tool_seen is None
+        else {
+            "tool_seen": float(tool_seen.mean()),
+            "tool_unseen_ranges": frame_ranges(~tool_seen).tolist(),
+        }
+    )
     return {
         "tissue_visible": float(vis[:, tissue].mean()),
         "tool_visible": float(vis[:, tool].mean()) if tool.size else None,
-        "tool_seen": float(seen.mean()),
-        "tool_unseen_ranges": frame_ranges(~seen).tolist(),
-        "tissue_confidence": float(r.tracks.effective_confidence[:, tissue].mean()),
+        **seen,
+        "tissue_confidence": float(tracks.effective_confidence[:, tissue].mean()),
         "region_frames_carried": {name: int(n) for name, n in zip(names, carried, strict=True)},
         "region_carried_ranges": {
             name: frame_ranges(~g.valid[:, j]).tolist() for j, name in enumerate(names)

@@ -28,6 +28,7 @@ from tt_viz.io.tracks import Tracks, write_tracks
 from tt_viz.pipeline import Observer, RunResult, SessionInput, Settings, run_pipeline
 from tt_viz.report import summary_lines
 from tt_viz.selection import ModelSelection
+from tt_viz.tracking.base import PointTracker
 
 Echo = Callable[[str], object]
 """Where status lines go (the CLI's stderr, or nowhere with ``--quiet``)."""
@@ -161,9 +162,12 @@ def progress_bars(quiet: bool) -> Callable[[str, int], object]:
     return make
 
 
-def landmark_tracker(quiet: bool) -> Callable[[SessionInput, NDArray[np.intp] | None], Tracks]:
-    """Track landmarks from landmarks.json through the frames, with a progress bar; tool
-    landmarks without a mask pose are filled within their split only."""
+def landmark_tracker(
+    quiet: bool, point_tracker: PointTracker | None = None
+) -> Callable[[SessionInput, NDArray[np.intp] | None], Tracks]:
+    """Track landmarks from landmarks.json through the frames (with ``point_tracker``, default
+    LK), with a progress bar; tool landmarks without a mask pose are filled within their split
+    only."""
     from tqdm import tqdm
 
     from tt_viz.tracking import track_landmarks
@@ -186,6 +190,7 @@ def landmark_tracker(quiet: bool) -> Callable[[SessionInput, NDArray[np.intp] | 
                 session.iter_masks,
                 progress=bar,
                 segments=segments,
+                tracker=point_tracker,
             )
 
     return track
@@ -214,6 +219,7 @@ def execute(
     quiet: bool = False,
     track: bool = False,
     selection: ModelSelection | None = None,
+    point_tracker: PointTracker | None = None,
 ) -> RunResult:
     """Run the pipeline on ``sessions`` into ``out`` (the recording as ``out/recording.rrd``,
     copied to ``save`` too), then print the summary with ``echo``.
@@ -240,7 +246,7 @@ def execute(
             model,
             settings,
             observer=observer,
-            tracker=landmark_tracker(quiet) if track else None,
+            tracker=landmark_tracker(quiet, point_tracker) if track else None,
             progress=progress_bars(quiet),
             selection=selection,
         )

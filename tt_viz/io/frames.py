@@ -1,4 +1,5 @@
-"""Frame sources: a folder of images (EndoNeRF or plain names) or a video file, read lazily."""
+"""Frame sources: a folder of images (EndoNeRF or plain names) or a video file, read lazily,
+and a cropped view of either (one eye of a side-by-side stereo video, or any rectangle)."""
 
 from __future__ import annotations
 
@@ -128,6 +129,102 @@ class VideoFile:
                 yield cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         finally:
             cap.release()
+
+
+@dataclass(frozen=True)
+class Crop:
+    """A rectangle of the frame: left column ``x``, top row ``y``, ``width`` x ``height`` pixels."""
+
+    x: int
+    y: int
+    width: int
+    height: int
+
+    @classmethod
+    def parse(cls, spec: str, size: tuple[int, int]) -> Crop:
+        """The crop ``spec`` names on frames of ``size`` (width, height).
+
+        ``spec`` is ``left`` or ``right`` (that half of a side-by-side stereo frame; the right
+        half starts at column ``W - W // 2``) or ``x,y,w,h`` in pixels.
+
+        Raises
+        ------
+        ValueError
+            If ``spec`` is none of these forms, or the rectangle is empty or leaves the frame.
+        """
+        w, h = size
+        text = spec.strip().lower()
+        if text == "left":
+            return cls(0, 0, w // 2, h)
+        if text == "right":
+            return cls(w - w // 2, 0, w // 2, h)
+        try:
+            x, y, cw, ch = (int(v) for v in text.split(","))
+        except ValueError:
+            raise ValueError(f"expected left, right or x,y,w,h in pixels, got {spec!r}") from None
+        if x < 0 or y < 0 or cw <= 0 or ch <= 0:
+            raise ValueError(f"crop {spec!r}: x, y must be >= 0 and w, h > 0")
+        if x + cw > w or y + ch > h:
+            raise ValueError(
+                f"crop {spec!r} reaches ({x + cw}, {y + ch}), outside the {w}x{h} frames"
+            )
+        return cls(x, y, cw, ch)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) of the cropped frames."""
+        return self.width, self.height
+
+    def apply(self, image: NDArray) -> NDArray:
+        """The crop of ``image`` (H, W, ...) as a contiguous array (h, w, ...)."""
+        view = image[self.y : self.y + self.height, self.x : self.x + self.width]
+        return np.ascontiguousarray(view)
+
+
+@dataclass(frozen=True)
+class CroppedFrames:
+    """A view of a frame source with every frame cropped to ``crop`` (coordinates in the view
+    are those of the cropped image: the crop's top-left corner is (0, 0))."""
+
+    source: ImageFolder | VideoFile
+    crop: Crop
+
+    @classmethod
+    def of(cls, source: ImageFolder | VideoFile, spec: str) -> CroppedFrames:
+        """``source`` cropped by ``spec`` (see :meth:`Crop.parse`).
+
+        Raises
+        ------
+        InputError
+            If ``spec`` is malformed or does not fit the source's frames (naming the source).
+        """
+        where = getattr(source, "path", None) or (
+            source.paths[0].parent if isinstance(source, ImageFolder) else "frames"
+        )
+        try:
+            return cls(source, Crop.parse(spec, source.size))
+        except ValueError as err:
+            raise InputError(f"{where}: {err}") from None
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return self.crop.size
+
+    @property
+    def n_frames(self) -> int:
+        return self.source.n_frames
+
+    @property
+    def numbers(self) -> tuple[int, ...]:
+        return self.source.numbers
+
+    @property
+    def fps(self) -> float:
+        return float(getattr(self.source, "fps", 25.0))
+
+    def __iter__(self) -> Iterator[NDArray[np.uint8]]:
+        for frame in self.source:
+            yield self.crop.apply(frame)
 
 
 def _image_size(path: Path) -> tuple[int, int]:

@@ -58,10 +58,15 @@ class Annotation:
         return [lm.cluster for lm in self.landmarks]
 
     def validate(
-        self, image_size: tuple[int, int] | None = None, source: str = "landmarks"
+        self,
+        image_size: tuple[int, int] | None = None,
+        source: str = "landmarks",
+        *,
+        require_tool: bool = True,
     ) -> None:
-        """Check roles, ids, cluster sizes and (optionally) that points lie inside ``(W, H)``."""
-        _validate(self, image_size, source)
+        """Check roles, ids, cluster sizes and (optionally) that points lie inside ``(W, H)``;
+        ``require_tool`` False allows an annotation without tool landmarks (tissue only)."""
+        _validate(self, image_size, source, require_tool)
 
 
 def _fail(source: str, message: str) -> InputError:
@@ -93,7 +98,9 @@ def _parse_landmark(item: object, index: int, source: str) -> Landmark:
     return Landmark(id=lid, role=role, xy=(float(xy[0]), float(xy[1])), cluster=cluster)
 
 
-def _validate(ann: Annotation, image_size: tuple[int, int] | None, source: str) -> None:
+def _validate(
+    ann: Annotation, image_size: tuple[int, int] | None, source: str, require_tool: bool = True
+) -> None:
     ids = [lm.id for lm in ann.landmarks]
     seen: set[str] = set()
     for lid in ids:
@@ -102,9 +109,10 @@ def _validate(ann: Annotation, image_size: tuple[int, int] | None, source: str) 
         seen.add(lid)
     roles = [lm.role for lm in ann.landmarks]
     n_tip = roles.count("tool_tip")
-    if n_tip != 1:
+    tissue_only = not require_tool and n_tip == 0 and "tool_shaft" not in roles
+    if n_tip != 1 and not tissue_only:
         raise _fail(source, f"needs exactly one 'tool_tip' landmark, found {n_tip}")
-    if roles.count("tool_shaft") < 1:
+    if roles.count("tool_shaft") < 1 and not tissue_only:
         raise _fail(source, "needs at least one 'tool_shaft' landmark, found none")
     if roles.count("tissue") < 1:
         raise _fail(source, "needs tissue landmarks, found none")
@@ -125,13 +133,16 @@ def _validate(ann: Annotation, image_size: tuple[int, int] | None, source: str) 
                 )
 
 
-def read_landmarks(path: str | Path, image_size: tuple[int, int] | None = None) -> Annotation:
+def read_landmarks(
+    path: str | Path, image_size: tuple[int, int] | None = None, *, require_tool: bool = True
+) -> Annotation:
     """Read and validate ``landmarks.json``.
 
     Parameters
     ----------
     path : path of the file.
     image_size : optional ``(width, height)``; landmarks outside it are an error.
+    require_tool : False accepts an annotation with no tool landmarks at all (tissue only).
 
     Raises
     ------
@@ -161,7 +172,7 @@ def read_landmarks(path: str | Path, image_size: tuple[int, int] | None = None) 
         frame=frame,
         landmarks=tuple(_parse_landmark(item, i, source) for i, item in enumerate(items)),
     )
-    _validate(ann, image_size, source)
+    _validate(ann, image_size, source, require_tool)
     return ann
 
 

@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tt_viz.io.errors import InputError
-from tt_viz.io.frames import ImageFolder, VideoFile, numbered_images, read_mask
+from tt_viz.io.frames import CroppedFrames, ImageFolder, VideoFile, numbered_images, read_mask
 from tt_viz.io.landmarks import Annotation, read_landmarks
 from tt_viz.io.tracks import Tracks, read_tracks
 
@@ -24,7 +24,7 @@ class Session:
     Attributes
     ----------
     name : the folder's name (used in predictions.csv).
-    frames : the frame source (image folder or video file).
+    frames : the frame source (image folder or video file, or a crop of one).
     annotation : the validated ``landmarks.json``.
     mask_paths : tool mask per frame (same order as frames), or None without masks.
     tracks_path : ``tracks.npz`` if present.
@@ -32,7 +32,7 @@ class Session:
 
     name: str
     path: Path
-    frames: ImageFolder | VideoFile
+    frames: ImageFolder | VideoFile | CroppedFrames
     annotation: Annotation
     mask_paths: tuple[Path, ...] | None
     tracks_path: Path | None
@@ -59,8 +59,12 @@ class Session:
         """Tool masks (H, W) bool, one at a time; raises if the session has none."""
         if self.mask_paths is None:
             raise InputError(f"{self.path}: session has no masks/ folder")
+        view = self.frames if isinstance(self.frames, CroppedFrames) else None
         for p in self.mask_paths:
-            yield read_mask(p, self.size)
+            if view is None:
+                yield read_mask(p, self.size)
+            else:  # masks pair with the uncropped frames: cropped alike
+                yield view.crop.apply(read_mask(p, view.source.size))
 
     def read_tracks(self) -> Tracks:
         """``tracks.npz`` ordered like the landmarks, checked against them and the frames."""
@@ -75,7 +79,13 @@ class Session:
         return tracks
 
 
-def load_session(path: str | Path, video: str | Path | None = None) -> Session:
+def load_session(
+    path: str | Path,
+    video: str | Path | None = None,
+    *,
+    crop: str | None = None,
+    require_tool: bool = True,
+) -> Session:
     """Open a session folder (validating landmarks.json against the frames).
 
     Parameters
@@ -83,6 +93,9 @@ def load_session(path: str | Path, video: str | Path | None = None) -> Session:
     path : the session folder (``images/`` or ``video``, ``landmarks.json``, optional ``masks/``
         and ``tracks.npz``).
     video : a video file to take the frames from instead of ``images/``.
+    crop : ``left``, ``right`` or ``x,y,w,h``: crop every frame and mask (see
+        :meth:`~tt_viz.io.frames.Crop.parse`); the landmarks are in the cropped image.
+    require_tool : False accepts a ``landmarks.json`` without tool landmarks (tissue only).
     """
     path = Path(path)
     if not path.is_dir():
@@ -95,12 +108,16 @@ def load_session(path: str | Path, video: str | Path | None = None) -> Session:
         elif len(videos) > 1:
             raise InputError(f"{path}: no images/ folder and several videos; name one with --video")
     if video is not None:
-        frames: ImageFolder | VideoFile = VideoFile.open(video)
+        frames: ImageFolder | VideoFile | CroppedFrames = VideoFile.open(video)
     else:
         if not images.is_dir():
             raise InputError(f"{images}: folder not found (or give a video file)")
         frames = ImageFolder.open(images)
-    annotation = read_landmarks(path / "landmarks.json", image_size=frames.size)
+    if crop is not None:
+        frames = CroppedFrames.of(frames, crop)
+    annotation = read_landmarks(
+        path / "landmarks.json", image_size=frames.size, require_tool=require_tool
+    )
     if annotation.frame >= frames.n_frames:
         raise InputError(
             f"{path / 'landmarks.json'}: annotated frame {annotation.frame} is past the last "

@@ -57,6 +57,7 @@ RUN = "run"
 README = "run/readme"
 SUMMARY = "run/summary"
 METRICS = "run/metrics"
+TISSUE = "run/tissue"  # a tissue-only run's summary (JSON), in place of run/metrics
 MODEL = "model"
 PLOTS = "plots"
 SESSIONS = "sessions"
