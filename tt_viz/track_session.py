@@ -20,6 +20,7 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -56,7 +57,7 @@ class TissueRun:
     regions: Regions
     gaussians: RegionGaussians
     tissue_frames: TissueFrames
-    summary: dict[str, object]
+    summary: dict[str, Any]
 
 
 def load_tissue_session(
@@ -110,7 +111,7 @@ def tissue_summary(
     *,
     crop: Crop | None = None,
     tracker: dict[str, object] | None = None,
-) -> dict[str, object]:
+) -> dict[str, Any]:
     """The tissue summary of one session (see the module docstring); ``crop`` the rectangle of
     the source frames the session's frames were cut from, ``tracker`` a description of the
     point tracker (default: LK)."""
@@ -218,9 +219,9 @@ def summary_lines(run: TissueRun, *, markdown: bool) -> list[str]:
     points, regions, how much was seen, how the frame moved, unreliable regions and layouts
     too isotropic for a PCA frame."""
     s = run.summary
-    block = s["sessions"][run.name]  # type: ignore[index]
+    block = s["sessions"][run.name]
     tr, fc, mo = block["tracking"], block["frame_conditioning"], block["reference_frame"]
-    tracker = s["tracker"]  # type: ignore[index]
+    tracker = s["tracker"]
     w, h = block["image_size"]
     crop = block["crop"]
     where = f" (cut from the source frames at x={crop[0]}, y={crop[1]})" if crop else ""

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from tt_viz.io.errors import InputError
 from tt_viz.tracking.base import PointTracker
-from tt_viz.tracking.learned import CONVENTIONS
+from tt_viz.tracking.learned import CONVENTIONS, TorchPointTracker
 
 __all__ = [
     "TorchOptions",
@@ -106,10 +106,8 @@ def make_tracker(spec: TrackerSpec, options: TorchOptions | None = None) -> Poin
     except ImportError:
         raise InputError(
             f"{path}: the learned tracker needs PyTorch, which is not installed "
-            '(pip install torch, then pip install -e ".[torch]"; see the README)'
+            '(the CPU build: pip install torch==2.13.0, then pip install -e ".[torch]")'
         ) from None
-    from tt_viz.tracking.learned import TorchPointTracker
-
     try:
         return TorchPointTracker(
             path,
