@@ -2,23 +2,57 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import os
+import shlex
+import shutil
 import sys
 from pathlib import Path
 
 import click
 import numpy as np
 
-from tt_viz.interaction import ToolTissueModel, check_task_frames
+from tt_viz.interaction import TooFewFramesError, ToolTissueModel, check_task_frames
 from tt_viz.io.errors import InputError
 from tt_viz.io.tracks import write_tracks
 from tt_viz.pipeline import SessionInput, Settings
 from tt_viz.report import json_safe
 from tt_viz.runner import execute, model_and_selection
-from tt_viz.selection import ModelSelection
+from tt_viz.selection import ModelSelection, SelectionError
+
+QUIET_HELP = "No progress or status lines on stderr (the summary still goes to stdout)."
+
+
+def _shown(path: str) -> str:
+    """``path`` relative to the working folder when it lies inside it, shell-quoted."""
+    p = Path(path)
+    try:
+        p = p.relative_to(Path.cwd())
+    except ValueError:
+        pass
+    return shlex.quote(str(p))
+
+
+def command_name(argv0: str | None = None) -> str:
+    """How this process was started, as a command to paste: ``tt-viz`` when that name on PATH
+    is this program, the script's path as it was typed otherwise (``.venv/bin/tt-viz``), and
+    ``PYTHON -m tt_viz`` when run as a module."""
+    arg = sys.argv[0] if argv0 is None else argv0
+    prog = Path(arg)
+    if prog.parent.name == "tt_viz" and prog.name in ("__main__.py", "cli.py"):
+        return f"{_shown(sys.executable)} -m tt_viz"
+    if prog.name in ("tt-viz", "tt-viz.exe"):
+        found = shutil.which("tt-viz")
+        if found is not None and prog.exists() and os.path.samefile(found, prog):
+            return "tt-viz"
+        return shlex.quote(arg)
+    return "tt-viz"
 
 
 class _Echo:
+    """Status lines on stderr, none with ``--quiet``."""
+
     def __init__(self, quiet: bool) -> None:
         self.quiet = quiet
 
@@ -81,7 +115,7 @@ def _model_options(f):
         help="Scale the tissue frame with the tissue's spread (similarity, not SE(2)) "
         "(default: chosen by model selection; off with --no-select).",
     )(f)
-    f = click.option("--quiet", "-q", is_flag=True, help="No status output.")(f)
+    f = click.option("--quiet", "-q", is_flag=True, help=QUIET_HELP)(f)
     return f
 
 
@@ -139,17 +173,32 @@ def _execute(
             save=save,
             spawn=spawn,
             connect=connect,
-            echo=echo,
+            echo=click.echo,
             quiet=echo.quiet,
             track=track,
             selection=selection,
+            command=command_name(),
         )
     except ViewerError as err:
         raise click.ClickException(str(err)) from None
+    except TooFewFramesError as err:
+        _fail_on_input(
+            f"{err.n_frames} training frames with the tool seen are fewer than --components "
+            f"{err.n_components}: give a smaller --components, or hold out fewer frames"
+        )
+    except SelectionError as err:
+        _fail_on_input(
+            f"{err}; fix the model with --components and --task-frames, or turn the selection "
+            "off with --no-select"
+        )
+    except ValueError as err:  # InputError included: the sessions or options given
+        _fail_on_input(err)
 
 
-def _fail_on_input(err: Exception) -> None:
-    click.echo(f"Error: {err}", err=True)
+def _fail_on_input(err: Exception | str) -> None:
+    """Exit 2 with one line: the user's input or options are wrong."""
+    message = " ".join(str(err).split())
+    click.echo(f"Error: {message}", err=True)
     sys.exit(2)
 
 
@@ -179,7 +228,7 @@ def main() -> None:
 @click.option(
     "--gt-tracks", is_flag=True, help="Use the scenes' exact tracks instead of tracking them."
 )
-@click.option("--quiet", "-q", is_flag=True, help="No status output.")
+@click.option("--quiet", "-q", is_flag=True, help=QUIET_HELP)
 @_recording_options
 def demo(
     out: Path,
@@ -276,8 +325,13 @@ def run(
     spawn: bool,
     connect: str | None,
 ) -> None:
-    """Fit on SESSION folders and predict every frame; write predictions, metrics, recording."""
-    from tt_viz.io.session import load_session
+    """Fit on SESSION folders and predict every frame; write predictions, metrics, recording.
+
+    Sessions are named by their folder's name, or where two share one, by the shortest end of
+    their paths that tells them apart (day1/s1, day2/s1). Progress and status go to stderr;
+    the summary, with the command that opens the recording, to stdout.
+    """
+    from tt_viz.io.session import load_session, session_names
 
     echo = _Echo(quiet)
     task_frames = _renamed(task_frames, task_frames_old, "--frames", "--task-frames")
@@ -288,8 +342,10 @@ def run(
     if video is not None and len(sessions) + len(test_sessions) != 1:
         raise click.UsageError("--video takes the frames of a single session")
     inputs: list[SessionInput] = []
+    given = [(p, False) for p in sessions] + [(p, True) for p in test_sessions]
     try:
-        for path, held_out in [(p, False) for p in sessions] + [(p, True) for p in test_sessions]:
+        names = session_names([p for p, _ in given])
+        for (path, held_out), name in zip(given, names, strict=True):
             s = load_session(path, video=video)
             tracks = s.read_tracks() if use_tracks else None
             if test_frames is not None and not held_out and test_frames >= s.n_frames:
@@ -297,26 +353,23 @@ def run(
                     f"{path}: --test-frames {test_frames} needs more frames than the "
                     f"session's {s.n_frames}"
                 )
-            inputs.append(SessionInput.from_session(s, held_out=held_out, tracks=tracks))
-        settings = Settings(
-            test_frames=test_frames, n_clusters=n_clusters, horizons=tuple(horizons)
-        )
-        _execute(
-            inputs,
-            model,
-            settings,
-            out,
-            save,
-            spawn,
-            connect,
-            echo,
-            track=not use_tracks,
-            selection=selection,
-        )
+            session = SessionInput.from_session(s, held_out=held_out, tracks=tracks)
+            inputs.append(dataclasses.replace(session, name=name))
     except InputError as err:
         _fail_on_input(err)
-    except ValueError as err:
-        raise click.ClickException(str(err)) from None
+    settings = Settings(test_frames=test_frames, n_clusters=n_clusters, horizons=tuple(horizons))
+    _execute(
+        inputs,
+        model,
+        settings,
+        out,
+        save,
+        spawn,
+        connect,
+        echo,
+        track=not use_tracks,
+        selection=selection,
+    )
 
 
 @main.command("import-tracks")
@@ -404,7 +457,8 @@ def import_tracks_command(
     n_vis = float(tracks.visible.mean())
     _Echo(quiet)(
         f"wrote {dest}: {tracks.xy.shape[1]} landmarks x {tracks.n_frames} frames "
-        f"({100 * n_vis:.1f}% visible); use it with: tt-viz run {session_dir} --use-tracks ..."
+        f"({100 * n_vis:.1f}% visible); use it with: {command_name()} run "
+        f"{shlex.quote(str(session_dir))} --use-tracks ..."
     )
 
 
@@ -579,19 +633,36 @@ def score_tracks_command(
     "--port",
     "web_port",
     type=click.IntRange(1, 65535),
-    default=9090,
-    show_default=True,
-    help="Web viewer port (with --web).",
+    default=None,
+    help="Web viewer (HTTP) port, with --web [default: a free port].",
 )
-def replay(file: Path, web: bool, web_port: int) -> None:
-    """Open a saved recording in the rerun viewer."""
+@click.option(
+    "--grpc-port",
+    type=click.IntRange(1, 65535),
+    default=None,
+    help="The recording's gRPC port the web viewer reads from, with --web [default: a free port].",
+)
+def replay(file: Path, web: bool, web_port: int | None, grpc_port: int | None) -> None:
+    """Open a saved recording in the rerun viewer (the web viewer on 127.0.0.1 with --web or
+    without a display; the URL is printed; Ctrl-C stops it). Several replays can run at once."""
     from tt_viz.viz import RecordingError
     from tt_viz.viz import replay as replay_recording
+    from tt_viz.viz.replay import PortInUseError
 
     try:
-        replay_recording(file, web=web, web_port=web_port, echo=lambda m: click.echo(m, err=True))
+        replay_recording(
+            file,
+            web=web,
+            web_port=web_port,
+            grpc_port=grpc_port,
+            echo=lambda m: click.echo(m, err=True),
+        )
     except RecordingError as err:
         _fail_on_input(err)
+    except PortInUseError as err:
+        _fail_on_input(f"{err} with {err.option}, or leave {err.option} out for a free one")
+    except OSError as err:
+        raise click.ClickException(" ".join(str(err).split())) from None
 
 
 @main.command()

@@ -96,6 +96,18 @@ def normalised_time(frame: ArrayLike, n_frames: int) -> Array:
     return np.asarray(frame, dtype=np.float64) / max(int(n_frames) - 1, 1)
 
 
+class TooFewFramesError(ValueError):
+    """Fewer training frames (with the tool seen) than the model has components."""
+
+    def __init__(self, n_frames: int, n_components: int) -> None:
+        super().__init__(
+            f"{n_frames} training frames with the tool seen are fewer than the model's "
+            f"{n_components} components"
+        )
+        self.n_frames = n_frames
+        self.n_components = n_components
+
+
 @dataclass(frozen=True)
 class Demonstration:
     """One demonstration's model inputs (all arrays share the leading frame axis T).
@@ -438,9 +450,12 @@ class ToolTissueModel(BaseEstimator):
         per_demo = tuple(z[ok] for z, ok in zip(local, seen, strict=True))
         Z = np.concatenate(per_demo, axis=0)
         if Z.shape[0] < self.n_components:
+            raise TooFewFramesError(int(Z.shape[0]), self.n_components)
+        if self.init != "kmeans" and np.ptp(Z[:, 0, 0]) == 0:  # time-binned starts
+            names = ", ".join(d.name for d, ok in zip(demos, seen, strict=True) if ok.any())
             raise ValueError(
-                f"{Z.shape[0]} training frames with the tool seen are fewer than "
-                f"n_components={self.n_components}"
+                f"session {names}: the {Z.shape[0]} training frame(s) with the tool seen all lie "
+                "at one time; a model over time needs training frames at two times at least"
             )
         self.tpgmm_ = TPGMM(
             self.n_components,

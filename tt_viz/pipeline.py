@@ -521,8 +521,13 @@ def run_pipeline(
     if not sessions:
         raise ValueError("no sessions given")
     names = [s.name for s in sessions]
-    if len(set(names)) != len(names):
-        raise ValueError(f"session names must be distinct, got {names}")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(
+            f"two sessions are named {twice[0]}: give each session a name of its own "
+            "(SessionInput.name; tt-viz run names folders by the shortest distinct end of "
+            "their paths)"
+        )
     prepared: list[PreparedSession] = []
     for s in sessions:
         obs.session_started(s)

@@ -6,6 +6,8 @@ fails). Click-free: :mod:`tt_viz.cli` parses the options and calls :func:`execut
 
 from __future__ import annotations
 
+import contextlib
+import shlex
 import shutil
 import sys
 import tempfile
@@ -30,7 +32,7 @@ from tt_viz.report import summary_lines
 from tt_viz.selection import ModelSelection
 
 Echo = Callable[[str], object]
-"""Where status lines go (the CLI's stderr, or nowhere with ``--quiet``)."""
+"""Where a line of text goes (the CLI: the summary to stdout)."""
 
 
 def model_and_selection(
@@ -78,8 +80,8 @@ class RunFolder:
     def commit(self) -> None:
         # tracks/ holds exactly this run's sessions: drop those an earlier run left there.
         if (self.tmp / "tracks").is_dir() and (self.out / "tracks").is_dir():
-            for stale in (self.out / "tracks").glob("*.npz"):
-                if not (self.tmp / "tracks" / stale.name).exists():
+            for stale in (self.out / "tracks").rglob("*.npz"):
+                if not (self.tmp / stale.relative_to(self.out)).exists():
                     stale.unlink()
         for item in sorted(self.tmp.rglob("*")):
             if item.is_file():
@@ -123,10 +125,14 @@ def write_run_outputs(folder: Path, result: RunResult) -> None:
     write_metrics(folder / "metrics.json", result.metrics)
 
 
-def summary_text(result: RunResult, out: Path, extra_rrd: Path | None) -> str:
-    """The run summary for the terminal, then where the outputs are."""
+def summary_text(
+    result: RunResult, out: Path, extra_rrd: Path | None, command: str = "tt-viz"
+) -> str:
+    """The run summary for the terminal, then where the outputs are and the one command (with
+    ``command``, the way tt-viz was started, and shell-quoted paths) that opens the recording."""
     m = result.metrics
-    lines = ["", "tt-viz: done", "", *summary_lines(result, markdown=False)]
+    rrd = out / "recording.rrd"
+    lines = ["tt-viz: done", "", *summary_lines(result, markdown=False)]
     lines += [
         "",
         f"  predictions  {out / 'predictions.csv'}",
@@ -137,15 +143,11 @@ def summary_text(result: RunResult, out: Path, extra_rrd: Path | None) -> str:
         ),
         f"  metrics      {out / 'metrics.json'}",
         f"  tracks       {out / 'tracks'}/",
-        f"  recording    {out / 'recording.rrd'}",
+        f"  recording    {rrd}",
     ]
     if extra_rrd is not None:
         lines.append(f"               {extra_rrd}")
-    lines += [
-        "",
-        f"  open it with:  tt-viz replay {out / 'recording.rrd'}   (add --web headless)",
-        "",
-    ]
+    lines += ["", f"open it with: {command} replay {shlex.quote(str(rrd))}"]
     return "\n".join(lines)
 
 
@@ -201,6 +203,15 @@ def _open_observer(
     )
 
 
+def _drop_video_errors(observer: Observer) -> None:
+    """Collect a failed run's video encoding errors unreported: a frame that failed the video
+    encoder failed the run too, which reports it once."""
+    wait = getattr(observer, "wait_for_video", None)
+    if wait is not None:
+        with contextlib.suppress(Exception):
+            wait()
+
+
 def execute(
     sessions: list[SessionInput],
     model: ToolTissueModel,
@@ -214,9 +225,12 @@ def execute(
     quiet: bool = False,
     track: bool = False,
     selection: ModelSelection | None = None,
+    command: str = "tt-viz",
 ) -> RunResult:
     """Run the pipeline on ``sessions`` into ``out`` (the recording as ``out/recording.rrd``,
-    copied to ``save`` too), then print the summary with ``echo``.
+    copied to ``save`` too), then print the summary with ``echo`` (``command``: how to start
+    tt-viz, for the line that says how to open the recording). Progress bars go to stderr,
+    hidden with ``quiet``.
 
     Raises
     ------
@@ -252,8 +266,9 @@ def execute(
             atomic_copy(out / "recording.rrd", save)
     except BaseException:
         if observer is not None:
+            _drop_video_errors(observer)
             observer.close()
         folder.discard()
         raise
-    echo(summary_text(result, out, save))
+    echo(summary_text(result, out, save, command))
     return result

@@ -272,6 +272,10 @@ def forward_folds(n_frames: int, n_folds: int) -> list[tuple[NDArray[np.bool_], 
 TIME_FOLDS = ("forward", "blocked")
 
 
+class SelectionError(ValueError):
+    """Model selection cannot score its candidates on these training frames."""
+
+
 def training_folds(
     demos: Sequence[Demonstration], n_blocks: int = 3, time_folds: str = "forward"
 ) -> tuple[str, list[tuple[str, list[Demonstration], list[Demonstration]]]]:
@@ -299,6 +303,12 @@ def training_folds(
     if time_folds not in TIME_FOLDS:
         raise ValueError(f"time_folds must be one of {TIME_FOLDS}, got {time_folds!r}")
     (d,) = demos
+    need = 2 * (n_blocks + 2) if time_folds == "forward" else 2 * n_blocks
+    if len(d) < need:
+        raise SelectionError(
+            f"session {d.name}: model selection on one session needs {need} training frames or "
+            f"more, it has {len(d)}"
+        )
     out = []
     if time_folds == "forward":
         for fit, score in forward_folds(len(d), n_blocks):
@@ -448,7 +458,7 @@ class ModelSelection(BaseEstimator):
         """The scores with :data:`CRITERION` filled in, relative to the best of ``scores``."""
         finite = [s for s in scores if np.isfinite(s.heldout_px)]
         if not finite:
-            raise ValueError(
+            raise SelectionError(
                 "model selection: every candidate failed; "
                 + (scores[0].error or "no scores" if scores else "no candidates")
             )

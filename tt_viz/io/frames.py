@@ -70,9 +70,7 @@ class ImageFolder:
     def read(self, index: int) -> NDArray[np.uint8]:
         """Frame ``index`` (0-based position in the sequence) as RGB uint8 (H, W, 3)."""
         path = self.paths[index]
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise InputError(f"{path}: unreadable image")
+        bgr = read_image(path, cv2.IMREAD_COLOR)
         h, w = bgr.shape[:2]
         if (w, h) != self.size:
             raise InputError(
@@ -130,10 +128,37 @@ class VideoFile:
             cap.release()
 
 
-def _image_size(path: Path) -> tuple[int, int]:
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+_PNG_END = b"IEND\xaeB`\x82"  # the last chunk of every complete PNG file
+_JPEG_END = b"\xff\xd9"  # end-of-image marker
+
+
+def read_image(path: Path, flags: int, what: str = "image") -> NDArray[np.uint8]:
+    """Decode an image file with OpenCV; a PNG or JPEG cut short is refused before decoding
+    (the decoders would print their own messages on stderr, or fill the rest with grey).
+
+    Raises
+    ------
+    InputError
+        For a missing, truncated or undecodable file.
+    """
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise InputError(f"{path}: unreadable {what} ({err.strerror})") from None
+    suffix = path.suffix.lower()
+    end = data.rstrip(b"\x00")[-16:]
+    if (suffix == ".png" and data[:4] == b"\x89PNG" and not end.endswith(_PNG_END)) or (
+        suffix in (".jpg", ".jpeg") and data[:2] == b"\xff\xd8" and not end.endswith(_JPEG_END)
+    ):
+        raise InputError(f"{path}: truncated {what} (the file ends before the image does)")
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), flags) if data else None
     if img is None:
-        raise InputError(f"{path}: unreadable image")
+        raise InputError(f"{path}: unreadable {what}")
+    return img
+
+
+def _image_size(path: Path) -> tuple[int, int]:
+    img = read_image(path, cv2.IMREAD_UNCHANGED)
     return int(img.shape[1]), int(img.shape[0])
 
 
@@ -153,9 +178,7 @@ def _check_headers(paths: Iterable[Path], size: tuple[int, int]) -> None:
 
 def read_mask(path: Path, size: tuple[int, int]) -> NDArray[np.bool_]:
     """Tool mask (H, W) bool, True = tool (EndoNeRF: 255 = tool, 0 = tissue)."""
-    m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if m is None:
-        raise InputError(f"{path}: unreadable mask")
+    m = read_image(path, cv2.IMREAD_GRAYSCALE, "mask")
     if (m.shape[1], m.shape[0]) != size:
         raise InputError(
             f"{path}: mask is {m.shape[1]}x{m.shape[0]}, frames are {size[0]}x{size[1]}"

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections import Counter
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -123,3 +124,29 @@ def load_session(path: str | Path, video: str | Path | None = None) -> Session:
         mask_paths=mask_paths,
         tracks_path=tracks_path if tracks_path.is_file() else None,
     )
+
+
+def session_names(paths: Sequence[str | Path]) -> list[str]:
+    """A distinct name per session folder: its folder name, or where two folders share one, the
+    shortest end of each path that tells them apart (``day1/s1`` and ``day2/s1``).
+
+    Raises
+    ------
+    InputError
+        If one folder is given twice.
+    """
+    parts = [Path(p).resolve().parts for p in paths]
+    first: dict[tuple[str, ...], Path] = {}
+    for p, rp in zip(paths, parts, strict=True):
+        if rp in first:
+            raise InputError(f"{p}: session folder given twice (also as {first[rp]})")
+        first[rp] = Path(p)
+    depth = [1] * len(parts)
+    while True:
+        names = ["/".join(rp[-d:]).lstrip("/") for rp, d in zip(parts, depth, strict=True)]
+        counts = Counter(names)
+        clashes = [i for i, n in enumerate(names) if counts[n] > 1]
+        if not clashes:
+            return names
+        for i in clashes:
+            depth[i] += 1

@@ -33,6 +33,19 @@ class ViewerError(RuntimeError):
     """A viewer cannot be started here (e.g. no display for a native window)."""
 
 
+class PortInUseError(OSError):
+    """A port asked for is taken; ``option`` names the setting that chose it."""
+
+    def __init__(self, port: int, option: str) -> None:
+        super().__init__(f"port {port} on {LOOPBACK} is already in use; choose another")
+        self.port = port
+        self.option = option
+
+
+class _LostPort(Exception):
+    """The server could not bind a port that was free when chosen."""
+
+
 STOP_GRACE_S = 10.0
 
 
@@ -66,9 +79,21 @@ def _port_open(port: int) -> bool:
 
 def free_port() -> int:
     """A port on 127.0.0.1 that is free right now (for tests)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((LOOPBACK, 0))
-        return int(s.getsockname()[1])
+    return free_ports(None)[0]
+
+
+def free_ports(*ports: int | None) -> tuple[int, ...]:
+    """``ports`` with each None replaced by a distinct port that is free on 127.0.0.1 now (the
+    system's choice: bound to port 0, then released)."""
+    with contextlib.ExitStack() as stack:
+        out = []
+        for port in ports:
+            if port is None:
+                s = stack.enter_context(socket.socket(socket.AF_INET, socket.SOCK_STREAM))
+                s.bind((LOOPBACK, 0))  # held until all are chosen, so no two are the same
+                port = int(s.getsockname()[1])
+            out.append(port)
+    return tuple(out)
 
 
 def stop_process_group(proc: subprocess.Popen, grace_s: float = STOP_GRACE_S) -> int:
@@ -91,39 +116,63 @@ def stop_process_group(proc: subprocess.Popen, grace_s: float = STOP_GRACE_S) ->
 class WebServer:
     """``rerun --serve-web --bind 127.0.0.1`` on a file, as a child process group.
 
-    Use :func:`serve_web` (a context manager) unless the process itself is needed.
+    ``web_port`` / ``grpc_port`` None: free ports, picked at :meth:`start` (and picked again if
+    another process takes one first). Use :func:`serve_web` (a context manager) unless the
+    process itself is needed.
     """
 
     def __init__(
         self,
         path: str | Path,
         *,
-        web_port: int = 9090,
-        grpc_port: int = 9876,
+        web_port: int | None = None,
+        grpc_port: int | None = None,
         startup_timeout_s: float = 60.0,
     ) -> None:
         self.path = Path(path)
-        self.web_port = web_port
-        self.grpc_port = grpc_port
+        self.fixed = (web_port, grpc_port)
+        self.web_port = web_port or 0
+        self.grpc_port = grpc_port or 0
         self.startup_timeout_s = startup_timeout_s
-        self.url = web_url(web_port, grpc_port)
         self.proc: subprocess.Popen | None = None
         self._log = tempfile.TemporaryFile(mode="w+b")
 
-    def start(self) -> str:
+    @property
+    def url(self) -> str:
+        return web_url(self.web_port, self.grpc_port)
+
+    def start(self, attempts: int = 3) -> str:
         """Start the server and wait until both ports accept connections; return the URL.
 
         Raises
         ------
         RecordingError
             If the file is not a readable recording.
+        PortInUseError
+            If a port given is taken.
         OSError
-            If a port is taken or the server does not come up.
+            If the server does not come up.
         """
         validate_recording(self.path, require_footer=False)
-        for port in (self.web_port, self.grpc_port):
-            if not _port_free(port):
-                raise OSError(f"port {port} on {LOOPBACK} is already in use; choose another")
+        for attempt in range(attempts):
+            web, grpc = self.fixed
+            for port, option in ((web, "--port"), (grpc, "--grpc-port")):
+                if port is not None and not _port_free(port):
+                    raise PortInUseError(port, option)
+            self.web_port, self.grpc_port = free_ports(web, grpc)
+            try:
+                self._start_once()
+                return self.url
+            except _LostPort:
+                # Another process took a port between the choice and the bind: choose again.
+                if attempt == attempts - 1 or None not in self.fixed:
+                    raise OSError(
+                        f"rerun --serve-web could not bind ports {self.web_port} and "
+                        f"{self.grpc_port} on {LOOPBACK}"
+                    ) from None
+        raise AssertionError("unreachable")
+
+    def _start_once(self) -> None:
         cmd = [
             str(rerun_binary()),
             "--serve-web",
@@ -135,6 +184,8 @@ class WebServer:
             str(self.grpc_port),
             str(self.path),
         ]
+        self._log.seek(0)
+        self._log.truncate()
         self.proc = subprocess.Popen(
             cmd,
             stdin=subprocess.DEVNULL,
@@ -147,6 +198,8 @@ class WebServer:
             if self.proc.poll() is not None:
                 out = self.output()
                 self.stop()
+                if "in use" in out.lower():
+                    raise _LostPort
                 raise OSError(f"rerun --serve-web exited with code {self.proc.returncode}:\n{out}")
             if time.monotonic() > deadline:
                 out = self.output()
@@ -155,7 +208,6 @@ class WebServer:
                     f"rerun --serve-web did not start in {self.startup_timeout_s:g} s:\n{out}"
                 )
             time.sleep(0.2)
-        return self.url
 
     def output(self, tail: int = 20) -> str:
         """The server's last output lines."""
@@ -179,11 +231,12 @@ class WebServer:
 def serve_web(
     path: str | Path,
     *,
-    web_port: int = 9090,
-    grpc_port: int = 9876,
+    web_port: int | None = None,
+    grpc_port: int | None = None,
     startup_timeout_s: float = 60.0,
 ) -> Iterator[str]:
-    """Serve the web viewer on 127.0.0.1 with ``path`` loaded; yield its URL; always stop it."""
+    """Serve the web viewer on 127.0.0.1 with ``path`` loaded (on free ports where a port is
+    None); yield its URL; always stop it."""
     server = WebServer(
         path, web_port=web_port, grpc_port=grpc_port, startup_timeout_s=startup_timeout_s
     )
@@ -209,13 +262,14 @@ def replay(
     path: str | Path,
     *,
     web: bool = False,
-    web_port: int = 9090,
-    grpc_port: int = 9876,
+    web_port: int | None = None,
+    grpc_port: int | None = None,
     open_browser: bool = False,
     echo: Callable[[str], None] = _echo_stderr,
 ) -> int:
     """Open a saved recording: the native viewer if a display exists, else (or with ``web``) the
-    web viewer on 127.0.0.1, until the viewer exits or Ctrl-C / SIGTERM stops it.
+    web viewer on 127.0.0.1 (``web_port`` / ``grpc_port`` None: free ports), until the viewer
+    exits or Ctrl-C / SIGTERM stops it. The native viewer is always a new one, on a free port.
 
     Returns the viewer's exit code (0 when stopped by Ctrl-C / SIGTERM).
 
@@ -223,8 +277,10 @@ def replay(
     ------
     RecordingError
         For a missing, truncated or non-rrd file (checked before anything starts).
+    PortInUseError
+        If a port given is taken.
     OSError
-        If a port is taken or the viewer does not start.
+        If the viewer does not start.
     """
     p = Path(path)
     validate_recording(p, require_footer=False)
@@ -241,7 +297,9 @@ def replay(
         if not web and has_display():
             echo(f"opening {p} in the rerun viewer (close its window or press Ctrl-C to stop)")
             proc = subprocess.Popen(
-                [str(rerun_binary()), str(p)], stdin=subprocess.DEVNULL, start_new_session=True
+                [str(rerun_binary()), "--new", str(p)],
+                stdin=subprocess.DEVNULL,
+                start_new_session=True,
             )
         else:
             if not web:
@@ -279,10 +337,12 @@ def _in_main_thread() -> bool:
 
 __all__ = [
     "LOOPBACK",
+    "PortInUseError",
     "RecordingError",
     "ViewerError",
     "WebServer",
     "free_port",
+    "free_ports",
     "has_display",
     "replay",
     "serve_web",
