@@ -4,7 +4,7 @@
 
 Each SESSION folder holds ``images/frame-000000.color.png ...``, optionally
 ``masks/frame-000000.mask.png ...`` (255 = tool) and ``landmarks.json``. Without arguments, three
-synthetic sessions are written in that layout to a temporary folder first. The landmarks are
+synthetic sessions are written in that layout to OUT/sessions first. The landmarks are
 tracked (Lucas-Kanade with the tool masks), the model is fit on all but the last session and
 predicts the last one; the recording is saved as OUT/recording.rrd. This is what
 ``tt-viz run A B --test C`` does, written out with the library.
@@ -13,7 +13,6 @@ predicts the last one; the recording is saved as OUT/recording.rrd. This is what
 from __future__ import annotations
 
 import argparse
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -41,7 +40,7 @@ def main() -> None:
     if not folders:
         from tt_viz.synthetic import make_demonstrations, write_session
 
-        root = Path(tempfile.mkdtemp(prefix="endonerf_sessions_"))
+        root = args.out / "sessions"
         for s in make_demonstrations(3, n_frames=60, seed=1):
             folders.append(write_session(s, root / s.name, layout="endonerf", tracks=False))
         print(f"wrote 3 synthetic EndoNeRF-layout sessions to {root}")

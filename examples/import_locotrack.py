@@ -13,13 +13,12 @@ one ``.npz`` and :func:`tt_viz.io.importers.import_tracks` matches them to the s
 
 Run::
 
-    python examples/import_locotrack.py [--out DIR]
+    python examples/import_locotrack.py [--out DIR]   (default: out/example_locotrack)
 """
 
 from __future__ import annotations
 
 import argparse
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -52,9 +51,11 @@ def locotrack_like_output(session, rng: np.random.Generator) -> dict[str, np.nda
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--out", type=Path, default=None, help="folder for the files (default: temp)")
+    ap.add_argument(
+        "--out", type=Path, default=Path("out/example_locotrack"), help="folder for the files"
+    )
     args = ap.parse_args()
-    out = args.out or Path(tempfile.mkdtemp(prefix="import_locotrack_"))
+    out = args.out
     out.mkdir(parents=True, exist_ok=True)
 
     session = make_session(0, config=SceneConfig(n_frames=40))

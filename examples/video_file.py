@@ -6,7 +6,8 @@
    ``landmarks.json`` and masks; :func:`tt_viz.io.session.load_session` finds the video in place of
    ``images/`` (``tt-viz run SESSION`` does the same; ``--video FILE`` names one explicitly). The
    frames are decoded one at a time, never all held in memory. The landmarks are tracked through
-   the decoded video and compared with the scene's exact tracks.
+   the decoded video and compared with the scene's exact tracks. The session is written to a
+   temporary folder, removed at the end.
 2. If ``../shared/data/real`` is present: the real in-vivo clip (stereo side by side; the left
    eye is the left half) is read with :class:`tt_viz.io.frames.VideoFile`, a grid of tissue
    points is tracked forward and back, and the round-trip error is printed.
@@ -43,8 +44,12 @@ def encode(frames, size: tuple[int, int], path: Path, fps: int = 25) -> None:
 
 
 def synthetic_video_session() -> None:
+    with tempfile.TemporaryDirectory(prefix="video_session_") as tmp:  # removed at the end
+        _video_session(Path(tmp))
+
+
+def _video_session(tmp: Path) -> None:
     scene = make_session(3, name="video_session", config=SceneConfig(n_frames=60))
-    tmp = Path(tempfile.mkdtemp(prefix="video_session_"))
     written = write_session(scene, tmp / "written", layout="plain", tracks=False)
     folder = tmp / "video_session"
     folder.mkdir()

@@ -90,7 +90,7 @@ def test_tracks_round_trip_and_select(tmp_path):
     np.testing.assert_array_equal(back.ids, tr.ids)
     sel = back.select(["p2", "p0"])
     np.testing.assert_array_equal(sel.xy, tr.xy[:, [2, 0]])
-    with pytest.raises(InputError, match=r"no track for landmark id\(s\) \['zz'\]"):
+    with pytest.raises(InputError, match=r"no track for landmark id\(s\) zz of"):
         back.select(["zz"])
     assert not list(tmp_path.glob(".*"))  # no temporary file left
 

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from tt_viz.io.errors import InputError
+from tt_viz.io.errors import InputError, npz_error
 
 __all__ = ["Labels", "read_stir_labels", "read_tapvid_labels"]
 
@@ -80,7 +80,7 @@ def _pick(names: Sequence[str], sequence: str | None, source: str) -> str:
     if sequence is None:
         if len(names) == 1:
             return names[0]
-        shown = ", ".join(repr(s) for s in list(names)[:3])
+        shown = ", ".join(repr(str(s)) for s in list(names)[:3])
         raise InputError(
             f"{source}: holds {len(names)} sequences; pick one with --sequence NAME (e.g. {shown})"
         )
@@ -92,9 +92,10 @@ def _pick(names: Sequence[str], sequence: str | None, source: str) -> str:
         return hits[0]
     if hits:
         raise InputError(
-            f"{source}: sequence {sequence!r} is ambiguous ({len(hits)} match, e.g. {hits[0]!r})"
+            f"{source}: sequence {sequence!r} is ambiguous ({len(hits)} match, e.g. "
+            f"{str(hits[0])!r})"
         )
-    shown = ", ".join(repr(s) for s in list(names)[:3])
+    shown = ", ".join(repr(str(s)) for s in list(names)[:3])
     raise InputError(f"{source}: no sequence {sequence!r} (it holds {len(names)}: {shown}, ...)")
 
 
@@ -277,7 +278,7 @@ def _read_npz(path: Path) -> dict[str, Any]:
     except InputError:
         raise
     except (zipfile.BadZipFile, ValueError, OSError, EOFError) as err:
-        raise InputError(f"{source}: not a readable .npz file ({err})") from None
+        raise npz_error(source, err, "a TAP-Vid labels file") from None
 
 
 def _video_size(video: Any, n_frames: int, source: str) -> tuple[int, int]:

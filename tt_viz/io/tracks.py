@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tt_viz.io.atomic import atomic_destination
-from tt_viz.io.errors import InputError
+from tt_viz.io.errors import InputError, npz_error
 
 
 @dataclass(frozen=True)
@@ -96,7 +96,7 @@ class Tracks:
             t, n = np.argwhere(bad)[0]
             raise InputError(
                 f"{source}: 'xy' has {int(bad.sum())} non-finite positions "
-                f"(first: frame {t}, landmark {ids[n]!r})"
+                f"(first: frame {t}, landmark {str(ids[n])!r})"
             )
         if len(set(ids.tolist())) != len(ids):
             raise InputError(f"{source}: 'ids' has duplicates")
@@ -115,7 +115,8 @@ class Tracks:
         missing = [lid for lid in ids if lid not in index]
         if missing:
             raise InputError(
-                f"{source}: no track for landmark id(s) {missing[:5]} of landmarks.json"
+                f"{source}: no track for landmark id(s) {', '.join(map(str, missing[:5]))} of "
+                "landmarks.json"
             )
         order = np.array([index[lid] for lid in ids], dtype=np.intp)
         conf = None if self.confidence is None else self.confidence[:, order]
@@ -165,7 +166,10 @@ def read_tracks(path: str | Path) -> Tracks:
         with np.load(path, allow_pickle=False) as data:
             missing = [k for k in ("xy", "visible", "ids") if k not in data]
             if missing:
-                raise InputError(f"{source}: missing array(s) {missing}")
+                raise InputError(
+                    f"{source}: not a tracks file: it lacks the array(s) {', '.join(missing)} "
+                    "(a tracks.npz holds xy, visible and ids)"
+                )
             xy = np.asarray(data["xy"])
             visible = np.asarray(data["visible"])
             ids = np.asarray(data["ids"])
@@ -175,7 +179,7 @@ def read_tracks(path: str | Path) -> Tracks:
     except (zipfile.BadZipFile, ValueError, OSError) as err:
         if isinstance(err, InputError):
             raise
-        raise InputError(f"{source}: not a readable .npz file ({err})") from None
+        raise npz_error(source, err, "a tracks file") from None
     if not np.issubdtype(xy.dtype, np.number):
         raise InputError(f"{source}: 'xy' must be numeric, got dtype {xy.dtype}")
     if visible.dtype != np.bool_:

@@ -90,7 +90,7 @@ def inspect_recording(path: str | Path) -> dict[str, Any]:
 
     Returns
     -------
-    dict with ``path``, ``size_bytes``, ``application_id``, ``recording_id``, ``blueprints``
+    dict with ``path``, ``kind`` (:func:`recording_kind`), ``size_bytes``, ``application_id``, ``recording_id``, ``blueprints``
     (blueprint stores in the file), ``views`` (kind and origin of each view of the blueprint),
     ``chunks``, ``entities`` (path -> ``rows`` (temporal),
     ``static_rows``, ``archetypes``, ``components``, ``timelines`` (name -> [min, max])),
@@ -173,6 +173,7 @@ def inspect_recording(path: str | Path) -> dict[str, Any]:
     }
     return {
         "path": str(p),
+        "kind": recording_kind(out_entities, metrics),
         "size_bytes": p.stat().st_size,
         "application_id": store.application_id,
         "recording_id": store.recording_id,
@@ -183,6 +184,20 @@ def inspect_recording(path: str | Path) -> dict[str, Any]:
         "timelines": dict(sorted(timelines.items())),
         "metrics": metrics,
     }
+
+
+def recording_kind(entities: dict[str, Any], metrics: dict[str, Any] | None) -> str:
+    """What a recording holds: ``"run"`` (a finished run: its metrics are in it), ``"tissue"``
+    (no tool and no model anywhere: tracks, regions and reference frames only, e.g. from
+    ``examples/real_clip.py``) or ``"unfinished"`` (a run's tool or model without its metrics:
+    the run stopped before the end)."""
+    if metrics:
+        return "run"
+    modelled = any(
+        ep.startswith(f"/{paths.MODEL}/") or "/tool/" in ep or ep.endswith("/tool")
+        for ep in entities
+    )
+    return "unfinished" if modelled else "tissue"
 
 
 def _blueprint_views(reader: RrdReader) -> list[dict[str, str]]:
@@ -302,7 +317,9 @@ def format_summary(summary: dict[str, Any]) -> str:
         lines.append(f"  {ep:<{width}}  {rows}  {arch}  {ranges}".rstrip())
     m = s.get("metrics")
     lines += ["", "metrics"]
-    if not m:
+    if not m and s.get("kind") == "tissue":
+        lines.append("  (none: a tissue-only recording, with no tool and no model)")
+    elif not m:
         lines.append("  (none: the run did not finish)")
     else:
         for split in ("train", "test"):
