@@ -338,3 +338,193 @@ def test_the_renamed_options_keep_their_old_names_for_one_release(session_dirs, 
     assert "warning: --frames is deprecated" in res.output and "use --n-frames" in res.output
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["test"]["frames"] == 12  # the held-out session's 12 frames
+
+
+def test_nan_track_names_the_landmark_without_a_numpy_repr(one_session, tmp_path):
+    with np.load(one_session / "tracks.npz") as d:
+        xy, ids = d["xy"].copy(), d["ids"]
+    xy[3, 2] = np.nan
+    _rewrite_tracks(one_session, xy=xy)
+    res = CliRunner().invoke(main, _run_args(one_session, tmp_path))
+    assert res.exit_code == 2
+    assert f"landmark '{ids[2]}')" in res.stderr and "np.str_" not in res.stderr
+
+
+def test_tracks_file_of_python_objects_is_not_a_tracks_file(one_session, tmp_path):
+    path = _rewrite_tracks(one_session, xy=np.array([[{"x": 1.0}]], dtype=object))
+    _expect_input_error(
+        _run_args(one_session, tmp_path), f"{path}: not a tracks file", "Python objects"
+    )
+    res = CliRunner().invoke(main, _run_args(one_session, tmp_path))
+    assert "allow_pickle" not in res.output and not (tmp_path / "out").exists()
+
+
+# --- errors the model and its selection raise: exit 2, one line, in the command line's terms ----
+
+
+def test_fewer_training_frames_than_components(one_session, tmp_path):
+    # 12 frames, 5 held out: 7 training frames for the 8 components of --no-select's default.
+    args = _run_args(one_session, tmp_path, "--no-select")
+    args[args.index("--test-frames") + 1] = "5"
+    _expect_input_error(
+        args, "7 training frames with the tool seen are fewer than --components 8", "smaller"
+    )
+    assert not (tmp_path / "out").exists()
+    _expect_input_error([*args, "--components", "9"], "fewer than --components 9")
+
+
+def test_too_few_frames_for_model_selection_says_how_to_go_on(one_session, tmp_path):
+    args = _run_args(one_session, tmp_path)
+    args[args.index("--test-frames") + 1] = "5"
+    _expect_input_error(
+        args, "session broken: model selection on one session needs 10", "--no-select"
+    )
+    assert not (tmp_path / "out").exists()
+
+
+def test_training_frames_at_one_time_name_the_session(one_session, tmp_path):
+    args = _run_args(one_session, tmp_path, "--no-select", "--components", "1")
+    args[args.index("--test-frames") + 1] = "11"  # one training frame left
+    _expect_input_error(args, "session broken:", "all lie at one time")
+    assert not (tmp_path / "out").exists()
+
+
+# --- sessions with one folder name ----------------------------------------------------------
+
+
+def test_same_named_session_folders_are_named_by_their_paths(scenes, tmp_path):
+    a, b, c = (
+        write_session(s, tmp_path / day / "s1", layout="plain", image_format="jpg")
+        for s, day in zip(scenes[:3], ("day1", "day2", "day3"), strict=True)
+    )
+    out = tmp_path / "out"
+    args = ["run", str(a), str(b), "--test", str(c), "--use-tracks", "--no-select"]
+    res = _run([*args, "--components", "3", "--out", str(out), "-q"])
+    assert res.exit_code == 0, res.output
+    _, rows = _read_csv(out / "predictions.csv")
+    assert sorted({r[0] for r in rows}) == ["day1/s1", "day2/s1", "day3/s1"]
+    for day, scene in zip(("day1", "day2", "day3"), scenes[:3], strict=True):
+        tr = read_tracks(out / "tracks" / day / "s1.npz")
+        np.testing.assert_allclose(tr.xy, scene.tracks.xy)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert sorted(metrics["sessions"]) == ["day1/s1", "day2/s1", "day3/s1"]
+    _expect_input_error(
+        ["run", str(a), str(a.parent / ".." / "day1" / "s1"), "--test-frames", "3"],
+        "session folder given twice",
+    )
+
+
+# --- a failed run leaves its output folder as it was -----------------------------------------
+
+
+def _tree(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def _truncate_frame(session: Path, name: str = "000005.png") -> Path:
+    path = session / "images" / name
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    return path
+
+
+def _run_module(args: list[str], cwd: Path):
+    """``python -m tt_viz ARGS`` as a user runs it: stdout and stderr as the terminal gets them
+    (the image and video decoders' own C-level messages included)."""
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    return subprocess.run(
+        [sys.executable, "-m", "tt_viz", *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+@pytest.mark.parametrize("name", ["000005.png", "000005.jpg"])
+def test_truncated_frame_one_line_and_nothing_left(tmp_path, name):
+    s = make_session(11, name="cut", config=SceneConfig(n_frames=12))
+    fmt = name.rsplit(".", 1)[1]
+    session = write_session(s, tmp_path / "cut", layout="plain", image_format=fmt)
+    path = _truncate_frame(session, name)
+    args = ["run", "cut", "--test-frames", "3", "--no-select", "--components", "2"]
+    # A new output folder: not there afterwards.
+    proc = _run_module([*args, "--out", "new", "-q"], cwd=tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr.splitlines() == [
+        f"Error: {path.relative_to(tmp_path)}: truncated image (the file ends before the image "
+        "does)"
+    ]
+    assert proc.stdout == ""
+    assert not (tmp_path / "new").exists()
+    # A folder with an earlier run's outputs (and a file of the user's): left exactly as it was.
+    earlier = tmp_path / "earlier"
+    (earlier / "tracks").mkdir(parents=True)
+    (earlier / "predictions.csv").write_text("session,frame\nold,0\n")
+    (earlier / "tracks" / "old.npz").write_bytes(b"old tracks")
+    (earlier / "notes.txt").write_text("mine")
+    before = _tree(earlier)
+    proc = _run_module([*args, "--out", "earlier", "-q"], cwd=tmp_path)
+    assert proc.returncode == 2 and len(proc.stderr.splitlines()) == 1, proc.stderr
+    assert _tree(earlier) == before
+    assert sorted(p.name for p in earlier.iterdir()) == ["notes.txt", "predictions.csv", "tracks"]
+
+
+# --- the summary on stdout, progress on stderr, one command to paste ------------------------
+
+
+def test_summary_on_stdout_with_the_command_that_opens_the_recording(session_dirs, tmp_path):
+    import shlex
+
+    out = tmp_path / "my runs" / "it's here"
+    args = ["run", str(session_dirs[0]), "--test-frames", "8", "--use-tracks", "--no-select"]
+    args += ["--components", "4", "--out", str(out)]
+    res = CliRunner().invoke(main, [*args, "-q"])
+    assert res.exit_code == 0, res.output
+    assert res.stderr == ""  # -q: no progress, no status
+    lines = res.stdout.splitlines()
+    assert lines[0] == "tt-viz: done" and "test/train position error" in res.stdout
+    assert f"  recording    {out / 'recording.rrd'}" in lines
+    opens = [ln for ln in lines if "open it with" in ln]
+    assert len(opens) == 1 and lines[-1] == opens[0]
+    command = shlex.split(opens[0].split(":", 1)[1])
+    assert command == ["tt-viz", "replay", str(out / "recording.rrd")]
+    loud = CliRunner().invoke(main, args)
+    assert loud.exit_code == 0 and loud.stdout == res.stdout
+    assert "tt-viz: done" not in loud.stderr
+
+
+def test_the_command_to_paste_is_how_tt_viz_was_started(tmp_path, monkeypatch):
+    from tt_viz.cli import command_name
+
+    script = tmp_path / "venv" / "bin" / "tt-viz"
+    script.parent.mkdir(parents=True)
+    script.write_text("#!/bin/sh\n")
+    script.chmod(0o755)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("PATH", "/nonexistent")
+    assert command_name("venv/bin/tt-viz") == "venv/bin/tt-viz"  # as typed
+    assert command_name(str(tmp_path / "my venv" / "tt-viz")) == shlex_quote(
+        str(tmp_path / "my venv" / "tt-viz")
+    )
+    monkeypatch.setenv("PATH", str(script.parent))
+    assert command_name(str(script)) == "tt-viz"  # on PATH under that name
+    assert command_name("/somewhere/tt_viz/__main__.py").endswith(" -m tt_viz")
+    assert command_name("-c") == "tt-viz"
+
+
+def shlex_quote(s: str) -> str:
+    import shlex
+
+    return shlex.quote(s)
+
+
+def test_python_m_tt_viz_runs_the_command_line(tmp_path):
+    proc = _run_module(["--help"], cwd=tmp_path)
+    assert proc.returncode == 0 and "Usage: tt-viz" in proc.stdout

@@ -8,7 +8,7 @@ from tt_viz.io import InputError, Tracks, read_landmarks, read_tracks, write_lan
 from tt_viz.io.frames import ImageFolder, frame_number
 from tt_viz.io.landmarks import Annotation, Landmark
 from tt_viz.io.outputs import PREDICTION_COLUMNS, prediction_rows, write_predictions
-from tt_viz.io.session import load_session
+from tt_viz.io.session import load_session, session_names
 
 DOC = {
     "version": 1,
@@ -98,7 +98,7 @@ def test_tracks_round_trip_and_select(tmp_path):
 @pytest.mark.parametrize(
     ("arrays", "message"),
     [
-        ({"xy": np.zeros((4, 3)), "visible": np.ones((4, 3), bool)}, "missing"),
+        ({"xy": np.zeros((4, 3)), "visible": np.ones((4, 3), bool)}, "lacks the array.s. ids"),
         (
             {"xy": np.zeros((4, 3)), "visible": np.ones((4, 3), bool), "ids": np.array(["a"] * 3)},
             r"shape \(T, N, 2\)",
@@ -130,15 +130,45 @@ def test_tracks_round_trip_and_select(tmp_path):
     ],
 )
 def test_tracks_errors(tmp_path, arrays, message):
-    if "ids" not in arrays and message != "missing":
+    if "ids" not in arrays and "lacks" not in message:
         arrays["ids"] = np.array(["a", "b", "c"])
     path = tmp_path / "tracks.npz"
     np.savez(path, **arrays)
     with pytest.raises(InputError, match=message):
         read_tracks(path)
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
-    with pytest.raises(InputError, match="not a readable"):
+    with pytest.raises(
+        InputError, match=r"not a tracks file \(not a readable .npz archive: neither a zip"
+    ):
         read_tracks(tmp_path / "bad.npz")
+
+
+def test_tracks_file_of_python_objects_is_not_a_tracks_file(tmp_path):
+    path = tmp_path / "objects.npz"
+    arrays = {"visible": np.ones((2, 1), bool), "ids": np.array(["a"])}
+    np.savez(path, xy=np.array([[{"x": 1}], [{"x": 2}]], dtype=object), **arrays)
+    with pytest.raises(InputError) as err:
+        read_tracks(path)
+    assert str(err.value) == (
+        f"{path}: not a tracks file: its arrays hold Python objects, not numbers"
+    )  # and no advice to unpickle it
+    np.savez(path, positions=np.zeros((2, 1, 2)))
+    with pytest.raises(InputError, match=r"not a tracks file: it lacks the array\(s\) xy, visible"):
+        read_tracks(path)
+
+
+def test_track_errors_name_landmarks_as_text_not_numpy_reprs(tmp_path):
+    path = tmp_path / "tracks.npz"
+    xy = np.zeros((3, 2, 2))
+    xy[1, 1] = np.nan
+    np.savez(path, xy=xy, visible=np.ones((3, 2), bool), ids=np.array(["p0", "tissue_0_4"]))
+    with pytest.raises(InputError) as err:
+        read_tracks(path)
+    assert str(err.value).endswith("(first: frame 1, landmark 'tissue_0_4')")
+    ok = Tracks(np.zeros((3, 2, 2)), np.ones((3, 2), bool), np.array(["p0", "p1"]))
+    with pytest.raises(InputError) as err:
+        ok.select(np.array(["p0", "zz", "yy"]))
+    assert "id(s) zz, yy of landmarks.json" in str(err.value) and "np.str_" not in str(err.value)
 
 
 def test_tracks_confidence_round_trip_select_and_default(tmp_path):
@@ -220,6 +250,29 @@ def test_session_endonerf_and_plain_layouts(tmp_path):
     plain = _session(tmp_path / "plain", ["000000.png", "000001.jpg"])
     s2 = load_session(plain)
     assert s2.n_frames == 2 and s2.mask_paths is None and s2.tracks_path is None
+
+
+def test_session_names_by_the_shortest_distinct_end_of_their_paths(tmp_path):
+    paths = [tmp_path / "day1" / "s1", tmp_path / "day2" / "s1", tmp_path / "day2" / "s2"]
+    assert session_names(paths) == ["day1/s1", "day2/s1", "s2"]
+    deep = [tmp_path / "a" / "x" / "s", tmp_path / "b" / "x" / "s"]
+    assert session_names(deep) == ["a/x/s", "b/x/s"]
+    assert session_names([tmp_path / "only"]) == ["only"]
+    with pytest.raises(InputError, match="given twice"):
+        session_names([tmp_path / "s1", tmp_path / "x" / ".." / "s1"])
+
+
+@pytest.mark.parametrize("suffix", [".png", ".jpg"])
+def test_truncated_frame_is_refused_before_decoding(tmp_path, suffix):
+    folder = _session(tmp_path / "s", ["000000" + suffix, "000001" + suffix])
+    path = folder / "images" / ("000001" + suffix)
+    whole = path.read_bytes()
+    frames = load_session(folder).frames
+    assert frames.read(1).shape == (48, 64, 3)
+    path.write_bytes(whole[: len(whole) // 2])
+    with pytest.raises(InputError) as err:
+        frames.read(1)
+    assert str(err.value) == f"{path}: truncated image (the file ends before the image does)"
 
 
 def test_session_errors(tmp_path):

@@ -10,6 +10,9 @@ class InputError(ValueError):
 def npz_error(source: str, err: Exception, what: str) -> InputError:
     """The error for a file numpy could not read as an ``.npz`` of plain arrays, saying which
     kind of file (``what``, e.g. ``"a tracks file"``) it is not."""
-    if "allow_pickle" in str(err):  # numpy's refusal of object arrays
+    message = str(err)
+    if "Object arrays cannot be loaded" in message:
         return InputError(f"{source}: not {what}: its arrays hold Python objects, not numbers")
-    return InputError(f"{source}: not {what} (not a readable .npz archive: {err})")
+    if "allow_pickle" in message:  # numpy read neither a zip nor an .npy header: not .npz
+        message = "neither a zip archive nor an .npy array"
+    return InputError(f"{source}: not {what} (not a readable .npz archive: {message})")

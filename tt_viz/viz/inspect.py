@@ -90,9 +90,9 @@ def inspect_recording(path: str | Path) -> dict[str, Any]:
 
     Returns
     -------
-    dict with ``path``, ``kind`` (:func:`recording_kind`), ``size_bytes``, ``application_id``, ``recording_id``, ``blueprints``
-    (blueprint stores in the file), ``views`` (kind and origin of each view of the blueprint),
-    ``chunks``, ``entities`` (path -> ``rows`` (temporal),
+    dict with ``path``, ``kind`` (:func:`recording_kind`), ``size_bytes``, ``application_id``,
+    ``recording_id``, ``blueprints`` (blueprint stores in the file), ``views`` (kind and origin
+    of each view of the blueprint), ``chunks``, ``entities`` (path -> ``rows`` (temporal),
     ``static_rows``, ``archetypes``, ``components``, ``timelines`` (name -> [min, max])),
     ``timelines`` (name -> ``{"min", "max", "rows"}``) and ``metrics`` (the run's metrics from
     ``run/metrics``, or None).
