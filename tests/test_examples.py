@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -16,14 +17,20 @@ pytestmark = pytest.mark.slow  # the example scripts, each run as a user would r
 
 
 def _run(script: str, *args: str, cwd: Path) -> str:
+    """Run an example in ``cwd`` with a temporary folder of its own, which it must leave empty."""
+    tmp = cwd.parent / f"{cwd.name}.tmpdir"
+    tmp.mkdir()
     proc = subprocess.run(
         [sys.executable, str(EXAMPLES / script), *args],
         cwd=cwd,
         capture_output=True,
         text=True,
         timeout=600,
+        env={**os.environ, "TMPDIR": str(tmp)},
     )
     assert proc.returncode == 0, proc.stderr
+    assert not list(tmp.iterdir()), f"{script} left {list(tmp.iterdir())} in its temporary folder"
+    tmp.rmdir()
     return proc.stdout
 
 
@@ -42,6 +49,9 @@ def test_endonerf_session(tmp_path):
     out = _run("endonerf_session.py", "--out", str(tmp_path / "out"), cwd=tmp_path)
     assert "test: 60 frames" in out
     assert (tmp_path / "out" / "recording.rrd").stat().st_size > 100_000
+    # The synthetic sessions it made are under the folder named, and nothing is elsewhere.
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    assert len([p for p in (tmp_path / "out" / "sessions").iterdir() if p.is_dir()]) == 3
 
 
 def test_import_locotrack(tmp_path):
@@ -52,11 +62,13 @@ def test_import_locotrack(tmp_path):
     assert tracks.xy.shape[:2] == (40, 35)
     assert _number_after(out, "against the ground truth: median") < 0.5
     assert "visibility agrees 100.0%" in out
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["locotrack_output.npz", "tracks.npz"]
 
 
 def test_video_file(tmp_path):
-    out = _run("video_file.py", cwd=tmp_path)
+    out = _run("video_file.py", cwd=tmp_path)  # its session folder is removed at the end
     assert _number_after(out, "median error") < 1.0
+    assert not list(tmp_path.iterdir())
     if not (REAL / "surgt_in_vivo_stereo_10f.mp4").is_file():
         assert "skipping the real clip" in out
         pytest.skip(
@@ -95,6 +107,18 @@ def test_real_clip_recording(tmp_path):
     video = entities["/sessions/surgt_in_vivo/video"]
     assert "VideoFrameReference" in video["archetypes"] and video["rows"] == 10
     assert entities["/sessions/surgt_in_vivo/video/regions/auto_2"]["rows"] == 10
+    # A finished tissue-only recording, not an unfinished run.
+    assert summary["kind"] == "tissue" and summary["metrics"] is None
+    proc = subprocess.run(
+        [sys.executable, "-m", "tt_viz", "inspect", str(tmp_path / "real.rrd")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "PYTHONPATH": str(EXAMPLES.parent)},
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "(none: a tissue-only recording, with no tool and no model)" in proc.stdout
+    assert "did not finish" not in proc.stdout
 
 
 def test_real_texture_sequences(tmp_path):

@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+import urllib.parse
 import urllib.request
 import warnings
 from pathlib import Path
@@ -269,3 +270,96 @@ def test_spawn_without_display_is_a_clear_error(monkeypatch, tmp_path):
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     with pytest.raises(ViewerError, match="no display"):
         open_recording(spawn=True, save=tmp_path / "x.rrd")
+
+
+def _start_cli_replay(path: Path, *args: str) -> subprocess.Popen:
+    """``tt-viz replay PATH --web ARGS`` in a process of its own (no display)."""
+    code = "from tt_viz.cli import main; main()"
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    return subprocess.Popen(
+        [sys.executable, "-c", code, "replay", str(path), "--web", *args],
+        stderr=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        text=True,
+        env=env,
+    )
+
+
+def _served_url(proc: subprocess.Popen, timeout_s: float = 60.0) -> str:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        assert line, f"replay ended early (exit {proc.poll()})"
+        if "open http://127.0.0.1:" in line:
+            return line.rsplit("open ", 1)[1].strip()
+    raise AssertionError("no URL printed")
+
+
+def test_two_replays_at_once_serve_on_free_ports(small_rrd):
+    first = _start_cli_replay(small_rrd)
+    second = _start_cli_replay(small_rrd)
+    ports: list[tuple[int, int]] = []
+    try:
+        urls = [_served_url(first), _served_url(second)]
+        for url in urls:
+            parsed = urllib.parse.urlsplit(url)
+            grpc = urllib.parse.unquote(urllib.parse.parse_qs(parsed.query)["url"][0])
+            ports.append((parsed.port, urllib.parse.urlsplit(grpc).port))
+        assert len({p for pair in ports for p in pair}) == 4  # four distinct ports
+        for web, grpc in ports:
+            assert _listeners(web) == {"0100007F"} and _listeners(grpc) == {"0100007F"}
+            with urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=10) as resp:
+                assert resp.status == 200 and b"<html" in resp.read(4096).lower()
+        for proc in (first, second):
+            os.kill(proc.pid, signal.SIGTERM)
+            assert proc.wait(timeout=20) == 0
+    finally:
+        for proc in (first, second):
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    _wait_gone(small_rrd, tuple(p for pair in ports for p in pair))
+
+
+def test_replay_on_a_taken_port_is_one_line_exit_2(small_rrd):
+    web, grpc = free_port(), free_port()
+    with serve_web(small_rrd, web_port=web, grpc_port=grpc):
+        for option, port in (("--port", web), ("--grpc-port", grpc)):
+            proc = _start_cli_replay(small_rrd, option, str(port))
+            _, err = proc.communicate(timeout=60)
+            assert proc.returncode == 2
+            assert err.splitlines() == [
+                f"Error: port {port} on 127.0.0.1 is already in use; choose another with "
+                f"{option}, or leave {option} out for a free one"
+            ]
+    _wait_gone(small_rrd, (web, grpc), timeout_s=5.0)
+
+
+def test_replay_of_a_broken_file_is_one_line_exit_2(tmp_path):
+    text = tmp_path / "text.rrd"
+    text.write_text("not a recording")
+    proc = _start_cli_replay(text)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2
+    assert err.splitlines() == [
+        f"Error: {text}: not a rerun .rrd file (it does not start with an RRF header)"
+    ]
+
+
+def test_inspect_tells_a_tissue_only_recording_from_an_unfinished_run(small_rrd):
+    from tt_viz.viz import format_summary
+    from tt_viz.viz.inspect import recording_kind
+
+    tissue = {"/sessions/s/video/landmarks": {}, "/sessions/s/video/regions/r0": {}}
+    unfinished = {**tissue, "/sessions/s/video/tool/observed": {}}
+    modelled = {**tissue, "/model/tissue/components": {}}
+    assert recording_kind(tissue, None) == "tissue"
+    assert recording_kind(unfinished, None) == "unfinished"
+    assert recording_kind(modelled, None) == "unfinished"
+    assert recording_kind(unfinished, {"train": {}}) == "run"
+    summary = inspect_recording(small_rrd)  # one entity, /points: no tool, no model
+    assert summary["kind"] == "tissue"
+    text = format_summary(summary)
+    assert text.endswith("metrics\n  (none: a tissue-only recording, with no tool and no model)")
+    text = format_summary({**summary, "kind": "unfinished"})
+    assert text.endswith("metrics\n  (none: the run did not finish)")
