@@ -669,7 +669,8 @@ def replay(file: Path, web: bool, web_port: int | None, grpc_port: int | None) -
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
 def inspect(file: Path, as_json: bool) -> None:
-    """Headless summary of a recording: entities, row counts, timelines, metrics."""
+    """Headless summary of a recording: entities, row counts, timelines, metrics (or whether it
+    is a tissue-only recording or an unfinished run)."""
     from tt_viz.viz import RecordingError, format_summary, inspect_recording
 
     try:
