@@ -501,7 +501,7 @@ def test_summary_on_stdout_with_the_command_that_opens_the_recording(session_dir
 
 
 def test_the_command_to_paste_is_how_tt_viz_was_started(tmp_path, monkeypatch):
-    from tt_viz.cli import command_name
+    from tt_viz.runner import command_to_paste as command_name
 
     script = tmp_path / "venv" / "bin" / "tt-viz"
     script.parent.mkdir(parents=True)

@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import shlex
-import shutil
 import sys
 from pathlib import Path
 
@@ -18,36 +16,15 @@ from tt_viz.io.errors import InputError
 from tt_viz.io.tracks import write_tracks
 from tt_viz.pipeline import SessionInput, Settings
 from tt_viz.report import json_safe
-from tt_viz.runner import execute, model_and_selection
+from tt_viz.runner import command_to_paste, execute, model_and_selection
 from tt_viz.selection import ModelSelection, SelectionError
 
 QUIET_HELP = "No progress or status lines on stderr (the summary still goes to stdout)."
 
 
-def _shown(path: str) -> str:
-    """``path`` relative to the working folder when it lies inside it, shell-quoted."""
-    p = Path(path)
-    try:
-        p = p.relative_to(Path.cwd())
-    except ValueError:
-        pass
-    return shlex.quote(str(p))
-
-
-def command_name(argv0: str | None = None) -> str:
-    """How this process was started, as a command to paste: ``tt-viz`` when that name on PATH
-    is this program, the script's path as it was typed otherwise (``.venv/bin/tt-viz``), and
-    ``PYTHON -m tt_viz`` when run as a module."""
-    arg = sys.argv[0] if argv0 is None else argv0
-    prog = Path(arg)
-    if prog.parent.name == "tt_viz" and prog.name in ("__main__.py", "cli.py"):
-        return f"{_shown(sys.executable)} -m tt_viz"
-    if prog.name in ("tt-viz", "tt-viz.exe"):
-        found = shutil.which("tt-viz")
-        if found is not None and prog.exists() and os.path.samefile(found, prog):
-            return "tt-viz"
-        return shlex.quote(arg)
-    return "tt-viz"
+def command_name() -> str:
+    """How this process was started, as a command to paste (:func:`runner.command_to_paste`)."""
+    return command_to_paste(sys.argv[0] if sys.argv else "")
 
 
 class _Echo:

@@ -7,6 +7,7 @@ fails). Click-free: :mod:`tt_viz.cli` parses the options and calls :func:`execut
 from __future__ import annotations
 
 import contextlib
+import os
 import shlex
 import shutil
 import sys
@@ -64,6 +65,32 @@ def model_and_selection(
     else:
         grid["fixed_scale"] = scale
     return model, ModelSelection(**grid)
+
+
+def _shown(path: str) -> str:
+    """``path`` relative to the working folder when it lies inside it, shell-quoted."""
+    p = Path(path)
+    try:
+        p = p.relative_to(Path.cwd())
+    except ValueError:
+        pass
+    return shlex.quote(str(p))
+
+
+def command_to_paste(argv0: str) -> str:
+    """The command that starts tt-viz the way ``argv0`` (a process's ``sys.argv[0]``) did:
+    ``tt-viz`` when that name on PATH is this program, the script's path as it was typed
+    otherwise (``.venv/bin/tt-viz``), ``PYTHON -m tt_viz`` when run as a module; shell-quoted."""
+    arg = argv0
+    prog = Path(arg)
+    if prog.parent.name == "tt_viz" and prog.name in ("__main__.py", "cli.py"):
+        return f"{_shown(sys.executable)} -m tt_viz"
+    if prog.name in ("tt-viz", "tt-viz.exe"):
+        found = shutil.which("tt-viz")
+        if found is not None and prog.exists() and os.path.samefile(found, prog):
+            return "tt-viz"
+        return shlex.quote(arg)
+    return "tt-viz"
 
 
 class RunFolder:
