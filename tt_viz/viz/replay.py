@@ -269,7 +269,8 @@ def replay(
 ) -> int:
     """Open a saved recording: the native viewer if a display exists, else (or with ``web``) the
     web viewer on 127.0.0.1 (``web_port`` / ``grpc_port`` None: free ports), until the viewer
-    exits or Ctrl-C / SIGTERM stops it. The native viewer is always a new one, on a free port.
+    exits or Ctrl-C / SIGTERM stops it. The native viewer is always a new one, its own server on
+    127.0.0.1 (port 9876, or a free one when that is taken).
 
     Returns the viewer's exit code (0 when stopped by Ctrl-C / SIGTERM).
 
@@ -297,7 +298,7 @@ def replay(
         if not web and has_display():
             echo(f"opening {p} in the rerun viewer (close its window or press Ctrl-C to stop)")
             proc = subprocess.Popen(
-                [str(rerun_binary()), "--new", str(p)],
+                [str(rerun_binary()), "--bind", LOOPBACK, "--new", str(p)],
                 stdin=subprocess.DEVNULL,
                 start_new_session=True,
             )
