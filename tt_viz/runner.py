@@ -288,9 +288,9 @@ def execute(
         observer.close()
         observer = None
         write_run_outputs(folder.tmp, result)
+        if save is not None:  # before the commit: a save that fails leaves ``out`` as it was
+            atomic_copy(folder.tmp / "recording.rrd", save)
         folder.commit()
-        if save is not None:
-            atomic_copy(out / "recording.rrd", save)
     except BaseException:
         if observer is not None:
             _drop_video_errors(observer)
