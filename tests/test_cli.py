@@ -528,3 +528,17 @@ def shlex_quote(s: str) -> str:
 def test_python_m_tt_viz_runs_the_command_line(tmp_path):
     proc = _run_module(["--help"], cwd=tmp_path)
     assert proc.returncode == 0 and "Usage: tt-viz" in proc.stdout
+
+
+def test_unwritable_out_or_save_is_one_line_and_leaves_nothing(session_dirs, tmp_path):
+    blocker = tmp_path / "a file"
+    blocker.write_text("not a folder")
+    args = ["run", str(session_dirs[0]), "--test-frames", "8", "--use-tracks", "--no-select"]
+    args += ["--components", "4", "-q"]
+    _expect_input_error([*args, "--out", str(blocker / "out")], str(blocker), "cannot write")
+    out = tmp_path / "out"
+    _expect_input_error(
+        [*args, "--out", str(out), "--save", str(blocker / "run.rrd")], "cannot write"
+    )
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a file"]

@@ -170,6 +170,9 @@ def _execute(
         )
     except ValueError as err:  # InputError included: the sessions or options given
         _fail_on_input(err)
+    except OSError as err:  # e.g. an --out or --save that cannot be written
+        where = f"{err.filename}: " if err.filename else ""
+        _fail_on_input(f"{where}cannot write ({err.strerror or err})")
 
 
 def _fail_on_input(err: Exception | str) -> None:
