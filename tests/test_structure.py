@@ -8,7 +8,7 @@ file, inside functions and ``if TYPE_CHECKING:`` blocks too, and ``importlib.imp
 The rules, as checked:
 
 1. ``rerun`` and ``rerun.*`` are imported only by modules under ``tt_viz/viz/``.
-2. ``click`` (and ``click.*``) is imported only by ``tt_viz/cli.py``.
+2. ``click`` (and ``click.*``) is imported only by the command-line package ``tt_viz/cli/``.
 3. The graph of imports between ``tt_viz`` modules has no cycle. An edge goes from the importing
    module to the most specific module the statement names: ``from tt_viz.a import b`` points to
    ``tt_viz.a.b`` when that is a module, otherwise to ``tt_viz.a`` (its ``__init__.py``);
@@ -278,8 +278,8 @@ def test_rerun_only_under_viz():
 
 
 def test_click_only_in_cli():
-    found = foreign_imports(PACKAGE, "click", lambda rel: rel == "tt_viz/cli.py")
-    assert not found, "click imported outside tt_viz/cli.py:\n" + "\n".join(found)
+    found = foreign_imports(PACKAGE, "click", lambda rel: rel.startswith("tt_viz/cli/"))
+    assert not found, "click imported outside tt_viz/cli/:\n" + "\n".join(found)
 
 
 def test_no_import_cycle():

@@ -6,6 +6,9 @@ fails). Click-free: :mod:`tt_viz.cli` parses the options and calls :func:`execut
 
 from __future__ import annotations
 
+import contextlib
+import os
+import shlex
 import shutil
 import sys
 import tempfile
@@ -31,7 +34,7 @@ from tt_viz.selection import ModelSelection
 from tt_viz.tracking.base import PointTracker
 
 Echo = Callable[[str], object]
-"""Where status lines go (the CLI's stderr, or nowhere with ``--quiet``)."""
+"""Where a line of text goes (the CLI: the summary to stdout)."""
 
 
 def model_and_selection(
@@ -65,6 +68,32 @@ def model_and_selection(
     return model, ModelSelection(**grid)
 
 
+def _shown(path: str) -> str:
+    """``path`` relative to the working folder when it lies inside it, shell-quoted."""
+    p = Path(path)
+    try:
+        p = p.relative_to(Path.cwd())
+    except ValueError:
+        pass
+    return shlex.quote(str(p))
+
+
+def command_to_paste(argv0: str) -> str:
+    """The command that starts tt-viz the way ``argv0`` (a process's ``sys.argv[0]``) did:
+    ``tt-viz`` when that name on PATH is this program, the script's path as it was typed
+    otherwise (``.venv/bin/tt-viz``), ``PYTHON -m tt_viz`` when run as a module; shell-quoted."""
+    arg = argv0
+    prog = Path(arg)
+    if prog.parent.name == "tt_viz" and prog.name in ("__main__.py", "cli.py"):
+        return f"{_shown(sys.executable)} -m tt_viz"
+    if prog.name in ("tt-viz", "tt-viz.exe"):
+        found = shutil.which("tt-viz")
+        if found is not None and prog.exists() and os.path.samefile(found, prog):
+            return "tt-viz"
+        return shlex.quote(arg)
+    return "tt-viz"
+
+
 class RunFolder:
     """Collects a run's files in a hidden temporary folder inside ``out`` and moves them into
     ``out`` at :meth:`commit`; :meth:`discard` removes them (and ``out`` itself when the run
@@ -79,8 +108,8 @@ class RunFolder:
     def commit(self) -> None:
         # tracks/ holds exactly this run's sessions: drop those an earlier run left there.
         if (self.tmp / "tracks").is_dir() and (self.out / "tracks").is_dir():
-            for stale in (self.out / "tracks").glob("*.npz"):
-                if not (self.tmp / "tracks" / stale.name).exists():
+            for stale in (self.out / "tracks").rglob("*.npz"):
+                if not (self.tmp / stale.relative_to(self.out)).exists():
                     stale.unlink()
         for item in sorted(self.tmp.rglob("*")):
             if item.is_file():
@@ -124,10 +153,14 @@ def write_run_outputs(folder: Path, result: RunResult) -> None:
     write_metrics(folder / "metrics.json", result.metrics)
 
 
-def summary_text(result: RunResult, out: Path, extra_rrd: Path | None) -> str:
-    """The run summary for the terminal, then where the outputs are."""
+def summary_text(
+    result: RunResult, out: Path, extra_rrd: Path | None, command: str = "tt-viz"
+) -> str:
+    """The run summary for the terminal, then where the outputs are and the one command (with
+    ``command``, the way tt-viz was started, and shell-quoted paths) that opens the recording."""
     m = result.metrics
-    lines = ["", "tt-viz: done", "", *summary_lines(result, markdown=False)]
+    rrd = out / "recording.rrd"
+    lines = ["tt-viz: done", "", *summary_lines(result, markdown=False)]
     lines += [
         "",
         f"  predictions  {out / 'predictions.csv'}",
@@ -138,15 +171,11 @@ def summary_text(result: RunResult, out: Path, extra_rrd: Path | None) -> str:
         ),
         f"  metrics      {out / 'metrics.json'}",
         f"  tracks       {out / 'tracks'}/",
-        f"  recording    {out / 'recording.rrd'}",
+        f"  recording    {rrd}",
     ]
     if extra_rrd is not None:
         lines.append(f"               {extra_rrd}")
-    lines += [
-        "",
-        f"  open it with:  tt-viz replay {out / 'recording.rrd'}   (add --web headless)",
-        "",
-    ]
+    lines += ["", f"open it with: {command} replay {shlex.quote(str(rrd))}"]
     return "\n".join(lines)
 
 
@@ -206,6 +235,15 @@ def _open_observer(
     )
 
 
+def _drop_video_errors(observer: Observer) -> None:
+    """Collect a failed run's video encoding errors unreported: a frame that failed the video
+    encoder failed the run too, which reports it once."""
+    wait = getattr(observer, "wait_for_video", None)
+    if wait is not None:
+        with contextlib.suppress(Exception):
+            wait()
+
+
 def execute(
     sessions: list[SessionInput],
     model: ToolTissueModel,
@@ -220,9 +258,12 @@ def execute(
     track: bool = False,
     selection: ModelSelection | None = None,
     point_tracker: PointTracker | None = None,
+    command: str = "tt-viz",
 ) -> RunResult:
     """Run the pipeline on ``sessions`` into ``out`` (the recording as ``out/recording.rrd``,
-    copied to ``save`` too), then print the summary with ``echo``.
+    copied to ``save`` too), then print the summary with ``echo`` (``command``: how to start
+    tt-viz, for the line that says how to open the recording). Progress bars go to stderr,
+    hidden with ``quiet``.
 
     Raises
     ------
@@ -253,13 +294,14 @@ def execute(
         observer.close()
         observer = None
         write_run_outputs(folder.tmp, result)
+        if save is not None:  # before the commit: a save that fails leaves ``out`` as it was
+            atomic_copy(folder.tmp / "recording.rrd", save)
         folder.commit()
-        if save is not None:
-            atomic_copy(out / "recording.rrd", save)
     except BaseException:
         if observer is not None:
+            _drop_video_errors(observer)
             observer.close()
         folder.discard()
         raise
-    echo(summary_text(result, out, save))
+    echo(summary_text(result, out, save, command))
     return result

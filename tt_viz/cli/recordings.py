@@ -1,0 +1,104 @@
+"""``tt-viz replay``, ``inspect`` and ``compare``: recordings opened, read and compared."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from tt_viz.cli.options import (
+    fail_on_input,
+    main,
+)
+from tt_viz.report import json_safe
+
+
+@main.command()
+@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--web", is_flag=True, help="Serve the web viewer on 127.0.0.1 instead.")
+@click.option(
+    "--port",
+    "web_port",
+    type=click.IntRange(1, 65535),
+    default=None,
+    help="Web viewer (HTTP) port, with --web [default: a free port].",
+)
+@click.option(
+    "--grpc-port",
+    type=click.IntRange(1, 65535),
+    default=None,
+    help="The recording's gRPC port the web viewer reads from, with --web [default: a free port].",
+)
+def replay(file: Path, web: bool, web_port: int | None, grpc_port: int | None) -> None:
+    """Open a saved recording in the rerun viewer (the web viewer on 127.0.0.1 with --web or
+    without a display; the URL is printed; Ctrl-C stops it). Several replays can run at once."""
+    from tt_viz.viz import RecordingError
+    from tt_viz.viz import replay as replay_recording
+    from tt_viz.viz.replay import PortInUseError
+
+    try:
+        replay_recording(
+            file,
+            web=web,
+            web_port=web_port,
+            grpc_port=grpc_port,
+            echo=lambda m: click.echo(m, err=True),
+        )
+    except RecordingError as err:
+        fail_on_input(err)
+    except PortInUseError as err:
+        fail_on_input(f"{err} with {err.option}, or leave {err.option} out for a free one")
+    except OSError as err:
+        raise click.ClickException(" ".join(str(err).split())) from None
+
+
+@main.command()
+@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
+def inspect(file: Path, as_json: bool) -> None:
+    """Headless summary of a recording: entities, row counts, timelines, metrics (or whether it
+    is a tissue-only recording or an unfinished run)."""
+    from tt_viz.viz import RecordingError, format_summary, inspect_recording
+
+    try:
+        summary = inspect_recording(file)
+    except RecordingError as err:
+        click.echo(f"Error: {err}", err=True)
+        sys.exit(1)
+    if as_json:
+        click.echo(json.dumps(json_safe(summary), indent=2))
+    else:
+        click.echo(format_summary(summary))
+
+
+@main.command()
+@click.argument("base", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("new", type=click.Path(dir_okay=False, path_type=Path))
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Also write a recording with both runs side by side (base/ and new/).",
+)
+@click.option(
+    "--fail-if-worse",
+    type=click.FloatRange(min=0),
+    default=None,
+    metavar="PCT",
+    help="Exit 1 when a test error of NEW is more than PCT percent above BASE's.",
+)
+def compare(base: Path, new: Path, out: Path | None, fail_if_worse: float | None) -> None:
+    """Compare two recordings' metrics (exit 1: a test error got worse; 2: unreadable input)."""
+    from tt_viz.viz import RecordingError
+    from tt_viz.viz.compare import compare_recordings
+
+    try:
+        result = compare_recordings(base, new, out=out, fail_if_worse=fail_if_worse)
+    except RecordingError as err:
+        fail_on_input(err)
+    click.echo(result.text)
+    if result.merged is not None:
+        click.echo(f"merged recording: {result.merged}  (tt-viz replay {result.merged})")
+    sys.exit(result.exit_code)
