@@ -11,6 +11,13 @@
    columns sent both ways), best of ``--repeat`` runs. Target: send_columns at least 20x faster.
 3. The full recording with the video as H.264 (PyAV) is written and its size per session
    reported (target: at most 3 MB per 156-frame session), beside JPEG frames for comparison.
+
+    .venv/bin/python benchmarks/bench_recording.py --seek [--frames 156]
+
+instead measures the video alone: for each keyframe interval, x264 tune, quality and size, one
+session's encoded bytes and what seeking to 60 random frames costs (frames decoded from the
+keyframe before the target, and the time, libavcodec on one thread), over the first and the
+last demo session. Target: the fastest seeking that keeps a session's video under 1.5 MB.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ from tt_viz.pipeline import Observer, SessionInput, run_pipeline
 from tt_viz.synthetic import make_demonstrations, session_input
 from tt_viz.viz import RecordingObserver, inspect_recording
 from tt_viz.viz.columns import Columns, log_rows, send
+from tt_viz.viz.video import CRF, KEYFRAME_S, TUNE, encode_h264, seek_cost
 from tt_viz.viz.writer import Writer
 
 HOOKS = tuple(name for name in vars(Observer) if not name.startswith("_"))
@@ -90,13 +98,57 @@ def time_sending(columns: list[Columns], path: Path, sender: Callable[..., None]
     return time.perf_counter() - t0
 
 
+SEEK_SETTINGS = (
+    # (label, keyframe_s at 25 fps, tune, crf, scale)
+    ("x264 default (<= 250 frames)", None, None, 23, 1),
+    ("every 25 frames (previous default)", 1.0, None, 23, 1),
+    ("every 25 frames, fastdecode", 1.0, "fastdecode", 23, 1),
+    ("every 10 frames", 0.4, None, 23, 1),
+    ("every 5 frames", 0.2, None, 23, 1),
+    ("every frame", 0.0, None, 23, 1),
+    ("every frame", 0.0, None, 27, 1),
+    ("every frame, fastdecode", 0.0, "fastdecode", 28, 1),
+    ("every frame, fastdecode (default)", KEYFRAME_S, TUNE, CRF, 1),
+    ("every frame, fastdecode", 0.0, "fastdecode", 31, 1),
+    ("every 25 frames, half size 320x256", 1.0, None, 23, 2),
+    ("every frame, half size 320x256", 0.0, None, 23, 2),
+)
+
+
+def bench_seek(n_frames: int, repeat: int) -> None:
+    """The table of :data:`SEEK_SETTINGS`: MB, frames decoded and ms per seek."""
+    import numpy as np
+
+    scenes = make_demonstrations(5, n_frames=n_frames, seed=0)
+    videos = [list(session_input(scenes[i]).iter_frames()) for i in (0, 4)]
+    targets = np.random.default_rng(0).integers(0, n_frames, 60).tolist()
+    print(f"video alone: {n_frames} frames of 640x512, sessions 0 and 4; 60 random seeks")
+    print(f"  {'keyframes':<36}{'crf':>4}{'MB':>12}{'decoded':>9}{'ms/seek':>9}")
+    for label, keyframe_s, tune, crf, scale in SEEK_SETTINGS:
+        sizes, decoded, ms = [], [], []
+        for frames in videos:
+            enc = encode_h264(
+                iter(frames), 25.0, keyframe_s=keyframe_s, tune=tune, crf=crf, scale=scale
+            )
+            costs = [seek_cost(enc.data, targets) for _ in range(repeat)]
+            sizes.append(len(enc.data) / 1e6)
+            decoded.append(costs[0].frames_decoded)
+            ms.append(min(c.ms for c in costs))
+        mb = f"{min(sizes):.2f}-{max(sizes):.2f}"
+        print(f"  {label:<36}{crf:>4}{mb:>12}{np.mean(decoded):>9.1f}{np.mean(ms):>9.1f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sessions", type=int, default=5)
     parser.add_argument("--frames", type=int, default=156)
     parser.add_argument("--repeat", type=int, default=3, help="timings: best of N runs")
     parser.add_argument("--no-jpeg", action="store_true", help="skip the JPEG comparison")
+    parser.add_argument("--seek", action="store_true", help="the video seeking table only")
     args = parser.parse_args()
+    if args.seek:
+        bench_seek(args.frames, args.repeat)
+        return
     n_s, n_f = args.sessions, args.frames
 
     print(f"demo: {n_s} sessions x {n_f} frames of 640x512")
@@ -142,7 +194,10 @@ def main() -> None:
         summary = inspect_recording(full)
         size = full.stat().st_size
         video = sum(obs.video_bytes.values())
-        print("full recording with H.264 video (PyAV, crf 23, yuv420p, no B-frames)")
+        print(
+            f"full recording with H.264 video (PyAV, crf {CRF}, tune {TUNE}, yuv420p, "
+            "no B-frames, every frame a keyframe)"
+        )
         print(f"  written in {t_video:.1f} s (encoding included), {summary['chunks']} chunks")
         print(f"  total {size / 1e6:.2f} MB = {size / 1e6 / n_s:.2f} MB per {n_f}-frame session")
         print(f"  of which video {video / 1e6 / n_s:.2f} MB per session")

@@ -17,6 +17,7 @@ import os
 import shutil
 import tempfile
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -60,9 +61,15 @@ def chromium_args() -> list[str]:
 
 
 VIEWPORT = (1600, 1000)
-FRAME_VIEW_BOX = (0.02, 0.08, 0.58, 0.50)
+FRAME_VIEW_BOX = (0.01, 0.09, 0.41, 0.58)
 """Where the default blueprint puts the frame view: (left, top, right, bottom) as fractions of
-the viewport (left column, upper part, inside its tab bar)."""
+the viewport (left column, upper part, below the session tabs and the view's title)."""
+LEGEND_BOX = (0.45, 0.25, 0.595, 0.58)
+"""The legend beside the frame view (below the session's note)."""
+PLOTS_BOX = (0.0, 0.62, 0.595, 0.95)
+VIEW_3D_BOX = (0.61, 0.09, 0.99, 0.35)
+TAB_BAR_ROWS = (0.044, 0.056)
+"""The session tabs' row (fractions of the viewport height), just below rerun's top bar."""
 MIN_TISSUE_FRACTION = 0.10
 MIN_DISTINCT_COLOURS = 2000
 
@@ -203,3 +210,104 @@ def capture_viewer(
         finally:
             ctx.close()
     return Capture(out, stats, first, first_png, seconds, history)
+
+
+def image_box(
+    rgb: NDArray[np.uint8], box: tuple[float, float, float, float] = FRAME_VIEW_BOX
+) -> tuple[int, int, int, int]:
+    """Pixel box (x0, y0, x1, y1) of the video frame drawn in ``box``: the rows and columns
+    where most pixels have a tissue-like hue."""
+    h, w = rgb.shape[:2]
+    bx0, by0, bx1, by1 = (round(f * s) for f, s in zip(box, (w, h, w, h), strict=True))
+    a = np.asarray(rgb[by0:by1, bx0:bx1, :3], dtype=np.int32)
+    r, g, b = a[..., 0], a[..., 1], a[..., 2]
+    tissue = (r > 100) & (r > g + 40) & (r > b + 40)
+    cols = np.flatnonzero(tissue.mean(axis=0) > 0.3)
+    rows = np.flatnonzero(tissue.mean(axis=1) > 0.3)
+    if cols.size == 0 or rows.size == 0:
+        return (bx0, by0, bx1, by1)
+    return (bx0 + cols[0], by0 + rows[0], bx0 + cols[-1] + 1, by0 + rows[-1] + 1)
+
+
+def frame_similarity(
+    rgb: NDArray[np.uint8], frame: NDArray[np.uint8], box: tuple[int, int, int, int]
+) -> float:
+    """Normalised cross-correlation of the grey levels of the screenshot's pixel ``box`` and
+    ``frame`` (H, W, 3) resized to it: about 1 for the same picture, about 0 for unrelated
+    textures (the overlays drawn over the frame lower it a little)."""
+    from PIL import Image
+
+    x0, y0, x1, y1 = box
+    shot = np.asarray(rgb[y0:y1, x0:x1, :3], dtype=np.float64).mean(axis=-1)
+    ref = Image.fromarray(np.asarray(frame, dtype=np.uint8)).resize((x1 - x0, y1 - y0))
+    ref_g = np.asarray(ref, dtype=np.float64).mean(axis=-1)
+    a, b = shot - shot.mean(), ref_g - ref_g.mean()
+    return float((a * b).sum() / (np.sqrt((a * a).sum() * (b * b).sum()) or 1.0))
+
+
+def tab_centres(rgb: NDArray[np.uint8], rows: tuple[float, float] = TAB_BAR_ROWS) -> list[int]:
+    """x of each session tab's title: runs of dark text pixels in the tab row, split where
+    more than 12 px of background separate them."""
+    h = rgb.shape[0]
+    grey = np.asarray(rgb[round(rows[0] * h) : round(rows[1] * h), :, :3], dtype=float)
+    xs = np.flatnonzero((grey.mean(axis=-1) < 150).any(axis=0))
+    if xs.size == 0:
+        return []
+    breaks = np.flatnonzero(np.diff(xs) > 12)
+    starts = np.concatenate([[xs[0]], xs[breaks + 1]])
+    ends = np.concatenate([xs[breaks], [xs[-1]]])
+    return [int((a + b) // 2) for a, b in zip(starts, ends, strict=True)]
+
+
+def text_rows(
+    rgb: NDArray[np.uint8], box: tuple[float, float, float, float] = LEGEND_BOX
+) -> tuple[float, int]:
+    """(share of light pixels, number of text lines) in ``box``: a text panel is mostly light
+    with lines of dark glyphs separated by light rows."""
+    h, w = rgb.shape[:2]
+    x0, y0, x1, y1 = (round(f * s) for f, s in zip(box, (w, h, w, h), strict=True))
+    grey = np.asarray(rgb[y0:y1, x0:x1, :3], dtype=float).mean(axis=-1)
+    inked = (grey < 130).sum(axis=1) >= 2
+    lines = int(np.count_nonzero(inked[1:] & ~inked[:-1]) + inked[0])
+    return float((grey > 200).mean()), lines
+
+
+@contextmanager
+def viewer_page(url: str, *, viewport: tuple[int, int] = VIEWPORT, chromium: str | None = None):
+    """A Playwright page on ``url`` in headless Chromium (fresh profile, closed afterwards)."""
+    from playwright.sync_api import sync_playwright
+
+    chromium = chromium or find_chromium()
+    if chromium is None:
+        raise FileNotFoundError(
+            f"no Chromium found: set {CHROMIUM_ENV} or put one of {CHROMIUM_NAMES} on PATH"
+        )
+    with tempfile.TemporaryDirectory(prefix="tt-viz-chromium-") as profile, sync_playwright() as p:
+        ctx = p.chromium.launch_persistent_context(
+            profile,
+            executable_path=chromium,
+            headless=True,
+            args=chromium_args(),
+            viewport={"width": viewport[0], "height": viewport[1]},
+        )
+        try:
+            page = ctx.new_page()
+            page.goto(url, wait_until="load")
+            yield page
+        finally:
+            ctx.close()
+
+
+def screenshot(page) -> NDArray[np.uint8]:
+    """The page as RGB (H, W, 3)."""
+    return png_to_rgb(page.screenshot())
+
+
+def wait_until(page, check, *, timeout_s: float = 150.0, poll_s: float = 3.0):
+    """Poll screenshots until ``check(rgb)`` is true; returns (rgb, seconds, ok)."""
+    t0 = time.monotonic()
+    rgb = screenshot(page)
+    while not check(rgb) and time.monotonic() - t0 < timeout_s:
+        time.sleep(poll_s)
+        rgb = screenshot(page)
+    return rgb, time.monotonic() - t0, bool(check(rgb))

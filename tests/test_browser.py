@@ -1,5 +1,7 @@
 """The web viewer in a real browser: a demo recording served on loopback, opened in Debian's
-headless Chromium through Playwright, and its frame view checked to be drawn.
+headless Chromium through Playwright: its frame view is drawn, it opens paused on the held-out
+session's first test frame, choosing another session's tab moves every view, and the legend is
+there, the same in every tab.
 
 Needs a Chromium (``apt-get install -y chromium``; found on PATH or named by ``$TT_VIZ_CHROMIUM``,
 see ``browser.py`` beside this file) and the ``playwright`` package (``pip install playwright``;
@@ -10,10 +12,29 @@ Software WebGL makes the viewer take tens of seconds of real time to draw the vi
 from __future__ import annotations
 
 import importlib.util
+import time
 from pathlib import Path
 
+import numpy as np
 import pytest
-from browser import CHROMIUM_ENV, capture_viewer, find_chromium, png_to_rgb, region_stats
+from browser import (
+    CHROMIUM_ENV,
+    FRAME_VIEW_BOX,
+    LEGEND_BOX,
+    PLOTS_BOX,
+    VIEW_3D_BOX,
+    capture_viewer,
+    find_chromium,
+    frame_similarity,
+    image_box,
+    png_to_rgb,
+    region_stats,
+    screenshot,
+    tab_centres,
+    text_rows,
+    viewer_page,
+    wait_until,
+)
 
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.pipeline import run_pipeline
@@ -32,14 +53,79 @@ pytestmark = [
 ]
 
 
-def _demo_recording(path: Path) -> None:
-    # 26 frames: the viewer opens on the last one, a keyframe (one per second at 25 fps), so
-    # software decoding in the headless browser has one frame to decode, not a whole GOP.
-    scenes = make_demonstrations(2, n_frames=26, seed=0)
+def _demo_recording(path: Path, n_sessions: int = 2) -> list:
+    """A recording of ``n_sessions`` x 26 frames, the last held out; returns the sessions."""
+    scenes = make_demonstrations(n_sessions, n_frames=26, seed=0)
     sessions = [session_input(s, held_out=i == len(scenes) - 1) for i, s in enumerate(scenes)]
     obs = open_recording(save=path, sessions=[s.name for s in sessions])
     run_pipeline(sessions, ToolTissueModel(n_components=4), observer=obs)
     obs.close()
+    return sessions
+
+
+def _box_px(rgb, box):
+    h, w = rgb.shape[:2]
+    x0, y0, x1, y1 = (round(f * s) for f, s in zip(box, (w, h, w, h), strict=True))
+    return rgb[y0:y1, x0:x1].astype(int)
+
+
+def _changed(a, b, box) -> float:
+    """Share of the pixels of ``box`` that differ by more than 40 grey levels."""
+    return float((np.abs(_box_px(a, box) - _box_px(b, box)).max(axis=-1) > 40).mean())
+
+
+def _similarities(rgb, firsts) -> list[float]:
+    box = image_box(rgb)
+    return [frame_similarity(rgb, f, box) for f in firsts]
+
+
+def test_viewer_opens_on_the_held_out_session_and_tabs_move_every_view(tmp_path):
+    rrd = tmp_path / "three.rrd"
+    sessions = _demo_recording(rrd, 3)
+    firsts = [next(iter(s.iter_frames())) for s in sessions]
+    last_of_held_out = list(sessions[-1].iter_frames())[-1]
+    with (
+        serve_web(rrd, web_port=free_port(), grpc_port=free_port()) as url,
+        viewer_page(url) as page,
+    ):
+        opened, seconds, ok = wait_until(
+            page, lambda rgb: region_stats(rgb, FRAME_VIEW_BOX).rendered, timeout_s=150.0
+        )
+        assert ok, f"frame view not drawn after {seconds:.0f} s"
+        time.sleep(5.0)
+        opened = screenshot(page)
+        (tmp_path / "opened.png").write_bytes(page.screenshot())
+        # The held-out session (the last given) is shown, on frame 0 (its first test frame),
+        # and the viewer is paused: five seconds later the frame view is the same.
+        sim = _similarities(opened, firsts)
+        assert int(np.argmax(sim)) == 2 and sim[2] > 0.5, sim
+        assert sim[2] > frame_similarity(opened, last_of_held_out, image_box(opened)), sim
+        time.sleep(5.0)
+        assert _changed(opened, screenshot(page), FRAME_VIEW_BOX) < 0.01
+        # The legend beside the frame view: a light text panel with many lines.
+        light, lines = text_rows(opened, LEGEND_BOX)
+        assert light > 0.7 and lines >= 8, (light, lines)
+        # One tab per session, the held-out one first; choose the second (synthetic_00).
+        tabs = tab_centres(opened)
+        assert len(tabs) == 3, tabs
+        page.mouse.click(tabs[1], round(0.05 * opened.shape[0]))
+        moved, seconds, ok = wait_until(
+            page,
+            lambda rgb: (
+                int(np.argmax(_similarities(rgb, firsts))) == 0
+                and region_stats(rgb, FRAME_VIEW_BOX).rendered
+            ),
+            timeout_s=90.0,
+        )
+        (tmp_path / "moved.png").write_bytes(page.screenshot())
+        assert ok, f"frame view still not on synthetic_00 {seconds:.0f} s after the click"
+        time.sleep(3.0)
+        moved = screenshot(page)
+    # Every view moved with the tab: the plots and the 3D view show the other session.
+    assert _changed(opened, moved, PLOTS_BOX) > 0.003
+    assert _changed(opened, moved, VIEW_3D_BOX) > 0.003
+    # The same legend in that tab.
+    assert _changed(opened, moved, LEGEND_BOX) < 0.002
 
 
 def test_web_viewer_draws_the_frame_view(tmp_path):

@@ -26,6 +26,7 @@ from tt_viz.synthetic import make_demonstrations, session_input
 from tt_viz.viz import (
     RecordingError,
     RecordingObserver,
+    documents,
     format_summary,
     inspect_recording,
     make_blueprint,
@@ -33,8 +34,10 @@ from tt_viz.viz import (
     paths,
     read_metrics,
     shapes,
+    style,
     verify_recording,
 )
+from tt_viz.viz.blueprint import SessionLayout, opening_order, time_panel
 from tt_viz.viz.columns import t_permille
 from tt_viz.viz.inspect import read_columns
 from tt_viz.viz.log_model import model_space, model_space_covariance
@@ -42,9 +45,15 @@ from tt_viz.viz.style import (
     CLASS_REGION,
     CLASS_TOOL_SHAFT,
     CLASS_TOOL_TIP,
+    E1_COLOR,
+    E2_COLOR,
     HIDDEN,
+    LANDMARK_RADIUS,
+    OBSERVED_COLOR,
+    PREDICTED_COLOR,
     TIME_SCALE_PX,
     TOOL_ARROW_PX,
+    TOOL_SHAFT_COLOR,
 )
 
 N_SESSIONS, N_FRAMES = 3, 24
@@ -105,16 +114,20 @@ def _arr(rows) -> np.ndarray:
 def test_recording_ids_and_blueprint(recorded, summary):
     assert summary["application_id"] == "tt-viz"
     assert summary["recording_id"] == recorded.recording_id
-    assert summary["blueprints"] == 1  # the default blueprint went out with the sinks
+    assert summary["blueprints"] == 1  # sent once, when the run finished (no live viewer)
 
 
 def test_blueprint_lays_out_every_view(recorded, summary):
     views = {(v["kind"], v["origin"]) for v in summary["views"]}
-    expected = {("TextDocument", paths.SUMMARY), ("TextDocument", paths.README)}
+    expected = {(("TextDocument", p)) for p in (paths.SUMMARY, paths.README, paths.LEGEND)}
     for s in recorded.sessions:
         expected |= {("2D", paths.video(s.name)), ("3D", paths.session(s.name))}
+        expected.add(("TextDocument", paths.session_note(s.name)))
         expected |= {("TimeSeries", f"{paths.plots(s.name)}/{q}") for q in paths.QUANTITIES}
-        expected.add(("TimeSeries", f"{paths.plots(s.name)}/error"))
+        expected |= {
+            ("TimeSeries", f"{paths.error_plots(s.name)}/{kind}")
+            for kind in ("position_px", "angle_deg")
+        }
         expected.add(("TimeSeries", paths.region_plots(s.name)))
     expected |= {("3D", paths.model(kind)) for kind in KINDS}
     assert views == expected
@@ -229,12 +242,15 @@ def test_landmarks_positions_classes_visibility(recorded):
         base[roles == "tool_shaft"] = CLASS_TOOL_SHAFT
         base[r.regions.landmark_index] = CLASS_REGION + r.regions.labels
         np.testing.assert_array_equal(cls, np.where(r.tracks.visible, base, base + HIDDEN))
-        # Coloured by confidence (here the exact tracks: 1 where visible), hidden transparent.
+        # Coloured by confidence (here the exact tracks: 1 where visible); a hidden one's dot
+        # has radius 0 (a transparent dot is drawn black), its ring is drawn instead.
         colors = np.asarray(rows["Points2D:colors"], dtype=np.int64)  # packed RGBA
         conf = r.tracks.effective_confidence
-        rgba = shapes.confidence_colors(conf, np.where(r.tracks.visible, 255, 0)).astype(np.int64)
+        rgba = shapes.confidence_colors(conf).astype(np.int64)
         packed = (rgba[..., 0] << 24) | (rgba[..., 1] << 16) | (rgba[..., 2] << 8) | rgba[..., 3]
         np.testing.assert_array_equal(colors, packed)
+        radii = _arr(rows["Points2D:radii"])
+        np.testing.assert_array_equal(radii, np.where(r.tracks.visible, LANDMARK_RADIUS, 0.0))
         # Hidden points as hollow circles at their estimates, frame by frame.
         lost = read_columns(recorded.path, paths.lost(r.name))
         assert len(lost["Ellipses2D:centers"]) == N_FRAMES
@@ -519,7 +535,13 @@ def test_several_recordings_and_files_at_once(recorded, tmp_path):
             ep.startswith("/sessions/two" if rid == "first" else "/sessions/one")
             for ep in s["entities"]
         )
-        assert s["blueprints"] == 0 and s["metrics"] is None  # sessions not given, run unfinished
+        assert s["metrics"] is None  # the run did not finish
+        # The blueprint for what was logged, sent at close: no model, no prediction, no tool.
+        assert s["blueprints"] == 1
+        views = {(v["kind"], v["origin"]) for v in s["views"]}
+        assert ("2D", paths.video(name)) in views
+        assert not any(kind == "3D" for kind, _ in views)
+        assert ("TextDocument", paths.SUMMARY) not in views
 
 
 def test_odd_frame_sizes_are_cropped_to_even(tmp_path):
@@ -565,41 +587,107 @@ def _views(container) -> list[tuple[str, str, tuple[str, ...]]]:
     return out
 
 
-def test_blueprint_layout_views_origins_and_session_order(recorded):
+def test_blueprint_one_tab_per_session_the_held_out_first_and_active(recorded):
     names = [s.name for s in recorded.sessions]
+    held = recorded.sessions[-1].name
     assert recorded.sessions[-1].held_out and not any(s.held_out for s in recorded.sessions[:-1])
-    bp = make_blueprint(names, frame_kinds=KINDS)
-    left, right = bp.root_container.contents
-    frames_tabs, series_tabs = left.contents
-    ref_tabs, model_tabs, text_tabs = right.contents
-    for tabs, name in (
-        (frames_tabs, "frames"),
-        (series_tabs, "time series"),
-        (ref_tabs, "reference frames"),
-        (model_tabs, "model"),
-        (text_tabs, "text"),
-    ):
-        assert tabs.name == name
-        assert tabs.active_tab is None  # the first tab (session / frame) is shown first
-    # Per session, in the order given: the held-out session is the last tab, as the others.
-    assert _views(frames_tabs) == [("2D", paths.video(n), ("$origin/**",)) for n in names]
-    assert [g.name for g in series_tabs.contents] == [f"{n}: plots" for n in names]
-    for grid, n in zip(series_tabs.contents, names, strict=True):
-        expected = [("TimeSeries", paths.quantity_plots(n, q)) for q in paths.QUANTITIES]
-        expected += [("TimeSeries", paths.error_plots(n)), ("TimeSeries", paths.region_plots(n))]
-        views = _views(grid)
-        assert [(kind, origin) for kind, origin, _ in views] == expected
-        assert f"+ /{paths.frame_plots(n)}/**" in views[-1][2]  # conditioning with the regions
-    assert _views(ref_tabs) == [
-        ("3D", paths.session(n), ("+ $origin/tissue_frame/**", "+ $origin/region_means/**"))
+    layouts = [
+        SessionLayout(n, held_out=n == held, test_range=(0, N_FRAMES - 1) if n == held else None)
         for n in names
     ]
-    assert [(k, o) for k, o, _ in _views(model_tabs)] == [("3D", paths.model(k)) for k in KINDS]
-    assert [(k, o) for k, o, _ in _views(text_tabs)] == [
-        ("TextDocument", paths.SUMMARY),
+    bp = make_blueprint(layouts, frame_kinds=KINDS)
+    tabs = bp.root_container
+    assert tabs.name == "sessions" and tabs.active_tab == 0
+    assert [t.name for t in tabs.contents] == [f"{held} (held out)", *names[:-1]]
+    for tab, n in zip(tabs.contents, [held, *names[:-1]], strict=True):
+        views = _views(tab)  # every view of the tab shows this session (or the whole run)
+        assert [(k, o) for k, o, _ in views] == [
+            ("2D", paths.video(n)),
+            ("TextDocument", paths.session_note(n)),
+            ("TextDocument", paths.LEGEND),
+            *[("TimeSeries", paths.quantity_plots(n, q)) for q in paths.QUANTITIES],
+            ("TimeSeries", f"{paths.error_plots(n)}/position_px"),
+            ("TimeSeries", f"{paths.error_plots(n)}/angle_deg"),
+            ("TimeSeries", paths.region_plots(n)),
+            ("3D", paths.session(n)),
+            *[("3D", paths.model(k)) for k in KINDS],
+            ("TextDocument", paths.SUMMARY),
+            ("TextDocument", paths.README),
+        ]
+        assert f"+ /{paths.frame_plots(n)}/**" in views[8][2]  # conditioning with the regions
+        assert views[9][2] == ("+ $origin/tissue_frame/**", "+ $origin/region_means/**")
+    assert bp.auto_views is False
+
+
+def test_blueprint_opens_paused_on_the_first_test_frame():
+    # A single-session split: the test frames are selected and looped over; the viewer opens
+    # paused at the timeline's start (rerun 0.41's blueprint has no time cursor).
+    split = SessionLayout("one", test_range=(20, 29))
+    assert opening_order([SessionLayout("a"), split]) == [split, SessionLayout("a")]
+    panel = time_panel(split)
+    assert (panel.timeline, panel.play_state, panel.loop_mode) == ("frame", "paused", "selection")
+    sel = panel.time_selection
+    assert (sel.min.value, sel.max.value) == (20, 29)
+    # Without test frames: every frame looped, so the viewer still starts at frame 0 paused.
+    whole = time_panel(SessionLayout("a"))
+    assert (whole.play_state, whole.loop_mode, whole.time_selection) == ("paused", "all", None)
+    assert split.title == "one (test from frame 20)"
+    assert SessionLayout("a").title == "a"
+
+
+def test_blueprint_shows_only_what_a_session_has():
+    no_tool = SessionLayout("clip", has_tool=False, has_prediction=False)
+    bp = make_blueprint([no_tool], frame_kinds=(), summary=False)
+    views = [(k, o) for k, o, _ in _views(bp.root_container)]
+    assert views == [
+        ("2D", paths.video("clip")),
+        ("TextDocument", paths.session_note("clip")),
+        ("TextDocument", paths.LEGEND),
+        ("TimeSeries", paths.region_plots("clip")),
         ("TextDocument", paths.README),
     ]
-    assert bp.auto_views is False
+    # A tool-less session of a run with a model: GMR bands, 3D frame and model, no errors.
+    predicted = SessionLayout("b", has_tool=False)
+    bp = make_blueprint([predicted], frame_kinds=("tissue",))
+    views = [(k, o) for k, o, _ in _views(bp.root_container)]
+    assert ("TimeSeries", paths.quantity_plots("b", "x")) in views
+    assert not any(o.startswith(paths.error_plots("b")) for _, o in views)
+    assert ("3D", paths.session("b")) in views and ("3D", paths.model("tissue")) in views
+
+
+def test_session_notes_and_legend_say_what_is_there(recorded):
+    note = documents.session_markdown(
+        SessionLayout("clip", has_tool=False, has_prediction=False, regions=("r0", "r1")), 10
+    )
+    assert "no tool in this session" in note and "no prediction" in note
+    assert "r0 green, r1 violet" in note
+    held = documents.session_markdown(SessionLayout("s", held_out=True, test_range=(0, 9)), 10)
+    assert "held out: every frame is a test frame (frames 0–9)" in held
+    legend = documents.legend_markdown()
+    for rgb in (OBSERVED_COLOR, PREDICTED_COLOR, TOOL_SHAFT_COLOR, E1_COLOR, E2_COLOR):
+        assert style.color_name(rgb) in legend
+    assert "red rings: hidden (occluded)" in legend
+    # The recording holds the legend and one note per session, read back.
+    text = read_columns(recorded.path, paths.LEGEND, static=True)["TextDocument:text"][0][0]
+    assert text == legend
+    for r in recorded.result.sessions:
+        rows = read_columns(recorded.path, paths.session_note(r.name), static=True)
+        expected = SessionLayout(
+            r.name,
+            held_out=r.held_out,
+            test_range=(0, N_FRAMES - 1) if r.held_out else None,
+            regions=tuple(r.regions.names),
+        )
+        assert rows["TextDocument:text"][0][0] == documents.session_markdown(expected, N_FRAMES)
+
+
+def test_error_colours_one_per_split():
+    assert {style.ERROR_COLORS[k, "train"] for k in ("position_px", "angle_deg")} == {
+        style.TRAIN_COLOR
+    }
+    assert {style.ERROR_COLORS[k, "test"] for k in ("position_px", "angle_deg")} == {
+        style.TEST_COLOR
+    }
 
 
 # --- drawing helpers ---------------------------------------------------------------------------

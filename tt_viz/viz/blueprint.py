@@ -1,21 +1,70 @@
 """The viewer layout stored in every recording (built in one function, as rerun's examples do).
 
-Left: the frame view (video with every 2D overlay), one tab per session, above the time series
-(x, y, angle with their GMR bands, the errors, the regions' visible points and reliability
-with the reference frame's conditioning).
-Right: the 3D reference-frame view per session, the model view per task frame and the run
-summary, each in tabs. The blueprint and selection panels start collapsed; the time panel shows
-its compact scrubber on the ``frame`` timeline.
+One tab per session, so every view shows the same session: choosing a tab moves the frame view,
+the plots and the 3D views together. The session the viewer opens on comes first and is the
+active tab: the first held-out session (else the first with test frames, else the first); its
+tab is named ``<s> (held out)`` (or ``<s> (test from frame k)``).
+
+Each tab: the frame view (video with every 2D overlay) beside the session's note and the
+legend, above the time series (x, y, angle with their GMR bands; position errors in px and
+angle errors in degrees apart; the regions' visible points and reliability with the reference
+frame's conditioning); on the right the 3D reference frame, the model per task frame and the
+run summary. Only views with data are laid out: a session without a tool has no pose plots or
+errors, a recording without a model no model or 3D views (its note says so). The time panel
+opens paused on the ``frame`` timeline at its first frame, the test frames selected.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
+import numpy as np
 import rerun.blueprint as rrb
 
 from tt_viz.viz import paths
 from tt_viz.viz.columns import FRAME
+
+Bounds = tuple[tuple[float, float, float], tuple[float, float, float]]
+"""(lowest corner, highest corner) of a 3D view's content, in view coordinates."""
+
+
+@dataclass(frozen=True)
+class SessionLayout:
+    """What one session's tab shows, read from what was logged.
+
+    Attributes
+    ----------
+    name : the session.
+    held_out : a cross-session test session (every frame a test frame).
+    test_range : (first, last) test frame, or None when the session has none (or it is unknown).
+    has_tool : the tool pose was seen in some frame (observed pose, x / y / angle, errors).
+    has_prediction : the model predicted the session (GMR bands, the 3D tissue frame).
+    regions : the session's region names, in colour order (for its note).
+    """
+
+    name: str
+    held_out: bool = False
+    test_range: tuple[int, int] | None = None
+    has_tool: bool = True
+    has_prediction: bool = True
+    regions: tuple[str, ...] = ()
+
+    @property
+    def title(self) -> str:
+        """The tab's title: the name, marked ``(held out)`` or ``(test from frame k)``."""
+        if self.held_out:
+            return f"{self.name} (held out)"
+        if self.test_range is not None:
+            return f"{self.name} (test from frame {self.test_range[0]})"
+        return self.name
+
+
+def opening_order(sessions: Sequence[SessionLayout]) -> list[SessionLayout]:
+    """The sessions in tab order: the one to open on first, the others as given."""
+    ranked = [s for s in sessions if s.held_out] or [s for s in sessions if s.test_range]
+    first = ranked[0] if ranked else sessions[0]
+    return [first, *[s for s in sessions if s is not first]]
 
 
 def frame_view(name: str) -> rrb.Spatial2DView:
@@ -32,70 +81,160 @@ def reference_frame_view(name: str) -> rrb.Spatial3DView:
     )
 
 
-def model_view(kind: str) -> rrb.Spatial3DView:
-    """3D: the TP-GMM in one task frame over (x, y, t scaled to pixels)."""
-    return rrb.Spatial3DView(origin=paths.model(kind), name=f"model: {kind} frame")
-
-
-def series_views(name: str) -> rrb.Grid:
-    """The session's time series: x, y, angle (observed, GMR mean ±2σ), the errors, and each
-    region's visible points and reliability with the reference frame's conditioning."""
-    units = {"x": "x (px)", "y": "y (px)", "angle": "angle (°)"}
-    views: list[rrb.TimeSeriesView] = [
-        rrb.TimeSeriesView(
-            origin=paths.quantity_plots(name, q),
-            name=f"{name}: {units[q]}, observed (yellow) vs GMR ±2σ (blue)",
-            plot_legend=rrb.PlotLegend(visible=False),
-        )
-        for q in paths.QUANTITIES
-    ]
-    views.append(
-        rrb.TimeSeriesView(
-            origin=paths.error_plots(name),
-            name=f"{name}: position (px) and angle (°) errors, train / test",
-            plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop),
-        )
+def eye_for(bounds: Bounds) -> rrb.archetypes.EyeControls3D:
+    """An orbiting eye that frames ``bounds`` whole, from the +x side, above and in front
+    (y is down), so the depth axis (time in the model views) runs left to right on screen."""
+    lo, hi = np.asarray(bounds[0], dtype=float), np.asarray(bounds[1], dtype=float)
+    centre = (lo + hi) / 2.0
+    size = float(np.linalg.norm(hi - lo)) or 1.0
+    direction = np.array([0.75, -0.35, -0.55])
+    position = centre + 0.75 * size * direction / np.linalg.norm(direction)
+    return rrb.archetypes.EyeControls3D(
+        kind=rrb.components.Eye3DKind.Orbital,
+        position=position.tolist(),
+        look_target=centre.tolist(),
+        eye_up=[0.0, -1.0, 0.0],
     )
+
+
+def model_view(kind: str, bounds: Bounds | None = None) -> rrb.Spatial3DView:
+    """3D: the TP-GMM in one task frame over (x, y, t scaled to pixels), framed on
+    ``bounds`` (its data) when given."""
+    return rrb.Spatial3DView(
+        origin=paths.model(kind),
+        name=f"model: {kind} frame",
+        eye_controls=eye_for(bounds) if bounds is not None else None,
+    )
+
+
+def text_view(origin: str, name: str) -> rrb.TextDocumentView:
+    return rrb.TextDocumentView(origin=origin, name=name)
+
+
+def series_views(session: SessionLayout) -> rrb.Grid:
+    """The session's time series that have data: x, y, angle (observed, GMR mean ±2σ), the
+    position (px) and angle (°) errors, and each region's visible points and reliability with
+    the reference frame's conditioning."""
+    name = session.name
+    units = {"x": "x (px)", "y": "y (px)", "angle": "angle (°)"}
+    views: list[rrb.TimeSeriesView] = []
+    if session.has_tool or session.has_prediction:
+        shown = (
+            ("observed (yellow)", session.has_tool),
+            ("GMR ±2σ (blue)", session.has_prediction),
+        )
+        what = " vs ".join(label for label, present in shown if present)
+        views += [
+            rrb.TimeSeriesView(
+                origin=paths.quantity_plots(name, q),
+                name=f"{units[q]}: {what}",
+                plot_legend=rrb.PlotLegend(visible=False),
+            )
+            for q in paths.QUANTITIES
+        ]
+    if session.has_tool and session.has_prediction:
+        views += [
+            rrb.TimeSeriesView(
+                origin=f"{paths.error_plots(name)}/{kind}",
+                name=f"{label} error: train (green) / test (orange-red)",
+                plot_legend=rrb.PlotLegend(visible=False),
+            )
+            for kind, label in (("position_px", "position (px)"), ("angle_deg", "angle (°)"))
+        ]
     views.append(
         rrb.TimeSeriesView(
             origin=paths.region_plots(name),
             contents=["+ $origin/**", f"+ /{paths.frame_plots(name)}/**"],
             name=(
-                f"{name}: visible points per region; reliable 1 / carried 0; "
+                "visible points per region; reliable 1 / carried 0; "
                 "frame conditioning (0 isotropic, 1 collinear) and its threshold"
             ),
             plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop),
         )
     )
-    return rrb.Grid(*views, grid_columns=2, name=f"{name}: plots")
+    return rrb.Grid(*views, grid_columns=2 if len(views) > 1 else 1, name=f"{name}: plots")
+
+
+def session_tab(
+    session: SessionLayout,
+    frame_kinds: Sequence[str],
+    model_bounds: Mapping[str, Bounds],
+    summary: bool = True,
+) -> rrb.Horizontal:
+    """Everything about one session, in one container (one tab)."""
+    name = session.name
+    top = rrb.Horizontal(
+        frame_view(name),
+        rrb.Vertical(
+            text_view(paths.session_note(name), f"{name}: about this session"),
+            text_view(paths.LEGEND, "legend"),
+            row_shares=[1, 2.4],
+        ),
+        column_shares=[3, 1.3],
+    )
+    left = rrb.Vertical(top, series_views(session), row_shares=[3, 2])
+    right: list[rrb.Container | rrb.View] = []
+    shares: list[float] = []
+    if session.has_prediction:
+        right.append(reference_frame_view(name))
+        shares.append(2)
+    if frame_kinds:
+        models = [model_view(k, model_bounds.get(k)) for k in frame_kinds]
+        right.append(rrb.Tabs(*models, name="model"))
+        shares.append(3)
+    texts = [text_view(paths.SUMMARY, "run summary")] if summary else []
+    texts.append(text_view(paths.README, "about this recording"))
+    right.append(rrb.Tabs(*texts, name="text"))
+    shares.append(2)
+    return rrb.Horizontal(
+        left,
+        rrb.Vertical(*right, row_shares=shares),
+        column_shares=[3, 2],
+        name=session.title,
+    )
+
+
+def time_panel(shown: SessionLayout) -> rrb.TimePanel:
+    """The time panel on ``frame``, paused, the shown session's test frames selected.
+
+    rerun 0.41's blueprint cannot set the time cursor: a paused viewer starts at the
+    timeline's end while it "follows" the data, and at its first frame when a loop mode is
+    set. So the loop mode is set (the test frames, or all frames without a test split):
+    the viewer opens paused on frame 0, the first test frame of a held-out session.
+    """
+    selection = None
+    if shown.test_range is not None:
+        first, last = shown.test_range
+        selection = rrb.components.AbsoluteTimeRange(min=int(first), max=int(last))
+    return rrb.TimePanel(
+        state="collapsed",
+        timeline=FRAME,
+        play_state="paused",
+        loop_mode="selection" if selection is not None else "all",
+        time_selection=selection,
+    )
 
 
 def make_blueprint(
-    session_names: Sequence[str], *, frame_kinds: Sequence[str] = ("tissue", "image")
+    sessions: Sequence[str | SessionLayout],
+    *,
+    frame_kinds: Sequence[str] = ("tissue", "image"),
+    model_bounds: Mapping[str, Bounds] | None = None,
+    summary: bool = True,
 ) -> rrb.Blueprint:
-    """The layout for a recording of ``session_names`` with a model over ``frame_kinds``."""
-    names = list(session_names)
-    if not names:
+    """The layout for a recording of ``sessions`` (names, or what each has) with a model over
+    ``frame_kinds`` (none: no model views), its views framed on ``model_bounds`` per kind;
+    ``summary`` False leaves the run summary out (a recording of no finished run)."""
+    layouts = [s if isinstance(s, SessionLayout) else SessionLayout(s) for s in sessions]
+    if not layouts:
         raise ValueError("make_blueprint needs at least one session name")
-    left = rrb.Vertical(
-        rrb.Tabs(*[frame_view(n) for n in names], name="frames"),
-        rrb.Tabs(*[series_views(n) for n in names], name="time series"),
-        row_shares=[3, 2],
-    )
-    right = rrb.Vertical(
-        rrb.Tabs(*[reference_frame_view(n) for n in names], name="reference frames"),
-        rrb.Tabs(*[model_view(k) for k in frame_kinds], name="model"),
-        rrb.Tabs(
-            rrb.TextDocumentView(origin=paths.SUMMARY, name="run summary"),
-            rrb.TextDocumentView(origin=paths.README, name="about this recording"),
-            name="text",
-        ),
-        row_shares=[2, 2, 1.5],
-    )
+    ordered = opening_order(layouts)
+    bounds = dict(model_bounds or {})
+    tabs = [session_tab(s, tuple(frame_kinds), bounds, summary) for s in ordered]
     return rrb.Blueprint(
-        rrb.Horizontal(left, right, column_shares=[3, 2]),
+        rrb.Tabs(*tabs, active_tab=0, name="sessions"),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed", timeline=FRAME),
+        time_panel(ordered[0]),
         auto_views=False,
     )

@@ -1,5 +1,6 @@
-"""The recording's text documents: what is where (``run/readme``), the run (``run/summary``) and
-its metrics as JSON (``run/metrics``).
+"""The recording's text documents: what is where (``run/readme``), what each colour means
+(``run/legend``), each session's note (``run/sessions/<s>``), the run (``run/summary``) and its
+metrics as JSON (``run/metrics``).
 """
 
 from __future__ import annotations
@@ -9,7 +10,23 @@ import rerun as rr
 from tt_viz.pipeline import RunResult
 from tt_viz.report import metrics_json, summary_markdown
 from tt_viz.viz import paths
-from tt_viz.viz.style import TIME_SCALE_PX, TRAIL_FRAMES
+from tt_viz.viz.blueprint import SessionLayout
+from tt_viz.viz.style import (
+    CARRIED_COLOR,
+    E1_COLOR,
+    E2_COLOR,
+    FRAME_KIND_COLORS,
+    OBSERVED_COLOR,
+    PREDICTED_COLOR,
+    TEST_COLOR,
+    TIME_SCALE_PX,
+    TOOL_SHAFT_COLOR,
+    TOOL_TIP_COLOR,
+    TRAIL_FRAMES,
+    TRAIN_COLOR,
+    color_name,
+    region_color_name,
+)
 from tt_viz.viz.writer import Writer
 
 
@@ -50,6 +67,67 @@ PCA tissue reference frame. Every stage of the pipeline is logged here.
   `threshold`.
 - `run/summary`: sessions, settings and metrics; `run/metrics`: the same metrics as JSON.
 """
+
+
+def legend_markdown() -> str:
+    """What each colour and mark of the views means, the colours named as in
+    :mod:`~tt_viz.viz.style` (one legend for every view)."""
+    c = color_name
+    return f"""**Frame view**
+- dots: landmarks by tracker confidence, red 0, yellow 0.5, green 1
+- red rings: hidden (occluded) landmarks
+- thin lines: {TRAIL_FRAMES}-frame trails, {c(TOOL_TIP_COLOR)} tool tip, \
+{c(TOOL_SHAFT_COLOR)} shaft, region colour
+- ellipses 1σ, 2σ and large dot: region Gaussians ({c(CARRIED_COLOR)}: carried)
+- {c(E1_COLOR)} e1, {c(E2_COLOR)} e2: PCA reference frame
+- {c(OBSERVED_COLOR)}: tool observed (arrow, tip, path)
+- {c(PREDICTED_COLOR)}: tool predicted by GMR, 1σ and 2σ ellipses
+- small dots: {c(FRAME_KIND_COLORS["tissue"])} tissue, {c(FRAME_KIND_COLORS["image"])} \
+image frame's own prediction
+
+**Plots**: {c(OBSERVED_COLOR)} observed, {c(PREDICTED_COLOR)} GMR ±2σ; errors \
+{c(TRAIN_COLOR)} train, {c(TEST_COLOR)} test frames
+
+**3D**: tool {c(OBSERVED_COLOR)} observed, {c(PREDICTED_COLOR)} predicted; model \
+components in region colours, {c(PREDICTED_COLOR)} GMR mean
+"""
+
+
+def session_markdown(layout: SessionLayout, n_frames: int | None = None) -> str:
+    """The session's note: its split, its regions' colours, and what it does not have."""
+    lines = [f"**{layout.name}**"]
+    frames = f"frames 0–{n_frames - 1}" if n_frames else "all frames"
+    if layout.held_out:
+        lines.append(f"- held out: every frame is a test frame ({frames})")
+    elif layout.test_range is not None:
+        first, last = layout.test_range
+        lines.append(f"- training session; test frames {first}–{last}")
+    elif layout.has_prediction:
+        lines.append(f"- training session ({frames})")
+    if layout.regions:
+        named = ", ".join(f"{r} {region_color_name(i)}" for i, r in enumerate(layout.regions))
+        lines.append(f"- regions: {named}")
+    if not layout.has_tool:
+        lines.append("- no tool in this session: no observed pose, no pose plots, no errors")
+    if not layout.has_prediction:
+        lines.append(
+            "- no prediction: no model was fitted or applied here, so no GMR, no 3D tissue "
+            "frame and no model views"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def log_legend(out: Writer) -> None:
+    """The legend (:func:`legend_markdown`), static."""
+    out.static(paths.LEGEND, rr.TextDocument(legend_markdown(), media_type="text/markdown"))
+
+
+def log_session_note(out: Writer, layout: SessionLayout, n_frames: int | None = None) -> None:
+    """The session's note (:func:`session_markdown`), static."""
+    out.static(
+        paths.session_note(layout.name),
+        rr.TextDocument(session_markdown(layout, n_frames), media_type="text/markdown"),
+    )
 
 
 def log_readme(out: Writer) -> None:

@@ -16,7 +16,9 @@ from tt_viz.interaction import ToolTissueModel
 from tt_viz.model import gmr
 from tt_viz.selection import SelectionResult
 from tt_viz.viz import paths, shapes
+from tt_viz.viz.blueprint import Bounds
 from tt_viz.viz.style import (
+    COMPONENT_FILL_ALPHA,
     PREDICTED_COLOR,
     SESSION_COLORS,
     TIME_SCALE_PX,
@@ -40,6 +42,23 @@ def model_space_covariance(cov: Array) -> Array:
     return S @ np.asarray(cov, dtype=np.float64) @ S.T
 
 
+def model_bounds(model: ToolTissueModel) -> dict[str, Bounds]:
+    """Per task frame, the corners of what its model view draws (training samples and component
+    means, view coordinates (x, y, s·t)), for the view's eye."""
+    tp = model.tpgmm_
+    out: dict[str, Bounds] = {}
+    for m, kind in enumerate(model.task_frames_):
+        pts = [model_space(z[:, m, :3]) for z in model.training_samples_]
+        pts.append(model_space(tp.means_[:, m, :3]))
+        xyz = np.concatenate(pts)
+        lo, hi = xyz.min(axis=0), xyz.max(axis=0)
+        out[kind] = (
+            (float(lo[0]), float(lo[1]), float(lo[2])),
+            (float(hi[0]), float(hi[1]), float(hi[2])),
+        )
+    return out
+
+
 def log_model(out: Writer, model: ToolTissueModel) -> tuple[str, ...]:
     """Per task frame: components over (x, y, t·s), their directions, the training samples and
     the GMR mean (static). Returns the task frames' kinds, in the model's order."""
@@ -57,7 +76,8 @@ def log_model(out: Writer, model: ToolTissueModel) -> tuple[str, ...]:
 
 
 def log_components(out: Writer, kind: str, weights: Array, mu: Array, cov: Array) -> None:
-    """The components' (t, x, y) marginals as 1σ ellipsoids, t scaled to pixels."""
+    """The components' (t, x, y) marginals as 1σ ellipsoids, t scaled to pixels: a faint fill
+    in the component's colour and its major circles, so the samples inside still show."""
     half, quat = shapes.ellipsoids(model_space_covariance(cov[:, :3, :3]))
     K = weights.shape[0]
     out.static(
@@ -66,10 +86,11 @@ def log_components(out: Writer, kind: str, weights: Array, mu: Array, cov: Array
             centers=model_space(mu[:, :3]),
             half_sizes=half,
             quaternions=quat,
-            colors=[region_color(j) for j in range(K)],
+            colors=[(*region_color(j), COMPONENT_FILL_ALPHA) for j in range(K)],
+            line_radii=[1.0],
             labels=[f"component {j} (w={w:.2f})" for j, w in enumerate(weights)],
             show_labels=False,
-            fill_mode=rr.components.FillMode.MajorWireframe,
+            fill_mode=rr.components.FillMode.TransparentFillMajorWireframe,
         ),
     )
 

@@ -53,14 +53,15 @@ def log_tracks(out: Writer, name: str, tracks: Tracks) -> None:
 
 def log_landmarks(out: Writer, name: str, tracks: Tracks, classes: NDArray[np.uint16]) -> None:
     """Landmarks per frame coloured by confidence, with their classes ``classes`` (N,) (tool
-    part or region, dimmed and the point transparent where hidden); hidden ones as hollow
-    circles at their estimates; the trails' classes (static)."""
+    part or region, dimmed where hidden); a hidden one's dot has radius 0 (not drawn) and it is
+    a hollow circle at its estimate instead; the trails' classes (static)."""
     T, N = tracks.visible.shape
     k = np.arange(T)
     vis = tracks.visible
     conf = tracks.effective_confidence
     cls = np.where(vis, classes[None, :], classes[None, :] + HIDDEN)
-    colors = shapes.confidence_colors(conf, np.where(vis, 255, 0))
+    colors = shapes.confidence_colors(conf)
+    radii = np.where(vis, LANDMARK_RADIUS, 0.0)  # a transparent dot is drawn black: none at all
     out.send(
         Columns.of(
             paths.landmarks(name),
@@ -69,6 +70,7 @@ def log_landmarks(out: Writer, name: str, tracks: Tracks, classes: NDArray[np.ui
                 "positions": tracks.xy.reshape(-1, 2),
                 "class_ids": cls.reshape(-1),
                 "colors": colors.reshape(-1, 4),
+                "radii": radii.reshape(-1),
             },
             k,
             T,
@@ -77,7 +79,7 @@ def log_landmarks(out: Writer, name: str, tracks: Tracks, classes: NDArray[np.ui
     )
     # Hidden points: a ring at the estimate, as many per frame as are hidden (0 clears).
     lost_entity = paths.lost(name)
-    out.static(lost_entity, rr.Ellipses2D.from_fields(line_radii=[1.0]))
+    out.static(lost_entity, rr.Ellipses2D.from_fields(line_radii=[1.0], show_labels=False))
     hidden = ~vis  # row-major: frame by frame, like the rows
     n_hidden = hidden.sum(axis=1)
     out.send(
@@ -95,7 +97,10 @@ def log_landmarks(out: Writer, name: str, tracks: Tracks, classes: NDArray[np.ui
             n_hidden,
         )
     )
-    out.static(paths.trails(name), rr.LineStrips2D.from_fields(class_ids=classes, radii=[1.0]))
+    out.static(
+        paths.trails(name),
+        rr.LineStrips2D.from_fields(class_ids=classes, radii=[1.0], show_labels=False),
+    )
 
 
 def log_region_gaussians(
@@ -175,7 +180,7 @@ def log_reference_frame(out: Writer, name: str, frames: TissueFrames) -> None:
     out.static(
         entity,
         rr.Arrows2D.from_fields(
-            colors=[E1_COLOR, E2_COLOR], labels=["e1", "e2"], radii=[2.5], show_labels=True
+            colors=[E1_COLOR, E2_COLOR], labels=["e1", "e2"], radii=[2.5], show_labels=False
         ),
     )
     origins, vectors = shapes.frame_arrows(frames.origin, frames.axes, frames.spread)
@@ -247,7 +252,10 @@ def log_tissue_frame_3d(
     out.static(
         means_entity,
         rr.Points3D.from_fields(
-            class_ids=CLASS_REGION + np.arange(K), labels=list(regions.names), radii=[5.0]
+            class_ids=CLASS_REGION + np.arange(K),
+            labels=list(regions.names),
+            radii=[5.0],
+            show_labels=False,
         ),
     )
     xyz = np.concatenate([gaussians.means, np.zeros((T, K, 1))], axis=-1)

@@ -16,7 +16,9 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import replace
 
+import numpy as np
 import rerun as rr
 
 from tt_viz.interaction import Demonstration, ToolTissueModel
@@ -24,7 +26,7 @@ from tt_viz.io.tracks import Tracks
 from tt_viz.pipeline import Observer, RunResult, SessionInput, SessionResult
 from tt_viz.tissue import RegionGaussians, Regions, TissueFrames
 from tt_viz.viz import documents, log_model, log_online, log_tissue, log_tool, log_video, paths
-from tt_viz.viz.blueprint import make_blueprint
+from tt_viz.viz.blueprint import Bounds, SessionLayout, make_blueprint
 from tt_viz.viz.columns import log_rows, send
 from tt_viz.viz.style import annotation_context, landmark_classes
 from tt_viz.viz.writer import Writer
@@ -39,10 +41,12 @@ class RecordingObserver(Observer):
     ----------
     rec : the recording stream to write to, with its sinks already set (see
         :func:`~tt_viz.viz.sinks.open_recording`).
-    blueprint_sent : True when the blueprint already went out with the sinks; otherwise it is
-        sent when the run finishes (once the sessions and task frames are known).
-    blueprint_kinds : the task frames of the blueprint that went out (it is sent again at the
-        end when the model's differ, e.g. chosen by model selection).
+    sessions : the session names in the order of their tabs (others are added as they start).
+    blueprint_sent : True when a blueprint for ``sessions`` (each shown whole, none held out)
+        already went out with the sinks. The blueprint is built from what was logged (which
+        session is held out, which has a tool, a prediction, a model) and sent when the run
+        finishes or the observer closes, unless it equals the one that went out.
+    blueprint_kinds : the task frames of the blueprint that went out.
     columnar : False logs per-frame data with one ``rr.log`` per frame instead of
         ``send_columns`` (same content; only for benchmarks).
     video : ``"h264"`` (JPEG on failure), ``"jpeg"``, or ``"none"`` to log no frames.
@@ -52,6 +56,7 @@ class RecordingObserver(Observer):
         self,
         rec: rr.RecordingStream,
         *,
+        sessions: Sequence[str] | None = None,
         blueprint_sent: bool = False,
         blueprint_kinds: Sequence[str] | None = None,
         columnar: bool = True,
@@ -62,12 +67,19 @@ class RecordingObserver(Observer):
         self.rec = rec
         self.out = Writer(rec, send if columnar else log_rows)
         self.video = video
-        self._blueprint_sent = blueprint_sent
-        self._blueprint_kinds = tuple(blueprint_kinds) if blueprint_kinds is not None else None
         self._closed = False
         self._roles: dict[str, tuple[str, ...]] = {}
         """Per session: each landmark's role (tool tip, shaft, tissue), for its class."""
+        self._order: list[str] = list(sessions or ())
+        self._given_kinds = tuple(blueprint_kinds or ToolTissueModel().task_frames)
+        self._layouts: dict[str, SessionLayout] = {}
+        """Per session that started: what was logged of it (for the blueprint and its note)."""
+        self._n_frames: dict[str, int] = {}
+        self._model_bounds: dict[str, Bounds] = {}
         self._frame_kinds: tuple[str, ...] = ()
+        self._summary = False
+        self._sent_blueprint = self._layout_spec() if blueprint_sent else None
+        self._published: object = None
         self.video_bytes: dict[str, int] = {}
         """Encoded video size per session (bytes), for reports and benchmarks."""
         # Videos are decoded and encoded on a worker thread while the pipeline tracks and
@@ -75,6 +87,7 @@ class RecordingObserver(Observer):
         self._video_pool: ThreadPoolExecutor | None = None
         self._video_jobs: list[Future[None]] = []
         documents.log_readme(self.out)
+        documents.log_legend(self.out)
 
     # -- plumbing ---------------------------------------------------------------------------
 
@@ -101,6 +114,7 @@ class RecordingObserver(Observer):
                 log.warning("rerun: a video could not be logged: %s", err)
             if self._video_pool is not None:
                 self._video_pool.shutdown(wait=True, cancel_futures=True)
+            self._publish_layout()
             self.rec.flush()
         except RuntimeError as err:  # e.g. a gRPC sink whose viewer went away; files are kept
             log.warning("rerun: not every sink could be flushed: %s", err)
@@ -116,11 +130,47 @@ class RecordingObserver(Observer):
     def _log_video(self, session: SessionInput) -> None:
         self.video_bytes[session.name] = log_video.log_video(self.out, session, self.video)
 
+    def _update(self, name: str, **changes: object) -> None:
+        self._layouts[name] = replace(self._layouts[name], **changes)  # type: ignore[arg-type]
+
+    def _layout_spec(self) -> tuple[tuple[SessionLayout, ...], tuple[str, ...], tuple, bool]:
+        """What the blueprint shows: before any session started, every view of the sessions
+        given; after, what was logged (the model's views only once a model was fitted)."""
+        observed = bool(self._layouts)
+        layouts = tuple(self._layouts.get(n, SessionLayout(n)) for n in self._order)
+        kinds = self._frame_kinds if observed else self._given_kinds
+        return layouts, kinds, tuple(sorted(self._model_bounds.items())), self._summary
+
+    def _publish_layout(self) -> None:
+        """The sessions' notes and the blueprint for what was logged (sent when it differs
+        from the one that went out); once per change."""
+        spec = self._layout_spec()
+        layouts, kinds, bounds, summary = spec
+        if not layouts or spec == self._published:
+            return
+        for layout in layouts:
+            if layout.name in self._layouts:
+                documents.log_session_note(self.out, layout, self._n_frames.get(layout.name))
+        if spec != self._sent_blueprint:
+            blueprint = make_blueprint(
+                layouts, frame_kinds=kinds, model_bounds=dict(bounds), summary=summary
+            )
+            self.rec.send_blueprint(blueprint, make_active=True, make_default=True)
+            self._sent_blueprint = spec
+        self._published = spec
+
     # -- the stages -------------------------------------------------------------------------
 
     def session_started(self, session: SessionInput) -> None:
         """Static context of the session's spaces, then its video frames (on a worker)."""
         self._roles[session.name] = tuple(session.annotation.roles.tolist())
+        if session.name not in self._order:
+            self._order.append(session.name)
+        self._layouts[session.name] = SessionLayout(
+            session.name, held_out=session.held_out, has_tool=False, has_prediction=False
+        )
+        if session.n_frames is not None:
+            self._n_frames[session.name] = session.n_frames
         self.out.static(paths.session(session.name), rr.ViewCoordinates.RDF)
         if session.iter_frames is not None and self.video != "none":
             if self._video_pool is None:
@@ -142,6 +192,8 @@ class RecordingObserver(Observer):
         """The landmark points coloured by their regions, the region Gaussians and the PCA
         frame (2D), and the frame's conditioning."""
         name = session.name
+        self._update(name, regions=tuple(regions.names))
+        self._n_frames[name] = tracks.n_frames
         self.out.static(paths.session(name), annotation_context(regions))
         roles = self._roles.get(name, ())
         classes = landmark_classes(roles, regions, len(roles))
@@ -157,6 +209,7 @@ class RecordingObserver(Observer):
         seen = d.tool_visible
         if not seen.any():
             return
+        self._update(name, has_tool=True)
         T = len(d)
         log_tool.log_tool_pose(
             self.out, name, "observed", d.frame[seen], T, d.tool_xy[seen], d.tool_angle[seen], seen
@@ -166,6 +219,7 @@ class RecordingObserver(Observer):
     def model_fitted(self, model: ToolTissueModel, training: Sequence[Demonstration]) -> None:
         """The TP-GMM in each task frame, with its training data and GMR mean (static)."""
         self._frame_kinds = log_model.log_model(self.out, model)
+        self._model_bounds = log_model.model_bounds(model)
 
     def prediction_ready(self, result: SessionResult) -> None:
         """The 3D tissue frame as the fitted model measures it (scaled with its ``scale``) with
@@ -174,6 +228,13 @@ class RecordingObserver(Observer):
         out, name = self.out, result.name
         d, p = result.demonstration, result.prediction
         T = len(d)
+        test = np.flatnonzero(result.test)
+        self._update(
+            name,
+            has_prediction=True,
+            held_out=result.held_out,
+            test_range=(int(test[0]), int(test[-1])) if test.size else None,
+        )
         log_tissue.log_tissue_frame_3d(
             out, name, result.regions, result.gaussians, result.tissue_frames, result.tissue_scale
         )
@@ -198,18 +259,28 @@ class RecordingObserver(Observer):
         log_online.log_online(out, name, result)
 
     def run_finished(self, result: RunResult) -> None:
-        """Summary and metrics documents, the model selection's scores; the blueprint if it
-        did not go out with the sinks or its task frames are not the model's."""
+        """Summary and metrics documents, the model selection's scores; the sessions' notes
+        and the blueprint for what was logged."""
         self.wait_for_video()
         documents.log_run(self.out, result)
         if result.selection is not None:
             log_model.log_selection(self.out, result.selection)
-        kinds = tuple(result.model.task_frames_)
-        stale = self._blueprint_kinds is not None and kinds != self._blueprint_kinds
-        if not self._blueprint_sent or stale:  # selection may have chosen other task frames
-            names = [s.name for s in result.sessions]
-            self.rec.send_blueprint(
-                make_blueprint(names, frame_kinds=kinds), make_active=True, make_default=True
+        self._summary = True
+        for r in result.sessions:  # what the run made, whichever stages this observer saw
+            if r.name not in self._order:
+                self._order.append(r.name)
+            test = np.flatnonzero(r.test)
+            self._layouts[r.name] = SessionLayout(
+                r.name,
+                held_out=r.held_out,
+                test_range=(int(test[0]), int(test[-1])) if test.size else None,
+                has_tool=bool(r.demonstration.tool_visible.any()),
+                has_prediction=True,
+                regions=tuple(r.regions.names),
             )
-            self._blueprint_sent = True
+            self._n_frames[r.name] = len(r.demonstration)
+        self._frame_kinds = tuple(result.model.task_frames_)
+        if not self._model_bounds:
+            self._model_bounds = log_model.model_bounds(result.model)
+        self._publish_layout()
         self.rec.flush()

@@ -3,6 +3,9 @@
 The tree (``<s>`` a session, ``<r>`` a region, ``<q>`` a quantity, ``<kind>`` a task frame)::
 
     run/readme, run/summary, run/metrics            text: what is where, the run, metrics (JSON)
+    run/legend                                       text: what each colour and mark means
+    run/sessions/<s>                                 text: the session's split, what it has and
+                                                     what it lacks (no tool, no model)
     sessions/<s>                                     3D root = the image plane (x right, y down)
     sessions/<s>/video                               H.264 asset + one frame reference per frame
     sessions/<s>/video/landmarks                     tracked landmarks, coloured by confidence
@@ -57,6 +60,7 @@ RUN = "run"
 README = "run/readme"
 SUMMARY = "run/summary"
 METRICS = "run/metrics"
+LEGEND = "run/legend"
 MODEL = "model"
 PLOTS = "plots"
 SESSIONS = "sessions"
@@ -67,6 +71,11 @@ GMR_SERIES = ("gmr_mean", "gmr_upper", "gmr_lower")
 def part(name: str) -> str:
     """One entity-path part, escaped (session and region names may hold spaces or slashes)."""
     return rr.escape_entity_path_part(name)
+
+
+def session_note(name: str) -> str:
+    """``run/sessions/<s>``: the session's note (split, what exists in it, what does not)."""
+    return f"{RUN}/sessions/{part(name)}"
 
 
 def session(name: str) -> str:

@@ -41,8 +41,11 @@ def open_recording(
     spawn : start a native viewer (``rerun``) and stream to it while the pipeline computes.
     connect : stream to a viewer already running, e.g. ``rerun+http://127.0.0.1:9876/proxy``.
     recording_id : the recording's id (a random UUID when None).
-    sessions : session names; with them the blueprint goes out with the sinks (stored in the
-        ``.rrd`` as its default blueprint); without, it is sent when the run finishes.
+    sessions : session names, in the order of their tabs. With a viewer (``spawn``,
+        ``connect``) a blueprint for them goes out with the sinks, so the viewer is laid out
+        while the pipeline computes. The blueprint for what was logged (the held-out session
+        first, only the views that have data) is sent when the run finishes or the observer
+        closes, and stored in the ``.rrd`` files (once, when no viewer is given).
     frame_kinds : task frames given a model view in that early blueprint (pass the model's
         ``frames``; default: :class:`ToolTissueModel`'s default).
     spawn_port : port of the spawned viewer's gRPC server.
@@ -74,10 +77,12 @@ def open_recording(
         if not spawn or connect != f"rerun+http://127.0.0.1:{spawn_port}/proxy":
             sinks.append(rr.GrpcSink(connect))
     kinds = tuple(frame_kinds) if frame_kinds is not None else tuple(ToolTissueModel().task_frames)
-    blueprint = make_blueprint(sessions, frame_kinds=kinds) if sessions else None
+    live = spawn or connect is not None
+    blueprint = make_blueprint(sessions, frame_kinds=kinds) if sessions and live else None
     if sinks:
         rec.set_sinks(*sinks, default_blueprint=blueprint)
     else:
         rec.memory_recording()
-    sent = blueprint is not None and bool(sinks)
-    return RecordingObserver(rec, blueprint_sent=sent, blueprint_kinds=kinds if sent else None)
+    return RecordingObserver(
+        rec, sessions=sessions, blueprint_sent=blueprint is not None, blueprint_kinds=kinds
+    )

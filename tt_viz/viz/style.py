@@ -50,12 +50,13 @@ ONLINE_COLORS = ((0, 200, 200), (200, 0, 200), (255, 120, 0), (120, 220, 80))
 """Online predictions, by horizon rank (cycled)."""
 FRAME_KIND_COLORS = {"tissue": (255, 0, 255), "image": (200, 200, 200)}
 E1_COLOR, E2_COLOR = (255, 60, 60), (60, 255, 60)
+TRAIN_COLOR, TEST_COLOR = (40, 200, 90), (255, 80, 40)
 ERROR_COLORS = {
-    ("position_px", "train"): (40, 200, 90),
-    ("position_px", "test"): (255, 80, 40),
-    ("angle_deg", "train"): (150, 110, 255),
-    ("angle_deg", "test"): (255, 200, 50),
+    (kind, split): TRAIN_COLOR if split == "train" else TEST_COLOR
+    for kind in ("position_px", "angle_deg")
+    for split in ("train", "test")
 }
+"""Per-frame errors: px and degrees are plotted apart, so train / test keep one colour each."""
 SESSION_COLORS = (
     (255, 99, 71),
     (65, 105, 225),
@@ -67,11 +68,48 @@ SESSION_COLORS = (
     (199, 21, 133),
 )
 SIGMAS = (1.0, 2.0)
+COMPONENT_FILL_ALPHA = 60
+"""Opacity (0..255) of the model's component ellipsoids' fill, so the data inside shows."""
+
+REGION_COLOR_NAMES = (
+    "green",
+    "violet",
+    "sky blue",
+    "pink",
+    "lime",
+    "teal",
+    "white",
+    "orange",
+)
+"""The names of :data:`REGION_COLORS`, in order: the legend and the session notes use them."""
+COLOR_NAMES = {
+    TOOL_TIP_COLOR: "yellow",
+    TOOL_SHAFT_COLOR: "cyan",
+    PREDICTED_COLOR: "blue",
+    E1_COLOR: "red",
+    E2_COLOR: "green",
+    CARRIED_COLOR: "grey",
+    TRAIN_COLOR: "green",
+    TEST_COLOR: "orange-red",
+    FRAME_KIND_COLORS["tissue"]: "magenta",
+    FRAME_KIND_COLORS["image"]: "light grey",
+}
+"""What the legend calls each colour it names (the observed tool is the tip's yellow)."""
 
 
 def region_color(r: int) -> tuple[int, int, int]:
     """Colour of region (or component, or series) ``r``, cycling through the palette."""
     return REGION_COLORS[r % len(REGION_COLORS)]
+
+
+def region_color_name(r: int) -> str:
+    """The name of :func:`region_color` ``(r)``."""
+    return REGION_COLOR_NAMES[r % len(REGION_COLOR_NAMES)]
+
+
+def color_name(rgb: tuple[int, int, int]) -> str:
+    """The legend's name of a palette colour (:data:`COLOR_NAMES`)."""
+    return COLOR_NAMES[tuple(rgb)]
 
 
 def landmark_classes(

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import io
 import logging
-from collections.abc import Iterable, Iterator
+import time
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
 
@@ -17,11 +18,15 @@ from numpy.typing import NDArray
 
 log = logging.getLogger(__name__)
 
-CRF = 23
-"""x264 constant rate factor (visually near-lossless here: ~0.5 MB per 156-frame session)."""
-KEYFRAME_S = 1.0
-"""Seconds between keyframes: a viewer seeking to a frame decodes from the keyframe before it,
-so short groups of pictures keep scrubbing fast (at ~40 % more bytes than x264's default)."""
+CRF = 29
+"""x264 constant rate factor: with every frame a keyframe and ``fastdecode``, about 1.3 MB per
+156-frame 640x512 session (``benchmarks/bench_recording.py --seek``)."""
+KEYFRAME_S = 0.0
+"""Seconds between keyframes; 0: every frame is one. A viewer seeking to a frame decodes from
+the keyframe before it, so with every frame a keyframe a seek decodes one frame (at 25 fps, one
+keyframe a second made it decode 10.6 frames on average, and the video lag the overlays)."""
+TUNE: str | None = "fastdecode"
+"""x264's ``tune``: ``fastdecode`` (no CABAC, no deblocking) decodes faster, at more bytes."""
 
 
 class EncodingError(RuntimeError):
@@ -68,12 +73,17 @@ def encode_h264(
     fps: float = 25.0,
     *,
     crf: int = CRF,
-    keyframe_s: float = KEYFRAME_S,
+    keyframe_s: float | None = KEYFRAME_S,
+    tune: str | None = TUNE,
+    scale: int = 1,
 ) -> EncodedVideo:
     """Encode RGB frames (H, W, 3) uint8 to an in-memory H.264 MP4, one frame at a time.
 
     Frame ``k`` gets presentation time ``k / fps``; yuv420p, no B-frames (rerun decodes frames in
-    order), a keyframe every ``keyframe_s`` seconds.
+    order), a keyframe every ``keyframe_s`` seconds (0: every frame; None: x264's default, at
+    most 250 frames apart), x264's ``tune`` (``fastdecode``: no CABAC, no deblocking; None:
+    none); ``scale`` > 1
+    divides the size (for measurements only: the overlays are drawn in full-size pixels).
 
     Raises
     ------
@@ -94,7 +104,10 @@ def encode_h264(
         try:
             stream = None
             for k, frame in enumerate(frames):
-                rgb = even_crop(_check_frame(frame, k))
+                rgb = _check_frame(frame, k)
+                if scale > 1:
+                    rgb = rgb[::scale, ::scale]
+                rgb = even_crop(rgb)
                 if stream is None:
                     size = (rgb.shape[1], rgb.shape[0])
                     stream = container.add_stream(
@@ -103,13 +116,12 @@ def encode_h264(
                     stream.width, stream.height = size
                     stream.pix_fmt = "yuv420p"
                     stream.codec_context.max_b_frames = 0
-                    gop = max(1, round(fps * keyframe_s))
-                    stream.options = {
-                        "crf": str(crf),
-                        "preset": "veryfast",
-                        "bf": "0",
-                        "g": str(gop),
-                    }
+                    options = {"crf": str(crf), "preset": "veryfast", "bf": "0"}
+                    if keyframe_s is not None:
+                        options["g"] = str(max(1, round(fps * keyframe_s)))
+                    if tune:
+                        options["tune"] = tune
+                    stream.options = options
                 elif (rgb.shape[1], rgb.shape[0]) != size:
                     raise ValueError(f"frame {k} has size {rgb.shape[1::-1]}, frame 0 had {size}")
                 for packet in stream.encode(av.VideoFrame.from_ndarray(rgb, format="rgb24")):
@@ -139,3 +151,48 @@ def jpeg_frames(frames: Iterable[NDArray[np.uint8]], *, quality: int = 75) -> It
         if not ok:
             raise EncodingError(f"frame {k}: JPEG encoding failed")
         yield data.tobytes()
+
+
+@dataclass(frozen=True)
+class SeekCost:
+    """What jumping to a frame costs a decoder that starts at the keyframe before it.
+
+    Attributes
+    ----------
+    frames_decoded : mean frames decoded per seek (1 = the target is a keyframe).
+    ms : mean wall time per seek, milliseconds (libavcodec, one thread).
+    keyframes : keyframes in the stream.
+    """
+
+    frames_decoded: float
+    ms: float
+    keyframes: int
+
+
+def seek_cost(data: bytes, targets: Sequence[int]) -> SeekCost:
+    """Seek an MP4 (:func:`encode_h264`) to each frame of ``targets`` as a video player does:
+    from the keyframe at or before it, decoding every frame up to it."""
+    import av
+
+    with av.open(io.BytesIO(data)) as probe:
+        packets = [p for p in probe.demux(probe.streams.video[0]) if p.pts is not None]
+        pts = sorted(p.pts for p in packets)
+        keyframes = sum(bool(p.is_keyframe) for p in packets)
+    decoded, seconds = 0, 0.0
+    with av.open(io.BytesIO(data)) as container:
+        stream = container.streams.video[0]
+        stream.thread_type = "SLICE"
+        stream.codec_context.thread_count = 1
+        for k in targets:
+            t0 = time.perf_counter()
+            container.seek(pts[k], stream=stream, backward=True, any_frame=False)
+            n = 0
+            for frame in container.decode(stream):
+                n += 1
+                if frame.pts is not None and frame.pts >= pts[k]:
+                    frame.to_ndarray(format="rgb24")  # what a viewer uploads
+                    break
+            seconds += time.perf_counter() - t0
+            decoded += n
+    m = max(len(targets), 1)
+    return SeekCost(frames_decoded=decoded / m, ms=1000.0 * seconds / m, keyframes=keyframes)
