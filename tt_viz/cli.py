@@ -625,6 +625,41 @@ def score_tracks_command(
 
 
 @main.command()
+@click.argument("session", type=click.Path(file_okay=False, path_type=Path))
+@click.option(
+    "--frame",
+    type=click.IntRange(0, None),
+    default=None,
+    help="Frame to open on (default: the annotated frame of an existing landmarks.json, else 0).",
+)
+@click.option(
+    "--port",
+    type=click.IntRange(0, 65535),
+    default=0,
+    show_default=True,
+    help="Port on 127.0.0.1 (0: a free one).",
+)
+def annotate(session: Path, frame: int | None, port: int) -> None:
+    """Serve a page on 127.0.0.1 to place and label SESSION's landmarks; Ctrl-C stops it.
+
+    Saving writes SESSION/landmarks.json, checked as run checks it, and keeps the previous file
+    as landmarks.json.bak."""
+    from tt_viz.annotate import open_workspace, serve
+
+    try:
+        ws = open_workspace(session)
+        if frame is not None and frame >= ws.n_frames:
+            raise InputError(
+                f"{session}: --frame {frame} is past the last frame ({ws.n_frames - 1})"
+            )
+        serve(ws, port=port, frame=frame, echo=click.echo)
+    except InputError as err:
+        _fail_on_input(err)
+    except OSError as err:
+        _fail_on_input(f"cannot serve on 127.0.0.1:{port} ({err.strerror or err})")
+
+
+@main.command()
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--web", is_flag=True, help="Serve the web viewer on 127.0.0.1 instead.")
 @click.option(

@@ -146,6 +146,18 @@ def read_landmarks(path: str | Path, image_size: tuple[int, int] | None = None) 
         raise _fail(source, "file not found") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise _fail(source, f"not valid JSON ({err})") from None
+    return parse_annotation(raw, source, image_size)
+
+
+def parse_annotation(
+    raw: object, source: str, image_size: tuple[int, int] | None = None, *, check: bool = True
+) -> Annotation:
+    """An :class:`Annotation` from a decoded ``landmarks.json`` document.
+
+    What :func:`read_landmarks` runs after decoding the file (so ``tt-viz annotate`` gives the
+    same errors). ``check=False`` reads the landmarks without the rules on the set (one tool tip,
+    cluster sizes, inside ``(W, H)``): an annotation still being made.
+    """
     if not isinstance(raw, dict):
         raise _fail(source, "top level must be an object")
     version = raw.get("version")
@@ -155,13 +167,14 @@ def read_landmarks(path: str | Path, image_size: tuple[int, int] | None = None) 
     if not isinstance(frame, int) or isinstance(frame, bool) or frame < 0:
         raise _fail(source, f"'frame' must be a non-negative integer, got {frame!r}")
     items = raw.get("landmarks")
-    if not isinstance(items, list) or not items:
+    if not isinstance(items, list) or (check and not items):
         raise _fail(source, "'landmarks' must be a non-empty list")
     ann = Annotation(
         frame=frame,
         landmarks=tuple(_parse_landmark(item, i, source) for i, item in enumerate(items)),
     )
-    _validate(ann, image_size, source)
+    if check:
+        _validate(ann, image_size, source)
     return ann
 
 
