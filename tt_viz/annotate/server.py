@@ -186,6 +186,8 @@ class _Handler(BaseHTTPRequestHandler):
         elif path.startswith("/static/"):
             name = path.removeprefix("/static/")
             self._send(HTTPStatus.OK, _asset(name), ASSETS.get(name, ""))
+        elif path == "/favicon.ico":
+            self._send(HTTPStatus.NO_CONTENT, b"", "image/x-icon")
         elif path == "/api/session":
             self._json(self.server.session_info())
         elif m := _FRAME.fullmatch(path):

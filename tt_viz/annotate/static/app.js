@@ -149,11 +149,14 @@ function fit() {
 
 function oneToOne() {
   if (!S.info) return;
+  // Image pixels on whole device pixels: each drawn exactly, nothing resampled.
   const r = canvas.getBoundingClientRect();
+  const dpr = window.devicePixelRatio || 1;
+  const snap = (edge, free) => Math.round((edge + free / 2) * dpr) / dpr - edge;
   S.view = {
     s: 1,
-    ox: Math.round((r.width - S.info.width) / 2),
-    oy: Math.round((r.height - S.info.height) / 2),
+    ox: snap(r.left, r.width - S.info.width),
+    oy: snap(r.top, r.height - S.info.height),
   };
   draw();
 }
@@ -169,7 +172,7 @@ function zoomAt(p, factor) {
 
 function marker(lm, p, selected) {
   ctx.fillStyle = colour(lm);
-  ctx.strokeStyle = "#000";
+  ctx.strokeStyle = "#181818";
   ctx.lineWidth = 1.5;
   ctx.beginPath();
   if (lm.role === "tissue") {
@@ -186,7 +189,7 @@ function marker(lm, p, selected) {
   ctx.fill();
   ctx.stroke();
   // The exact position: a thin cross through it.
-  ctx.strokeStyle = "rgba(0,0,0,0.85)";
+  ctx.strokeStyle = "rgba(24,24,24,0.85)";
   ctx.lineWidth = 1;
   ctx.beginPath();
   ctx.moveTo(p.x - 3, p.y);
@@ -319,7 +322,9 @@ function addLandmark(xy) {
   const role = currentRole();
   const cluster = role === "tissue" ? $("region").value || null : null;
   S.landmarks.push({ id: newId(role), role, cluster, xy });
-  S.selected = S.landmarks.length - 1;
+  // Not selected: the role and region controls keep stamping the next points, and change a
+  // landmark only once it is clicked.
+  S.selected = -1;
   changed();
 }
 
