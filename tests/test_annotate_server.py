@@ -439,3 +439,35 @@ def test_the_command_stops_cleanly_and_keeps_what_was_saved(tmp_path, sig):
     ]
     with pytest.raises(ConnectionRefusedError):
         socket.create_connection(("127.0.0.1", client.port), timeout=2).close()
+
+
+def test_an_unexpected_failure_is_one_line_not_a_traceback(served, monkeypatch):
+    client, _ = served
+
+    def boom(*args):
+        raise RuntimeError("the tracker broke")
+
+    monkeypatch.setattr(server_module, "preview_tracks", boom)
+    status, _, body = client.post("/api/preview", {"annotation": valid_document()})
+    assert status == 500
+    assert json.loads(body) == {"error": "RuntimeError: the tracker broke"}
+    assert client.request("GET", "/api/session")[0] == 200
+
+
+def test_a_session_of_one_video_file_serves_its_frames(tmp_path):
+    session = tmp_path / "v"
+    session.mkdir()
+    writer = cv2.VideoWriter(str(session / "clip.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 25, SIZE)
+    for k in range(5):
+        writer.write(np.full((SIZE[1], SIZE[0], 3), 40 * k, np.uint8))
+    writer.release()
+    with running(open_workspace(session)) as url:
+        client = Client(url)
+        info = json.loads(client.request("GET", "/api/session")[2])
+        status, _, body = client.request("GET", "/api/frame/3.png")
+        no_mask = client.request("GET", "/api/mask/3.png")[0]
+        saved = client.post("/api/save", valid_document())[0]
+    assert (info["n_frames"], info["masks"]) == (5, False)
+    grey = cv2.imdecode(np.frombuffer(body, np.uint8), cv2.IMREAD_GRAYSCALE)
+    assert status == 200 and abs(float(grey.mean()) - 120) < 4
+    assert no_mask == 404 and saved == 200

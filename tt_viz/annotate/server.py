@@ -10,6 +10,7 @@ than the same (403, so that no other page in the browser and no rebound DNS name
 frames or write landmarks); a cross-site ``Sec-Fetch-Site`` (403); a body that is not
 ``application/json`` (415), has no length (411), is over the limit (413) or is not a JSON object
 (400); an annotation ``tt-viz run`` would refuse (422, with run's message; nothing written).
+Any other failure is a 500 with a one-line message.
 """
 
 from __future__ import annotations
@@ -156,28 +157,33 @@ class _Handler(BaseHTTPRequestHandler):
     # ------------------------------------------------------------------ routes
 
     def do_GET(self) -> None:
-        try:
-            self._check_origin()
-            self._get(self.path.split("?", 1)[0])
-        except Refused as err:
-            self._refuse(err)
+        self._answer(lambda: self._get(self.path.split("?", 1)[0]))
 
     do_HEAD = do_GET
 
     def do_POST(self) -> None:
+        self._answer(self._post)
+
+    def _answer(self, respond: Callable[[], None]) -> None:
         try:
             self._check_origin()
-            route = self.server.posts.get(self.path)
-            if route is None:
-                raise Refused(HTTPStatus.NOT_FOUND, f"no route {self.path!r}")
-            doc = self._body()
-            try:
-                status, answer = route(doc)
-            except InputError as err:
-                status, answer = HTTPStatus.UNPROCESSABLE_ENTITY, {"error": str(err)}
-            self._json(answer, status)
+            respond()
         except Refused as err:
             self._refuse(err)
+        except Exception as err:  # one line for the page, no traceback in the terminal
+            message = f"{type(err).__name__}: {err}"
+            self._refuse(Refused(HTTPStatus.INTERNAL_SERVER_ERROR, message))
+
+    def _post(self) -> None:
+        route = self.server.posts.get(self.path)
+        if route is None:
+            raise Refused(HTTPStatus.NOT_FOUND, f"no route {self.path!r}")
+        doc = self._body()
+        try:
+            status, answer = route(doc)
+        except InputError as err:
+            status, answer = HTTPStatus.UNPROCESSABLE_ENTITY, {"error": str(err)}
+        self._json(answer, status)
 
     def _get(self, path: str) -> None:
         ws = self.server.workspace
