@@ -5,7 +5,7 @@ commands are in :mod:`~tt_viz.cli.sessions` (demo, run, track), :mod:`~tt_viz.cl
 (import-tracks, score-tracks) and :mod:`~tt_viz.cli.recordings` (replay, inspect, compare).
 """
 
-from tt_viz.cli import recordings, sessions, tracks  # noqa: F401  (registers the commands)
+from tt_viz.cli import annotation, recordings, sessions, tracks  # noqa: F401  (the commands)
 from tt_viz.cli.options import main
 
 __all__ = ["main"]
