@@ -327,8 +327,10 @@ def test_merged_recording_holds_both_trees_and_the_differences(runs, tmp_path):
     for name in names:
         for s in SIDES:
             assert ("2D", f"{s}/{paths.video(name)}") in views
-            assert ("TimeSeries", f"{s}/{paths.plots(name)}/error") in views
-        assert ("TimeSeries", f"diff/{name}") in views
+        for kind in ("position_px", "angle_deg"):  # px and degrees never share an axis
+            for s in SIDES:
+                assert ("TimeSeries", f"{s}/{paths.plots(name)}/error/{kind}") in views
+            assert ("TimeSeries", f"diff/{name}/{kind}") in views
     assert ("TextDocument", COMPARISON) in views
     # the differences: new - base per frame, on the frame timeline
     for name, split in [(names[0], "train"), (names[-1], "test")]:

@@ -246,28 +246,36 @@ def _send_differences(
     return tuple(written)
 
 
+ERROR_KINDS = (("position_px", "position error (px)"), ("angle_deg", "angle error (°)"))
+"""The per-frame error series compared, each on its own axis."""
+
+
 def session_view(name: str) -> rrb.Vertical:
-    """One session of both runs: frame views side by side above the error plots and their
-    difference."""
+    """One session of both runs: frame views side by side, then per error kind (position in px,
+    angle in degrees: never on one axis) both runs' plots and their difference."""
     frames = rrb.Horizontal(
         *[rrb.Spatial2DView(origin=side(s, paths.video(name)), name=f"{s}: {name}") for s in SIDES]
     )
-    errors = rrb.Horizontal(
-        *[
+    legend = rrb.PlotLegend(rrb.Corner2D.LeftTop)
+    rows = [
+        rrb.Horizontal(
+            *[
+                rrb.TimeSeriesView(
+                    origin=side(s, f"{paths.plots(name)}/error/{kind}"),
+                    name=f"{s}: {label}",
+                    plot_legend=legend,
+                )
+                for s in SIDES
+            ],
             rrb.TimeSeriesView(
-                origin=side(s, f"{paths.plots(name)}/error"),
-                name=f"{s}: {name} errors, position (px) and angle (°)",
-                plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop),
-            )
-            for s in SIDES
-        ],
-        rrb.TimeSeriesView(
-            origin=f"{DIFF}/{paths.part(name)}",
-            name=f"{name}: error new - base (below 0: new is better)",
-            plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop),
-        ),
-    )
-    return rrb.Vertical(frames, errors, row_shares=[3, 2], name=name)
+                origin=f"{DIFF}/{paths.part(name)}/{kind}",
+                name=f"{label}: new - base (below 0: new is better)",
+                plot_legend=legend,
+            ),
+        )
+        for kind, label in ERROR_KINDS
+    ]
+    return rrb.Vertical(frames, *rows, row_shares=[3, 1, 1], name=name)
 
 
 def compare_blueprint(session_names: Sequence[str]) -> rrb.Blueprint:
