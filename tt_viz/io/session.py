@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from tt_viz.geometry.camera import CameraPoses
+from tt_viz.io.depth import DEPTH_DIR, POSES_FILE, read_depth, read_poses_bounds
 from tt_viz.io.errors import InputError
 from tt_viz.io.frames import CroppedFrames, ImageFolder, VideoFile, numbered_images, read_mask
 from tt_viz.io.landmarks import Annotation, read_landmarks
@@ -29,6 +31,10 @@ class Session:
     annotation : the validated ``landmarks.json``.
     mask_paths : tool mask per frame (same order as frames), or None without masks.
     tracks_path : ``tracks.npz`` if present.
+    depth_paths : depth map per frame (``depth/``, same order as frames), or None without.
+    camera : the camera from ``poses_bounds.npy`` (intrinsics of the cropped frames where the
+        session is cropped), or None without that file.
+    depth_scale : scene units per stored depth value (see :mod:`tt_viz.io.depth`).
     """
 
     name: str
@@ -37,6 +43,14 @@ class Session:
     annotation: Annotation
     mask_paths: tuple[Path, ...] | None
     tracks_path: Path | None
+    depth_paths: tuple[Path, ...] | None = None
+    camera: CameraPoses | None = None
+    depth_scale: float = 1.0
+
+    @property
+    def has_depth(self) -> bool:
+        """Whether the session has depth maps and a camera to lift them with."""
+        return self.depth_paths is not None and self.camera is not None
 
     @property
     def n_frames(self) -> int:
@@ -67,6 +81,24 @@ class Session:
             else:  # masks pair with the uncropped frames: cropped alike
                 yield view.crop.apply(read_mask(p, view.source.size))
 
+    def read_depth(self, index: int) -> NDArray[np.float32]:
+        """Depth map (H, W) of frame ``index`` in scene units, NaN where invalid (see
+        :func:`~tt_viz.io.depth.read_depth`); raises if the session has no ``depth/``."""
+        if self.depth_paths is None:
+            raise InputError(f"{self.path}: session has no depth/ folder")
+        path = self.depth_paths[index]
+        if not isinstance(self.frames, CroppedFrames):
+            return read_depth(path, self.size, self.depth_scale)
+        view = self.frames
+        return view.crop.apply(read_depth(path, view.source.size, self.depth_scale))
+
+    def iter_depth(self) -> Iterator[NDArray[np.float32]]:
+        """Depth maps (H, W) float32 of every frame in order, one at a time."""
+        if self.depth_paths is None:
+            raise InputError(f"{self.path}: session has no depth/ folder")
+        for k in range(len(self.depth_paths)):
+            yield self.read_depth(k)
+
     def read_tracks(self) -> Tracks:
         """``tracks.npz`` ordered like the landmarks, checked against them and the frames."""
         if self.tracks_path is None:
@@ -86,6 +118,7 @@ def load_session(
     *,
     crop: str | None = None,
     require_tool: bool = True,
+    depth_scale: float = 1.0,
 ) -> Session:
     """Open a session folder (validating landmarks.json against the frames).
 
@@ -97,6 +130,11 @@ def load_session(
     crop : ``left``, ``right`` or ``x,y,w,h``: crop every frame and mask (see
         :meth:`~tt_viz.io.frames.Crop.parse`); the landmarks are in the cropped image.
     require_tool : False accepts a ``landmarks.json`` without tool landmarks (tissue only).
+    depth_scale : scene units per stored value of the ``depth/`` maps (EndoNeRF: 1).
+
+    Optional ``depth/`` (paired with the frames by number, like ``masks/``) and
+    ``poses_bounds.npy`` are read when present (:mod:`tt_viz.io.depth`); the camera is read and
+    checked here, the first depth map too, the others when read.
     """
     path = Path(path)
     if not path.is_dir():
@@ -132,6 +170,7 @@ def load_session(
         if missing:
             raise InputError(f"{masks_dir}: no mask for frame(s) {missing[:5]}")
         mask_paths = tuple(masks[k] for k in frames.numbers)
+    depth_paths, camera = _depth_and_camera(path, frames, depth_scale)
     tracks_path = path / "tracks.npz"
     return Session(
         name=path.resolve().name,
@@ -140,7 +179,36 @@ def load_session(
         annotation=annotation,
         mask_paths=mask_paths,
         tracks_path=tracks_path if tracks_path.is_file() else None,
+        depth_paths=depth_paths,
+        camera=camera,
+        depth_scale=float(depth_scale),
     )
+
+
+def _depth_and_camera(
+    path: Path, frames: ImageFolder | VideoFile | CroppedFrames, depth_scale: float
+) -> tuple[tuple[Path, ...] | None, CameraPoses | None]:
+    """The session's depth map paths and camera, each None where the session has none."""
+    if not (np.isfinite(depth_scale) and depth_scale > 0):
+        raise InputError(f"depth scale must be > 0, got {depth_scale:g}")
+    source = frames.source if isinstance(frames, CroppedFrames) else frames
+    depth_paths = None
+    depth_dir = path / DEPTH_DIR
+    if depth_dir.is_dir():
+        maps = numbered_images(depth_dir)
+        missing = [k for k in frames.numbers if k not in maps]
+        if missing:
+            raise InputError(f"{depth_dir}: no depth map for frame(s) {missing[:5]}")
+        depth_paths = tuple(maps[k] for k in frames.numbers)
+        read_depth(depth_paths[0], source.size, depth_scale)
+    camera = None
+    poses = path / POSES_FILE
+    if poses.is_file():
+        camera = read_poses_bounds(poses, frames.n_frames, source.size)
+        if isinstance(frames, CroppedFrames):
+            c = frames.crop
+            camera = camera.cropped(c.x, c.y, c.width, c.height)
+    return depth_paths, camera
 
 
 def session_names(paths: Sequence[str | Path]) -> list[str]:

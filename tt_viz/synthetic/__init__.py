@@ -5,7 +5,8 @@
   assumptions). Its parts: :mod:`~tt_viz.synthetic.scene` (settings, task, global motion),
   :mod:`~tt_viz.synthetic.deformation`, :mod:`~tt_viz.synthetic.texture`,
   :mod:`~tt_viz.synthetic.tool` (the sprite), :mod:`~tt_viz.synthetic.appearance` (vignette,
-  noise, glints), :mod:`~tt_viz.synthetic.landmarks` and :mod:`~tt_viz.synthetic.writer`.
+  noise, glints), :mod:`~tt_viz.synthetic.landmarks` and :mod:`~tt_viz.synthetic.writer`;
+  :mod:`~tt_viz.synthetic.depth` lays a 3D surface, a camera and depth maps under it.
 - The *regional* family (:mod:`~tt_viz.synthetic.regional`): the same scene parts, with
   region-local motion, a task in the working region's frame, paces and a zoom (breaking them).
 - *Real texture* (:mod:`~tt_viz.synthetic.real_texture`): a real frame warped by a known motion,
@@ -14,6 +15,7 @@
 :func:`session_input` hands a scene of the first two families to the pipeline.
 """
 
+from tt_viz.synthetic.depth import DepthConfig, SceneDepth, scene_depth
 from tt_viz.synthetic.inputs import session_input
 from tt_viz.synthetic.real_config import WarpConfig
 from tt_viz.synthetic.real_frames import (
@@ -41,9 +43,11 @@ __all__ = [
     "BUNDLED_FRAME",
     "REGIONAL_VARIATION",
     "SHARED_CLIP",
+    "DepthConfig",
     "RegionalConfig",
     "RegionalSession",
     "SceneConfig",
+    "SceneDepth",
     "SyntheticSession",
     "TissueWarp",
     "Variation",
@@ -58,6 +62,7 @@ __all__ = [
     "make_sequence",
     "make_session",
     "real_texture_suite",
+    "scene_depth",
     "session_input",
     "suite_configs",
     "write_regional_session",

@@ -10,14 +10,20 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from tt_viz.io.depth import DEPTH_DIR, POSES_FILE, write_depth, write_poses_bounds
 from tt_viz.io.landmarks import write_landmarks
 from tt_viz.io.tracks import write_tracks
+from tt_viz.synthetic.depth import SceneDepth
 from tt_viz.synthetic.session import SyntheticSession
 
 _LAYOUTS = {
     "endonerf": ("frame-{k:06d}.color.{ext}", "frame-{k:06d}.mask.png"),
     "plain": ("{k:06d}.{ext}", "{k:06d}.png"),
 }
+_DEPTH_NAMES = {"endonerf": "frame-{k:06d}.depth.png", "plain": "{k:06d}.png"}
+SYNTHETIC_DEPTH_SCALE = 0.01
+"""Millimetres per stored depth value in the depth maps :func:`write_session` writes (16 bit:
+up to 655 mm); read them with ``load_session(folder, depth_scale=0.01)``."""
 # Noisy frames hardly compress: the fastest zlib settings cost little in size (about 580 kB a
 # frame). PNG filter selection needs OpenCV >= 4.11; older versions use their default.
 _PNG_PARAMS = [
@@ -39,6 +45,8 @@ def write_session(
     image_format: str = "png",
     tracks: bool = True,
     overwrite: bool = True,
+    depth: SceneDepth | None = None,
+    depth_scale: float = SYNTHETIC_DEPTH_SCALE,
 ) -> Path:
     """Write ``session`` as a session folder (DESIGN.md) and return the folder.
 
@@ -52,8 +60,16 @@ def write_session(
     (T, 3, 3), ``tool_xy_tissue`` (T, 2), ``tool_angle_tissue_deg`` (T,), ``tissue_xy_tissue``
     (M, 2), ``tissue_ids`` (M,), ``region_centres_tissue`` (R, 2) and ``stroke_time`` (T,).
 
-    With ``overwrite`` (default) image files already in ``images/`` and ``masks/`` are removed
-    first (so no stale frames mix in); without it a non-empty folder is an error.
+    With ``depth`` (the session's :func:`~tt_viz.synthetic.depth.scene_depth`) also
+    ``depth/`` (``frame-000000.depth.png`` or ``000000.png``: 16-bit, ``depth_scale`` mm per
+    value, 0 = invalid; see :mod:`tt_viz.io.depth`), ``poses_bounds.npy`` (the still camera)
+    and in ``ground_truth.npz`` ``tissue_normal`` (T, 3), ``tip_3d`` (T, 3), ``tip_height_mm``
+    (T,) and ``landmarks_3d`` (T, N, 3) (camera space, mm). Without it, the files are exactly
+    those of a session written without depth.
+
+    With ``overwrite`` (default) image files already in ``images/``, ``masks/`` and ``depth/``
+    (and a ``poses_bounds.npy``) are removed first (so no stale frames mix in); without it a
+    non-empty folder is an error.
     """
     if layout not in _LAYOUTS:
         raise ValueError(f"Expected layout in {sorted(_LAYOUTS)}, got {layout!r}")
@@ -64,11 +80,17 @@ def write_session(
         if not overwrite:
             raise FileExistsError(f"{folder}: folder is not empty (pass overwrite=True)")
     images, masks = folder / "images", folder / "masks"
-    for sub in (images, masks):
+    depth_dir = folder / DEPTH_DIR
+    for sub in (images, masks, depth_dir):
+        if sub == depth_dir and not (depth is not None or sub.is_dir()):
+            continue
         sub.mkdir(parents=True, exist_ok=True)
         for p in sub.iterdir():
             if p.is_file() and p.suffix.lower() in (".png", ".jpg", ".jpeg"):
                 p.unlink()
+    if depth is None and depth_dir.is_dir() and not any(depth_dir.iterdir()):
+        depth_dir.rmdir()
+    (folder / POSES_FILE).unlink(missing_ok=True)
     image_name, mask_name = _LAYOUTS[layout]
     params = _IMAGE_FORMATS[image_format]
     mask_params = _IMAGE_FORMATS["png"]
@@ -86,6 +108,9 @@ def write_session(
             pending.append(pool.submit(save, path, bgr, params))
             m8 = mask.astype(np.uint8) * np.uint8(255)
             pending.append(pool.submit(save, masks / mask_name.format(k=k), m8, mask_params))
+            if depth is not None:
+                path = depth_dir / _DEPTH_NAMES[layout].format(k=k)
+                pending.append(pool.submit(write_depth, path, depth.depth(k, mask), depth_scale))
             while len(pending) > 8:
                 pending.popleft().result()
         for fut in pending:
@@ -96,6 +121,20 @@ def write_session(
     else:
         (folder / "tracks.npz").unlink(missing_ok=True)
     tissue_ids = session.tracks.ids[session.annotation.indices("tissue")]
+    extra = {}
+    if depth is not None:
+        write_poses_bounds(
+            folder / POSES_FILE,
+            np.tile(np.eye(4), (session.n_frames, 1, 1)),
+            depth.camera,
+            depth.bounds(),
+        )
+        extra = {
+            "tissue_normal": depth.normal,
+            "tip_3d": depth.tip_3d(),
+            "tip_height_mm": depth.tip_height,
+            "landmarks_3d": depth.landmarks_3d(),
+        }
     np.savez_compressed(
         folder / "ground_truth.npz",
         tool_xy=session.tool_xy,
@@ -107,5 +146,6 @@ def write_session(
         tissue_ids=tissue_ids,
         region_centres_tissue=session.region_centres_tissue,
         stroke_time=session.stroke_time,
+        **extra,
     )
     return folder
