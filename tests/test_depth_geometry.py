@@ -11,9 +11,12 @@ from tt_viz.io.session import load_session
 from tt_viz.surface import (
     contact_frames,
     lift_points,
+    lift_tracks,
     point_cloud,
     sample_depth,
     surface_near,
+    surface_point,
+    tool_distances,
     tool_surface_distance,
     tool_tip_depth,
 )
@@ -224,3 +227,23 @@ def test_3d_frame_carries_its_rotation_where_it_cannot_be_estimated():
         np.testing.assert_allclose(frames.axes[t], frames.axes[0], atol=1e-9)
     with pytest.raises(ValueError, match="at least 3 regions"):
         tissue_frames_3d(means[:, :2])
+
+
+def test_per_session_helpers_match_the_per_frame_functions(scene):
+    s, d, masks, maps = scene
+    lifted = lift_tracks(d.camera, iter(maps), iter(masks), s.tracks.xy)
+    np.testing.assert_array_equal(lifted, _lift_all(s, d, masks, maps))
+    tips = s.tool_xy.copy()
+    tips[4] = np.nan  # a frame whose tip is unknown
+    dist, points = tool_distances(d.camera, iter(maps), iter(masks), tips)
+    assert np.isnan(dist[4]) and np.isnan(points[4]).all()
+    ok = np.arange(30) != 4
+    assert np.abs(dist[ok] - d.tip_height[ok]).max() < 0.5
+
+
+def test_surface_point_under_the_tool_is_on_the_true_plane(scene):
+    s, d, masks, maps = scene
+    for k in (0, 15, 29):
+        p = surface_point(d.camera, maps[k], s.tool_xy[k], masks[k])  # under the tip: tool pixels
+        assert abs(p @ d.normal[k] - d.offset[k]) < 1e-2
+        np.testing.assert_allclose(d.camera.project(p), s.tool_xy[k], atol=1e-6)

@@ -8,6 +8,7 @@ Everything is in camera space (OpenCV axes, the scene's unit; see
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,8 +18,9 @@ from tt_viz.geometry.camera import Pinhole
 
 Array = NDArray[np.float64]
 
-POINT_BUDGET = 20_000
-"""Default number of points of a frame's cloud (a 640x512 frame has 327,680 pixels)."""
+POINT_BUDGET = 4_000
+"""Default number of points of a frame's cloud (a 640x512 frame has 327,680 pixels): about
+60 kB a frame as float32 positions and RGB colours, so a recording logs it sparsely in time."""
 
 SAMPLE_RADIUS = 3
 """Half size, pixels, of the window a tissue point's depth is the median of (7x7)."""
@@ -42,9 +44,12 @@ __all__ = [
     "SurfacePatch",
     "contact_frames",
     "lift_points",
+    "lift_tracks",
     "point_cloud",
     "sample_depth",
     "surface_near",
+    "surface_point",
+    "tool_distances",
     "tool_surface_distance",
     "tool_tip_depth",
 ]
@@ -319,6 +324,63 @@ def tool_surface_distance(
     if patch is None or not np.isfinite(point).all():
         return float("nan"), point
     return patch.distance(point), point
+
+
+def surface_point(
+    camera: Pinhole,
+    depth: NDArray,
+    xy: ArrayLike,
+    tool_mask: NDArray[np.bool_] | None = None,
+    *,
+    radius: int = SURFACE_RADIUS,
+) -> Array:
+    """The tissue surface's point (3,) seen at ``xy`` (2,): its ray met with the plane of the
+    tissue pixels around it (so also under the tool, where the depth map shows the tool); NaN
+    without enough tissue depth. A predicted tip put there is the predicted contact point."""
+    patch = surface_near(camera, depth, xy, tool_mask, radius=radius)
+    if patch is None:
+        return np.full(3, np.nan)
+    return patch.intersect(camera.rays(xy))
+
+
+def lift_tracks(
+    camera: Pinhole,
+    depths: Iterable[NDArray],
+    masks: Iterable[NDArray[np.bool_] | None],
+    xy: ArrayLike,
+    *,
+    radius: int = SAMPLE_RADIUS,
+) -> Array:
+    """Tracked tissue points (T, N, 2) lifted frame by frame (:func:`lift_points`), (T, N, 3).
+
+    ``depths`` and ``masks`` yield one map per frame (``Session.iter_depth()``,
+    ``Session.iter_masks()``, or ``None`` masks), so only one frame is in memory at a time."""
+    pts = np.asarray(xy, dtype=np.float64)
+    out = np.full((*pts.shape[:-1], 3), np.nan)
+    for k, (depth, mask) in enumerate(zip(depths, masks, strict=False)):
+        if k >= pts.shape[0]:
+            break
+        out[k] = lift_points(camera, depth, pts[k], tool_mask=mask, radius=radius)
+    return out
+
+
+def tool_distances(
+    camera: Pinhole,
+    depths: Iterable[NDArray],
+    masks: Iterable[NDArray[np.bool_] | None],
+    tip_xy: ArrayLike,
+) -> tuple[Array, Array]:
+    """:func:`tool_surface_distance` per frame: distances (T,) and tips (T, 3) (NaN where the
+    tip is unknown, e.g. a NaN tip pixel)."""
+    tips = np.asarray(tip_xy, dtype=np.float64)
+    dist = np.full(tips.shape[0], np.nan)
+    points = np.full((tips.shape[0], 3), np.nan)
+    for k, (depth, mask) in enumerate(zip(depths, masks, strict=False)):
+        if k >= tips.shape[0]:
+            break
+        if np.isfinite(tips[k]).all():
+            dist[k], points[k] = tool_surface_distance(camera, depth, tips[k], mask)
+    return dist, points
 
 
 def contact_frames(distance: ArrayLike, threshold: float) -> NDArray[np.bool_]:
