@@ -20,7 +20,7 @@ from tt_viz.surface import (
     tool_surface_distance,
     tool_tip_depth,
 )
-from tt_viz.synthetic import SceneConfig, make_session, scene_depth, write_session
+from tt_viz.synthetic import DepthConfig, SceneConfig, make_session, scene_depth, write_session
 from tt_viz.tissue import assign_regions
 from tt_viz.tissue3d import region_means_3d, tissue_frames_3d
 
@@ -247,3 +247,20 @@ def test_surface_point_under_the_tool_is_on_the_true_plane(scene):
         p = surface_point(d.camera, maps[k], s.tool_xy[k], masks[k])  # under the tip: tool pixels
         assert abs(p @ d.normal[k] - d.offset[k]) < 1e-2
         np.testing.assert_allclose(d.camera.project(p), s.tool_xy[k], atol=1e-6)
+
+
+def test_synthetic_depth_scene_is_deterministic_and_checked(scene):
+    s, d, masks, maps = scene
+    again = scene_depth(s)
+    np.testing.assert_array_equal(again.depth(7), maps[7])
+    np.testing.assert_array_equal(again.normal, d.normal)
+    invalid = np.isnan(maps[7]).mean()
+    assert 0.005 < invalid < 0.015  # the configured 1 %
+    tool = masks[7] & np.isfinite(maps[7])
+    plane = d.tissue_depth_at(7, d.camera.pixel_centres())
+    assert (maps[7][tool] <= plane[tool] + 1e-4).all()  # the tool is never behind the tissue
+    assert (
+        d.tip_3d()[:, 2] < np.array([d.tissue_depth_at(k, s.tool_xy[k]) for k in range(30)]) + 1e-9
+    ).all()
+    with pytest.raises(ValueError, match="DepthConfig"):
+        DepthConfig(contact_span=1.0)

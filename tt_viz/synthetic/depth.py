@@ -14,6 +14,7 @@ plane's normal per frame, and the tip's 3D point and height above the surface.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -130,10 +131,6 @@ class SceneDepth:
         z = (self.offset + self.tip_height) / np.einsum("ti,ti->t", rays, self.normal)
         return rays * z[:, None]
 
-    def region_plane_normal(self) -> Array:
-        """The true tissue normal per frame (T, 3) (the plane's)."""
-        return self.normal
-
     def depth(self, k: int, tool_mask: NDArray[np.bool_] | None = None) -> NDArray[np.float32]:
         """Frame k's depth map (H, W) float32, mm, NaN where invalid: the plane, the tool on
         its pixels (``tool_mask``, default the session's), random invalid pixels."""
@@ -154,8 +151,8 @@ class SceneDepth:
             z = np.where(rng.uniform(size=z.shape) < f, np.nan, z)
         return z.astype(np.float32)
 
-    def iter_depth(self):
-        """Every frame's depth map in order."""
+    def iter_depth(self) -> Iterator[NDArray[np.float32]]:
+        """Every frame's depth map (H, W) in order, one at a time."""
         for k in range(self.n_frames):
             yield self.depth(k)
 
