@@ -239,9 +239,9 @@ def test_session_endonerf_and_plain_layouts(tmp_path):
         [f"frame-{k:06d}.color.png" for k in (2, 0, 1)],
         [f"frame-{k:06d}.mask.png" for k in (0, 1, 2)],
     )
-    (endo / "poses_bounds.npy").write_bytes(b"ignored")
-    (endo / "depth").mkdir()
+    (endo / "depth").mkdir()  # empty: no depth (poses_bounds.npy and depth/ are read if there)
     s = load_session(endo)
+    assert s.depth_paths is None and s.camera is None
     assert s.n_frames == 3 and s.size == (64, 48) and s.name == "endo"
     assert [p.name for p in s.mask_paths] == [f"frame-{k:06d}.mask.png" for k in (0, 1, 2)]
     firsts = [int(f[0, 0, 0]) for f in s.iter_frames()]

@@ -133,8 +133,9 @@ def load_session(
     depth_scale : scene units per stored value of the ``depth/`` maps (EndoNeRF: 1).
 
     Optional ``depth/`` (paired with the frames by number, like ``masks/``) and
-    ``poses_bounds.npy`` are read when present (:mod:`tt_viz.io.depth`); the camera is read and
-    checked here, the first depth map too, the others when read.
+    ``poses_bounds.npy`` are read when present (an empty ``depth/`` is none; see
+    :mod:`tt_viz.io.depth`): the camera is read and checked here, the first depth map too, the
+    others when read.
     """
     path = Path(path)
     if not path.is_dir():
@@ -194,8 +195,8 @@ def _depth_and_camera(
     source = frames.source if isinstance(frames, CroppedFrames) else frames
     depth_paths = None
     depth_dir = path / DEPTH_DIR
-    if depth_dir.is_dir():
-        maps = numbered_images(depth_dir)
+    maps = numbered_images(depth_dir) if depth_dir.is_dir() else {}
+    if maps:  # an empty depth/ is no depth
         missing = [k for k in frames.numbers if k not in maps]
         if missing:
             raise InputError(f"{depth_dir}: no depth map for frame(s) {missing[:5]}")
