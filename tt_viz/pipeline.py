@@ -29,7 +29,9 @@ from tt_viz.tissue import (
     Regions,
     TissueFrames,
     assign_regions,
+    frame_conditioning_summary,
     frame_ranges,
+    isotropy_message,
     region_gaussians,
     tissue_frames,
 )
@@ -278,7 +280,7 @@ def tissue_stage(
     )
     summary = frame_conditioning_summary(frames)
     if summary["too_isotropic"]:
-        warnings.warn(_isotropy_message(session, frames), stacklevel=2)
+        warnings.warn(isotropy_message(session, frames), stacklevel=2)
     return regions, gaussians, frames
 
 
@@ -291,60 +293,6 @@ def _concatenate_gaussians(parts: Sequence[RegionGaussians]) -> RegionGaussians:
         valid=np.concatenate([g.valid for g in parts]),
         frames_since_valid=np.concatenate([g.frames_since_valid for g in parts]),
         min_visible=parts[0].min_visible,
-    )
-
-
-def frame_conditioning_summary(frames: TissueFrames) -> dict[str, object]:
-    """How well the region layout defines PCA axes over a session (metrics ``frame_conditioning``).
-
-    Keys: ``threshold`` (the frames' ``min_conditioning``); ``min``, ``median``, ``max`` of the
-    per-frame conditioning ``(l1 - l2) / (l1 + l2)`` (0 isotropic, 1 collinear; see
-    :attr:`tt_viz.tissue.TissueFrames.conditioning`); ``fraction_below`` the threshold;
-    ``reference_frame`` (whose PCA axes define the orientation); ``coherence_min`` (the worst
-    Kabsch fit of a frame's layout to the reference's, None for one region);
-    ``pca_offset_max_deg`` (the largest angle between the frame and its own PCA axes where those
-    are well conditioned, None where none is); ``too_isotropic``: True when the median frame is
-    below the threshold, so that the layout's PCA axes are not a property of the tissue in most
-    of the session and the frame's orientation hangs on one frame's (or no) anisotropy.
-    """
-    c, threshold = frames.conditioning, frames.min_conditioning
-    if c is None:
-        raise ValueError("frames without a conditioning (put together by hand)")
-    coherence = frames.coherence if frames.coherence is not None else np.full(c.shape, np.nan)
-    offset = frames.pca_offset if frames.pca_offset is not None else np.full(c.shape, np.nan)
-    median = float(np.median(c))
-    return {
-        "threshold": float(threshold),
-        "min": float(c.min()),
-        "median": median,
-        "max": float(c.max()),
-        "fraction_below": float((c < threshold).mean()),
-        "reference_frame": frames.reference,
-        "coherence_min": float(np.nanmin(coherence)) if np.isfinite(coherence).any() else None,
-        "pca_offset_max_deg": (
-            float(np.degrees(np.nanmax(np.abs(offset)))) if np.isfinite(offset).any() else None
-        ),
-        "too_isotropic": median < threshold,
-    }
-
-
-def _isotropy_message(session: str | None, frames: TissueFrames) -> str:
-    """The warning for a session whose layout is too isotropic for a PCA frame."""
-    c, threshold = np.asarray(frames.conditioning), frames.min_conditioning
-    who = f"session {session!r}" if session else "the session"
-    if c.max() < threshold:
-        anchor = (
-            f"no frame reaches it (best {c.max():.2f}), so the frame's orientation relative to "
-            "the tissue is arbitrary"
-        )
-    else:
-        anchor = (
-            f"the frame's orientation comes from frame {frames.reference}'s PCA axes, carried "
-            "by the regions' rotation, and another session's may come from a different direction"
-        )
-    return (
-        f"{who}: the region layout is too isotropic for a PCA frame in {(c < threshold).mean():.0%}"
-        f" of frames (conditioning median {np.median(c):.2f} < {threshold}); {anchor}"
     )
 
 
@@ -491,71 +439,64 @@ def _extrapolated(r: SessionResult) -> list[list[int]]:
     return [] if ext is None else frame_ranges(ext).tolist()
 
 
-def run_pipeline(
-    sessions: Sequence[SessionInput],
-    model: ToolTissueModel,
-    settings: Settings = Settings(),
+def prepare_session(
+    s: SessionInput,
+    settings: Settings,
     *,
-    observer: Observer | None = None,
     tracker: Tracker | None = None,
-    progress: ProgressFactory | None = None,
-    selection: ModelSelection | None = None,
-) -> RunResult:
-    """Run every stage on the sessions, fit on the training frames, predict all frames.
-
-    Training frames are all frames of the sessions not ``held_out``, less the last
-    ``settings.test_frames`` of each when that is set; EM sees those where the tool was seen.
-    Nothing computed for a training frame depends on a held-out frame: region Gaussians are
-    carried, and the tracker fills tool landmarks, only within a split. Predictions are made for
-    every frame of every session from that session's own tissue frames; errors are scored where
-    the tool was seen (``frames_scored`` / ``frames_unseen`` in the metrics). With
-    ``settings.horizons``, every frame is also predicted online from the session's tool poses
-    ``K`` frames back (:class:`~tt_viz.online.OnlinePredictor`, aligned on the training
-    demonstrations), scored alike (metrics ``online``, see :func:`online_summary`).
-    ``progress(description, total)``, if given, makes a progress bar for the EM iterations
-    (trackers report their own). With ``selection``, the model's components, regularisation and
-    task frames are first chosen by it on the training demonstrations (never a test frame) and
-    set on ``model``; its table goes into ``metrics["model_selection"]``.
-    """
+    observer: Observer | None = None,
+) -> PreparedSession:
+    """One session through the model-independent stages: tracks (``s.tracks``, or from
+    ``tracker`` within each split), regions, Gaussians, reference frames and the demonstration."""
     obs: Observer = observer if observer is not None else NullObserver()
-    if not sessions:
-        raise ValueError("no sessions given")
-    names = [s.name for s in sessions]
-    if len(set(names)) != len(names):
-        raise ValueError(f"session names must be distinct, got {names}")
-    prepared: list[PreparedSession] = []
-    for s in sessions:
-        obs.session_started(s)
-        tracks = s.tracks
-        if tracks is None:
-            if tracker is None:
-                raise ValueError(f"session {s.name!r} has no tracks and no tracker was given")
-            known = (
-                split_of(s.n_frames, s.held_out, settings).astype(np.intp)
-                if s.n_frames is not None
-                else None
-            )
-            tracks = tracker(s, known)
-        obs.tracks_ready(s, tracks)
-        test = split_of(tracks.n_frames, s.held_out, settings)
-        regions, gaussians, frames = tissue_stage(
-            s.annotation, tracks, settings, session=s.name, segments=test.astype(np.intp)
+    obs.session_started(s)
+    tracks = s.tracks
+    if tracks is None:
+        if tracker is None:
+            raise ValueError(f"session {s.name!r} has no tracks and no tracker was given")
+        known = (
+            split_of(s.n_frames, s.held_out, settings).astype(np.intp)
+            if s.n_frames is not None
+            else None
         )
-        obs.tissue_ready(s, tracks, regions, gaussians, frames)
-        demo = tool_stage(s.name, s.annotation, tracks, frames, gaussians.means)
-        obs.tool_ready(s, demo)
-        prepared.append(
-            PreparedSession(s.name, s.held_out, tracks, regions, gaussians, frames, demo, test)
-        )
+        tracks = tracker(s, known)
+    obs.tracks_ready(s, tracks)
+    test = split_of(tracks.n_frames, s.held_out, settings)
+    regions, gaussians, frames = tissue_stage(
+        s.annotation, tracks, settings, session=s.name, segments=test.astype(np.intp)
+    )
+    obs.tissue_ready(s, tracks, regions, gaussians, frames)
+    demo = tool_stage(s.name, s.annotation, tracks, frames, gaussians.means)
+    obs.tool_ready(s, demo)
+    return PreparedSession(s.name, s.held_out, tracks, regions, gaussians, frames, demo, test)
+
+
+def training_demonstrations(prepared: Sequence[PreparedSession]) -> list[Demonstration]:
+    """The training frames of each session that has any, in order; ValueError when none has or
+    the sessions disagree on the number of tissue regions."""
     n_regions = {p.regions.n_regions for p in prepared}
     if len(n_regions) != 1:
         raise ValueError(f"sessions disagree on the number of tissue regions: {sorted(n_regions)}")
     training = [p.demonstration.subset(~p.test) for p in prepared if (~p.test).any()]
     if not training:
         raise ValueError("no training frames: every session is held out")
+    return training
+
+
+def fit_model(
+    training: Sequence[Demonstration],
+    model: ToolTissueModel,
+    *,
+    selection: ModelSelection | None = None,
+    progress: ProgressFactory | None = None,
+    mapper: Callable = map,
+) -> SelectionResult | None:
+    """Fit ``model`` on the training demonstrations, after choosing its settings with
+    ``selection`` when given (its fold fits go through ``mapper``, e.g. a Dask client's); returns
+    the selection's table (None without one)."""
     chosen: SelectionResult | None = None
     if selection is not None:
-        chosen = selection.fit(training).result_
+        chosen = selection.fit(training, mapper=mapper).result_
         model.set_params(**selection.best_params_)
     if progress is None:
         model.fit(training)
@@ -565,41 +506,53 @@ def run_pipeline(
             model.fit(training, progress=lambda i, ll: bar.update(1))
         finally:
             bar.close()
-    obs.model_fitted(model, training)
-    horizons = _check_horizons(settings.horizons)
-    online = OnlinePredictor(**settings.online).fit(model, training) if horizons else None
-    results = []
-    for p in prepared:
-        d = p.demonstration
-        pred = model.predict(d)
-        errors = session_errors(
-            pred.xy, pred.angle, d.tool_xy, d.tool_angle, p.test, seen=d.tool_visible
-        )
-        pred_rel_xy, pred_rel_angle = model.tissue_pose(d, pred.xy, pred.angle)
-        ahead: dict[int, tuple[OnlinePrediction, Errors]] = {}
-        for k in horizons:
-            assert online is not None
-            o = online.predict(d, k)
-            ahead[k] = (
-                o,
-                session_errors(
-                    o.pose.xy, o.pose.angle, d.tool_xy, d.tool_angle, p.test, seen=d.tool_visible
-                ),
-            )
-        rel_xy, rel_angle = model.tissue_pose(d)
-        result = SessionResult(
-            **vars(p),
-            relative_xy=rel_xy,
-            relative_angle=rel_angle,
-            tissue_scale=model.tissue_scale(p.tissue_frames),
-            prediction=pred,
-            errors=errors,
-            predicted_relative_xy=pred_rel_xy,
-            predicted_relative_angle=pred_rel_angle,
-            online=ahead,
-        )
-        obs.prediction_ready(result)
-        results.append(result)
+    return chosen
+
+
+def predict_session(
+    p: PreparedSession,
+    model: ToolTissueModel,
+    horizons: Sequence[int] = (),
+    online: OnlinePredictor | None = None,
+) -> SessionResult:
+    """The fitted model's prediction for one prepared session, its errors, the poses in the
+    tissue frame, and the online predictions per horizon (``online`` fitted when any)."""
+    d = p.demonstration
+    pred = model.predict(d)
+
+    def errors(xy: Array, angle: Array) -> Errors:
+        return session_errors(xy, angle, d.tool_xy, d.tool_angle, p.test, seen=d.tool_visible)
+
+    ahead: dict[int, tuple[OnlinePrediction, Errors]] = {}
+    for k in horizons:
+        assert online is not None
+        o = online.predict(d, k)
+        ahead[k] = (o, errors(o.pose.xy, o.pose.angle))
+    rel_xy, rel_angle = model.tissue_pose(d)
+    pred_rel_xy, pred_rel_angle = model.tissue_pose(d, pred.xy, pred.angle)
+    return SessionResult(
+        **vars(p),
+        relative_xy=rel_xy,
+        relative_angle=rel_angle,
+        tissue_scale=model.tissue_scale(p.tissue_frames),
+        prediction=pred,
+        errors=errors(pred.xy, pred.angle),
+        predicted_relative_xy=pred_rel_xy,
+        predicted_relative_angle=pred_rel_angle,
+        online=ahead,
+    )
+
+
+def run_metrics(
+    results: Sequence[SessionResult],
+    model: ToolTissueModel,
+    settings: Settings,
+    *,
+    online: OnlinePredictor | None = None,
+    selection: SelectionResult | None = None,
+) -> dict[str, object]:
+    """metrics.json of a run: the errors over ``results`` (in their order), per session, the
+    model, the extrapolation, the settings, online errors and the selection's table."""
     summary = summarise({r.name: r.errors for r in results})
     metrics: dict[str, object] = {
         **summary,
@@ -652,13 +605,60 @@ def run_pipeline(
             "n_clusters": settings.n_clusters,
             "min_region_points": settings.min_region_points,
             "process_noise_px2": settings.process_noise_px2,
-            "regions": list(prepared[0].regions.names),
+            "regions": list(results[0].regions.names),
         },
     }
     if online is not None:
         metrics["online"] = online_summary(results, summary, online)
-    if chosen is not None:
-        metrics["model_selection"] = chosen.to_dict()
+    if selection is not None:
+        metrics["model_selection"] = selection.to_dict()
+    return metrics
+
+
+def run_pipeline(
+    sessions: Sequence[SessionInput],
+    model: ToolTissueModel,
+    settings: Settings = Settings(),
+    *,
+    observer: Observer | None = None,
+    tracker: Tracker | None = None,
+    progress: ProgressFactory | None = None,
+    selection: ModelSelection | None = None,
+) -> RunResult:
+    """Run every stage on the sessions, fit on the training frames, predict all frames.
+
+    Training frames are all frames of the sessions not ``held_out``, less the last
+    ``settings.test_frames`` of each when that is set; EM sees those where the tool was seen.
+    Nothing computed for a training frame depends on a held-out frame: region Gaussians are
+    carried, and the tracker fills tool landmarks, only within a split. Predictions are made for
+    every frame of every session from that session's own tissue frames; errors are scored where
+    the tool was seen (``frames_scored`` / ``frames_unseen`` in the metrics). With
+    ``settings.horizons``, every frame is also predicted online from the session's tool poses
+    ``K`` frames back (:class:`~tt_viz.online.OnlinePredictor`, aligned on the training
+    demonstrations), scored alike (metrics ``online``, see :func:`online_summary`).
+    ``progress(description, total)``, if given, makes a progress bar for the EM iterations
+    (trackers report their own). With ``selection``, the model's components, regularisation and
+    task frames are first chosen by it on the training demonstrations (never a test frame) and
+    set on ``model``; its table goes into ``metrics["model_selection"]``.
+    """
+    obs: Observer = observer if observer is not None else NullObserver()
+    if not sessions:
+        raise ValueError("no sessions given")
+    names = [s.name for s in sessions]
+    if len(set(names)) != len(names):
+        raise ValueError(f"session names must be distinct, got {names}")
+    prepared = [prepare_session(s, settings, tracker=tracker, observer=obs) for s in sessions]
+    training = training_demonstrations(prepared)
+    chosen = fit_model(training, model, selection=selection, progress=progress)
+    obs.model_fitted(model, training)
+    horizons = _check_horizons(settings.horizons)
+    online = OnlinePredictor(**settings.online).fit(model, training) if horizons else None
+    results = []
+    for p in prepared:
+        result = predict_session(p, model, horizons, online)
+        obs.prediction_ready(result)
+        results.append(result)
+    metrics = run_metrics(results, model, settings, online=online, selection=chosen)
     run = RunResult(sessions=tuple(results), model=model, metrics=metrics, selection=chosen)
     obs.run_finished(run)
     return run

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import itertools
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -341,6 +341,62 @@ PREFERRED = Candidate(8, 1e-3, ("tissue",), True)
 regularisation 1e-3 (with the model's default velocity extrapolation)."""
 
 
+def _fit_and_score(job: tuple[dict, Sequence[Demonstration], Sequence[Demonstration] | None]):
+    """One job of :meth:`ModelSelection._score`: fit ``ToolTissueModel(**params)`` on ``fit_on``;
+    with ``score_on``, the held-out log-likelihoods and position / angle errors there, else (the
+    full fit) the number of training frames and the mean log-likelihood; the error instead when
+    the fit or prediction fails."""
+    params, fit_on, score_on = job
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        try:
+            m = ToolTissueModel(**params).fit(fit_on)
+            if score_on is None:
+                return m.n_training_frames_, m.tpgmm_.score(np.concatenate(m.training_samples_))
+            preds = [(m.predict(d), d) for d in score_on]
+            errs = [pose_errors(p, d) for p, d in preds]
+            ll = np.concatenate([pose_log_likelihood(p, d) for p, d in preds])
+            return ll, [e[0] for e in errs], [e[1] for e in errs]
+        except (ValueError, np.linalg.LinAlgError) as err:
+            return _Failed(str(err))
+
+
+@dataclass(frozen=True)
+class _Failed:
+    message: str
+
+
+def _candidate_score(c: Candidate, done: Sequence[object], stage: int) -> CandidateScore:
+    """A candidate's score from its fold jobs' results and its full fit's (the last)."""
+    fold_ll, lls, pxs, degs = [], [], [], []
+    error = None
+    try:
+        for out in done[:-1]:
+            if isinstance(out, _Failed):
+                raise ValueError(out.message)
+            ll, px_fold, deg_fold = out
+            fold_ll.append(float(ll.mean()) if ll.size else np.nan)
+            lls.append(ll)
+            pxs += px_fold
+            degs += deg_fold
+        heldout = float(np.concatenate(lls).mean())
+        px = float(np.concatenate(pxs).mean())
+        deg = float(np.concatenate(degs).mean())
+    except ValueError as err:
+        error, heldout, px, deg = str(err), -np.inf, np.inf, np.inf
+    bic = None
+    if isinstance(done[-1], _Failed):
+        error = error or done[-1].message
+    else:
+        n, mean_ll = done[-1]
+        bic = float(-2.0 * (mean_ll * n) + c.n_parameters * np.log(n))
+    if not np.isfinite(heldout):
+        heldout = -np.inf
+    if not (np.isfinite(px) and np.isfinite(deg)):
+        px = deg = np.inf
+    return CandidateScore(c, px, deg, heldout, tuple(fold_ll), bic, stage, error)
+
+
 class ModelSelection(BaseEstimator):
     """Choose K, the covariance regularisation and the task frames by held-out prediction error.
 
@@ -405,44 +461,17 @@ class ModelSelection(BaseEstimator):
         self.model_params = model_params
         self.fixed_scale = fixed_scale
 
-    def _model(self, c: Candidate) -> ToolTissueModel:
-        params = {"reg_type": "relative", **(self.model_params or {}), **c.params()}
-        return ToolTissueModel(**params)
-
-    def _score(self, c: Candidate, folds, demos, stage: int) -> CandidateScore:
-        fold_ll, lls, pxs, degs = [], [], [], []
-        error = None
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", ConvergenceWarning)
-            try:
-                for _, fit_on, score_on in folds:
-                    m = self._model(c).fit(fit_on)
-                    preds = [(m.predict(d), d) for d in score_on]
-                    ll = np.concatenate([pose_log_likelihood(p, d) for p, d in preds])
-                    errs = [pose_errors(p, d) for p, d in preds]
-                    fold_ll.append(float(ll.mean()) if ll.size else np.nan)
-                    lls.append(ll)
-                    pxs += [e[0] for e in errs]
-                    degs += [e[1] for e in errs]
-                heldout = float(np.concatenate(lls).mean())
-                px = float(np.concatenate(pxs).mean())
-                deg = float(np.concatenate(degs).mean())
-            except (ValueError, np.linalg.LinAlgError) as err:
-                error, heldout, px, deg = str(err), -np.inf, np.inf, np.inf
-            bic = None
-            try:
-                full = self._model(c).fit(demos)
-                n = full.n_training_frames_
-                Z = np.concatenate(full.training_samples_)
-                log_l = full.tpgmm_.score(Z) * n
-                bic = float(-2.0 * log_l + c.n_parameters * np.log(n))
-            except (ValueError, np.linalg.LinAlgError) as err:
-                error = error or str(err)
-        if not np.isfinite(heldout):
-            heldout = -np.inf
-        if not (np.isfinite(px) and np.isfinite(deg)):
-            px = deg = np.inf
-        return CandidateScore(c, px, deg, heldout, tuple(fold_ll), bic, stage, error)
+    def _score(self, cands: Sequence[Candidate], folds, demos, stage: int, mapper: Callable):
+        """The candidates' scores: every fold fit and full fit (for the BIC) of every candidate
+        is one job of ``mapper``, so that they can run in parallel."""
+        jobs = []
+        for c in cands:
+            params = {"reg_type": "relative", **(self.model_params or {}), **c.params()}
+            jobs += [(params, fit_on, score_on) for _, fit_on, score_on in folds]
+            jobs.append((params, demos, None))
+        done = list(mapper(_fit_and_score, jobs))
+        n = len(folds) + 1
+        return [_candidate_score(c, done[i * n : (i + 1) * n], stage) for i, c in enumerate(cands)]
 
     def _rank(self, scores: Sequence[CandidateScore]) -> list[CandidateScore]:
         """The scores with :data:`CRITERION` filled in, relative to the best of ``scores``."""
@@ -464,8 +493,10 @@ class ModelSelection(BaseEstimator):
                 return s.candidate
         return min(ties, key=lambda s: (s.candidate.n_parameters, s.criterion)).candidate
 
-    def fit(self, demos: Sequence[Demonstration]) -> ModelSelection:
-        """Score the grid on the (training) demonstrations and choose.
+    def fit(self, demos: Sequence[Demonstration], *, mapper: Callable = map) -> ModelSelection:
+        """Score the grid on the (training) demonstrations and choose; each stage's fits (a
+        candidate's fold fits and its full fit) go through ``mapper(function, jobs)``, the builtin
+        ``map`` or a parallel one (e.g. a Dask client's map and gather): the result is the same.
 
         Raises
         ------
@@ -501,7 +532,9 @@ class ModelSelection(BaseEstimator):
         stage1: list[CandidateScore] = []
         if len(sets) > 1:
             stage1 = self._rank(
-                [self._score(Candidate(K0, r0, f, s, rule), folds, demos, 1) for f, s in sets]
+                self._score(
+                    [Candidate(K0, r0, f, s, rule) for f, s in sets], folds, demos, 1, mapper
+                )
             )
             p1 = None if pref is None else Candidate(K0, r0, pref.task_frames, pref.scale, rule)
             chosen = self._pick(stage1, p1)
@@ -510,12 +543,9 @@ class ModelSelection(BaseEstimator):
             frames, scale = sets[0]
         # Stage 2: K x regularisation for that frame set (stage 1's scores reused).
         done = {s.candidate: s for s in stage1}
-        stage2 = []
-        for r in regs:
-            for K in Ks:
-                c = Candidate(K, r, frames, scale, rule)
-                prev = done.get(c)
-                stage2.append(replace(prev, stage=2) if prev else self._score(c, folds, demos, 2))
+        grid2 = [Candidate(K, r, frames, scale, rule) for r in regs for K in Ks]
+        new2 = iter(self._score([c for c in grid2 if c not in done], folds, demos, 2, mapper))
+        stage2 = [replace(done[c], stage=2) if c in done else next(new2) for c in grid2]
         stage2 = self._rank(stage2)
         best = self._pick(stage2, pref)
         # Stage 3 (time folds, rule not fixed): the extrapolation rules for that candidate.
@@ -523,9 +553,8 @@ class ModelSelection(BaseEstimator):
         rules = [r for r in self.extrapolation if r != rule]
         if scheme == "forward-chaining" and fixed_rule is None and rules:
             first = next(s for s in stage2 if s.candidate == best)
-            stage3 = [replace(first, stage=3)] + [
-                self._score(replace(best, extrapolation=r), folds, demos, 3) for r in rules
-            ]
+            more = [replace(best, extrapolation=r) for r in rules]
+            stage3 = [replace(first, stage=3), *self._score(more, folds, demos, 3, mapper)]
             stage3 = self._rank(stage3)
             best = self._pick(stage3, best)
         ordered = stage1 + stage2 + stage3

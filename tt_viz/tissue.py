@@ -568,3 +568,57 @@ def absolute_pose(p_rel: Array, angle_rel: Array, frames: TissueFrames) -> tuple
     """Inverse of :func:`relative_pose`: tissue-frame pose back to image pixels and radians."""
     xy = np.einsum("tij,tj->ti", frames.axes, np.asarray(p_rel, dtype=np.float64)) + frames.origin
     return xy, wrap_angle(np.asarray(angle_rel) + frames.angle)
+
+
+def frame_conditioning_summary(frames: TissueFrames) -> dict[str, object]:
+    """How well the region layout defines PCA axes over a session (metrics ``frame_conditioning``).
+
+    Keys: ``threshold`` (the frames' ``min_conditioning``); ``min``, ``median``, ``max`` of the
+    per-frame conditioning ``(l1 - l2) / (l1 + l2)`` (0 isotropic, 1 collinear; see
+    :attr:`tt_viz.tissue.TissueFrames.conditioning`); ``fraction_below`` the threshold;
+    ``reference_frame`` (whose PCA axes define the orientation); ``coherence_min`` (the worst
+    Kabsch fit of a frame's layout to the reference's, None for one region);
+    ``pca_offset_max_deg`` (the largest angle between the frame and its own PCA axes where those
+    are well conditioned, None where none is); ``too_isotropic``: True when the median frame is
+    below the threshold, so that the layout's PCA axes are not a property of the tissue in most
+    of the session and the frame's orientation hangs on one frame's (or no) anisotropy.
+    """
+    c, threshold = frames.conditioning, frames.min_conditioning
+    if c is None:
+        raise ValueError("frames without a conditioning (put together by hand)")
+    coherence = frames.coherence if frames.coherence is not None else np.full(c.shape, np.nan)
+    offset = frames.pca_offset if frames.pca_offset is not None else np.full(c.shape, np.nan)
+    median = float(np.median(c))
+    return {
+        "threshold": float(threshold),
+        "min": float(c.min()),
+        "median": median,
+        "max": float(c.max()),
+        "fraction_below": float((c < threshold).mean()),
+        "reference_frame": frames.reference,
+        "coherence_min": float(np.nanmin(coherence)) if np.isfinite(coherence).any() else None,
+        "pca_offset_max_deg": (
+            float(np.degrees(np.nanmax(np.abs(offset)))) if np.isfinite(offset).any() else None
+        ),
+        "too_isotropic": median < threshold,
+    }
+
+
+def isotropy_message(session: str | None, frames: TissueFrames) -> str:
+    """The warning for a session whose layout is too isotropic for a PCA frame."""
+    c, threshold = np.asarray(frames.conditioning), frames.min_conditioning
+    who = f"session {session!r}" if session else "the session"
+    if c.max() < threshold:
+        anchor = (
+            f"no frame reaches it (best {c.max():.2f}), so the frame's orientation relative to "
+            "the tissue is arbitrary"
+        )
+    else:
+        anchor = (
+            f"the frame's orientation comes from frame {frames.reference}'s PCA axes, carried "
+            "by the regions' rotation, and another session's may come from a different direction"
+        )
+    return (
+        f"{who}: the region layout is too isotropic for a PCA frame in {(c < threshold).mean():.0%}"
+        f" of frames (conditioning median {np.median(c):.2f} < {threshold}); {anchor}"
+    )
