@@ -625,6 +625,34 @@ def score_tracks_command(
 
 
 @main.command()
+@click.argument("sources", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True)
+@click.option("--test", "tests", multiple=True, type=click.Path(path_type=Path), help="Held out.")
+@click.option("--test-frames", type=click.IntRange(1, None), help="As for run.")
+@click.option("--use-tracks", is_flag=True, help="Use each session's tracks.npz, not tracking.")
+@click.option("--horizon", "horizons", multiple=True, type=click.IntRange(1, None))
+@click.option("--workers", type=click.IntRange(1, 1024), help="[default: the machine's cores]")
+@click.option("--scheduler", metavar="ADDRESS", help="A running cluster (tcp://HOST:PORT).")
+@click.option("--force", is_flag=True, help="Redo sessions whose outputs are current.")
+@_model_options
+def batch(sources, tests, out, workers, scheduler, force, quiet, task_frames, task_frames_old, **options):  # fmt: skip  # noqa: E501
+    """Many sessions on Dask: SOURCE is a session folder, a folder of them or a manifest."""
+    from tt_viz.batch.command import BatchError, batch_command
+
+    kinds = _parse_task_frames(task_frames) if task_frames is not None else None
+    if workers is not None and scheduler is not None:
+        raise click.UsageError("--workers starts a local cluster; --scheduler uses a running one")
+    try:
+        args = (list(sources), list(tests), out, workers, scheduler, force, _Echo(quiet))
+        sys.exit(batch_command(*args, task_frames=kinds, **options))
+    except InputError as err:
+        _fail_on_input(err)
+    except BatchError as err:
+        click.echo(f"Error: {err}", err=True)
+        sys.exit(err.code)
+
+
+@main.command()
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--web", is_flag=True, help="Serve the web viewer on 127.0.0.1 instead.")
 @click.option(

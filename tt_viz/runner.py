@@ -94,14 +94,15 @@ class RunFolder:
             shutil.rmtree(self.out, ignore_errors=True)
 
 
-def write_run_outputs(folder: Path, result: RunResult) -> None:
+def write_run_outputs(folder: Path, result: RunResult, *, tracks: bool = True) -> None:
     """``predictions.csv``, ``predictions_online.csv`` (with horizons), ``metrics.json`` and
-    ``tracks/<session>.npz`` of a run, into ``folder``."""
+    (with ``tracks``) ``tracks/<session>.npz`` of a run, into ``folder``."""
     rows = []
     for r in result.sessions:
         d, p = r.demonstration, r.prediction
         rows.extend(prediction_rows(r.name, d.frame, d.t, r.test, p.xy, p.angle, p.xy_std))
-        write_tracks(folder / "tracks" / f"{r.name}.npz", r.tracks)
+        if tracks:
+            write_tracks(folder / "tracks" / f"{r.name}.npz", r.tracks)
     write_predictions(folder / "predictions.csv", rows)
     online = [
         row

@@ -1,0 +1,84 @@
+"""What ``tt-viz batch`` does once its options are read (click-free: :mod:`tt_viz.cli` parses
+them): resolve the sources, run the batch, print the sessions' table and the outputs, and give
+the exit code (0 all done, 1 any session failed)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+from tt_viz.batch.graph import BatchError, BatchResult, run_batch
+from tt_viz.batch.sources import BatchOptions, resolve_sources
+from tt_viz.io.errors import InputError
+
+__all__ = ["BatchError", "batch_command", "report_lines"]
+
+
+def batch_command(
+    sources: list[Path],
+    tests: list[Path],
+    out: Path,
+    workers: int | None,
+    scheduler: str | None,
+    force: bool,
+    echo: Callable[[str], object],
+    **options: object,
+) -> int:
+    """Run ``tt-viz batch``; ``options`` are :class:`BatchOptions`' fields.
+
+    Raises
+    ------
+    InputError
+        Bad sources, or nothing to test.
+    BatchError
+        No Dask, no scheduler at ``scheduler`` (code 2), no model (code 1).
+    """
+    opts = BatchOptions(**options)  # type: ignore[arg-type]
+    specs = resolve_sources(sources, tests)
+    if opts.test_frames is None and not any(s.held_out for s in specs):
+        raise InputError(
+            "nothing to test: give --test SESSION, --test-frames N or a manifest split 'test'"
+        )
+    quiet = bool(getattr(echo, "quiet", False))
+    result = run_batch(
+        specs, opts, out, workers=workers, scheduler=scheduler, force=force, quiet=quiet, echo=echo
+    )
+    for line in report_lines(result, out):
+        echo(line)
+    return 1 if result.failed else 0
+
+
+def report_lines(result: BatchResult, out: Path) -> list[str]:
+    """The batch's summary for the terminal: one line per session, the tasks run, the files."""
+    lines = [
+        "",
+        "tt-viz batch: done" if not result.failed else "tt-viz batch: some sessions failed",
+        "",
+    ]
+    width = max((len(n) for n in result.sessions), default=7)
+    for name, s in result.sessions.items():
+        if s["status"] == "failed":
+            detail = f"Error: {s['error']}"
+        else:
+            px = s.get("test_position_px") if s["split"] == "test" else s.get("train_position_px")
+            deg = s.get("test_angle_deg") if s["split"] == "test" else s.get("train_angle_deg")
+            detail = "" if px is None else f"{s['split']} {px:.2f} px / {deg:.2f} deg"
+        lines.append(f"  {name:<{width}}  {s['split']:<5}  {s['status']:<7}  {detail}".rstrip())
+    m = result.metrics or {}
+    test = m.get("test") if isinstance(m.get("test"), dict) else None
+    if test and test.get("position_px") is not None:
+        lines += [
+            "",
+            f"  test: {test['position_px']:.2f} px / {test['angle_deg']:.2f} deg (all sessions)",
+        ]
+    ran = ", ".join(f"{k} {v}" for k, v in result.tasks.items() if not k.endswith("_computed"))
+    lines += [
+        "",
+        f"  tasks        {ran}",
+        f"  sessions     {out / 'sessions'}/NAME/ (tracks.npz, predictions.csv, recording.rrd)",
+        f"  predictions  {out / 'predictions.csv'}",
+        f"  metrics      {out / 'metrics.json'}",
+        f"  summary      {out / 'summary.rrd'}   (tt-viz replay {out / 'summary.rrd'})",
+        "",
+    ]
+    return lines

@@ -1,0 +1,166 @@
+"""What a batch runs: its sessions (from SOURCE arguments: a session folder, a folder of session
+folders, or a CSV / JSON manifest) and the options shared by every task."""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from tt_viz.io.errors import InputError
+from tt_viz.pipeline import Settings
+
+MANIFEST_FIELDS = ("session", "split", "video")
+"""A manifest's columns (CSV header, JSON keys): the session folder (relative to the manifest's
+folder), ``train`` or ``test`` (default ``train``), and an optional video file for its frames."""
+
+
+@dataclass(frozen=True)
+class SessionSpec:
+    """One session of a batch: its folder, whether it is held out, and a video to take its
+    frames from instead of ``images/`` (None: the folder's own)."""
+
+    name: str
+    path: Path
+    held_out: bool = False
+    video: Path | None = None
+
+
+@dataclass(frozen=True)
+class BatchOptions:
+    """The settings of every task: those of ``tt-viz run`` (see its options)."""
+
+    test_frames: int | None = None
+    use_tracks: bool = False
+    n_clusters: int | None = None
+    horizons: tuple[int, ...] = ()
+    n_components: int | None = None
+    task_frames: tuple[str, ...] | None = None
+    scale: bool | None = None
+    select: bool = True
+
+    def settings(self) -> Settings:
+        return Settings(
+            test_frames=self.test_frames, n_clusters=self.n_clusters, horizons=self.horizons
+        )
+
+    def prepare_fingerprint(self) -> dict[str, object]:
+        """What a session's preparation (tracks, regions, frames) depends on, besides its files."""
+        s = self.settings()
+        return {
+            "test_frames": s.test_frames,
+            "use_tracks": self.use_tracks,
+            "n_clusters": s.n_clusters,
+            "min_region_points": s.min_region_points,
+            "process_noise_px2": s.process_noise_px2,
+        }
+
+    def model_fingerprint(self) -> dict[str, object]:
+        """What the model depends on, besides its training sessions."""
+        return {
+            "n_components": self.n_components,
+            "task_frames": list(self.task_frames) if self.task_frames is not None else None,
+            "scale": self.scale,
+            "select": self.select,
+        }
+
+
+def is_session_folder(path: Path) -> bool:
+    return (path / "landmarks.json").is_file()
+
+
+def read_manifest(path: Path) -> list[SessionSpec]:
+    """The sessions a CSV or JSON manifest lists (see :data:`MANIFEST_FIELDS`).
+
+    Raises
+    ------
+    InputError
+        Unreadable file, an unknown column, a row without ``session`` or a bad ``split``.
+    """
+    try:
+        text = path.read_text(encoding="utf-8")
+        if path.suffix.lower() == ".json":
+            data = json.loads(text)
+            rows = data.get("sessions") if isinstance(data, dict) else data
+            if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
+                raise InputError(
+                    f"{path}: expected a list of sessions (objects) or {{'sessions': [...]}}"
+                )
+        else:
+            rows = list(csv.DictReader(text.splitlines()))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, csv.Error) as err:
+        raise InputError(f"{path}: cannot read the manifest ({err})") from None
+    specs = []
+    for i, row in enumerate(rows, start=1):
+        unknown = sorted(set(row) - set(MANIFEST_FIELDS))
+        if unknown:
+            raise InputError(
+                f"{path}: session {i}: unknown field(s) {unknown}; known: {list(MANIFEST_FIELDS)}"
+            )
+        folder, split, video = row.get("session"), row.get("split") or "train", row.get("video")
+        if not folder:
+            raise InputError(f"{path}: session {i} has no 'session' (its folder)")
+        if split not in ("train", "test"):
+            raise InputError(f"{path}: session {i}: split must be train or test, got {split!r}")
+        where = path.parent / str(folder)
+        specs.append(
+            SessionSpec(
+                name=where.resolve().name,
+                path=where,
+                held_out=split == "test",
+                video=path.parent / str(video) if video else None,
+            )
+        )
+    return specs
+
+
+def resolve_sources(sources: list[Path], tests: list[Path] = ()) -> list[SessionSpec]:
+    """The batch's sessions: training sessions in the order given, then the held-out ones.
+
+    A SOURCE is a session folder (it has ``landmarks.json``), a folder of session folders (each
+    sub-folder with ``landmarks.json``, in name order) or a manifest (``.csv`` / ``.json``). A
+    ``--test`` value names a session of the sources (by folder name or path) or is a session
+    folder of its own; either way it is held out.
+
+    Raises
+    ------
+    InputError
+        A source that is none of these, a folder without sessions, a ``--test`` that is neither,
+        or two sessions of one name.
+    """
+    specs: list[SessionSpec] = []
+    for src in sources:
+        if src.is_file() and src.suffix.lower() in (".csv", ".json"):
+            specs += read_manifest(src)
+        elif src.is_dir() and is_session_folder(src):
+            specs.append(SessionSpec(src.resolve().name, src))
+        elif src.is_dir():
+            found = sorted(p for p in src.iterdir() if p.is_dir() and is_session_folder(p))
+            if not found:
+                raise InputError(f"{src}: no session folders (with landmarks.json) in it")
+            specs += [SessionSpec(p.resolve().name, p) for p in found]
+        else:
+            raise InputError(f"{src}: not a session folder, a folder of sessions or a manifest")
+    for t in tests:
+        hit = [
+            i
+            for i, s in enumerate(specs)
+            if s.name == t.name and (not t.exists() or s.path.resolve() == t.resolve())
+        ]
+        if hit:
+            specs = [
+                SessionSpec(s.name, s.path, True, s.video) if i in hit else s
+                for i, s in enumerate(specs)
+            ]
+        elif t.is_dir() and is_session_folder(t):
+            specs.append(SessionSpec(t.resolve().name, t, True))
+        else:
+            raise InputError(
+                f"{t}: --test names no session of the sources and is no session folder"
+            )
+    names = [s.name for s in specs]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise InputError(f"two sessions of one name: {', '.join(twice)} (names must be distinct)")
+    return [s for s in specs if not s.held_out] + [s for s in specs if s.held_out]

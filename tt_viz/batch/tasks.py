@@ -1,0 +1,257 @@
+"""The functions a batch's Dask tasks run, one stage each; plain functions of picklable values
+(no Dask here, but for the fold fits' client inside :func:`fit_task`).
+
+Bad input (what ``tt-viz run`` stops on with a one-line error) comes back as a :class:`Failure`,
+so one bad session does not stop the others; anything else raises, and Dask retries the task.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tt_viz.batch import keys
+from tt_viz.batch.outputs import (
+    commit_session,
+    is_complete,
+    load_cached,
+    session_dir,
+    store_cached,
+)
+from tt_viz.batch.sources import BatchOptions, SessionSpec
+from tt_viz.interaction import ToolTissueModel
+from tt_viz.io.errors import InputError
+from tt_viz.io.session import Session, load_session
+from tt_viz.io.tracks import write_tracks
+from tt_viz.online import OnlinePredictor
+from tt_viz.pipeline import (
+    PreparedSession,
+    RunResult,
+    SessionInput,
+    SessionResult,
+    fit_model,
+    predict_session,
+    prepare_session,
+    run_metrics,
+    training_demonstrations,
+)
+from tt_viz.runner import model_and_selection, write_run_outputs
+from tt_viz.selection import SelectionResult
+
+BAD_INPUT = (InputError, ValueError)
+
+
+@dataclass(frozen=True)
+class Failure:
+    """A session (or the model) that could not be made: its name and the one-line error."""
+
+    name: str
+    message: str
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """A prepared session with its input key; ``computed`` False when read from the cache;
+    the warnings its stages gave."""
+
+    prepared: PreparedSession
+    key: str
+    computed: bool
+    warnings: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class Fitted:
+    """The fitted model, its selection's table, the online predictor (with horizons), the model
+    key and the training sessions ``(name, input key)`` it was fitted on."""
+
+    model: ToolTissueModel
+    selection: SelectionResult | None
+    online: OnlinePredictor | None
+    key: str
+    training: tuple[tuple[str, str], ...]
+    n_regions: int
+
+
+@dataclass(frozen=True)
+class Recorded:
+    """A session's outputs as written: its name and files; ``computed`` False when skipped."""
+
+    name: str
+    files: tuple[str, ...] = field(default=())
+    computed: bool = True
+
+
+def open_session(spec: SessionSpec, options: BatchOptions) -> Session:
+    """The session folder, validated as ``tt-viz run`` validates it."""
+    s = load_session(spec.path, video=spec.video)
+    t = options.test_frames
+    if t is not None and not spec.held_out and t >= s.n_frames:
+        raise InputError(
+            f"{spec.path}: --test-frames {t} needs more frames than the session's {s.n_frames}"
+        )
+    if options.use_tracks and s.tracks_path is None:
+        raise InputError(f"{spec.path / 'tracks.npz'}: not found (--use-tracks)")
+    return s
+
+
+def key_task(spec: SessionSpec, options: BatchOptions) -> str | Failure:
+    """The session's input key (:func:`tt_viz.batch.keys.input_key`)."""
+    try:
+        s = open_session(spec, options)
+        files = keys.session_files(s, options.use_tracks)
+        return keys.input_key(spec.name, spec.held_out, files, options.prepare_fingerprint())
+    except (*BAD_INPUT, OSError) as err:
+        return Failure(spec.name, str(err))
+
+
+def _session_input(spec: SessionSpec, options: BatchOptions, s: Session) -> SessionInput:
+    tracks = s.read_tracks() if options.use_tracks else None
+    return SessionInput.from_session(s, held_out=spec.held_out, tracks=tracks)
+
+
+def _track(session: SessionInput, segments) -> object:
+    from tt_viz.tracking import track_landmarks
+
+    if session.iter_frames is None or session.n_frames is None:
+        raise ValueError(f"session {session.name!r} has no frames to track")
+    return track_landmarks(
+        session.annotation,
+        session.iter_frames,
+        session.n_frames,
+        session.iter_masks,
+        segments=segments,
+    )
+
+
+def prepare_task(
+    spec: SessionSpec, options: BatchOptions, key: str, out: Path, force: bool
+) -> Prepared | Failure:
+    """Tracks, regions, frames and the demonstration of one session (frames streamed from
+    disk); read from ``prepared.pkl`` when it was made under ``key`` (unless ``force``)."""
+    cache = session_dir(out, spec.name) / "prepared.pkl"
+    if not force and (hit := load_cached(cache, key)) is not None:
+        return Prepared(hit, key, computed=False)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            s = _session_input(spec, options, open_session(spec, options))
+            prepared = prepare_session(
+                s, options.settings(), tracker=None if options.use_tracks else _track
+            )
+    except BAD_INPUT as err:
+        return Failure(spec.name, str(err))
+    store_cached(cache, key, prepared)
+    return Prepared(prepared, key, True, tuple(dict.fromkeys(str(w.message) for w in caught)))
+
+
+def status(item: object) -> tuple[str | None, int | None, bool, tuple[str, ...]]:
+    """A small summary of a task's result for the client: the error (None when it worked), the
+    number of tissue regions of a prepared session, whether it was computed (not read from a
+    cache or skipped), and the warnings of a prepared session."""
+    if isinstance(item, Failure):
+        return item.message, None, True, ()
+    if isinstance(item, Prepared):
+        return None, item.prepared.regions.n_regions, item.computed, item.warnings
+    return None, None, bool(getattr(item, "computed", True)), ()
+
+
+def _dask_mapper() -> Callable:
+    """A ``map`` whose calls run as tasks on the cluster this task runs on, or the builtin map
+    outside a Dask worker."""
+    try:
+        from distributed import get_worker, worker_client
+
+        get_worker()
+    except (ImportError, ValueError):
+        return map
+
+    def mapper(fn: Callable, jobs: Sequence[object]) -> list[object]:
+        with worker_client() as client:
+            return client.gather(client.map(fn, list(jobs), pure=False, retries=2))
+
+    return mapper
+
+
+def fit_task(
+    training: Sequence[Prepared], options: BatchOptions, key: str, parallel: bool = True
+) -> Fitted | Failure:
+    """Model selection (each fold fit a task of its own with ``parallel``) and the fit on the
+    training sessions' training frames, in the order given, as ``tt-viz run`` fits them."""
+    prepared = [t.prepared for t in training]
+    model, selection = model_and_selection(
+        options.n_components, options.task_frames, options.scale, options.select
+    )
+    try:
+        demos = training_demonstrations(prepared)
+        chosen = fit_model(
+            demos, model, selection=selection, mapper=_dask_mapper() if parallel else map
+        )
+        settings = options.settings()
+        online = OnlinePredictor(**settings.online).fit(model, demos) if options.horizons else None
+    except BAD_INPUT as err:
+        return Failure("model", str(err))
+    pairs = tuple((t.prepared.name, t.key) for t in training)
+    return Fitted(model, chosen, online, key, pairs, prepared[0].regions.n_regions)
+
+
+def predict_task(
+    prepared: Prepared, fitted: Fitted, options: BatchOptions
+) -> SessionResult | Failure:
+    """The fitted model's predictions and errors for one session."""
+    p = prepared.prepared
+    if p.regions.n_regions != fitted.n_regions:
+        return Failure(
+            p.name,
+            f"session {p.name!r} has {p.regions.n_regions} tissue regions, the model's "
+            f"training sessions {fitted.n_regions}",
+        )
+    try:
+        return predict_session(p, fitted.model, tuple(sorted(set(options.horizons))), fitted.online)
+    except BAD_INPUT as err:
+        return Failure(p.name, str(err))
+
+
+def session_metrics(result: SessionResult, fitted: Fitted, options: BatchOptions) -> dict:
+    """The session's own metrics.json (as ``tt-viz run`` on it alone would score it)."""
+    return run_metrics(
+        [result], fitted.model, options.settings(), online=fitted.online, selection=fitted.selection
+    )
+
+
+def record_task(
+    spec: SessionSpec,
+    options: BatchOptions,
+    result: SessionResult,
+    fitted: Fitted,
+    input_key: str,
+    out: Path,
+) -> Recorded | Failure:
+    """Write the session's outputs (see :mod:`tt_viz.batch.outputs`), with its recording (the
+    frames streamed again for the video); nothing when they are already complete and current."""
+    from tt_viz.viz.log_batch import record_session
+
+    folder = session_dir(out, spec.name)
+    key = keys.output_key(input_key, fitted.key, options.horizons)
+    if is_complete(folder, key):  # a rerun of a task whose first run finished its writing
+        return Recorded(spec.name, computed=False)
+    metrics = session_metrics(result, fitted, options)
+
+    def write(tmp: Path) -> None:
+        run = RunResult((result,), fitted.model, metrics, fitted.selection)
+        write_run_outputs(tmp, run, tracks=False)
+        write_tracks(tmp / "tracks.npz", result.tracks)
+        store_cached(tmp / "result.pkl", key, result)
+        s = SessionInput.from_session(
+            open_session(spec, options), held_out=spec.held_out, tracks=result.tracks
+        )
+        record_session(tmp / "recording.rrd", s, result, fitted.model, metrics, fitted.selection)
+
+    info = {"output": key, "input": input_key, "model": fitted.key}
+    try:
+        files = commit_session(folder, info, write)
+    except BAD_INPUT as err:
+        return Failure(spec.name, str(err))
+    return Recorded(spec.name, tuple(files))
