@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import sys
+import threading
 import time
 import uuid
 from collections import Counter
@@ -24,6 +26,7 @@ from pathlib import Path
 
 from tt_viz.batch import keys
 from tt_viz.batch.outputs import (
+    KEY_FILE,
     is_complete,
     load_cached,
     remove_leftovers,
@@ -105,21 +108,41 @@ def connect(workers: int | None, scheduler: str | None) -> Iterator[object]:
         finally:
             client.close()
         return
-    cluster = LocalCluster(
-        n_workers=workers or os.cpu_count() or 1,
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=":0",
-        silence_logs=logging.ERROR,
-    )
+    cluster = None
     try:
+        with _sigint_deferred():  # a Ctrl-C while it starts stops it once it has started
+            cluster = LocalCluster(
+                n_workers=workers or os.cpu_count() or 1,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=":0",
+                silence_logs=logging.CRITICAL,
+            )
         client = Client(cluster)
         try:
             yield client
         finally:
             client.close()
     finally:
-        cluster.close()
+        if cluster is not None:
+            cluster.close()
+
+
+@contextmanager
+def _sigint_deferred() -> Iterator[None]:
+    """Hold SIGINT back inside the block (main thread only) and raise KeyboardInterrupt after
+    it when one came."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got: list[int] = []
+    old = signal.signal(signal.SIGINT, lambda signum, frame: got.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+    if got:
+        raise KeyboardInterrupt
 
 
 def run_batch(
@@ -269,6 +292,9 @@ def run_on(
         if s.name not in errors
         and (force or not is_complete(session_dir(out, s.name), out_key(s.name, fitted.key)))
     ]
+    if force:  # redone from scratch; a record task run twice then still writes once
+        for s in todo:
+            (session_dir(out, s.name) / KEY_FILE).unlink(missing_ok=True)
     # predict, then record: per session
     pred_futs = {
         s.name: submit("predict", s.name, predict_task, prep_futs[s.name], fit_fut, options)

@@ -1,0 +1,248 @@
+"""``tt-viz batch`` end to end on a LocalCluster of 2 worker processes: the same files as
+``tt-viz run``, resuming, a bad session, a worker killed mid-run, Ctrl-C."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from tt_viz.batch import BatchOptions, resolve_sources, run_on
+from tt_viz.cli import main
+from tt_viz.synthetic import make_demonstrations, write_session
+from tt_viz.viz import read_metrics, validate_recording
+
+pytestmark = pytest.mark.slow
+distributed = pytest.importorskip("distributed")
+psutil = pytest.importorskip("psutil")
+
+N_FRAMES = 30
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def sessions(tmp_path_factory):
+    root = tmp_path_factory.mktemp("batch") / "sessions"
+    for s in make_demonstrations(4, n_frames=N_FRAMES, seed=3):
+        write_session(s, root / s.name, layout="plain", image_format="jpg")
+    return root
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    with (
+        distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0"
+        ) as c,
+        distributed.Client(c) as client,
+    ):
+        yield c, client
+
+
+@pytest.fixture(scope="module")
+def run_out(sessions, tmp_path_factory):
+    """``tt-viz run`` on the same sessions: three training, the fourth held out."""
+    out = tmp_path_factory.mktemp("run")
+    names = sorted(p.name for p in sessions.iterdir())
+    res = CliRunner().invoke(
+        main,
+        [
+            "run",
+            *(str(sessions / n) for n in names[:3]),
+            *("--test", str(sessions / names[3]), "--use-tracks", "--out", str(out), "-q"),
+        ],
+        catch_exceptions=False,
+    )
+    assert res.exit_code == 0, res.output
+    return out
+
+
+def _rows(path: Path) -> list[list[str]]:
+    with path.open() as f:
+        return list(csv.reader(f))
+
+
+def _batch(sessions, cluster, out, *extra):
+    names = sorted(p.name for p in sessions.iterdir())
+    args = ["batch", str(sessions), "--test", names[3], "--use-tracks", "--out", str(out)]
+    args += ["--scheduler", cluster[0].scheduler_address, *extra]
+    return CliRunner().invoke(main, args, catch_exceptions=False)
+
+
+def _same_as_run(out: Path, run_out: Path) -> None:
+    assert (out / "predictions.csv").read_bytes() == (run_out / "predictions.csv").read_bytes()
+    batch = json.loads((out / "metrics.json").read_text())
+    block = batch.pop("batch")
+    assert batch == json.loads((run_out / "metrics.json").read_text())
+    assert block["failed"] == []
+    rows = _rows(run_out / "predictions.csv")
+    for name in batch["sessions"]:
+        own = _rows(out / "sessions" / name / "predictions.csv")
+        assert own == [rows[0], *(r for r in rows[1:] if r[0] == name)]
+
+
+def test_the_same_files_as_run(sessions, cluster, run_out, tmp_path):
+    out = tmp_path / "batch"
+    res = _batch(sessions, cluster, out)
+    assert res.exit_code == 0, res.output
+    _same_as_run(out, run_out)
+    names = sorted(p.name for p in sessions.iterdir())
+    for name in names:
+        folder = out / "sessions" / name
+        assert {p.name for p in folder.iterdir()} >= {
+            "tracks.npz", "predictions.csv", "metrics.json", "recording.rrd", "key.json"
+        }  # fmt: skip
+        m = read_metrics(folder / "recording.rrd")
+        assert list(m["sessions"]) == [name]
+        reader = validate_recording(folder / "recording.rrd")
+        entities = {str(c.entity_path) for c in reader.stream()}
+        assert f"/sessions/{name}/video" in entities  # the frames, encoded
+    summary = read_metrics(out / "summary.rrd")
+    assert summary["batch"]["sessions"][names[3]]["status"] == "done"
+    assert summary["test"] == json.loads((run_out / "metrics.json").read_text())["test"]
+    assert not list(out.glob("**/.tt-viz-run.*"))
+
+
+def test_resume_skips_finished_sessions(sessions, cluster, run_out, tmp_path):
+    client = cluster[1]
+    specs = resolve_sources([sessions], [sessions / sorted(p.name for p in sessions.iterdir())[3]])
+    opts = BatchOptions(use_tracks=True)
+    out = tmp_path / "batch"
+
+    def batch(**kw):
+        return run_on(client, specs, opts, out, quiet=True, echo=lambda m: None, **kw)
+
+    first = batch()
+    assert first.tasks["prepare_computed"] == 4 and first.tasks["fit"] == 1
+    assert first.tasks["record"] == 4
+    again = batch()
+    assert again.tasks == {"key": 4, "summary": 1}  # nothing redone
+    assert {s["status"] for s in again.sessions.values()} == {"skipped"}
+    _same_as_run(out, run_out)
+    # A held-out session's landmarks change: only that session is prepared, predicted, recorded.
+    test = specs[3].path
+    shutil.copytree(test, tmp_path / "orig")
+    lm = json.loads((test / "landmarks.json").read_text())
+    lm["landmarks"][0]["xy"][0] += 0.5
+    (test / "landmarks.json").write_text(json.dumps(lm))
+    try:
+        third = batch()
+        assert third.tasks == {
+            "key": 4, "prepare": 1, "prepare_computed": 1, "predict": 1, "predict_computed": 1,
+            "record": 1, "record_computed": 1, "summary": 1,
+        }  # fmt: skip
+        assert third.sessions[specs[3].name]["status"] == "done"
+    finally:
+        shutil.copyfile(tmp_path / "orig" / "landmarks.json", test / "landmarks.json")
+    forced = batch(force=True)
+    assert forced.tasks["prepare_computed"] == 4 and forced.tasks["record_computed"] == 4
+    _same_as_run(out, run_out)
+
+
+def test_a_bad_session_is_reported_and_the_others_finish(sessions, cluster, tmp_path):
+    root = shutil.copytree(sessions, tmp_path / "sessions")
+    names = sorted(p.name for p in root.iterdir())
+    bad = root / names[1] / "landmarks.json"
+    doc = json.loads(bad.read_text())
+    doc["landmarks"] = [lm for lm in doc["landmarks"] if lm["role"] != "tool_tip"]
+    bad.write_text(json.dumps(doc))
+    out = tmp_path / "batch"
+    res = _batch(root, cluster, out)
+    assert res.exit_code == 1, res.output
+    assert f"{names[1]:<12}  train  failed   Error: {bad}: " in res.output
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["batch"]["failed"] == [names[1]]
+    assert "exactly one 'tool_tip'" in m["batch"]["sessions"][names[1]]["error"]
+    assert list(m["sessions"]) == [names[0], names[2], names[3]]
+    assert not (out / "sessions" / names[1] / "key.json").exists()
+    for n in (names[0], names[2], names[3]):
+        assert (out / "sessions" / n / "key.json").is_file()
+    assert "Traceback" not in res.output
+
+
+def test_a_worker_killed_mid_run(sessions, cluster, run_out, tmp_path):
+    """A worker process killed (SIGKILL, by its PID) while it records: its task runs again on
+    another worker, and every output is there, whole and the same as ``tt-viz run``'s."""
+    client = cluster[1]
+    specs = resolve_sources([sessions], [sessions / sorted(p.name for p in sessions.iterdir())[3]])
+    out = tmp_path / "batch"
+    done: dict[str, object] = {}
+
+    def batch():
+        done["result"] = run_on(
+            client, specs, BatchOptions(use_tracks=True), out, quiet=True, echo=lambda m: None
+        )
+
+    thread = threading.Thread(target=batch)
+    thread.start()
+    killed = None
+    deadline = time.monotonic() + 120
+    while killed is None and time.monotonic() < deadline and thread.is_alive():
+        busy = {w: ks for w, ks in client.processing().items() if any("record-" in k for k in ks)}
+        if busy:
+            pids = client.run(os.getpid)
+            killed = pids[next(iter(busy))]
+            os.kill(killed, signal.SIGKILL)
+        time.sleep(0.05)
+    thread.join(timeout=180)
+    assert killed is not None and not thread.is_alive()
+    assert not psutil.pid_exists(killed) or psutil.Process(killed).status() == "zombie"
+    result = done["result"]
+    assert result.failed == []
+    _same_as_run(out, run_out)
+    for spec in specs:
+        validate_recording(out / "sessions" / spec.name / "recording.rrd")
+    client.wait_for_workers(2, timeout=60)  # the nanny brought it back
+
+
+def _descendants(pid: int) -> list[int]:
+    return [p.pid for p in psutil.Process(pid).children(recursive=True)]
+
+
+def test_ctrl_c_leaves_no_worker(sessions, tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    names = sorted(p.name for p in sessions.iterdir())
+    proc = subprocess.Popen(
+        [
+            *(sys.executable, "-c", "from tt_viz.cli import main; main()", "batch", str(sessions)),
+            *("--test", names[3], "--out", str(tmp_path / "o"), "--workers", "2"),
+        ],
+        env=env,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
+    reader.start()
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline and not any("dashboard" in ln for ln in lines):
+            time.sleep(0.1)
+        assert any("dashboard" in ln for ln in lines), "the batch did not start"
+        time.sleep(1.0)  # the batch under way (tracking: no --use-tracks)
+        everything = _descendants(proc.pid)
+        assert len(everything) >= 2  # the two workers (and multiprocessing's helpers)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=60)
+        reader.join(timeout=10)
+        err = "".join(lines)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode != 0
+    assert "Traceback" not in err, err
+    time.sleep(1.0)
+    alive = [
+        p for p in everything if psutil.pid_exists(p) and psutil.Process(p).status() != "zombie"
+    ]
+    assert alive == []

@@ -1,0 +1,236 @@
+"""The batch's inputs without a cluster: sources and manifests, content keys, the sessions
+table, the selection's fits through another map, and the command's one-line errors."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+from click.testing import CliRunner
+
+from tt_viz.batch import SessionSpec, read_manifest, resolve_sources
+from tt_viz.batch import keys as K
+from tt_viz.batch.outputs import commit_session, is_complete, sessions_table
+from tt_viz.cli import main
+from tt_viz.io.errors import InputError
+from tt_viz.io.session import load_session
+from tt_viz.selection import ModelSelection
+from tt_viz.synthetic import make_demonstrations, session_input, write_session
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    return make_demonstrations(3, n_frames=20, seed=5)
+
+
+@pytest.fixture(scope="module")
+def shared(scenes, tmp_path_factory):
+    root = tmp_path_factory.mktemp("batch") / "all"
+    for s in scenes:
+        write_session(s, root / s.name, layout="plain", image_format="jpg")
+    return root
+
+
+@pytest.fixture
+def root(shared, tmp_path):
+    """A copy of the sessions the test may change."""
+    return shutil.copytree(shared, tmp_path / "all")
+
+
+def test_a_folder_of_sessions_and_tests_by_name_or_path(shared, tmp_path):
+    root = shared
+    names = sorted(p.name for p in root.iterdir())
+    specs = resolve_sources([root], [root / names[0]])
+    assert [s.name for s in specs] == [names[1], names[2], names[0]]  # held out last
+    assert [s.held_out for s in specs] == [False, False, True]
+    by_name = resolve_sources([root], [tmp_path / "nowhere" / names[1]])
+    assert [s.name for s in by_name if s.held_out] == [names[1]]
+    one = resolve_sources([root / names[2]], [root / names[0]])
+    assert [(s.name, s.held_out) for s in one] == [(names[2], False), (names[0], True)]
+
+
+def test_manifests_csv_and_json(root, tmp_path):
+    names = sorted(p.name for p in root.iterdir())
+    csv = root / "batch.csv"
+    csv.write_text(f"session,split,video\n{names[0]},train,\n{names[1]},test,clip.mp4\n")
+    specs = read_manifest(csv)
+    assert specs == [
+        SessionSpec(names[0], root / names[0], False, None),
+        SessionSpec(names[1], root / names[1], True, root / "clip.mp4"),
+    ]
+    js = root / "batch.json"
+    js.write_text(json.dumps({"sessions": [{"session": names[2]}, {"session": names[0]}]}))
+    assert [(s.name, s.held_out) for s in resolve_sources([js])] == [
+        (names[2], False),
+        (names[0], False),
+    ]
+    bad = root / "bad.csv"
+    bad.write_text(f"session,split,crop\n{names[0]},train,1\n")
+    with pytest.raises(InputError, match=r"unknown field\(s\) \['crop'\]"):
+        read_manifest(bad)
+    bad.write_text(f"session,split\n{names[0]},validation\n")
+    with pytest.raises(InputError, match="split must be train or test"):
+        read_manifest(bad)
+
+
+def test_bad_sources(root, tmp_path):
+    with pytest.raises(InputError, match="not a session folder"):
+        resolve_sources([tmp_path / "missing"])
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InputError, match="no session folders"):
+        resolve_sources([tmp_path / "empty"])
+    name = next(root.iterdir()).name
+    shutil.copytree(root / name, tmp_path / "other" / name)
+    with pytest.raises(InputError, match=f"two sessions of one name: {name}"):
+        resolve_sources([root, tmp_path / "other" / name])
+    with pytest.raises(InputError, match="--test names no session"):
+        resolve_sources([root], [tmp_path / "unknown"])
+
+
+def test_input_key_follows_the_bytes_of_every_file(root):
+    path = sorted(root.iterdir())[0]
+    s = load_session(path)
+    files = K.session_files(s, use_tracks=True)
+    assert len(files) == 2 * s.n_frames + 2  # frames, masks, landmarks.json, tracks.npz
+    key = K.input_key(s.name, False, files, {"a": 1})
+    assert K.input_key(s.name, False, files, {"a": 1}) == key
+    assert K.input_key(s.name, True, files, {"a": 1}) != key  # held out
+    assert K.input_key(s.name, False, files, {"a": 2}) != key  # options
+    frame = files[3]
+    data = bytearray(frame.read_bytes())
+    data[-1] ^= 1  # one bit of one frame file
+    frame.write_bytes(bytes(data))
+    assert K.input_key(s.name, False, files, {"a": 1}) != key
+    assert K.file_digest(frame) == __import__("hashlib").sha256(bytes(data)).hexdigest()
+
+
+def test_session_outputs_complete_only_with_their_key(tmp_path):
+    folder = tmp_path / "sessions" / "s"
+
+    def write(tmp):
+        (tmp / "a.txt").write_text("a")
+        (tmp / "b.txt").write_text("b")
+
+    files = commit_session(folder, {"output": "k1"}, write)
+    assert files == ["a.txt", "b.txt"]
+    assert is_complete(folder, "k1") and not is_complete(folder, "k2")
+    (folder / "b.txt").unlink()
+    assert not is_complete(folder, "k1")
+
+    def fail(tmp):
+        (tmp / "a.txt").write_text("new")
+        raise OSError("disk full")
+
+    with pytest.raises(OSError):
+        commit_session(folder, {"output": "k3"}, fail)
+    assert (folder / "a.txt").read_text() == "a"  # the old file, untouched
+    assert not (folder / "key.json").exists()  # and never complete
+    assert [p.name for p in folder.iterdir()] == ["a.txt"]
+
+
+def test_sessions_table():
+    text = sessions_table(
+        {
+            "a": {"split": "train", "status": "done", "test_position_px": None},
+            "b": {
+                "split": "test",
+                "status": "done",
+                "test_position_px": 3.14159,
+                "test_angle_deg": 2.0,
+            },
+            "c": {"split": "test", "status": "failed", "error": "x|y: bad"},
+        }
+    )
+    lines = text.splitlines()
+    assert lines[4] == "| a | train | done | – | – |  |"
+    assert lines[5] == "| b | test | done | 3.14 | 2.00 |  |"
+    assert lines[6] == "| c | test | failed | – | – | x\\|y: bad |"
+
+
+def test_selection_is_the_same_through_another_map(scenes):
+    """The fold fits as jobs of any map (here in reverse order): the same table and choice."""
+    from tt_viz.interaction import ToolTissueModel
+    from tt_viz.pipeline import prepare_session, training_demonstrations
+
+    demos = training_demonstrations(
+        [prepare_session(session_input(s), _settings()) for s in scenes]
+    )
+    calls = []
+
+    def backwards(fn, jobs):
+        jobs = list(jobs)
+        calls.append(len(jobs))
+        return list(reversed([fn(j) for j in reversed(jobs)]))
+
+    grid = {
+        "n_components": (3, 4),
+        "reg_covar": (1e-3,),
+        "frame_sets": [(("tissue",), False), (("tissue",), True)],
+    }
+    a = ModelSelection(**grid).fit(demos)
+    b = ModelSelection(**grid).fit(demos, mapper=backwards)
+    assert a.result_.to_dict() == b.result_.to_dict()
+    assert a.best_params_ == b.best_params_
+    assert calls == [2 * (3 + 1), 1 * (3 + 1)]  # per stage: new candidates x (3 folds + full fit)
+    assert isinstance(ToolTissueModel(**a.best_params_), ToolTissueModel)
+
+
+def _settings():
+    from tt_viz.pipeline import Settings
+
+    return Settings()
+
+
+def test_command_line_errors(shared, tmp_path):
+    root = shared
+    run = CliRunner().invoke
+    res = run(main, ["batch", str(root), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2 and "Error: nothing to test" in res.output
+    res = run(
+        main, ["batch", str(tmp_path / "nope"), "--out", str(tmp_path / "o"), "--test-frames", "5"]
+    )
+    assert res.exit_code == 2
+    assert res.output.strip().splitlines() == [
+        f"Error: {tmp_path / 'nope'}: not a session folder, a folder of sessions or a manifest"
+    ]
+    res = run(
+        main,
+        [
+            "batch",
+            str(root),
+            "--out",
+            str(tmp_path / "o"),
+            "--test-frames",
+            "5",
+            "--workers",
+            "1",
+            "--scheduler",
+            "tcp://x:1",
+        ],
+    )
+    assert res.exit_code == 2 and "--scheduler uses a running one" in res.output
+
+
+@pytest.mark.slow  # waits for the connection's timeout
+def test_no_scheduler_at_the_address(shared, tmp_path):
+    res = CliRunner().invoke(
+        main,
+        [
+            "batch",
+            str(shared),
+            "--out",
+            str(tmp_path / "o"),
+            "--test-frames",
+            "5",
+            "--scheduler",
+            "tcp://127.0.0.1:9",
+        ],
+    )
+    assert res.exit_code == 2
+    assert res.output.startswith("Error: cannot reach the Dask scheduler at tcp://127.0.0.1:9")
+    assert len(res.output.strip().splitlines()) == 1
+    assert not (tmp_path / "o" / "sessions").exists()
+    assert sorted(p.name for p in shared.iterdir()) == sorted(
+        p.name for p in shared.iterdir() if p.is_dir()
+    )
