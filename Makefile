@@ -24,7 +24,7 @@ $(CORE): pyproject.toml
 # nothing pulls a CUDA build.
 $(DEV): $(CORE)
 	$(PIP) install --quiet torch==2.13.0
-	$(PIP) install --quiet -e ".[dev,browser]"
+	$(PIP) install --quiet -e ".[dev,browser,batch]"
 	touch $@
 
 demo: $(CORE)

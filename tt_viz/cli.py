@@ -635,21 +635,15 @@ def score_tracks_command(
 @click.option("--scheduler", metavar="ADDRESS", help="A running cluster (tcp://HOST:PORT).")
 @click.option("--force", is_flag=True, help="Redo sessions whose outputs are current.")
 @_model_options
-def batch(sources, tests, out, workers, scheduler, force, quiet, task_frames, task_frames_old, **options):  # fmt: skip  # noqa: E501
+def batch(sources, tests, out, workers, scheduler, force, quiet, task_frames_old, **options):
     """Many sessions on Dask: SOURCE is a session folder, a folder of them or a manifest."""
-    from tt_viz.batch.command import BatchError, batch_command
+    from tt_viz.batch.command import batch_command
 
-    kinds = _parse_task_frames(task_frames) if task_frames is not None else None
-    if workers is not None and scheduler is not None:
-        raise click.UsageError("--workers starts a local cluster; --scheduler uses a running one")
-    try:
+    try:  # exit 1: a session failed; 2: bad input or no scheduler
         args = (list(sources), list(tests), out, workers, scheduler, force, _Echo(quiet))
-        sys.exit(batch_command(*args, task_frames=kinds, **options))
+        sys.exit(batch_command(*args, **options))
     except InputError as err:
         _fail_on_input(err)
-    except BatchError as err:
-        click.echo(f"Error: {err}", err=True)
-        sys.exit(err.code)
 
 
 @main.command()

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from tt_viz.batch.graph import BatchError, BatchResult, run_batch
 from tt_viz.batch.sources import BatchOptions, resolve_sources
+from tt_viz.interaction import check_task_frames
 from tt_viz.io.errors import InputError
 
 __all__ = ["BatchError", "batch_command", "report_lines"]
@@ -24,15 +25,25 @@ def batch_command(
     echo: Callable[[str], object],
     **options: object,
 ) -> int:
-    """Run ``tt-viz batch``; ``options`` are :class:`BatchOptions`' fields.
+    """Run ``tt-viz batch``; ``options`` are :class:`BatchOptions`' fields (``task_frames`` as
+    the comma-separated text of ``--task-frames``); returns the exit code.
 
     Raises
     ------
     InputError
-        Bad sources, or nothing to test.
-    BatchError
-        No Dask, no scheduler at ``scheduler`` (code 2), no model (code 1).
+        Bad sources or options, nothing to test, no Dask, no scheduler at ``scheduler``.
     """
+    if workers is not None and scheduler is not None:
+        raise InputError("--workers starts a local cluster, --scheduler uses a running one")
+    frames = options.pop("task_frames", None)
+    if frames is not None:
+        kinds = tuple(k.strip() for k in str(frames).split(",") if k.strip())
+        try:
+            options["task_frames"] = check_task_frames(kinds)
+        except ValueError:
+            raise InputError(
+                f"--task-frames: expected distinct names of tissue, image, region:J; got {frames!r}"
+            ) from None
     opts = BatchOptions(**options)  # type: ignore[arg-type]
     specs = resolve_sources(sources, tests)
     if opts.test_frames is None and not any(s.held_out for s in specs):
@@ -40,9 +51,22 @@ def batch_command(
             "nothing to test: give --test SESSION, --test-frames N or a manifest split 'test'"
         )
     quiet = bool(getattr(echo, "quiet", False))
-    result = run_batch(
-        specs, opts, out, workers=workers, scheduler=scheduler, force=force, quiet=quiet, echo=echo
-    )
+    try:
+        result = run_batch(
+            specs,
+            opts,
+            out,
+            workers=workers,
+            scheduler=scheduler,
+            force=force,
+            quiet=quiet,
+            echo=echo,
+        )
+    except BatchError as err:
+        if err.code != 1:
+            raise
+        echo(f"Error: {err}")
+        return 1
     for line in report_lines(result, out):
         echo(line)
     return 1 if result.failed else 0

@@ -45,13 +45,14 @@ from tt_viz.batch.tasks import (
     record_task,
     status,
 )
+from tt_viz.io.errors import InputError
 
 Echo = Callable[[str], object]
 RETRIES = 2
 """Reruns of a task that raised (a worker that dies has its tasks rerun by the scheduler)."""
 
 
-class BatchError(Exception):
+class BatchError(InputError):
     """The batch could not run: one line for the user, and the exit code (2: no Dask or no
     scheduler; 1: no model, as every training session failed)."""
 

@@ -1,0 +1,122 @@
+"""``tt-viz batch`` on 1 and 2 Dask workers beside ``tt-viz run`` on the same sessions.
+
+Run by hand: ``python benchmarks/bench_batch.py [--sessions 16] [--frames 156]``.
+
+Writes synthetic sessions (EndoNeRF layout, PNG, 640x512, no tracks.npz) to a temporary folder,
+the last one held out, then in one run, each command in a fresh process:
+
+1. ``tt-viz run`` on every session (tracking from landmarks.json, model selection, fit,
+   prediction, one recording with every session's video);
+2. ``tt-viz batch --workers 1`` and ``--workers 2`` (a LocalCluster started and stopped by the
+   command, its start-up included; a fresh output folder each, so nothing is skipped).
+
+It prints the wall times, the speed-up from 1 to 2 workers, the overhead of ``batch --workers 1``
+over ``run``, the peak resident memory of each worker process (sampled every 50 ms) and checks
+that the three ``predictions.csv`` are the same bytes. Targets (2-core machine, nothing else
+running, 16 x 156): speed-up at least 1.6x, overhead at most 10 %.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import psutil
+
+CLI = [sys.executable, "-c", "from tt_viz.cli import main; main()"]
+
+
+def write_sessions(root: Path, n: int, frames: int) -> list[Path]:
+    from tt_viz.synthetic import make_demonstrations, write_session
+
+    return [
+        write_session(s, root / s.name, layout="endonerf", image_format="png", tracks=False)
+        for s in make_demonstrations(n, n_frames=frames, seed=0)
+    ]
+
+
+def timed(args: list[str]) -> tuple[float, dict[int, float], int]:
+    """Wall time of a command, the peak RSS (MB) of each of its descendant processes that ran
+    a Dask worker, and the command's own peak RSS (MB)."""
+    start = time.perf_counter()
+    proc = subprocess.Popen([*CLI, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    peaks: dict[int, float] = {}
+    own = [0.0]
+
+    def sample() -> None:
+        main = psutil.Process(proc.pid)
+        while proc.poll() is None:
+            try:
+                own[0] = max(own[0], main.memory_info().rss / 2**20)
+                for c in main.children(recursive=True):
+                    if "spawn_main" in " ".join(c.cmdline()):
+                        peaks[c.pid] = max(peaks.get(c.pid, 0.0), c.memory_info().rss / 2**20)
+            except psutil.Error:
+                pass
+            time.sleep(0.05)
+
+    watcher = threading.Thread(target=sample, daemon=True)
+    watcher.start()
+    _, err = proc.communicate()
+    elapsed = time.perf_counter() - start
+    watcher.join()
+    if proc.returncode != 0:
+        sys.exit(f"{' '.join(args[:2])} failed ({proc.returncode}):\n{err.decode()[-2000:]}")
+    # the multiprocessing helper (resource tracker) is small; workers hold numpy, rerun, OpenCV
+    workers = {pid: mb for pid, mb in peaks.items() if mb > 150}
+    return elapsed, workers, int(own[0])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sessions", type=int, default=16)
+    ap.add_argument("--frames", type=int, default=156)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="tt-viz-bench-batch.") as tmp:
+        root = Path(tmp)
+        t0 = time.perf_counter()
+        dirs = write_sessions(root / "sessions", args.sessions, args.frames)
+        took = time.perf_counter() - t0
+        print(f"{args.sessions} sessions x {args.frames} frames written in {took:.1f} s")
+        run_s, _, run_mb = timed(
+            ["run", *map(str, dirs[:-1]), "--test", str(dirs[-1]), "--out", str(root / "run"), "-q"]
+        )
+        print(f"tt-viz run:              {run_s:7.1f} s   (peak {run_mb} MB)")
+        times, mems = {}, {}
+        for n in (1, 2):
+            out = root / f"batch{n}"
+            times[n], mems[n], own = timed(
+                [
+                    *("batch", str(root / "sessions"), "--test", dirs[-1].name),
+                    *("--out", str(out), "--workers", str(n), "-q"),
+                ]
+            )
+            per = ", ".join(f"{mb:.0f}" for mb in sorted(mems[n].values()))
+            print(
+                f"tt-viz batch --workers {n}: {times[n]:7.1f} s   "
+                f"(workers' peak MB: {per}; client {own} MB)"
+            )
+        same = all(
+            (root / f"batch{n}" / "predictions.csv").read_bytes()
+            == (root / "run" / "predictions.csv").read_bytes()
+            for n in (1, 2)
+        )
+        speedup = times[1] / times[2]
+        overhead = times[1] / run_s - 1.0
+        print()
+        print(f"speed-up 1 -> 2 workers:       {speedup:.2f}x   (target >= 1.6x)")
+        print(f"overhead of --workers 1 / run: {100 * overhead:+.1f} %   (target <= 10 %)")
+        peak = max(max(m.values(), default=0) for m in mems.values())
+        print(f"peak memory per worker:        {peak:.0f} MB")
+        print(f"predictions.csv identical to run's: {'yes' if same else 'NO'}")
+        if not same:
+            sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()
