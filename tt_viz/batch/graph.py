@@ -44,6 +44,7 @@ from tt_viz.batch.tasks import (
     prepare_task,
     record_task,
     status,
+    training_task,
 )
 from tt_viz.io.errors import InputError
 
@@ -199,7 +200,7 @@ def run_on(
     dashboard = client.dashboard_link if _has_bokeh() else None
     n_workers = len(client.scheduler_info().get("workers", {}))
     echo(f"tt-viz batch: {len(specs)} sessions on {n_workers} Dask workers")
-    echo(f"  dashboard: {dashboard or 'not served (install bokeh for Dask dashboard)'}")
+    echo(f"  dashboard: {dashboard or 'not served (the Dask dashboard needs bokeh)'}")
     split = {s.name: "test" if s.held_out else "train" for s in specs}
     errors: dict[str, str] = {}
     tasks: Counter[str] = Counter()
@@ -275,8 +276,11 @@ def run_on(
         )
         fitted = None if force else load_cached(out / "model.pkl", actual)
         if fitted is None:
+            demo_futs = {
+                s.name: submit("training", s.name, training_task, prep_futs[s.name]) for s in ready
+            }
             fit_fut = submit(
-                "fit", "model", fit_task, [prep_futs[s.name] for s in ready], options, actual
+                "fit", "model", fit_task, [demo_futs[s.name] for s in ready], options, actual
             )
             _wait([fit_fut], "fit", quiet, seconds)
             fitted = fit_fut.result()

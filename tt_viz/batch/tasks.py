@@ -21,7 +21,7 @@ from tt_viz.batch.outputs import (
     store_cached,
 )
 from tt_viz.batch.sources import BatchOptions, SessionSpec
-from tt_viz.interaction import ToolTissueModel
+from tt_viz.interaction import Demonstration, ToolTissueModel
 from tt_viz.io.errors import InputError
 from tt_viz.io.session import Session, load_session
 from tt_viz.io.tracks import write_tracks
@@ -175,17 +175,40 @@ def _dask_mapper() -> Callable:
     return mapper
 
 
+@dataclass(frozen=True)
+class Training:
+    """What the fit needs of a training session: its training frames' demonstration (None
+    when it has none: all its frames held out), its name, input key and region count; not its
+    tracks, so that the fit task's memory grows with the frames only, not the landmarks."""
+
+    name: str
+    key: str
+    demonstration: Demonstration | None
+    n_regions: int
+
+
+def training_task(prepared: Prepared) -> Training:
+    """A prepared training session's share of the fit (see :class:`Training`)."""
+    p = prepared.prepared
+    try:
+        (demo,) = training_demonstrations([p])
+    except ValueError:  # no training frames in this session
+        demo = None
+    return Training(p.name, prepared.key, demo, p.regions.n_regions)
+
+
 def fit_task(
-    training: Sequence[Prepared], options: BatchOptions, key: str, parallel: bool = True
+    training: Sequence[Training], options: BatchOptions, key: str, parallel: bool = True
 ) -> Fitted | Failure:
     """Model selection (each fold fit a task of its own with ``parallel``) and the fit on the
     training sessions' training frames, in the order given, as ``tt-viz run`` fits them."""
-    prepared = [t.prepared for t in training]
+    demos = [t.demonstration for t in training if t.demonstration is not None]
     model, selection = model_and_selection(
         options.n_components, options.task_frames, options.scale, options.select
     )
     try:
-        demos = training_demonstrations(prepared)
+        if not demos:
+            raise ValueError("no training frames: every session is held out")
         chosen = fit_model(
             demos, model, selection=selection, mapper=_dask_mapper() if parallel else map
         )
@@ -193,8 +216,8 @@ def fit_task(
         online = OnlinePredictor(**settings.online).fit(model, demos) if options.horizons else None
     except BAD_INPUT as err:
         return Failure("model", str(err))
-    pairs = tuple((t.prepared.name, t.key) for t in training)
-    return Fitted(model, chosen, online, key, pairs, prepared[0].regions.n_regions)
+    pairs = tuple((t.name, t.key) for t in training)
+    return Fitted(model, chosen, online, key, pairs, training[0].n_regions)
 
 
 def predict_task(
