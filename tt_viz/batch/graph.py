@@ -318,6 +318,7 @@ def run_on(
             fit_fut,
             input_keys[s.name],
             out,
+            prep_futs[s.name],
         )
         for s in todo
         if s.name not in errors

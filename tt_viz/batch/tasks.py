@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -54,12 +55,14 @@ class Failure:
 @dataclass(frozen=True)
 class Prepared:
     """A prepared session with its input key; ``computed`` False when read from the cache;
-    the warnings its stages gave."""
+    the warnings its stages gave; its frames as an H.264 MP4 (None where encoding failed: the
+    record task then stores them as ``tt-viz run`` does on failure)."""
 
     prepared: PreparedSession
     key: str
     computed: bool
     warnings: tuple[str, ...] = ()
+    video: bytes | None = None
 
 
 @dataclass(frozen=True)
@@ -132,19 +135,36 @@ def prepare_task(
     """Tracks, regions, frames and the demonstration of one session (frames streamed from
     disk); read from ``prepared.pkl`` when it was made under ``key`` (unless ``force``)."""
     cache = session_dir(out, spec.name) / "prepared.pkl"
-    if not force and (hit := load_cached(cache, key)) is not None:
-        return Prepared(hit, key, computed=False)
+    hit = None if force else load_cached(cache, key)
+    if isinstance(hit, tuple) and len(hit) == 2:  # (prepared session, encoded video)
+        return Prepared(hit[0], key, False, video=hit[1])
     try:
-        with warnings.catch_warnings(record=True) as caught:
+        with warnings.catch_warnings(record=True) as caught, ThreadPoolExecutor(1) as pool:
             warnings.simplefilter("always")
             s = _session_input(spec, options, open_session(spec, options))
+            # the video is encoded on a thread while the landmarks are tracked, as in `run`
+            video = pool.submit(_encode, s)
             prepared = prepare_session(
                 s, options.settings(), tracker=None if options.use_tracks else _track
             )
+            encoded = video.result()
     except BAD_INPUT as err:
         return Failure(spec.name, str(err))
-    store_cached(cache, key, prepared)
-    return Prepared(prepared, key, True, tuple(dict.fromkeys(str(w.message) for w in caught)))
+    store_cached(cache, key, (prepared, encoded))
+    noted = tuple(dict.fromkeys(str(w.message) for w in caught))
+    return Prepared(prepared, key, True, noted, encoded)
+
+
+def _encode(s: SessionInput) -> bytes | None:
+    """The session's frames as an H.264 MP4, or None where they cannot be encoded."""
+    from tt_viz.viz.video import EncodingError, encode_h264
+
+    if s.iter_frames is None:
+        return None
+    try:
+        return encode_h264(s.iter_frames(), fps=s.fps).data
+    except EncodingError:
+        return None
 
 
 def status(item: object) -> tuple[str | None, int | None, bool, tuple[str, ...]]:
@@ -251,9 +271,11 @@ def record_task(
     fitted: Fitted,
     input_key: str,
     out: Path,
+    prepared: Prepared | None = None,
 ) -> Recorded | Failure:
     """Write the session's outputs (see :mod:`tt_viz.batch.outputs`), with its recording (the
-    frames streamed again for the video); nothing when they are already complete and current."""
+    video ``prepared`` encoded, else the frames encoded here); nothing when they are already
+    complete and current."""
     from tt_viz.viz.log_batch import record_session
 
     folder = session_dir(out, spec.name)
@@ -270,7 +292,10 @@ def record_task(
         s = SessionInput.from_session(
             open_session(spec, options), held_out=spec.held_out, tracks=result.tracks
         )
-        record_session(tmp / "recording.rrd", s, result, fitted.model, metrics, fitted.selection)
+        video = prepared.video if prepared is not None else None
+        record_session(
+            tmp / "recording.rrd", s, result, fitted.model, metrics, fitted.selection, video
+        )
 
     info = {"output": key, "input": input_key, "model": fitted.key}
     try:

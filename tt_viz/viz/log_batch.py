@@ -5,6 +5,7 @@ run summary and a table of the batch's sessions with their status)."""
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 
 import rerun as rr
@@ -12,6 +13,8 @@ import rerun as rr
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.pipeline import RunResult, SessionInput, SessionResult
 from tt_viz.selection import SelectionResult
+from tt_viz.viz import paths
+from tt_viz.viz.log_video import log_h264
 from tt_viz.viz.sinks import open_recording
 
 BATCH_SESSIONS = "batch/sessions"
@@ -25,12 +28,18 @@ def record_session(
     model: ToolTissueModel,
     metrics: dict[str, object],
     selection: SelectionResult | None = None,
+    video: bytes | None = None,
 ) -> None:
     """One session's recording at ``path``: its stages in the order ``tt-viz run`` logs them,
-    the model, and ``metrics`` (the session's own) as the run's."""
+    the model, and ``metrics`` (the session's own) as the run's. ``video``: the session's
+    frames already encoded (H.264 MP4), else they are encoded here."""
     obs = open_recording(save=path, sessions=[session.name], frame_kinds=model.task_frames_)
     try:
-        obs.session_started(session)
+        if video is not None:
+            obs.session_started(replace(session, iter_frames=None))
+            obs.video_bytes[session.name] = log_h264(obs.out, paths.video(session.name), video)
+        else:
+            obs.session_started(session)
         obs.tracks_ready(session, result.tracks)
         obs.tissue_ready(
             session, result.tracks, result.regions, result.gaussians, result.tissue_frames

@@ -36,17 +36,23 @@ def log_video(out: Writer, session: SessionInput, video: str = "h264") -> int:
         except EncodingError as err:
             log.warning("%s: %s; storing JPEG frames instead", session.name, err)
         else:
-            asset = rr.AssetVideo(contents=enc.data, media_type="video/mp4")
-            out.rec.log(entity, asset, static=True)
-            ts = np.asarray(asset.read_frame_timestamps_nanos(), dtype=np.int64)
-            k = np.arange(ts.size)
-            out.rec.send_columns(
-                entity,
-                indexes=time_indexes(k, ts.size),
-                columns=rr.VideoFrameReference.columns_nanos(ts),
-            )
-            return len(enc.data)
+            return log_h264(out, entity, enc.data)
     return log_jpeg(out, session, entity)
+
+
+def log_h264(out: Writer, entity: str, data: bytes) -> int:
+    """An H.264 MP4 (``data``) as the video asset at ``entity``, one frame reference per frame;
+    returns its bytes."""
+    asset = rr.AssetVideo(contents=data, media_type="video/mp4")
+    out.rec.log(entity, asset, static=True)
+    ts = np.asarray(asset.read_frame_timestamps_nanos(), dtype=np.int64)
+    k = np.arange(ts.size)
+    out.rec.send_columns(
+        entity,
+        indexes=time_indexes(k, ts.size),
+        columns=rr.VideoFrameReference.columns_nanos(ts),
+    )
+    return len(data)
 
 
 def log_jpeg(out: Writer, session: SessionInput, entity: str) -> int:
