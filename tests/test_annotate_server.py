@@ -407,9 +407,18 @@ def test_command_errors_are_one_line(tmp_path):
     assert res.exit_code == 0 and "landmarks.json.bak" in res.output
 
 
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_the_command_stops_cleanly_and_keeps_what_was_saved(tmp_path, sig):
+@pytest.mark.parametrize(
+    ("sig", "parent_ignores_sigint"),
+    [(signal.SIGINT, False), (signal.SIGTERM, False), (signal.SIGINT, True)],
+    ids=["sigint", "sigterm", "sigint-started-with-sigint-ignored"],
+)
+def test_the_command_stops_cleanly_and_keeps_what_was_saved(tmp_path, sig, parent_ignores_sigint):
+    # A shell script's background job inherits SIGINT ignored: Ctrl-C must stop it all the same.
     session = texture_session(tmp_path / "s", n_frames=3, landmarks=False)
     env = {**os.environ, "PYTHONPATH": str(REPO), "PYTHONUNBUFFERED": "1"}
     code = "from tt_viz.cli import main; main()"
@@ -419,6 +428,7 @@ def test_the_command_stops_cleanly_and_keeps_what_was_saved(tmp_path, sig):
         stderr=subprocess.PIPE,
         text=True,
         env=env,
+        preexec_fn=_ignore_sigint if parent_ignores_sigint else None,
     )
     try:
         line = proc.stdout.readline()

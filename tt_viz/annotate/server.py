@@ -314,9 +314,12 @@ def serve(
     def stop(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
 
-    previous = None
+    previous = previous_int = None
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGTERM, stop)
+        # A process started in the background by a shell script inherits SIGINT ignored (and
+        # Python keeps it so): Ctrl-C and kill -INT must stop the server all the same.
+        previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     echo(f"annotating {workspace.path.name}: {server.url}  (Ctrl-C stops the server)")
     try:
         server.serve_forever()
@@ -326,4 +329,6 @@ def serve(
         server.server_close()
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+        if previous_int is not None:
+            signal.signal(signal.SIGINT, previous_int)
     echo("annotation server stopped")
