@@ -131,7 +131,12 @@ class RecordingObserver(Observer):
         self.video_bytes[session.name] = log_video.log_video(self.out, session, self.video)
 
     def _update(self, name: str, **changes: object) -> None:
-        self._layouts[name] = replace(self._layouts[name], **changes)  # type: ignore[arg-type]
+        # A session may arrive without session_started (tt-viz batch's summary.rrd logs only
+        # the predictions): its layout starts empty.
+        if name not in self._order:
+            self._order.append(name)
+        layout = self._layouts.get(name, SessionLayout(name))
+        self._layouts[name] = replace(layout, **changes)  # type: ignore[arg-type]
 
     def _layout_spec(self) -> tuple[tuple[SessionLayout, ...], tuple[str, ...], tuple, bool]:
         """What the blueprint shows: before any session started, every view of the sessions
