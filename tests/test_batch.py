@@ -220,6 +220,8 @@ def test_ctrl_c_leaves_no_worker(sessions, tmp_path):
         env=env,
         stderr=subprocess.PIPE,
         text=True,
+        # Started as a shell script's background job would be: SIGINT ignored, which Python keeps.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
     )
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)

@@ -159,8 +159,22 @@ def run_batch(
     echo: Echo = print,
 ) -> BatchResult:
     """Run the batch on a new LocalCluster or a running scheduler (see :func:`connect`)."""
-    with connect(workers, scheduler) as client:
+    with _sigint_restored(), connect(workers, scheduler) as client:
         return run_on(client, specs, options, out, force=force, quiet=quiet, echo=echo)
+
+
+@contextmanager
+def _sigint_restored() -> Iterator[None]:
+    """Ctrl-C raises KeyboardInterrupt inside the block (main thread only), even when the
+    process was started with SIGINT ignored (a shell script's background job inherits that)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 def _bar(desc: str, total: int, quiet: bool):
