@@ -30,8 +30,7 @@ $(DEV): $(CORE)
 demo: $(CORE)
 	$(VENV)/bin/tt-viz demo --out out/demo --save recordings/demo.rrd
 	@echo
-	@echo "Open the recording:  $(VENV)/bin/tt-viz replay recordings/demo.rrd"
-	@echo "Headless machine:    $(VENV)/bin/tt-viz replay recordings/demo.rrd --web"
+	@echo "(a copy is in recordings/demo.rrd; on a headless machine add --web to replay)"
 
 lint: $(DEV)
 	$(VENV)/bin/ruff check .
