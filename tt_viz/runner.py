@@ -7,13 +7,15 @@ fails). Click-free: :mod:`tt_viz.cli` parses the options and calls :func:`execut
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import shlex
 import shutil
 import sys
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,6 +34,9 @@ from tt_viz.pipeline import Observer, RunResult, SessionInput, Settings, run_pip
 from tt_viz.report import summary_lines
 from tt_viz.selection import ModelSelection
 from tt_viz.tracking.base import PointTracker
+
+if TYPE_CHECKING:
+    from tt_viz.viz.observer import RecordingObserver
 
 Echo = Callable[[str], object]
 """Where a line of text goes (the CLI: the summary to stdout)."""
@@ -159,24 +164,15 @@ def summary_text(
 ) -> str:
     """The run summary for the terminal, then where the outputs are and the one command (with
     ``command``, the way tt-viz was started, and shell-quoted paths) that opens the recording."""
-    m = result.metrics
-    rrd = out / "recording.rrd"
-    lines = ["tt-viz: done", "", *summary_lines(result, markdown=False)]
-    lines += [
-        "",
-        f"  predictions  {out / 'predictions.csv'}",
-        *(
-            [f"  online       {out / 'predictions_online.csv'}"]
-            if isinstance(m.get("online"), dict)
-            else []
-        ),
-        f"  metrics      {out / 'metrics.json'}",
-        f"  tracks       {out / 'tracks'}/",
-        f"  recording    {rrd}",
+    online = isinstance(result.metrics.get("online"), dict)
+    files = [
+        ("predictions", out / "predictions.csv"),
+        *([("online", out / "predictions_online.csv")] if online else []),
+        ("metrics", out / "metrics.json"),
+        ("tracks", f"{out / 'tracks'}/"),
     ]
-    if extra_rrd is not None:
-        lines.append(f"               {extra_rrd}")
-    lines += ["", f"open it with: {command} replay {shlex.quote(str(rrd))}"]
+    lines = ["tt-viz: done", "", *summary_lines(result, markdown=False)]
+    lines += outputs_tail(files, out / "recording.rrd", extra_rrd, command)
     return "\n".join(lines)
 
 
@@ -227,8 +223,8 @@ def landmark_tracker(
 
 
 def _open_observer(
-    rrd: Path, spawn: bool, connect: str | None, names: Sequence[str], kinds: Sequence[str]
-) -> Observer:
+    rrd: Path, *, spawn: bool, connect: str | None, names: Sequence[str], kinds: Sequence[str]
+) -> RecordingObserver:
     from tt_viz.viz import open_recording
 
     return open_recording(
@@ -243,6 +239,45 @@ def _drop_video_errors(observer: Observer) -> None:
     if wait is not None:
         with contextlib.suppress(Exception):
             wait()
+
+
+@contextlib.contextmanager
+def recorded_run(
+    out: Path, save: Path | None, open_observer: Callable[[Path], RecordingObserver]
+) -> Iterator[tuple[Path, RecordingObserver]]:
+    """A run's outputs as one transaction: yields the hidden folder to write them into and an
+    observer recording into its ``recording.rrd`` (``open_observer(path)``); on leaving, the
+    recording is closed, copied to ``save`` (before the commit: a save that fails leaves ``out``
+    as it was) and everything moved into ``out``. On any error the folder is discarded
+    (:class:`RunFolder`) and the error re-raised."""
+    folder = RunFolder(out)
+    observer = None
+    try:
+        observer = open_observer(folder.tmp / "recording.rrd")
+        yield folder.tmp, observer
+        done, observer = observer, None
+        done.close()
+        if save is not None:
+            atomic_copy(folder.tmp / "recording.rrd", save)
+        folder.commit()
+    except BaseException:
+        if observer is not None:
+            _drop_video_errors(observer)
+            observer.close()
+        folder.discard()
+        raise
+
+
+def outputs_tail(
+    files: Sequence[tuple[str, Path | str]], rrd: Path, extra_rrd: Path | None, command: str
+) -> list[str]:
+    """The end of a summary: ``files`` as ``(label, path)`` rows, the recording (and its copy
+    ``extra_rrd``), then the one command that opens it (``command``: how tt-viz was started;
+    paths shell-quoted)."""
+    lines = ["", *(f"  {label:<12} {path}" for label, path in files), f"  {'recording':<12} {rrd}"]
+    if extra_rrd is not None:
+        lines.append(f"  {'':<12} {extra_rrd}")
+    return [*lines, "", f"open it with: {command} replay {shlex.quote(str(rrd))}"]
 
 
 def execute(
@@ -273,16 +308,11 @@ def execute(
     ValueError, InputError
         From the pipeline, on bad input; ``out`` is then left as it was.
     """
-    folder = RunFolder(out)
-    observer = None
-    try:
-        observer = _open_observer(
-            folder.tmp / "recording.rrd",
-            spawn,
-            connect,
-            [s.name for s in sessions],
-            model.task_frames,
-        )
+    names = [s.name for s in sessions]
+    open_observer = functools.partial(
+        _open_observer, spawn=spawn, connect=connect, names=names, kinds=model.task_frames
+    )
+    with recorded_run(out, save, open_observer) as (folder, observer):
         result = run_pipeline(
             sessions,
             model,
@@ -292,17 +322,6 @@ def execute(
             progress=progress_bars(quiet),
             selection=selection,
         )
-        observer.close()
-        observer = None
-        write_run_outputs(folder.tmp, result)
-        if save is not None:  # before the commit: a save that fails leaves ``out`` as it was
-            atomic_copy(folder.tmp / "recording.rrd", save)
-        folder.commit()
-    except BaseException:
-        if observer is not None:
-            _drop_video_errors(observer)
-            observer.close()
-        folder.discard()
-        raise
+        write_run_outputs(folder, result)
     echo(summary_text(result, out, save, command))
     return result

@@ -16,6 +16,7 @@ moved and turned), then ``tracker`` and ``settings``.
 
 from __future__ import annotations
 
+import functools
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -24,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from tt_viz.io.atomic import atomic_copy, atomic_write_text
+from tt_viz.io.atomic import atomic_write_text
 from tt_viz.io.errors import InputError
 from tt_viz.io.frames import Crop, CroppedFrames
 from tt_viz.io.session import load_session
@@ -38,7 +39,7 @@ from tt_viz.pipeline import (
     tracking_summary,
 )
 from tt_viz.report import isotropic_lines, metrics_json, settings_lists, unreliable_lines
-from tt_viz.runner import Echo, RunFolder, landmark_tracker
+from tt_viz.runner import Echo, landmark_tracker, outputs_tail, recorded_run
 from tt_viz.tissue import RegionGaussians, Regions, TissueFrames
 from tt_viz.tracking.base import PointTracker
 from tt_viz.tracking.choice import Tracking
@@ -253,21 +254,12 @@ def summary_lines(run: TissueRun, *, markdown: bool) -> list[str]:
     return lines
 
 
-def summary_text(run: TissueRun, out: Path, extra_rrd: Path | None) -> str:
-    """The terminal summary, then where the outputs are."""
-    lines = ["", "tt-viz track: done", "", *summary_lines(run, markdown=False), ""]
-    lines += [
-        f"  tracks       {out / 'tracks' / (run.name + '.npz')}",
-        f"  summary      {out / SUMMARY_FILE}",
-        f"  recording    {out / 'recording.rrd'}",
-    ]
-    if extra_rrd is not None:
-        lines.append(f"               {extra_rrd}")
-    lines += [
-        "",
-        f"  open it with:  tt-viz replay {out / 'recording.rrd'}   (add --web headless)",
-        "",
-    ]
+def summary_text(run: TissueRun, out: Path, extra_rrd: Path | None, command: str = "tt-viz") -> str:
+    """The terminal summary, then where the outputs are and the command that opens the
+    recording (:func:`tt_viz.runner.outputs_tail`)."""
+    files = [("tracks", out / "tracks" / (run.name + ".npz")), ("summary", out / SUMMARY_FILE)]
+    lines = ["", "tt-viz track: done", "", *summary_lines(run, markdown=False)]
+    lines += outputs_tail(files, out / "recording.rrd", extra_rrd, command)
     return "\n".join(lines)
 
 
@@ -282,6 +274,7 @@ def execute_track(
     quiet: bool = False,
     tracking: Tracking | None = None,
     crop: Crop | None = None,
+    command: str = "tt-viz",
 ) -> TissueRun:
     """Track ``session`` (unless it has tracks), build its tissue frames and write
     ``out/tracks/<session>.npz``, ``out/tissue.json`` and ``out/recording.rrd`` (copied to
@@ -304,10 +297,8 @@ def execute_track(
         f"tt-viz track: {session.name}, {session.n_frames} frames of {w}x{h}, "
         f"{len(session.annotation.landmarks)} landmarks, tracker {tracking.info['name']}"
     )
-    folder = RunFolder(out)
-    observer = None
-    try:
-        observer = open_recording(save=folder.tmp / "recording.rrd", spawn=spawn, connect=connect)
+    open_observer = functools.partial(open_recording, spawn=spawn, connect=connect)
+    with recorded_run(out, save, lambda rrd: open_observer(save=rrd)) as (folder, observer):
         run = track_tissue(
             session,
             settings,
@@ -325,17 +316,7 @@ def execute_track(
             metrics_json(run.summary),
             "\n".join(summary_lines(run, markdown=True)) + "\n",
         )
-        observer.close()
-        observer = None
-        write_tracks(folder.tmp / "tracks" / f"{run.name}.npz", run.tracks)
-        atomic_write_text(folder.tmp / SUMMARY_FILE, metrics_json(run.summary, sort_keys=False))
-        folder.commit()
-        if save is not None:
-            atomic_copy(out / "recording.rrd", save)
-    except BaseException:
-        if observer is not None:
-            observer.close()
-        folder.discard()
-        raise
-    echo(summary_text(run, out, save))
+        write_tracks(folder / "tracks" / f"{run.name}.npz", run.tracks)
+        atomic_write_text(folder / SUMMARY_FILE, metrics_json(run.summary, sort_keys=False))
+    echo(summary_text(run, out, save, command))
     return run
