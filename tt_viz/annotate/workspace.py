@@ -17,9 +17,9 @@ from numpy.typing import NDArray
 
 from tt_viz.io.atomic import atomic_copy, atomic_destination
 from tt_viz.io.errors import InputError
-from tt_viz.io.frames import ImageFolder, VideoFile, numbered_images, read_mask
+from tt_viz.io.frames import ImageFolder, VideoFile, read_mask
 from tt_viz.io.landmarks import Annotation, parse_annotation, write_landmarks
-from tt_viz.io.session import VIDEO_SUFFIXES
+from tt_viz.io.session import find_mask_paths, open_frames
 
 LANDMARKS = "landmarks.json"
 BACKUP = "landmarks.json.bak"
@@ -67,22 +67,8 @@ def open_workspace(path: str | Path) -> Workspace:
     if not path.is_dir():
         raise InputError(f"{path}: session folder not found")
     path = path.resolve()
-    images = path / "images"
-    if images.is_dir():
-        frames: ImageFolder | VideoFile = ImageFolder.open(images)
-    else:
-        videos = sorted(p for p in path.iterdir() if p.suffix.lower() in VIDEO_SUFFIXES)
-        if len(videos) != 1:
-            raise InputError(f"{images}: folder not found (and no single video file instead)")
-        frames = VideoFile.open(videos[0])
-    mask_paths = None
-    masks_dir = path / "masks"
-    if masks_dir.is_dir():
-        masks = numbered_images(masks_dir)
-        missing = [k for k in frames.numbers if k not in masks]
-        if missing:
-            raise InputError(f"{masks_dir}: no mask for frame(s) {missing[:5]}")
-        mask_paths = tuple(masks[k] for k in frames.numbers)
+    frames = open_frames(path)
+    mask_paths = find_mask_paths(path, frames.numbers)
     return Workspace(path=path, frames=frames, mask_paths=mask_paths)
 
 

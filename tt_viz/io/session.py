@@ -112,6 +112,48 @@ class Session:
         return tracks
 
 
+def open_frames(path: Path, video: str | Path | None = None) -> ImageFolder | VideoFile:
+    """A session folder's frames: ``video`` when given, else ``images/``, else the folder's one
+    video file.
+
+    Raises
+    ------
+    InputError
+        With no frames found, or several videos and no ``images/``.
+    """
+    images = path / "images"
+    if video is None and not images.is_dir():
+        videos = sorted(p for p in path.iterdir() if p.suffix.lower() in VIDEO_SUFFIXES)
+        if len(videos) == 1:
+            video = videos[0]
+        elif len(videos) > 1:
+            raise InputError(f"{path}: no images/ folder and several videos; name one with --video")
+    if video is not None:
+        return VideoFile.open(video)
+    if not images.is_dir():
+        raise InputError(f"{images}: folder not found (or give a video file)")
+    return ImageFolder.open(images)
+
+
+def find_mask_paths(path: Path, numbers: Sequence[int]) -> tuple[Path, ...] | None:
+    """The ``masks/`` files of frames ``numbers`` (paired by frame number), None without
+    ``masks/``.
+
+    Raises
+    ------
+    InputError
+        If a frame has no mask.
+    """
+    masks_dir = path / "masks"
+    if not masks_dir.is_dir():
+        return None
+    masks = numbered_images(masks_dir)
+    missing = [k for k in numbers if k not in masks]
+    if missing:
+        raise InputError(f"{masks_dir}: no mask for frame(s) {missing[:5]}")
+    return tuple(masks[k] for k in numbers)
+
+
 def load_session(
     path: str | Path,
     video: str | Path | None = None,
@@ -140,19 +182,7 @@ def load_session(
     path = Path(path)
     if not path.is_dir():
         raise InputError(f"{path}: session folder not found")
-    images = path / "images"
-    if video is None and not images.is_dir():
-        videos = sorted(p for p in path.iterdir() if p.suffix.lower() in VIDEO_SUFFIXES)
-        if len(videos) == 1:
-            video = videos[0]
-        elif len(videos) > 1:
-            raise InputError(f"{path}: no images/ folder and several videos; name one with --video")
-    if video is not None:
-        frames: ImageFolder | VideoFile | CroppedFrames = VideoFile.open(video)
-    else:
-        if not images.is_dir():
-            raise InputError(f"{images}: folder not found (or give a video file)")
-        frames = ImageFolder.open(images)
+    frames: ImageFolder | VideoFile | CroppedFrames = open_frames(path, video)
     if crop is not None:
         frames = CroppedFrames.of(frames, crop)
     annotation = read_landmarks(
@@ -163,14 +193,7 @@ def load_session(
             f"{path / 'landmarks.json'}: annotated frame {annotation.frame} is past the last "
             f"frame ({frames.n_frames - 1})"
         )
-    mask_paths = None
-    masks_dir = path / "masks"
-    if masks_dir.is_dir():
-        masks = numbered_images(masks_dir)
-        missing = [k for k in frames.numbers if k not in masks]
-        if missing:
-            raise InputError(f"{masks_dir}: no mask for frame(s) {missing[:5]}")
-        mask_paths = tuple(masks[k] for k in frames.numbers)
+    mask_paths = find_mask_paths(path, frames.numbers)
     depth_paths, camera = _depth_and_camera(path, frames, depth_scale)
     tracks_path = path / "tracks.npz"
     return Session(
