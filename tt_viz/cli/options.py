@@ -147,9 +147,10 @@ def parse_task_frames(value: str) -> tuple[str, ...]:
         ) from None
 
 
-def parse_size(value: str, hint: str) -> tuple[int, int]:
+def parse_size(value: str, hint: str, number: type = int) -> tuple:
+    """``WxH`` as two positive numbers of type ``number`` (int, or float for a model's size)."""
     try:
-        w, h = (int(v) for v in value.lower().split("x"))
+        w, h = (number(v) for v in value.lower().split("x"))
     except ValueError:
         raise click.BadParameter(
             f"expected WxH such as 1280x1024, got {value!r}", param_hint=hint

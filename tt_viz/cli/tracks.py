@@ -88,13 +88,7 @@ def import_tracks_command(
 
     size = None
     if video_size is not None:
-        try:
-            w, h = (float(v) for v in video_size.lower().split("x"))
-        except ValueError:
-            raise click.BadParameter(
-                f"expected WxH such as 256x256, got {video_size!r}", param_hint="--video-size"
-            ) from None
-        size = (w, h)
+        size = parse_size(video_size, "--video-size", float)
     if tool_tracks is not None and fmt != "cluster-csv":
         raise click.BadParameter("only with --format cluster-csv", param_hint="--tool-tracks")
     echo = Echo(quiet)
