@@ -23,6 +23,7 @@ from tt_viz.io.landmarks import Annotation
 from tt_viz.io.tracks import ToolPose, Tracks
 from tt_viz.online import OnlinePrediction, OnlinePredictor
 from tt_viz.selection import ModelSelection, SelectionResult
+from tt_viz.session3d import Session3D
 from tt_viz.tissue import (
     PROCESS_NOISE_PX2,
     RegionGaussians,
@@ -37,6 +38,7 @@ from tt_viz.tissue import (
 )
 
 if TYPE_CHECKING:
+    from tt_viz.geometry.camera import Pinhole
     from tt_viz.io.session import Session
 
 Array = NDArray[np.float64]
@@ -58,6 +60,9 @@ class SessionInput:
     fps : frame rate of the video, for the recording's time axis.
     n_frames : number of frames (needed by a tracker when ``tracks`` is None; taken from the
         tracks when they are given, and must agree with them).
+    iter_depth : returns an iterator over the depth maps (H, W) float32 (NaN: no depth), or None
+        without depth.
+    camera : the camera the depth maps are lifted with, or None without depth.
     """
 
     name: str
@@ -69,6 +74,8 @@ class SessionInput:
     iter_masks: Callable[[], Iterator[NDArray[np.bool_]]] | None = None
     fps: float = 25.0
     n_frames: int | None = None
+    iter_depth: Callable[[], Iterator[NDArray[np.float32]]] | None = None
+    camera: Pinhole | None = None
 
     def __post_init__(self) -> None:
         # One frame count: the tracks' where they are given, checked against the video's.
@@ -97,6 +104,8 @@ class SessionInput:
             iter_masks=session.iter_masks if session.mask_paths is not None else None,
             fps=session.fps,
             n_frames=session.n_frames,
+            iter_depth=session.iter_depth if session.has_depth else None,
+            camera=session.camera.intrinsics if session.has_depth else None,
         )
 
 
@@ -148,7 +157,8 @@ class SessionResult(PreparedSession):
     model's ``scale``; NaN where the tool was not seen), ``tissue_scale`` (T,) that frame's
     scale, and ``predicted_relative_xy`` / ``predicted_relative_angle`` the prediction in the
     same frame. ``online`` maps each horizon of ``Settings.horizons`` to the online prediction
-    and its errors.
+    and its errors. ``geometry`` is the session in 3D (:class:`~tt_viz.session3d.Session3D`,
+    with the predicted contact point) for sessions with depth, else None.
     """
 
     relative_xy: Array
@@ -159,6 +169,7 @@ class SessionResult(PreparedSession):
     predicted_relative_xy: Array
     predicted_relative_angle: Array
     online: dict[int, tuple[OnlinePrediction, Errors]] = field(default_factory=dict)
+    geometry: Session3D | None = None
 
 
 @dataclass(frozen=True)
@@ -200,6 +211,9 @@ class Observer:
 
     def tool_ready(self, session: SessionInput, demonstration: Demonstration) -> None:
         """The model's inputs: times and the observed tool pose in the image."""
+
+    def geometry_ready(self, session: SessionInput, geometry: Session3D) -> None:
+        """A session with depth lifted to 3D (after its tool stage; without the prediction)."""
 
     def model_fitted(self, model: ToolTissueModel, training: Sequence[Demonstration]) -> None:
         """The model fitted on the training demonstrations."""
