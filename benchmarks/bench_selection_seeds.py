@@ -13,13 +13,28 @@ angle (°) of the plain reference and of the selected model under each setting, 
 setting, the cases where it is no worse than the reference on both. With ``--default-only``
 and ``--seeds 0,1,2,3,4`` it shows how the default fares against the reference beyond the one
 seed ``bench_accuracy.py`` reports.
+
+At the end, per setting and protocol, the held-out cases of every seed (each held-out session
+of leave one out, each session of the paper's protocol) are paired with the reference's
+(:func:`tt_viz.benchmark.paired_comparison`): the mean difference (setting - reference; negative
+is better) with its 95 % bootstrap interval, the cases won and lost, and the Wilcoxon signed-rank
+p-value, for the test position and the test angle. One seed's mean says little where the two
+models are close; the paired differences over 25 cases say how close.
 """
 
 from __future__ import annotations
 
 import argparse
 
-from tt_viz.benchmark import loso_splits, paper_split, protocol_rows
+import numpy as np
+
+from tt_viz.benchmark import (
+    loso_splits,
+    paired_comparison,
+    paper_split,
+    protocol_cases,
+    rows_from_cases,
+)
 from tt_viz.reference_model import PlainReferenceModel
 from tt_viz.selection import ModelSelection, SelectedModel
 from tt_viz.synthetic import make_demonstrations, make_regional_demonstrations
@@ -55,6 +70,7 @@ def main() -> None:
     names = [next(iter(SETTINGS))] if args.default_only else list(SETTINGS)
     wins = dict.fromkeys(names, 0)
     cases = 0
+    pooled: dict[tuple[str, str], list[np.ndarray]] = {}
     for seed in (int(s) for s in args.seeds.split(",")):
         scenes = FAMILIES[args.family](5, n_frames=156, seed=seed)
         tracks = {s.name: s.tracks for s in scenes}
@@ -63,7 +79,10 @@ def main() -> None:
             "paper (last 28)": [paper_split(s, 28, tracks[s.name]) for s in scenes],
         }
         for proto, splits in protocols.items():
-            rows = {r.model: r for r in protocol_rows(splits, 8, variants(names))}
+            per_case = protocol_cases(splits, 8, variants(names))
+            for name, figs in per_case.items():
+                pooled.setdefault((proto, name), []).append(figs)
+            rows = {r.model: r for r in rows_from_cases(per_case)}
             ref = rows["plain reference"]
             print(f"\n{args.family}, seed {seed}, {proto}: test px / deg")
             for name, r in rows.items():
@@ -76,6 +95,20 @@ def main() -> None:
     print(f"\nno worse than the reference on both, of {cases} cases:")
     for name, n in wins.items():
         print(f"  {name:<22}{n}")
+    print("\npaired with the reference over every seed's held-out cases (setting - reference):")
+    for proto in ("leave one out", "paper (last 28)"):
+        ref = np.concatenate(pooled[(proto, "plain reference")])
+        for name in names:
+            ours = np.concatenate(pooled[(proto, name)])
+            for col, unit in ((1, "px"), (3, "deg")):
+                p = paired_comparison(ours[:, col], ref[:, col])
+                print(
+                    f"  {args.family}, {proto}, {name}, test {unit}: n {p.n}, "
+                    f"{p.model_mean:.3f} vs {p.reference_mean:.3f}, difference "
+                    f"{p.difference:+.3f} [{p.ci[0]:+.3f}, {p.ci[1]:+.3f}] "
+                    f"({100 * p.relative:+.1f} %), won {p.wins} lost {p.losses}, "
+                    f"Wilcoxon p {p.p_value:.3g}"
+                )
 
 
 if __name__ == "__main__":

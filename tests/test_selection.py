@@ -8,9 +8,18 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from scipy.stats import wilcoxon
 from sklearn.exceptions import ConvergenceWarning
 
-from tt_viz.benchmark import VARIANTS, loso_splits, paper_split, protocol_rows
+from tt_viz.benchmark import (
+    VARIANTS,
+    loso_splits,
+    paired_comparison,
+    paper_split,
+    protocol_cases,
+    protocol_rows,
+    rows_from_cases,
+)
 from tt_viz.interaction import Demonstration, ToolTissueModel
 from tt_viz.model import TPGMM, gmr
 from tt_viz.pipeline import Settings, run_pipeline
@@ -315,3 +324,35 @@ def test_every_benchmark_row_on_a_small_case():
         for r in rows:
             assert np.isfinite([r.train_px, r.test_px, r.train_deg, r.test_deg]).all()
             assert r.worst_test_px >= r.test_px and r.ratio > 0
+    # The cases behind the rows: one per held-out session, their means the rows' figures.
+    two = {k: VARIANTS[k] for k in ("plain reference", "tissue scaled")}
+    cases = protocol_cases(loso_splits(scenes), 3, two)
+    assert {k: v.shape for k, v in cases.items()} == {k: (3, 4) for k in two}
+    for r in rows_from_cases(cases):
+        expected = next(x for x in loso if x.model == r.model)
+        assert r == expected
+        assert r.worst_test_px == cases[r.model][:, 1].max()
+
+
+def test_paired_comparison_against_direct_computation():
+    rng = np.random.default_rng(5)
+    ref = rng.uniform(5, 15, 25)
+    d = rng.normal(-0.5, 1.0, 25)
+    p = paired_comparison(ref + d, ref, n_boot=4000, seed=1)
+    assert p.n == 25
+    assert p.difference == pytest.approx(d.mean(), abs=1e-12)
+    assert p.model_mean == pytest.approx((ref + d).mean()) and p.reference_mean == ref.mean()
+    assert p.relative == pytest.approx(d.mean() / ref.mean())
+    assert (p.wins, p.losses) == (int((d < 0).sum()), int((d > 0).sum()))
+    assert p.p_value == pytest.approx(wilcoxon(d).pvalue)
+    # The bootstrap interval brackets the mean and is about 2 x 1.96 standard errors wide.
+    se = d.std(ddof=1) / np.sqrt(d.size)
+    assert p.ci[0] < p.difference < p.ci[1]
+    assert p.ci[1] - p.ci[0] == pytest.approx(2 * 1.96 * se, rel=0.2)
+    # A constant shift: a degenerate interval at the shift, every case lost.
+    q = paired_comparison(ref + 0.25, ref)
+    assert q.ci == pytest.approx((0.25, 0.25)) and (q.wins, q.losses) == (0, 25)
+    same = paired_comparison(ref, ref)
+    assert same.difference == 0 and same.p_value == 1.0 and (same.wins, same.losses) == (0, 0)
+    with pytest.raises(ValueError, match="one shape"):
+        paired_comparison(ref, ref[:-1])

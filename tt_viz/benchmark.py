@@ -5,7 +5,10 @@ test on the unseen one, every choice of held-out session) and the paper's (one s
 frames held out). Each row is one model, fitted and scored by :func:`tt_viz.evaluate.fit_and_score`
 on the same demonstrations: the plain reference (:class:`tt_viz.reference_model.
 PlainReferenceModel`), tt-viz's default (settings chosen by :class:`tt_viz.selection.ModelSelection`
-on the training data) and each task-frame option at fixed settings.
+on the training data) and each task-frame option at fixed settings. :func:`protocol_cases` keeps
+each held-out case's figures, so that :func:`paired_comparison` can pair a model with the
+reference case by case (a mean difference with its bootstrap interval, wins and losses, a
+Wilcoxon signed-rank test).
 """
 
 from __future__ import annotations
@@ -15,7 +18,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
+from scipy.stats import wilcoxon
 from sklearn.exceptions import ConvergenceWarning
 
 from tt_viz.evaluate import PoseModel, fit_and_score
@@ -25,6 +29,8 @@ from tt_viz.pipeline import SessionInput, Settings, run_pipeline
 from tt_viz.reference_model import PlainReferenceModel
 from tt_viz.selection import SelectedModel
 from tt_viz.synthetic import session_input
+
+Array = NDArray[np.float64]
 
 ModelFactory = Callable[[int], PoseModel]
 """Makes a fresh model given the benchmark's fixed number of components."""
@@ -92,13 +98,16 @@ def paper_split(scene, n_test: int = 28, tracks: Tracks | None = None) -> Split:
     return _demonstrations(inputs, Settings(test_frames=n_test))
 
 
-def protocol_rows(
+def protocol_cases(
     splits: Sequence[Split],
     n_components: int = 8,
     variants: dict[str, ModelFactory] | None = None,
-) -> list[Row]:
-    """Every variant fitted and scored on every split; one :class:`Row` of means per variant."""
-    rows = []
+) -> dict[str, Array]:
+    """Every variant fitted and scored on every split, per variant an array (n_splits, 4) of
+    train px, test px, train °, test ° (one row per split: with leave one session out, the
+    held-out session; with the paper's protocol, the session), the cases a
+    :func:`paired_comparison` pairs."""
+    out = {}
     for label, make in (variants or VARIANTS).items():
         figs = []
         with warnings.catch_warnings():
@@ -109,7 +118,87 @@ def protocol_rows(
                 figs.append(
                     (tr["position_px"], te["position_px"], tr["angle_deg"], te["angle_deg"])
                 )
-        f = np.asarray(figs, dtype=np.float64)
+        out[label] = np.asarray(figs, dtype=np.float64)
+    return out
+
+
+def rows_from_cases(cases: dict[str, Array]) -> list[Row]:
+    """One :class:`Row` of means over the splits per variant of :func:`protocol_cases`."""
+    rows = []
+    for label, f in cases.items():
         m = f.mean(axis=0)
         rows.append(Row(label, m[0], m[1], m[2], m[3], float(f[:, 1].max())))
     return rows
+
+
+def protocol_rows(
+    splits: Sequence[Split],
+    n_components: int = 8,
+    variants: dict[str, ModelFactory] | None = None,
+) -> list[Row]:
+    """Every variant fitted and scored on every split; one :class:`Row` of means per variant."""
+    return rows_from_cases(protocol_cases(splits, n_components, variants))
+
+
+@dataclass(frozen=True)
+class Paired:
+    """A model's held-out errors against the reference's on the same cases.
+
+    Attributes
+    ----------
+    n : number of paired cases.
+    model_mean, reference_mean : the two models' mean errors (px or °).
+    difference : mean of model - reference (negative: the model is better).
+    ci : (low, high), the 95 % percentile-bootstrap interval of ``difference``.
+    wins, losses : cases where the model is better / worse (ties count as neither).
+    p_value : two-sided Wilcoxon signed-rank test of a zero median difference (1 where every
+        difference is 0).
+    """
+
+    n: int
+    model_mean: float
+    reference_mean: float
+    difference: float
+    ci: tuple[float, float]
+    wins: int
+    losses: int
+    p_value: float
+
+    @property
+    def relative(self) -> float:
+        """``difference`` over the reference's mean error."""
+        return self.difference / self.reference_mean
+
+
+def paired_comparison(
+    model: ArrayLike, reference: ArrayLike, *, n_boot: int = 10_000, seed: int = 0
+) -> Paired:
+    """Pair a model's errors with the reference's, case by case.
+
+    Parameters
+    ----------
+    model, reference : shape (n,), errors on the same n cases (n >= 2).
+    n_boot : bootstrap resamples of the cases for the interval.
+    seed : the bootstrap's random seed.
+    """
+    a = np.asarray(model, dtype=np.float64)
+    b = np.asarray(reference, dtype=np.float64)
+    if a.shape != b.shape or a.ndim != 1 or a.size < 2:
+        raise ValueError(
+            f"Expected two error arrays of one shape (n >= 2), got {a.shape}, {b.shape}"
+        )
+    d = a - b
+    rng = np.random.default_rng(seed)
+    boot = d[rng.integers(0, d.size, size=(n_boot, d.size))].mean(axis=1)
+    low, high = np.percentile(boot, [2.5, 97.5])
+    p = 1.0 if not np.any(d) else float(wilcoxon(d).pvalue)
+    return Paired(
+        n=int(d.size),
+        model_mean=float(a.mean()),
+        reference_mean=float(b.mean()),
+        difference=float(d.mean()),
+        ci=(float(low), float(high)),
+        wins=int((d < 0).sum()),
+        losses=int((d > 0).sum()),
+        p_value=p,
+    )
