@@ -8,10 +8,13 @@ tab is named ``<s> (held out)`` (or ``<s> (test from frame k)``).
 Each tab: the frame view (video with every 2D overlay) beside the session's note and the
 legend, above the time series (x, y, angle with their GMR bands; position errors in px and
 angle errors in degrees apart; the regions' visible points and reliability with the reference
-frame's conditioning); on the right the 3D reference frame, the model per task frame and the
-run summary. Only views with data are laid out: a session without a tool has no pose plots or
-errors, a recording without a model no model or 3D views (its note says so). The time panel
-opens paused on the ``frame`` timeline at its first frame, the test frames selected.
+frame's conditioning, and for a session with depth the tool's distance from the tissue); on
+the right, for a session with depth, its 3D camera space (the camera with the video as its image,
+the surface, landmarks, regions, 3D tissue frame and tool), then the 3D reference frame, the
+model per task frame and the run summary. Only views with data are laid out: a session without
+a tool has no pose plots or errors, a recording without a model no model or 3D views (its note
+says so), a session without depth no camera space. The time panel opens paused on the
+``frame`` timeline at its first frame, the test frames selected.
 """
 
 from __future__ import annotations
@@ -41,6 +44,8 @@ class SessionLayout:
     has_tool : the tool pose was seen in some frame (observed pose, x / y / angle, errors).
     has_prediction : the model predicted the session (GMR bands, the 3D tissue frame).
     regions : the session's region names, in colour order (for its note).
+    space_bounds : the session's 3D camera space (surface, landmarks, camera) for a session
+        with depth, or None: no camera-space view, no distance plot.
     """
 
     name: str
@@ -49,6 +54,12 @@ class SessionLayout:
     has_tool: bool = True
     has_prediction: bool = True
     regions: tuple[str, ...] = ()
+    space_bounds: Bounds | None = None
+
+    @property
+    def has_depth(self) -> bool:
+        """The session was lifted to 3D camera space (it has depth and a camera)."""
+        return self.space_bounds is not None
 
     @property
     def title(self) -> str:
@@ -78,6 +89,34 @@ def reference_frame_view(name: str) -> rrb.Spatial3DView:
         origin=paths.session(name),
         contents=["+ $origin/tissue_frame/**", "+ $origin/region_means/**"],
         name=f"{name}: reference frame (3D)",
+    )
+
+
+def camera_space_view(name: str, bounds: Bounds) -> rrb.Spatial3DView:
+    """3D camera space of a session with depth: the camera (its frustum with the video as its
+    image), the tissue surface, the lifted landmarks and regions, the 3D tissue frame, the
+    tool and the predicted contact; seen from behind and above the camera."""
+    return rrb.Spatial3DView(
+        origin=paths.session(name),
+        contents=["+ $origin/video", f"+ $origin/{paths.CAMERA_SPACE}/**"],
+        name=f"{name}: camera space (3D, depth)",
+        eye_controls=camera_eye(bounds),
+    )
+
+
+def camera_eye(bounds: Bounds) -> rrb.archetypes.EyeControls3D:
+    """An orbiting eye behind, above and to the right of a camera at the origin looking
+    along +z (OpenCV axes, y down), aimed at the middle of ``bounds``."""
+    lo, hi = np.asarray(bounds[0], dtype=float), np.asarray(bounds[1], dtype=float)
+    centre = (lo + hi) / 2.0
+    size = float(np.linalg.norm(hi - lo)) or 1.0
+    direction = np.array([0.45, -0.75, -0.5])
+    position = centre + 0.9 * size * direction / np.linalg.norm(direction)
+    return rrb.archetypes.EyeControls3D(
+        kind=rrb.components.Eye3DKind.Orbital,
+        position=position.tolist(),
+        look_target=centre.tolist(),
+        eye_up=[0.0, -1.0, 0.0],
     )
 
 
@@ -141,6 +180,14 @@ def series_views(session: SessionLayout) -> rrb.Grid:
             )
             for kind, label in (("position_px", "position (px)"), ("angle_deg", "angle (°)"))
         ]
+    if session.has_depth:
+        views.append(
+            rrb.TimeSeriesView(
+                origin=paths.contact_plots(name),
+                name="tip to tissue distance; contact threshold; contact frames (red)",
+                plot_legend=rrb.PlotLegend(visible=False),
+            )
+        )
     views.append(
         rrb.TimeSeriesView(
             origin=paths.region_plots(name),
@@ -175,6 +222,9 @@ def session_tab(
     left = rrb.Vertical(top, series_views(session), row_shares=[3, 2])
     right: list[rrb.Container | rrb.View] = []
     shares: list[float] = []
+    if session.space_bounds is not None:
+        right.append(camera_space_view(name, session.space_bounds))
+        shares.append(3)
     if session.has_prediction:
         right.append(reference_frame_view(name))
         shares.append(2)

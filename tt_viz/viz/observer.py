@@ -2,10 +2,11 @@
 
 :class:`RecordingObserver` subclasses :class:`tt_viz.pipeline.Observer` and dispatches each stage
 to the pure logging functions of :mod:`~tt_viz.viz.log_tissue`, :mod:`~tt_viz.viz.log_tool`,
-:mod:`~tt_viz.viz.log_online`, :mod:`~tt_viz.viz.log_model`, :mod:`~tt_viz.viz.log_video` and
-:mod:`~tt_viz.viz.documents`. It only reads the stage results (logging changes no number) and
-writes them to its own ``rr.RecordingStream`` (never the global one), so several recordings can
-be made in one process. Static context (descriptions, annotation contexts, styles) goes with
+:mod:`~tt_viz.viz.log_online`, :mod:`~tt_viz.viz.log_model`, :mod:`~tt_viz.viz.log_video`,
+:mod:`~tt_viz.viz.log_space3d` (sessions with depth) and :mod:`~tt_viz.viz.documents`. It
+only reads the stage results (logging changes no number) and writes them to its own
+``rr.RecordingStream`` (never the global one), so several recordings can be made in one
+process. Static context (descriptions, annotation contexts, styles) goes with
 ``static=True``; per-frame data goes in with one ``send_columns`` per entity on two timelines,
 ``frame`` (k) and ``t`` (normalised time in per-mille). The entity tree is described in
 :mod:`tt_viz.viz.paths`.
@@ -20,12 +21,23 @@ from dataclasses import replace
 
 import numpy as np
 import rerun as rr
+from numpy.typing import NDArray
 
 from tt_viz.interaction import Demonstration, ToolTissueModel
 from tt_viz.io.tracks import Tracks
 from tt_viz.pipeline import Observer, RunResult, SessionInput, SessionResult
+from tt_viz.session3d import Session3D
 from tt_viz.tissue import RegionGaussians, Regions, TissueFrames
-from tt_viz.viz import documents, log_model, log_online, log_tissue, log_tool, log_video, paths
+from tt_viz.viz import (
+    documents,
+    log_model,
+    log_online,
+    log_space3d,
+    log_tissue,
+    log_tool,
+    log_video,
+    paths,
+)
 from tt_viz.viz.blueprint import Bounds, SessionLayout, make_blueprint
 from tt_viz.viz.columns import log_rows, send
 from tt_viz.viz.style import annotation_context, landmark_classes
@@ -70,6 +82,8 @@ class RecordingObserver(Observer):
         self._closed = False
         self._roles: dict[str, tuple[str, ...]] = {}
         """Per session: each landmark's role (tool tip, shaft, tissue), for its class."""
+        self._classes: dict[str, tuple[NDArray[np.uint16], tuple[str, ...]]] = {}
+        """Per session with regions: each landmark's class and the region names."""
         self._order: list[str] = list(sessions or ())
         self._given_kinds = tuple(blueprint_kinds or ToolTissueModel().task_frames)
         self._layouts: dict[str, SessionLayout] = {}
@@ -202,6 +216,7 @@ class RecordingObserver(Observer):
         self.out.static(paths.session(name), annotation_context(regions))
         roles = self._roles.get(name, ())
         classes = landmark_classes(roles, regions, len(roles))
+        self._classes[name] = (classes, tuple(regions.names))
         log_tissue.log_landmarks(self.out, name, tracks, classes)
         log_tissue.log_region_gaussians(self.out, name, regions, gaussians)
         log_tissue.log_reference_frame(self.out, name, tissue_frames)
@@ -220,6 +235,18 @@ class RecordingObserver(Observer):
             self.out, name, "observed", d.frame[seen], T, d.tool_xy[seen], d.tool_angle[seen], seen
         )
         log_tool.log_observed_series(self.out, name, d)
+
+    def geometry_ready(self, session: SessionInput, geometry: Session3D) -> None:
+        """A session with depth in 3D camera space: the camera (a Pinhole at the video, so the
+        video is its image), the surface, the lifted landmarks, the regions' ellipsoids, the 3D
+        tissue frame, the tool and its distance from the tissue."""
+        name = session.name
+        roles = self._roles.get(name, tuple(session.annotation.roles.tolist()))
+        classes, regions = self._classes.get(
+            name, (landmark_classes(roles, None, geometry.landmarks.shape[1]), ())
+        )
+        log_space3d.log_session3d(self.out, name, geometry, classes, regions)
+        self._update(name, space_bounds=log_space3d.bounds(geometry))
 
     def model_fitted(self, model: ToolTissueModel, training: Sequence[Demonstration]) -> None:
         """The TP-GMM in each task frame, with its training data and GMR mean (static)."""
@@ -262,6 +289,8 @@ class RecordingObserver(Observer):
         log_tool.log_gmr_series(out, name, result)
         log_tool.log_errors(out, name, result)
         log_online.log_online(out, name, result)
+        if result.geometry is not None and self._layouts[name].space_bounds is not None:
+            log_space3d.log_predicted_contact(out, name, result.geometry)
 
     def run_finished(self, result: RunResult) -> None:
         """Summary and metrics documents, the model selection's scores; the sessions' notes
@@ -275,6 +304,8 @@ class RecordingObserver(Observer):
             if r.name not in self._order:
                 self._order.append(r.name)
             test = np.flatnonzero(r.test)
+            before = self._layouts.get(r.name)  # the 3D view only where geometry_ready came
+            space = before.space_bounds if before is not None else None
             self._layouts[r.name] = SessionLayout(
                 r.name,
                 held_out=r.held_out,
@@ -282,6 +313,7 @@ class RecordingObserver(Observer):
                 has_tool=bool(r.demonstration.tool_visible.any()),
                 has_prediction=True,
                 regions=tuple(r.regions.names),
+                space_bounds=space,
             )
             self._n_frames[r.name] = len(r.demonstration)
         self._frame_kinds = tuple(result.model.task_frames_)

@@ -26,6 +26,14 @@ The tree (``<s>`` a session, ``<r>`` a region, ``<q>`` a quantity, ``<kind>`` a 
     sessions/<s>/video/tool/predicted/path           the whole predicted trajectory (static)
     sessions/<s>/video/tool/predicted_online/h<K>    online prediction K frames ahead (arrow, tip)
     sessions/<s>/video/tool/predicted_online/h<K>/covariance   its 1σ and 2σ position ellipses
+    sessions/<s>/video                               (with depth) also the camera: a Pinhole, so
+                                                     the video is its image in the 3D view too
+    sessions/<s>/camera_space/surface                (with depth) the tissue's coloured point cloud
+    sessions/<s>/camera_space/landmarks              landmarks lifted onto the depth surface
+    sessions/<s>/camera_space/regions                the regions' 3D Gaussians as 1σ ellipsoids
+    sessions/<s>/camera_space/tissue_frame           3D tissue frame: e1, e2 and the normal n
+    sessions/<s>/camera_space/tool                   tool shaft and tip in 3D (line strip, tip)
+    sessions/<s>/camera_space/predicted_contact      predicted tip put on the tissue surface
     sessions/<s>/region_means                        region means in 3D (z = 0)
     sessions/<s>/tissue_frame                        Transform3D image -> tissue reference frame
     sessions/<s>/tissue_frame/tool                   Transform3D tissue frame -> observed tool
@@ -47,6 +55,9 @@ The tree (``<s>`` a session, ``<r>`` a region, ``<q>`` a quantity, ``<kind>`` a 
                                                      timeline; series ``reg_<level>`` (the K grid
                                                      of the chosen frames), ``frames/<set>`` (the
                                                      frame sets compared at one K)
+    plots/<s>/contact/distance|threshold|contact     (with depth) the tip's distance from the
+                                                     tissue surface (scene units), the contact
+                                                     threshold, the frames in contact (markers)
     plots/<s>/frame/conditioning|threshold           the reference frame's conditioning per frame
                                                      (0 isotropic layout, 1 collinear) and the
                                                      threshold below which PCA axes are not used
@@ -235,3 +246,37 @@ def quantity_plots(name: str, quantity: str) -> str:
 def error_plots(name: str) -> str:
     """``plots/<s>/error``: the per-frame errors."""
     return f"{plots(name)}/error"
+
+
+CAMERA_SPACE = "camera_space"
+"""The child of ``sessions/<s>`` holding a session's 3D camera-space entities."""
+CAMERA_SPACE_PARTS = (
+    "surface",
+    "landmarks",
+    "regions",
+    "tissue_frame",
+    "tool",
+    "predicted_contact",
+)
+CONTACT_SERIES = ("distance", "threshold", "contact")
+
+
+def camera_space(name: str) -> str:
+    """``sessions/<s>/camera_space``: a session with depth in 3D camera space (OpenCV axes, the
+    scene's unit); the camera itself is the Pinhole at :func:`video`."""
+    return f"{session(name)}/{CAMERA_SPACE}"
+
+
+def camera_space_part(name: str, what: str) -> str:
+    """``sessions/<s>/camera_space/<what>``; what in :data:`CAMERA_SPACE_PARTS`."""
+    return f"{camera_space(name)}/{what}"
+
+
+def contact_plots(name: str) -> str:
+    """``plots/<s>/contact``: the tool tip's distance from the tissue surface."""
+    return f"{plots(name)}/contact"
+
+
+def contact_plot(name: str, series: str) -> str:
+    """``plots/<s>/contact/<series>``; series in :data:`CONTACT_SERIES`."""
+    return f"{contact_plots(name)}/{series}"

@@ -50,6 +50,12 @@ ONLINE_COLORS = ((0, 200, 200), (200, 0, 200), (255, 120, 0), (120, 220, 80))
 """Online predictions, by horizon rank (cycled)."""
 FRAME_KIND_COLORS = {"tissue": (255, 0, 255), "image": (200, 200, 200)}
 E1_COLOR, E2_COLOR = (255, 60, 60), (60, 255, 60)
+NORMAL_COLOR = (110, 110, 255)
+"""The 3D tissue frame's normal n (beside e1 red, e2 green)."""
+CONTACT_COLOR = (255, 40, 40)
+"""Frames where the tip touches the tissue (markers on the distance plot)."""
+CAMERA_COLOR = (200, 200, 200)
+"""The camera's frustum in the 3D view."""
 TRAIN_COLOR, TEST_COLOR = (40, 200, 90), (255, 80, 40)
 ERROR_COLORS = {
     (kind, split): TRAIN_COLOR if split == "train" else TEST_COLOR
@@ -88,6 +94,8 @@ COLOR_NAMES = {
     PREDICTED_COLOR: "blue",
     E1_COLOR: "red",
     E2_COLOR: "green",
+    NORMAL_COLOR: "light blue",
+    CONTACT_COLOR: "red",
     CARRIED_COLOR: "grey",
     TRAIN_COLOR: "green",
     TEST_COLOR: "orange-red",
