@@ -18,11 +18,20 @@ instead measures the video alone: for each keyframe interval, x264 tune, quality
 session's encoded bytes and what seeking to 60 random frames costs (frames decoded from the
 keyframe before the target, and the time, libavcodec on one thread), over the first and the
 last demo session. Target: the fastest seeking that keeps a session's video under 1.5 MB.
+
+    .venv/bin/python benchmarks/bench_recording.py --space3d [--frames 156]
+
+measures the 3D camera space of one synthetic session with depth (its exact 3D truth,
+``tests/scene3d.py``): the bytes and seconds each entity kind adds to a recording, the surface
+cloud's point budget x frame stride options, and as alternatives to a cloud a ``DepthImage``
+(rerun back-projects it under a Pinhole) at reduced resolution, raw or PNG-encoded
+(``EncodedDepthImage``). Target: at most 0.5 MB added per 156-frame session at the default.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import tempfile
 import time
 from collections.abc import Callable
@@ -138,6 +147,198 @@ def bench_seek(n_frames: int, repeat: int) -> None:
         print(f"  {label:<36}{crf:>4}{mb:>12}{np.mean(decoded):>9.1f}{np.mean(ms):>9.1f}")
 
 
+CLOUD_OPTIONS = (
+    (4000, 1),
+    (2000, 1),
+    (1000, 1),
+    (500, 1),
+    (4000, 5),
+    (2000, 5),
+    (1000, 5),
+    (500, 5),
+    (2000, 10),
+    (1000, 10),
+)
+"""(points per cloud, every n-th frame)."""
+DEPTH_OPTIONS = ((160, 128, 1), (160, 128, 5), (80, 64, 1), (80, 64, 5))
+"""(width, height, every n-th frame) of the depth-image alternative."""
+DEPTH_UNIT = 10.0
+"""Depth-image values per mm (uint16 at 0.1 mm)."""
+
+
+def _rrd_bytes(log: Callable[[Writer], None], path: Path) -> tuple[int, float]:
+    """Bytes a recording with only ``log``'s entities takes beyond an empty one, and the
+    seconds logging and writing them took."""
+    empty = recording(path.with_suffix(".empty.rrd"), "empty")
+    empty.flush()
+    empty.disconnect()
+    rec = recording(path, "one")
+    t0 = time.perf_counter()
+    log(Writer(rec))
+    rec.flush()
+    rec.disconnect()
+    seconds = time.perf_counter() - t0
+    return path.stat().st_size - path.with_suffix(".empty.rrd").stat().st_size, seconds
+
+
+def _depth_image(depth: Any, size: tuple[int, int]) -> Any:
+    """A depth map (H, W) mm, NaN invalid, subsampled to ``size`` (the pixel nearest each
+    cell's centre), as uint16 at :data:`DEPTH_UNIT` per mm (0 = invalid)."""
+    import numpy as np
+
+    h, w = depth.shape
+    rows = ((np.arange(size[1]) + 0.5) * h / size[1]).astype(int)
+    cols = ((np.arange(size[0]) + 0.5) * w / size[0]).astype(int)
+    d = depth[np.ix_(rows, cols)]
+    return np.where(np.isfinite(d), np.rint(d * DEPTH_UNIT), 0).astype(np.uint16)
+
+
+def bench_space3d(n_frames: int, repeat: int) -> None:
+    """The 3D camera space's bytes and seconds per entity kind and per surface option."""
+    import sys
+
+    import cv2
+    import numpy as np
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from scene3d import exact_session3d
+
+    from tt_viz.surface import point_cloud
+    from tt_viz.synthetic import make_session
+    from tt_viz.synthetic.scene import SceneConfig
+    from tt_viz.tissue import assign_regions
+    from tt_viz.viz import log_space3d
+    from tt_viz.viz.columns import time_indexes
+    from tt_viz.viz.style import landmark_classes
+
+    s = make_session(0, config=SceneConfig(n_frames=n_frames))
+    t0 = time.perf_counter()
+    g, d, regions = exact_session3d(s, budget=1, stride=n_frames)
+    roles = tuple(s.annotation.roles.tolist())
+    classes = landmark_classes(roles, assign_regions(s.annotation), len(roles))
+    clouds: dict[tuple[int, int], list[Any]] = {o: [] for o in CLOUD_OPTIONS}
+    depths: dict[tuple[int, int, int], list[Any]] = {o: [] for o in DEPTH_OPTIONS}
+    t_cloud = 0.0
+    for k in range(n_frames):
+        rgb, mask = s.render(k)
+        depth = d.depth(k, mask)
+        for (budget, stride), out in clouds.items():
+            if k % stride == 0:
+                t1 = time.perf_counter()
+                out.append((k, point_cloud(d.camera, depth, rgb, mask, budget=budget)))
+                t_cloud += time.perf_counter() - t1 if (budget, stride) == (1000, 5) else 0.0
+        tissue_depth = np.where(mask, np.nan, depth)
+        for (w, h, stride), out in depths.items():
+            if k % stride == 0:
+                out.append((k, _depth_image(tissue_depth, (w, h))))
+    print(f"3D camera space: one synthetic session, {n_frames} frames of 640x512 with depth")
+    print(f"  scene and clouds made in {time.perf_counter() - t0:.1f} s (not timed below; one")
+    print(f"  1,000-point cloud takes {1000 * t_cloud / len(clouds[(1000, 5)]):.1f} ms)\n")
+
+    def with_clouds(option: tuple[int, int]) -> Any:
+        cs = clouds[option]
+        return dataclasses.replace(
+            g,
+            cloud_positions=np.concatenate([c.positions for _, c in cs]),
+            cloud_colors=np.concatenate([c.colors for _, c in cs]),
+            cloud_frames=np.concatenate([np.full(c.n_points, k, np.int32) for k, c in cs]),
+        )
+
+    name = s.name
+    parts: list[tuple[str, Callable[[Writer], None]]] = [
+        ("camera (Pinhole, static)", lambda w: log_space3d.log_camera(w, name, g)),
+        ("lifted landmarks", lambda w: log_space3d.log_landmarks_3d(w, name, g, classes)),
+        ("region ellipsoids", lambda w: log_space3d.log_regions_3d(w, name, g, regions.names)),
+        ("3D tissue frame (arrows)", lambda w: log_space3d.log_tissue_frame(w, name, g)),
+        ("tool (strip + tip)", lambda w: log_space3d.log_tool_3d(w, name, g)),
+        ("predicted contact", lambda w: log_space3d.log_predicted_contact(w, name, g)),
+        ("distance plot (3 series)", lambda w: log_space3d.log_distance(w, name, g)),
+    ]
+
+    def best(log: Callable[[Writer], None], path: Path) -> tuple[int, float]:
+        runs = [_rrd_bytes(log, path) for _ in range(repeat)]
+        return runs[0][0], min(t for _, t in runs)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        tmpd = Path(tmp)
+        print(f"  {'entity kind':<40}{'kB':>9}{'ms':>9}")
+        fixed = 0
+        for i, (label, log) in enumerate(parts):
+            b, t = best(log, tmpd / f"part{i}.rrd")
+            fixed += b
+            print(f"  {label:<40}{b / 1e3:>9.1f}{1e3 * t:>9.1f}")
+        print(f"  {'all but the surface':<40}{fixed / 1e3:>9.1f}\n")
+
+        print(f"  {'surface as a point cloud':<40}{'points':>9}{'kB':>9}{'ms':>9}{'+ rest':>10}")
+        for budget, stride in CLOUD_OPTIONS:
+            gc = with_clouds((budget, stride))
+            b, t = best(lambda w, gc=gc: log_space3d.log_surface(w, name, gc), tmpd / "cloud.rrd")
+            label = f"{budget:,} every {'frame' if stride == 1 else f'{stride}th frame'}"
+            mark = " (default)" if (budget, stride) == DEFAULT_CLOUD else ""
+            print(
+                f"  {label + mark:<40}{gc.cloud_frames.size:>9,}{b / 1e3:>9.1f}{1e3 * t:>9.1f}"
+                f"{(b + fixed) / 1e6:>8.2f} MB"
+            )
+        print()
+        cam = d.camera
+        print(f"  {'surface as a depth image under a Pinhole':<40}{'frames':>9}{'kB':>9}{'ms':>9}")
+        for (w, h, stride), imgs in depths.items():
+            sx, sy = w / cam.width, h / cam.height
+            k_small = np.diag([sx, sy, 1.0]) @ cam.matrix
+            for encoded in (False, True):
+
+                def log(wr: Writer, imgs=imgs, k_small=k_small, w=w, h=h, encoded=encoded):
+                    entity = paths_depth(name)
+                    wr.static(entity, rr.Pinhole(image_from_camera=k_small, resolution=[w, h]))
+                    ks = np.array([k for k, _ in imgs])
+                    idx = time_indexes(ks, n_frames)
+                    if encoded:
+                        blobs = [cv2.imencode(".png", im)[1].tobytes() for _, im in imgs]
+                        cols = rr.EncodedDepthImage.columns(
+                            blob=blobs, media_type=["image/png"] * len(blobs)
+                        )
+                        wr.static(entity, rr.EncodedDepthImage.from_fields(meter=DEPTH_UNIT))
+                    else:
+                        fmt = rr.components.ImageFormat(
+                            width=w, height=h, channel_datatype="U16", color_model=None
+                        )
+                        cols = rr.DepthImage.columns(
+                            buffer=[im.tobytes() for _, im in imgs], format=[fmt] * len(imgs)
+                        )
+                        wr.static(entity, rr.DepthImage.from_fields(meter=DEPTH_UNIT))
+                    wr.rec.send_columns(entity, indexes=idx, columns=cols)
+
+                b, t = best(log, tmpd / "depth.rrd")
+                label = (
+                    f"{w}x{h} {'PNG' if encoded else 'raw u16'} every "
+                    f"{'frame' if stride == 1 else f'{stride}th frame'}"
+                )
+                print(f"  {label:<40}{len(imgs):>9}{b / 1e3:>9.1f}{1e3 * t:>9.1f}")
+        print()
+        gd = with_clouds(DEFAULT_CLOUD)
+        b, t = best(
+            lambda w: log_space3d.log_session3d(w, name, gd, classes, regions.names),
+            tmpd / "all.rrd",
+        )
+        ok = b <= 0.5e6
+        print(
+            f"  everything at the default ({DEFAULT_CLOUD[0]:,} points every "
+            f"{DEFAULT_CLOUD[1]}th frame): {b / 1e6:.2f} MB, {1e3 * t:.0f} ms"
+        )
+        print(f"target <= 0.5 MB added per {n_frames}-frame session: {'met' if ok else 'NOT met'}")
+
+
+DEFAULT_CLOUD = (1000, 5)
+"""The recommended surface: 1,000 points every 5th frame."""
+
+
+def paths_depth(name: str) -> str:
+    """Where the depth-image alternative goes (benchmark only)."""
+    from tt_viz.viz import paths
+
+    return f"{paths.camera_space(name)}/depth"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sessions", type=int, default=5)
@@ -145,9 +346,13 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3, help="timings: best of N runs")
     parser.add_argument("--no-jpeg", action="store_true", help="skip the JPEG comparison")
     parser.add_argument("--seek", action="store_true", help="the video seeking table only")
+    parser.add_argument("--space3d", action="store_true", help="the 3D camera space only")
     args = parser.parse_args()
     if args.seek:
         bench_seek(args.frames, args.repeat)
+        return
+    if args.space3d:
+        bench_space3d(args.frames, args.repeat)
         return
     n_s, n_f = args.sessions, args.frames
 

@@ -7,14 +7,20 @@ here every number is the scene's ground truth, so the tests know what the record
 
 from __future__ import annotations
 
-import numpy as np
+import dataclasses
 
+import numpy as np
+import rerun as rr
+
+from tt_viz.interaction import Demonstration
+from tt_viz.pipeline import SessionInput, SessionResult
 from tt_viz.session3d import Session3D
 from tt_viz.surface import point_cloud
 from tt_viz.synthetic import SyntheticSession, scene_depth
 from tt_viz.synthetic.depth import SceneDepth
 from tt_viz.tissue import Regions, assign_regions
 from tt_viz.tissue3d import region_means_3d, tissue_frames_3d
+from tt_viz.viz import RecordingObserver
 
 CONTACT_MM = 1.0
 """The contact threshold of these sessions, mm."""
@@ -99,3 +105,23 @@ def exact_session3d(
         predicted_tip=pred,
     )
     return g, d, regions
+
+
+class GeometryObserver(RecordingObserver):
+    """tt-viz's recording observer, handed the 3D geometry of the sessions named in
+    ``geometry`` as the pipeline's 3D stage hands it: after the tool stage
+    (``geometry_ready``) and with the prediction (``SessionResult.geometry``)."""
+
+    def __init__(self, rec: rr.RecordingStream, geometry: dict[str, Session3D], **kw) -> None:
+        super().__init__(rec, **kw)
+        self.geometry = geometry
+
+    def tool_ready(self, session: SessionInput, demonstration: Demonstration) -> None:
+        super().tool_ready(session, demonstration)
+        if session.name in self.geometry:
+            g = self.geometry[session.name]
+            self.geometry_ready(session, dataclasses.replace(g, predicted_tip=None))
+
+    def prediction_ready(self, result: SessionResult) -> None:
+        g = self.geometry.get(result.name)
+        super().prediction_ready(result if g is None else dataclasses.replace(result, geometry=g))

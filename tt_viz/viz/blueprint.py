@@ -30,6 +30,8 @@ from tt_viz.viz.columns import FRAME
 
 Bounds = tuple[tuple[float, float, float], tuple[float, float, float]]
 """(lowest corner, highest corner) of a 3D view's content, in view coordinates."""
+Eye = tuple[tuple[float, float, float], tuple[float, float, float]]
+"""(eye position, look target) of a 3D view, in view coordinates."""
 
 
 @dataclass(frozen=True)
@@ -44,8 +46,9 @@ class SessionLayout:
     has_tool : the tool pose was seen in some frame (observed pose, x / y / angle, errors).
     has_prediction : the model predicted the session (GMR bands, the 3D tissue frame).
     regions : the session's region names, in colour order (for its note).
-    space_bounds : the session's 3D camera space (surface, landmarks, camera) for a session
-        with depth, or None: no camera-space view, no distance plot.
+    space_eye : for a session with depth, where its camera-space view looks from and at
+        ((eye position, look target), scene units), or None: no camera-space view, no
+        distance plot.
     """
 
     name: str
@@ -54,12 +57,12 @@ class SessionLayout:
     has_tool: bool = True
     has_prediction: bool = True
     regions: tuple[str, ...] = ()
-    space_bounds: Bounds | None = None
+    space_eye: Eye | None = None
 
     @property
     def has_depth(self) -> bool:
         """The session was lifted to 3D camera space (it has depth and a camera)."""
-        return self.space_bounds is not None
+        return self.space_eye is not None
 
     @property
     def title(self) -> str:
@@ -92,31 +95,20 @@ def reference_frame_view(name: str) -> rrb.Spatial3DView:
     )
 
 
-def camera_space_view(name: str, bounds: Bounds) -> rrb.Spatial3DView:
+def camera_space_view(name: str, eye: Eye) -> rrb.Spatial3DView:
     """3D camera space of a session with depth: the camera (its frustum with the video as its
     image), the tissue surface, the lifted landmarks and regions, the 3D tissue frame, the
-    tool and the predicted contact; seen from behind and above the camera."""
+    tool and the predicted contact; an orbiting eye at ``eye`` (position, look target)."""
     return rrb.Spatial3DView(
         origin=paths.session(name),
         contents=["+ $origin/video", f"+ $origin/{paths.CAMERA_SPACE}/**"],
         name=f"{name}: camera space (3D, depth)",
-        eye_controls=camera_eye(bounds),
-    )
-
-
-def camera_eye(bounds: Bounds) -> rrb.archetypes.EyeControls3D:
-    """An orbiting eye behind, above and to the right of a camera at the origin looking
-    along +z (OpenCV axes, y down), aimed at the middle of ``bounds``."""
-    lo, hi = np.asarray(bounds[0], dtype=float), np.asarray(bounds[1], dtype=float)
-    centre = (lo + hi) / 2.0
-    size = float(np.linalg.norm(hi - lo)) or 1.0
-    direction = np.array([0.45, -0.75, -0.5])
-    position = centre + 0.9 * size * direction / np.linalg.norm(direction)
-    return rrb.archetypes.EyeControls3D(
-        kind=rrb.components.Eye3DKind.Orbital,
-        position=position.tolist(),
-        look_target=centre.tolist(),
-        eye_up=[0.0, -1.0, 0.0],
+        eye_controls=rrb.archetypes.EyeControls3D(
+            kind=rrb.components.Eye3DKind.Orbital,
+            position=list(eye[0]),
+            look_target=list(eye[1]),
+            eye_up=[0.0, -1.0, 0.0],
+        ),
     )
 
 
@@ -222,8 +214,8 @@ def session_tab(
     left = rrb.Vertical(top, series_views(session), row_shares=[3, 2])
     right: list[rrb.Container | rrb.View] = []
     shares: list[float] = []
-    if session.space_bounds is not None:
-        right.append(camera_space_view(name, session.space_bounds))
+    if session.space_eye is not None:
+        right.append(camera_space_view(name, session.space_eye))
         shares.append(3)
     if session.has_prediction:
         right.append(reference_frame_view(name))

@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from tt_viz.session3d import Session3D
 from tt_viz.viz import paths, shapes
+from tt_viz.viz.blueprint import Eye
 from tt_viz.viz.columns import Columns
 from tt_viz.viz.style import (
     CAMERA_COLOR,
@@ -39,12 +40,17 @@ from tt_viz.viz.writer import Array, Writer
 
 IMAGE_PLANE_SHARE = 0.25
 """The camera's image is drawn this share of the scene's depth in front of it."""
-LANDMARK_SHARE = 0.012
-"""Radius of a lifted landmark, share of the scene's depth (about 1 mm at 80 mm)."""
+LANDMARK_SHARE = 0.015
+"""Radius of a lifted landmark, share of the scene's depth (1.2 mm at 80 mm)."""
 TOOL_SHARE = 0.006
 """Radius of the tool's line strip, share of the scene's depth."""
-CLOUD_FILL = 0.6
-"""A surface point's radius, share of the spacing of the cloud's grid (touching discs)."""
+CLOUD_FILL = 0.4
+"""A surface point's radius, share of the spacing of the cloud's grid (small gaps between
+them, so the landmarks and ellipses on the surface show through)."""
+EYE_ABOVE, EYE_RIGHT = 0.6, 0.8
+"""The view's eye: how far above and to the right of the tissue's normal it looks from."""
+EYE_DISTANCE = 1.7
+"""The eye's distance from its target, share of the target's distance from the camera."""
 
 
 def scene_depth(geometry: Session3D) -> float:
@@ -67,13 +73,28 @@ def cloud_radius(geometry: Session3D) -> float:
     return float(CLOUD_FILL * step_px * scene_depth(geometry) / cam.fx)
 
 
-def bounds(geometry: Session3D) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-    """The lowest and highest corner of the surface, the landmarks and the camera (the origin)."""
-    pts = [geometry.cloud_positions.astype(np.float64), geometry.landmarks.reshape(-1, 3)]
-    xyz = np.concatenate([*pts, np.zeros((1, 3))])
-    xyz = xyz[np.isfinite(xyz).all(axis=1)]
-    lo, hi = xyz.min(axis=0), xyz.max(axis=0)
-    return (tuple(lo.tolist()), tuple(hi.tolist()))  # type: ignore[return-value]
+def view_eye(geometry: Session3D) -> Eye:
+    """Where the camera-space view looks from and at: (eye position, look target), scene units.
+
+    The target is the middle of the 3D tissue frame's origins (else of the landmarks); the eye
+    looks at the tissue's front (its normal points towards the camera) from above and to the
+    right of the camera (OpenCV axes: y down), as far from the target as the camera, so the
+    camera, its image and the surface are all in view."""
+    g = geometry
+    o = g.frame.origin[np.isfinite(g.frame.origin).all(axis=1)]
+    if o.size == 0:
+        o = g.landmarks.reshape(-1, 3)
+        o = o[np.isfinite(o).all(axis=1)]
+    target = np.median(o, axis=0) if o.size else np.array([0.0, 0.0, 1.0])
+    n = g.frame.normal[np.isfinite(g.frame.normal).all(axis=1)]
+    normal = n.mean(axis=0) if n.size else -target
+    normal /= np.linalg.norm(normal) or 1.0
+    direction = (
+        normal + EYE_ABOVE * np.array([0.0, -1.0, 0.0]) + EYE_RIGHT * np.array([1.0, 0.0, 0.0])
+    )
+    distance = EYE_DISTANCE * float(np.linalg.norm(target))
+    eye = target + distance * direction / np.linalg.norm(direction)
+    return tuple(eye.tolist()), tuple(target.tolist())  # type: ignore[return-value]
 
 
 def log_camera(out: Writer, name: str, geometry: Session3D) -> None:

@@ -246,7 +246,7 @@ class RecordingObserver(Observer):
             name, (landmark_classes(roles, None, geometry.landmarks.shape[1]), ())
         )
         log_space3d.log_session3d(self.out, name, geometry, classes, regions)
-        self._update(name, space_bounds=log_space3d.bounds(geometry))
+        self._update(name, space_eye=log_space3d.view_eye(geometry))
 
     def model_fitted(self, model: ToolTissueModel, training: Sequence[Demonstration]) -> None:
         """The TP-GMM in each task frame, with its training data and GMR mean (static)."""
@@ -289,7 +289,7 @@ class RecordingObserver(Observer):
         log_tool.log_gmr_series(out, name, result)
         log_tool.log_errors(out, name, result)
         log_online.log_online(out, name, result)
-        if result.geometry is not None and self._layouts[name].space_bounds is not None:
+        if result.geometry is not None and self._layouts[name].space_eye is not None:
             log_space3d.log_predicted_contact(out, name, result.geometry)
 
     def run_finished(self, result: RunResult) -> None:
@@ -305,7 +305,7 @@ class RecordingObserver(Observer):
                 self._order.append(r.name)
             test = np.flatnonzero(r.test)
             before = self._layouts.get(r.name)  # the 3D view only where geometry_ready came
-            space = before.space_bounds if before is not None else None
+            space = before.space_eye if before is not None else None
             self._layouts[r.name] = SessionLayout(
                 r.name,
                 held_out=r.held_out,
@@ -313,7 +313,7 @@ class RecordingObserver(Observer):
                 has_tool=bool(r.demonstration.tool_visible.any()),
                 has_prediction=True,
                 regions=tuple(r.regions.names),
-                space_bounds=space,
+                space_eye=space,
             )
             self._n_frames[r.name] = len(r.demonstration)
         self._frame_kinds = tuple(result.model.task_frames_)
