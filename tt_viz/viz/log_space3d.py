@@ -40,17 +40,21 @@ from tt_viz.viz.writer import Array, Writer
 
 IMAGE_PLANE_SHARE = 0.25
 """The camera's image is drawn this share of the scene's depth in front of it."""
-LANDMARK_SHARE = 0.015
-"""Radius of a lifted landmark, share of the scene's depth (1.2 mm at 80 mm)."""
+LANDMARK_SHARE = 0.018
+"""Radius of a lifted landmark, share of the scene's depth (1.4 mm at 80 mm)."""
 TOOL_SHARE = 0.006
 """Radius of the tool's line strip, share of the scene's depth."""
 CLOUD_FILL = 0.4
 """A surface point's radius, share of the spacing of the cloud's grid (small gaps between
 them, so the landmarks and ellipses on the surface show through)."""
+FRAME_AXES = 1.5
+"""The drawn 3D frame's axes, in in-plane spreads of the region means."""
 EYE_ABOVE, EYE_RIGHT = 0.6, 0.8
 """The view's eye: how far above and to the right of the tissue's normal it looks from."""
-EYE_DISTANCE = 1.7
-"""The eye's distance from its target, share of the target's distance from the camera."""
+EYE_DISTANCE = 1.5
+"""The eye's distance from its target, share of the tissue's distance from the camera."""
+EYE_TARGET = 0.8
+"""Where the eye looks: this share of the way from the camera to the tissue."""
 
 
 def scene_depth(geometry: Session3D) -> float:
@@ -76,23 +80,24 @@ def cloud_radius(geometry: Session3D) -> float:
 def view_eye(geometry: Session3D) -> Eye:
     """Where the camera-space view looks from and at: (eye position, look target), scene units.
 
-    The target is the middle of the 3D tissue frame's origins (else of the landmarks); the eye
-    looks at the tissue's front (its normal points towards the camera) from above and to the
-    right of the camera (OpenCV axes: y down), as far from the target as the camera, so the
-    camera, its image and the surface are all in view."""
+    The target lies between the camera and the middle of the 3D tissue frame's origins (else of
+    the landmarks), :data:`EYE_TARGET` of the way to the tissue; the eye looks at the tissue's
+    front (its normal points towards the camera) from above and to the right (OpenCV axes: y
+    down), far enough for the camera, its image and the surface to be in view."""
     g = geometry
     o = g.frame.origin[np.isfinite(g.frame.origin).all(axis=1)]
     if o.size == 0:
         o = g.landmarks.reshape(-1, 3)
         o = o[np.isfinite(o).all(axis=1)]
-    target = np.median(o, axis=0) if o.size else np.array([0.0, 0.0, 1.0])
+    tissue = np.median(o, axis=0) if o.size else np.array([0.0, 0.0, 1.0])
+    target = EYE_TARGET * tissue
     n = g.frame.normal[np.isfinite(g.frame.normal).all(axis=1)]
     normal = n.mean(axis=0) if n.size else -target
     normal /= np.linalg.norm(normal) or 1.0
     direction = (
         normal + EYE_ABOVE * np.array([0.0, -1.0, 0.0]) + EYE_RIGHT * np.array([1.0, 0.0, 0.0])
     )
-    distance = EYE_DISTANCE * float(np.linalg.norm(target))
+    distance = EYE_DISTANCE * float(np.linalg.norm(tissue))
     eye = target + distance * direction / np.linalg.norm(direction)
     return tuple(eye.tolist()), tuple(target.tolist())  # type: ignore[return-value]
 
@@ -199,11 +204,12 @@ def log_regions_3d(out: Writer, name: str, geometry: Session3D, regions: Sequenc
 
 
 def frame_axis_length(geometry: Session3D) -> float:
-    """Length of the drawn 3D frame's axes: the median in-plane spread of the region means
-    (scene units), so the axes span the layout; the scene's depth / 10 without one."""
+    """Length of the drawn 3D frame's axes: :data:`FRAME_AXES` times the median in-plane spread
+    of the region means (scene units), so the axes span the layout; the scene's depth / 10
+    without one."""
     s = geometry.frame.spread[:, :2].mean(axis=1)
     s = s[np.isfinite(s) & (s > 0)]
-    return float(np.median(s)) if s.size else 0.1 * scene_depth(geometry)
+    return FRAME_AXES * float(np.median(s)) if s.size else 0.1 * scene_depth(geometry)
 
 
 def log_tissue_frame(out: Writer, name: str, geometry: Session3D) -> None:
