@@ -328,8 +328,9 @@ def bench_space3d(n_frames: int, repeat: int) -> None:
         print(f"target <= 0.5 MB added per {n_frames}-frame session: {'met' if ok else 'NOT met'}")
 
 
-DEFAULT_CLOUD = (1000, 5)
-"""The recommended surface: 1,000 points every 5th frame."""
+DEFAULT_CLOUD = (1000, 10)
+"""The recommended surface: 1,000 points every 10th frame (0.46 MB with the rest; 1,000 every
+5th frame is 0.70 MB)."""
 
 
 def paths_depth(name: str) -> str:
