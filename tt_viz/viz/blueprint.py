@@ -8,10 +8,13 @@ tab is named ``<s> (held out)`` (or ``<s> (test from frame k)``).
 Each tab: the frame view (video with every 2D overlay) beside the session's note and the
 legend, above the time series (x, y, angle with their GMR bands; position errors in px and
 angle errors in degrees apart; the regions' visible points and reliability with the reference
-frame's conditioning); on the right the 3D reference frame, the model per task frame and the
-run summary. Only views with data are laid out: a session without a tool has no pose plots or
-errors, a recording without a model no model or 3D views (its note says so). The time panel
-opens paused on the ``frame`` timeline at its first frame, the test frames selected.
+frame's conditioning, and for a session with depth the tool's distance from the tissue); on
+the right, for a session with depth, its 3D camera space (the camera with the video as its image,
+the surface, landmarks, regions, 3D tissue frame and tool), then the 3D reference frame, the
+model per task frame and the run summary. Only views with data are laid out: a session without
+a tool has no pose plots or errors, a recording without a model no model or 3D views (its note
+says so), a session without depth no camera space. The time panel opens paused on the
+``frame`` timeline at its first frame, the test frames selected.
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ from tt_viz.viz.columns import FRAME
 
 Bounds = tuple[tuple[float, float, float], tuple[float, float, float]]
 """(lowest corner, highest corner) of a 3D view's content, in view coordinates."""
+Eye = tuple[tuple[float, float, float], tuple[float, float, float]]
+"""(eye position, look target) of a 3D view, in view coordinates."""
 
 
 @dataclass(frozen=True)
@@ -41,6 +46,9 @@ class SessionLayout:
     has_tool : the tool pose was seen in some frame (observed pose, x / y / angle, errors).
     has_prediction : the model predicted the session (GMR bands, the 3D tissue frame).
     regions : the session's region names, in colour order (for its note).
+    space_eye : for a session with depth, where its camera-space view looks from and at
+        ((eye position, look target), scene units), or None: no camera-space view, no
+        distance plot.
     """
 
     name: str
@@ -49,6 +57,12 @@ class SessionLayout:
     has_tool: bool = True
     has_prediction: bool = True
     regions: tuple[str, ...] = ()
+    space_eye: Eye | None = None
+
+    @property
+    def has_depth(self) -> bool:
+        """The session was lifted to 3D camera space (it has depth and a camera)."""
+        return self.space_eye is not None
 
     @property
     def title(self) -> str:
@@ -78,6 +92,23 @@ def reference_frame_view(name: str) -> rrb.Spatial3DView:
         origin=paths.session(name),
         contents=["+ $origin/tissue_frame/**", "+ $origin/region_means/**"],
         name=f"{name}: reference frame (3D)",
+    )
+
+
+def camera_space_view(name: str, eye: Eye) -> rrb.Spatial3DView:
+    """3D camera space of a session with depth: the camera (its frustum with the video as its
+    image), the tissue surface, the lifted landmarks and regions, the 3D tissue frame, the
+    tool and the predicted contact; an orbiting eye at ``eye`` (position, look target)."""
+    return rrb.Spatial3DView(
+        origin=paths.session(name),
+        contents=["+ $origin/video", f"+ $origin/{paths.CAMERA_SPACE}/**"],
+        name=f"{name}: camera space (3D, depth)",
+        eye_controls=rrb.archetypes.EyeControls3D(
+            kind=rrb.components.Eye3DKind.Orbital,
+            position=list(eye[0]),
+            look_target=list(eye[1]),
+            eye_up=[0.0, -1.0, 0.0],
+        ),
     )
 
 
@@ -141,6 +172,14 @@ def series_views(session: SessionLayout) -> rrb.Grid:
             )
             for kind, label in (("position_px", "position (px)"), ("angle_deg", "angle (°)"))
         ]
+    if session.has_depth:
+        views.append(
+            rrb.TimeSeriesView(
+                origin=paths.contact_plots(name),
+                name="tip to tissue distance; contact threshold; contact frames (red)",
+                plot_legend=rrb.PlotLegend(visible=False),
+            )
+        )
     views.append(
         rrb.TimeSeriesView(
             origin=paths.region_plots(name),
@@ -175,6 +214,9 @@ def session_tab(
     left = rrb.Vertical(top, series_views(session), row_shares=[3, 2])
     right: list[rrb.Container | rrb.View] = []
     shares: list[float] = []
+    if session.space_eye is not None:
+        right.append(camera_space_view(name, session.space_eye))
+        shares.append(3)
     if session.has_prediction:
         right.append(reference_frame_view(name))
         shares.append(2)
