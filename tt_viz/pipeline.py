@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from tt_viz.depth_stage import GeometrySettings, contact_summary, predict_contact, session_geometry
 from tt_viz.evaluate import Errors, holdout_last, session_errors, summarise
 from tt_viz.geometry import angle_from_direction
 from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel, normalised_time
@@ -122,6 +123,7 @@ class Settings:
     process_noise_px2 : growth of a carried region Gaussian's covariance, px^2 per frame.
     horizons : frames ahead of the online predictions (:mod:`tt_viz.online`), none by default.
     online : settings of the :class:`~tt_viz.online.OnlinePredictor`.
+    geometry : the 3D stage's (:mod:`tt_viz.depth_stage`), for sessions with depth.
     """
 
     test_frames: int | None = None
@@ -130,6 +132,7 @@ class Settings:
     process_noise_px2: float = PROCESS_NOISE_PX2
     horizons: tuple[int, ...] = ()
     online: dict[str, object] = field(default_factory=dict)
+    geometry: GeometrySettings = field(default_factory=GeometrySettings)
 
 
 @dataclass(frozen=True)
@@ -375,11 +378,6 @@ def split_of(n_frames: int, held_out: bool, settings: Settings) -> NDArray[np.bo
     return np.zeros(n_frames, dtype=bool)
 
 
-def _tracking_summary(r: SessionResult) -> dict[str, object]:
-    seen = r.demonstration.tool_visible
-    return tracking_summary(r.tracks, r.regions, r.gaussians, seen)
-
-
 def tracking_summary(
     tracks: Tracks,
     regions: Regions,
@@ -396,14 +394,10 @@ def tracking_summary(
     g = gaussians
     carried = (~g.valid).sum(axis=0)
     names = regions.names
-    seen = (
-        {}
-        if tool_seen is None
-        else {
-            "tool_seen": float(tool_seen.mean()),
-            "tool_unseen_ranges": frame_ranges(~tool_seen).tolist(),
-        }
-    )
+    seen: dict[str, object] = {}
+    if tool_seen is not None:
+        seen["tool_seen"] = float(tool_seen.mean())
+        seen["tool_unseen_ranges"] = frame_ranges(~tool_seen).tolist()
     return {
         "tissue_visible": float(vis[:, tissue].mean()),
         "tool_visible": float(vis[:, tool].mean()) if tool.size else None,
@@ -609,8 +603,11 @@ def run_metrics(
                     for what, want in (("scored", True), ("unseen", False))
                 },
                 "extrapolated_frames": _extrapolated(r),
-                "tracking": _tracking_summary(r),
+                "tracking": tracking_summary(
+                    r.tracks, r.regions, r.gaussians, r.demonstration.tool_visible
+                ),
                 "frame_conditioning": frame_conditioning_summary(r.tissue_frames),
+                **contact_summary(r),
             }
             for r in results
         },
@@ -683,15 +680,18 @@ def run_pipeline(
             "(SessionInput.name; tt-viz run names folders by the shortest distinct end of "
             "their paths)"
         )
-    prepared = [prepare_session(s, settings, tracker=tracker, observer=obs) for s in sessions]
+    prepared, lifted = [], []
+    for s in sessions:  # each session's 3D stage right after its tool stage
+        prepared.append(prepare_session(s, settings, tracker=tracker, observer=obs))
+        lifted.append(session_geometry(s, prepared[-1], settings.geometry, obs.geometry_ready))
     training = training_demonstrations(prepared)
     chosen = fit_model(training, model, selection=selection, progress=progress)
     obs.model_fitted(model, training)
     horizons = _check_horizons(settings.horizons)
     online = OnlinePredictor(**settings.online).fit(model, training) if horizons else None
     results = []
-    for p in prepared:
-        result = predict_session(p, model, horizons, online)
+    for s, p, g in zip(sessions, prepared, lifted, strict=True):
+        result = predict_contact(s, predict_session(p, model, horizons, online), g)
         obs.prediction_ready(result)
         results.append(result)
     metrics = run_metrics(results, model, settings, online=online, selection=chosen)

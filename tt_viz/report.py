@@ -149,6 +149,35 @@ def extrapolation_lines(metrics: dict[str, object]) -> list[str]:
     ]
 
 
+def contact_lines(metrics: dict[str, object]) -> list[str]:
+    """One line per session with depth (metrics ``sessions/<s>/contact``): the tip's distance
+    from the tissue, the contact frames, the predicted contact point's error per split."""
+    lines = []
+    sessions = metrics.get("sessions", {})
+    for name, s in sessions.items() if isinstance(sessions, dict) else ():
+        c = s.get("contact")
+        if not isinstance(c, dict):
+            continue
+        unit, d = c["unit"], c["distance"]
+        span = (
+            f"{d['min']:.2f} to {d['max']:.2f} {unit} (median {d['median']:.2f})"
+            if d["median"] is not None
+            else "unknown"
+        )
+        ranges = compact_ranges(c["contact_ranges"])
+        err = c["predicted_contact_error"]
+        where = ", ".join(
+            f"{fmt(err[split]['mean'], f' {unit}', missing=TEXT_MISSING)} {split}"
+            for split in ("train", "test")
+        )
+        lines.append(
+            f"{name} in 3D: tip {span} from the tissue; contact (< {c['threshold']:g} {unit}) "
+            f"in {c['contact_frames']} of {s['frames']} frames{f' ({ranges})' if ranges else ''}; "
+            f"predicted contact point off by {where}"
+        )
+    return lines
+
+
 def compact_ranges(ranges: Sequence[Sequence[int]]) -> str:
     """``[[5, 9], [12, 12]]`` as ``5-9, 12``; more than :data:`MAX_RANGES_SHOWN` are counted."""
     parts = [f"{a}" if a == b else f"{a}-{b}" for a, b in ranges[:MAX_RANGES_SHOWN]]
@@ -247,7 +276,8 @@ def summary_lines(result: RunResult, *, markdown: bool) -> list[str]:
     """The run summary, one renderer for the terminal (``markdown=False``) and ``run/summary``.
 
     Both hold the errors, the unseen frames and the test / train ratio, the online horizons, the
-    extrapolated test frames, the model selection's table, the unreliable regions and the layouts
+    extrapolated test frames, a line per session with depth (contact in 3D), the model
+    selection's table, the unreliable regions and the layouts
     too isotropic for a PCA frame; the markdown, a document of its own, adds a title, the
     per-session table and the model's parameters and settings.
     """
@@ -257,6 +287,7 @@ def summary_lines(result: RunResult, *, markdown: bool) -> list[str]:
     lines += _paragraphs(headline_lines(m), markdown=markdown)
     lines += _block("online prediction" if markdown else None, online_lines(m), markdown=markdown)
     lines += _paragraphs(extrapolation_lines(m), markdown=markdown)
+    lines += _block("contact in 3D" if markdown else None, contact_lines(m), markdown=markdown)
     if result.selection is not None:
         table = result.selection.table_lines()
         if markdown:

@@ -20,10 +20,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
+from tt_viz.depth_stage import contact_error
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.io.atomic import atomic_copy
 from tt_viz.io.outputs import (
+    CONTACT_COLUMNS,
     ONLINE_PREDICTION_COLUMNS,
+    contact_rows,
     online_prediction_rows,
     prediction_rows,
     write_metrics,
@@ -130,8 +133,9 @@ class RunFolder:
 
 
 def write_run_outputs(folder: Path, result: RunResult, *, tracks: bool = True) -> None:
-    """``predictions.csv``, ``predictions_online.csv`` (with horizons), ``metrics.json`` and
-    (with ``tracks``) ``tracks/<session>.npz`` of a run, into ``folder``."""
+    """``predictions.csv``, ``predictions_online.csv`` (with horizons), ``contact.csv`` (with
+    sessions with depth), ``metrics.json`` and (with ``tracks``) ``tracks/<session>.npz`` of a
+    run, into ``folder``."""
     rows = []
     for r in result.sessions:
         d, p = r.demonstration, r.prediction
@@ -156,6 +160,24 @@ def write_run_outputs(folder: Path, result: RunResult, *, tracks: bool = True) -
     ]
     if any(r.online for r in result.sessions):
         write_predictions(folder / "predictions_online.csv", online, ONLINE_PREDICTION_COLUMNS)
+    contact = [
+        row
+        for r in result.sessions
+        if (g := r.geometry) is not None
+        for row in contact_rows(
+            r.name,
+            r.demonstration.frame,
+            r.demonstration.t,
+            r.test,
+            g.distance,
+            g.contact,
+            g.tip,
+            g.predicted_tip if g.predicted_tip is not None else np.full((g.n_frames, 3), np.nan),
+            contact_error(g),
+        )
+    ]
+    if any(r.geometry is not None for r in result.sessions):
+        write_predictions(folder / "contact.csv", contact, CONTACT_COLUMNS)
     write_metrics(folder / "metrics.json", result.metrics)
 
 
@@ -165,9 +187,11 @@ def summary_text(
     """The run summary for the terminal, then where the outputs are and the one command (with
     ``command``, the way tt-viz was started, and shell-quoted paths) that opens the recording."""
     online = isinstance(result.metrics.get("online"), dict)
+    contact = any(r.geometry is not None for r in result.sessions)
     files = [
         ("predictions", out / "predictions.csv"),
         *([("online", out / "predictions_online.csv")] if online else []),
+        *([("contact", out / "contact.csv")] if contact else []),
         ("metrics", out / "metrics.json"),
         ("tracks", f"{out / 'tracks'}/"),
     ]

@@ -45,6 +45,8 @@ class Session3D:
     cloud_frames : shape (M,) int32, non-decreasing, the frame of each point.
     predicted_tip : shape (T, 3), the predicted tip pixel put on the tissue surface (the
         predicted contact point), or None before prediction.
+    tip_surface : shape (T, 3), the observed tip pixel put on the tissue surface the same way
+        (what ``predicted_tip`` is scored against), or None before prediction.
     """
 
     camera: Pinhole
@@ -60,6 +62,7 @@ class Session3D:
     cloud_colors: NDArray[np.uint8]
     cloud_frames: NDArray[np.int32]
     predicted_tip: Array | None = None
+    tip_surface: Array | None = None
 
     @property
     def n_frames(self) -> int:

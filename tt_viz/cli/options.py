@@ -7,7 +7,9 @@ import sys
 from pathlib import Path
 
 import click
+import numpy as np
 
+from tt_viz.depth_stage import CONTACT_THRESHOLD_MM
 from tt_viz.interaction import check_task_frames
 from tt_viz.io.errors import InputError
 from tt_viz.runner import command_to_paste
@@ -113,6 +115,40 @@ def model_options(f):
         "(default: chosen by model selection; off with --no-select).",
     )(f)
     f = click.option("--quiet", "-q", is_flag=True, help=QUIET_HELP)(f)
+    return f
+
+
+def _millimetres(ctx: click.Context, param: click.Parameter, value: str) -> float:
+    """A length option's value: a finite number > 0, else one line and exit 2."""
+    try:
+        number = float(value)
+    except ValueError:
+        number = float("nan")
+    if not (np.isfinite(number) and number > 0):
+        fail_on_input(f"--{param.name.replace('_', '-')} must be a number > 0, got {value!r}")
+    return number
+
+
+def depth_options(f):
+    """--depth-scale and --contact-threshold, for sessions with depth/ and poses_bounds.npy."""
+    f = click.option(
+        "--contact-threshold",
+        metavar="MM",
+        default=str(CONTACT_THRESHOLD_MM),
+        show_default=True,
+        callback=_millimetres,
+        help="Sessions with depth: the tool tip touches the tissue below this distance (mm) "
+        "from its surface.",
+    )(f)
+    f = click.option(
+        "--depth-scale",
+        metavar="MM",
+        default="1",
+        show_default=True,
+        callback=_millimetres,
+        help="Millimetres per stored value of the depth/ maps (EndoNeRF: 1; tt-viz's synthetic "
+        "sessions: 0.01).",
+    )(f)
     return f
 
 

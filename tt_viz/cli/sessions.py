@@ -14,6 +14,7 @@ from tt_viz.cli.options import (
     Echo,
     command_name,
     deprecated_alias,
+    depth_options,
     fail_on_input,
     main,
     model_options,
@@ -22,6 +23,7 @@ from tt_viz.cli.options import (
     renamed,
     tracker_options,
 )
+from tt_viz.depth_stage import GeometrySettings
 from tt_viz.interaction import TooFewFramesError, ToolTissueModel
 from tt_viz.io.errors import InputError
 from tt_viz.pipeline import SessionInput, Settings
@@ -183,6 +185,7 @@ def demo(
     help="Output folder.",
 )
 @model_options
+@depth_options
 @recording_options
 @tracker_options
 def run(
@@ -200,6 +203,8 @@ def run(
     n_clusters: int | None,
     scale: bool | None,
     quiet: bool,
+    depth_scale: float,
+    contact_threshold: float,
     save: Path | None,
     spawn: bool,
     connect: str | None,
@@ -228,7 +233,7 @@ def run(
     try:
         names = session_names([p for p, _ in given])
         for (path, held_out), name in zip(given, names, strict=True):
-            s = load_session(path, video=video)
+            s = load_session(path, video=video, depth_scale=depth_scale)
             tracks = s.read_tracks() if use_tracks else None
             if test_frames is not None and not held_out and test_frames >= s.n_frames:
                 raise InputError(
@@ -239,7 +244,12 @@ def run(
             inputs.append(dataclasses.replace(session, name=name))
     except InputError as err:
         fail_on_input(err)
-    settings = Settings(test_frames=test_frames, n_clusters=n_clusters, horizons=tuple(horizons))
+    settings = Settings(
+        test_frames=test_frames,
+        n_clusters=n_clusters,
+        horizons=tuple(horizons),
+        geometry=GeometrySettings(contact_threshold=contact_threshold),
+    )
     _execute(
         inputs,
         model,

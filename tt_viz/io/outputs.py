@@ -1,5 +1,5 @@
 """Run outputs: ``predictions.csv``, ``predictions_online.csv``, ``metrics.json``,
-``tracks/SESSION.npz`` (see DESIGN.md).
+``tracks/SESSION.npz`` (see DESIGN.md), and ``contact.csv`` for sessions with depth.
 
 Every file is written under a temporary name and renamed when complete, so an interrupted run
 leaves nothing that looks finished.
@@ -20,6 +20,23 @@ from tt_viz.report import metrics_json
 
 PREDICTION_COLUMNS = ("session", "frame", "t", "split", "x", "y", "theta_deg", "x_std", "y_std")
 ONLINE_PREDICTION_COLUMNS = (*PREDICTION_COLUMNS[:4], "horizon", *PREDICTION_COLUMNS[4:])
+CONTACT_COLUMNS = (
+    *PREDICTION_COLUMNS[:4],
+    "distance",
+    "contact",
+    "tip_x",
+    "tip_y",
+    "tip_z",
+    "predicted_x",
+    "predicted_y",
+    "predicted_z",
+    "predicted_error",
+)
+
+
+def _mm(v: float) -> str:
+    """A length for ``contact.csv``: 4 decimals, empty where unknown (NaN)."""
+    return f"{v:.4f}" if np.isfinite(v) else ""
 
 
 def prediction_rows(
@@ -63,13 +80,42 @@ def online_prediction_rows(
         yield (*row[:4], int(horizon), *row[4:])
 
 
+def contact_rows(
+    session: str,
+    frame: NDArray[np.intp],
+    t: NDArray[np.float64],
+    test: NDArray[np.bool_],
+    distance: NDArray[np.float64],
+    contact: NDArray[np.bool_],
+    tip: NDArray[np.float64],
+    predicted: NDArray[np.float64],
+    error: NDArray[np.float64],
+) -> Iterable[tuple[object, ...]]:
+    """Rows of ``contact.csv`` for one session with depth: the tip's signed distance (T,) from
+    the tissue surface, contact (1 / 0), the tip (T, 3), the predicted contact point (T, 3) and
+    its distance (T,) from the observed tip's surface point; camera space, mm, empty where
+    unknown."""
+    for i in range(len(frame)):
+        yield (
+            session,
+            int(frame[i]),
+            f"{t[i]:.6f}",
+            "test" if test[i] else "train",
+            _mm(distance[i]),
+            int(bool(contact[i])),
+            *(_mm(v) for v in tip[i]),
+            *(_mm(v) for v in predicted[i]),
+            _mm(error[i]),
+        )
+
+
 def write_predictions(
     path: str | Path,
     rows: Iterable[tuple[object, ...]],
     columns: tuple[str, ...] = PREDICTION_COLUMNS,
 ) -> None:
     """Write ``predictions.csv`` (or, with ``columns=ONLINE_PREDICTION_COLUMNS``,
-    ``predictions_online.csv``) with DESIGN.md's header."""
+    ``predictions_online.csv``, with ``CONTACT_COLUMNS`` ``contact.csv``) with its header."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(columns)

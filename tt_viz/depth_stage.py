@@ -1,0 +1,366 @@
+"""The 3D stage: a session with depth lifted to camera space (a :class:`Session3D`), then its
+predicted contact point, its contact figures for ``metrics.json`` and its rows of
+``contact.csv``.
+
+Memory is one frame: the depth maps, masks and frames are read through their iterators frame by
+frame, and nothing is kept of a frame but the few points computed from it (each cloud's points
+are copies), so a 156-frame 640x512 session holds one depth map, one mask and one frame at a
+time. The lifting is one pass over depth, masks and frames; the predicted contact, known only
+after the model is fitted, is a second pass over depth and masks.
+
+Lengths are the scene's unit: millimetres with ``--depth-scale`` giving millimetres per stored
+depth value (EndoNeRF: 1).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import warnings
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from typing import Protocol, TypeVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tt_viz.geometry.camera import Pinhole
+from tt_viz.io.landmarks import Annotation
+from tt_viz.io.tracks import Tracks
+from tt_viz.session3d import Session3D
+from tt_viz.surface import (
+    SAMPLE_RADIUS,
+    lift_points,
+    point_cloud,
+    sample_depth,
+    surface_point,
+    tool_surface_distance,
+    tool_tip_depth,
+)
+from tt_viz.tissue import Regions, frame_ranges
+from tt_viz.tissue3d import region_means_3d, tissue_frames_3d
+
+Array = NDArray[np.float64]
+
+CLOUD_POINTS = 1_000
+"""Default most points of a frame's tissue cloud (of 327,680 pixels at 640x512)."""
+CLOUD_STRIDE = 5
+"""Default frames between two clouds (frames 0, 5, 10, ...): 32 clouds of a 156-frame session."""
+CONTACT_THRESHOLD_MM = 1.0
+"""Default distance (mm) of the tool tip from the tissue surface below which it touches."""
+UNIT = "mm"
+
+__all__ = [
+    "CLOUD_POINTS",
+    "CLOUD_STRIDE",
+    "CONTACT_THRESHOLD_MM",
+    "GeometrySettings",
+    "contact_summary",
+    "lift_session",
+    "predict_contact",
+    "session_geometry",
+]
+
+
+@dataclass(frozen=True)
+class GeometrySettings:
+    """Settings of the 3D stage.
+
+    Attributes
+    ----------
+    contact_threshold : distance (mm) below which the tip touches the tissue, > 0.
+    cloud_points : most points of a frame's cloud, >= 1.
+    cloud_stride : a cloud every ``cloud_stride`` frames (frame 0 first), >= 1.
+    """
+
+    contact_threshold: float = CONTACT_THRESHOLD_MM
+    cloud_points: int = CLOUD_POINTS
+    cloud_stride: int = CLOUD_STRIDE
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.contact_threshold) and self.contact_threshold > 0):
+            raise ValueError(f"contact threshold must be > 0 mm, got {self.contact_threshold:g}")
+        if self.cloud_points < 1 or self.cloud_stride < 1:
+            raise ValueError(
+                f"expected cloud_points >= 1 and cloud_stride >= 1, got {self.cloud_points}, "
+                f"{self.cloud_stride}"
+            )
+
+
+class _Input(Protocol):
+    """What the stage reads of a :class:`~tt_viz.pipeline.SessionInput`."""
+
+    name: str
+    annotation: Annotation
+    iter_frames: Callable[[], Iterator[NDArray[np.uint8]]] | None
+    iter_masks: Callable[[], Iterator[NDArray[np.bool_]]] | None
+    iter_depth: Callable[[], Iterator[NDArray[np.float32]]] | None
+    camera: Pinhole | None
+
+
+class _Gaussians(Protocol):
+    valid: NDArray[np.bool_]
+
+
+class _Demonstration(Protocol):
+    tool_xy: Array
+    tool_visible: NDArray[np.bool_]
+
+
+class _Prepared(Protocol):
+    """What the stage reads of a :class:`~tt_viz.pipeline.PreparedSession`."""
+
+    tracks: Tracks
+    regions: Regions
+    gaussians: _Gaussians
+    demonstration: _Demonstration
+
+
+class _Prediction(Protocol):
+    xy: Array
+
+
+class _Errors(Protocol):
+    scored: NDArray[np.bool_]
+
+
+class _Result(Protocol):
+    """What the stage reads of a :class:`~tt_viz.pipeline.SessionResult`."""
+
+    name: str
+    tracks: Tracks
+    regions: Regions
+    demonstration: _Demonstration
+    prediction: _Prediction
+    errors: _Errors
+    test: NDArray[np.bool_]
+    geometry: Session3D | None
+
+
+R = TypeVar("R", bound=_Result)
+S = TypeVar("S", bound=_Input)
+
+
+def _masks(session: _Input) -> Iterable[NDArray[np.bool_] | None]:
+    return session.iter_masks() if session.iter_masks is not None else itertools.repeat(None)
+
+
+def region_covariances(points: Array, labels: NDArray[np.intp], n_regions: int) -> Array:
+    """Each region's covariance (ddof 1, as in 2D) of its finite points per frame, (T, K, 3, 3);
+    NaN where fewer than two of its points are finite.
+
+    ``points`` (T, M, 3) are the lifted tissue landmarks, ``labels`` (M,) their regions."""
+    T = points.shape[0]
+    out = np.full((T, n_regions, 3, 3), np.nan)
+    finite = np.isfinite(points).all(axis=-1)
+    for j in range(n_regions):
+        p = points[:, labels == j]
+        f = finite[:, labels == j]
+        n = f.sum(axis=1)
+        ok = n >= 2
+        if not ok.any():
+            continue
+        q = np.where(f[..., None], p, 0.0)
+        mean = q.sum(axis=1) / np.maximum(n, 1)[:, None]
+        d = np.where(f[..., None], p - mean[:, None], 0.0)
+        cov = np.einsum("tmi,tmj->tij", d, d) / np.maximum(n - 1, 1)[:, None, None]
+        out[ok, j] = cov[ok]
+    return out
+
+
+def lift_session(
+    camera: Pinhole,
+    depths: Iterable[NDArray],
+    masks: Iterable[NDArray[np.bool_] | None],
+    frames: Iterable[NDArray[np.uint8] | None],
+    tracks: Tracks,
+    annotation: Annotation,
+    regions: Regions,
+    tip_xy: Array,
+    region_valid: NDArray[np.bool_] | None = None,
+    settings: GeometrySettings = GeometrySettings(),
+) -> Session3D:
+    """A session lifted to 3D in one pass over its depth maps, masks and frames.
+
+    Parameters
+    ----------
+    camera : the depth maps' intrinsics.
+    depths, masks, frames : one (H, W) depth map (mm, NaN invalid), (H, W) bool tool mask (or
+        None) and (H, W, 3) uint8 frame (or None: grey clouds) per frame, read one at a time.
+    tracks : the landmark tracks (T, N); a landmark not visible in a frame is NaN there.
+    annotation : the landmarks' roles (tissue lifted with tissue depth, the tool's with the
+        tool's own depth pixels: the tip by :func:`~tt_viz.surface.tool_tip_depth`, the shaft by
+        the median of the tool pixels near it).
+    regions : the tissue regions (means and covariances of their lifted landmarks).
+    tip_xy : shape (T, 2), the tool tip the model sees (NaN where unseen): its 3D point and
+        signed distance from the surface (:func:`~tt_viz.surface.tool_surface_distance`).
+    region_valid : shape (T, K), the 2D Gaussians' valid flags, the 3D frame's weights.
+    settings : the contact threshold and the clouds' budget and stride.
+
+    Raises
+    ------
+    ValueError
+        From :func:`~tt_viz.tissue3d.tissue_frames_3d`: fewer than three regions, or no frame
+        with three regions lifted.
+    """
+    T, N = tracks.visible.shape
+    tissue = regions.landmark_index
+    tool_idx = np.concatenate([annotation.indices("tool_tip"), annotation.indices("tool_shaft")])
+    landmarks = np.full((T, N, 3), np.nan)
+    dist = np.full(T, np.nan)
+    tip = np.full((T, 3), np.nan)
+    clouds = []
+    for k, depth, mask, rgb in zip(range(T), depths, masks, frames, strict=False):
+        vis = tracks.visible[k]
+        xy = tracks.xy[k]
+        landmarks[k, tissue] = lift_points(camera, depth, xy[tissue], tool_mask=mask)
+        tool_pixels = None if mask is None else ~np.asarray(mask, dtype=bool)
+        z = sample_depth(depth, xy[tool_idx], radius=SAMPLE_RADIUS, exclude=tool_pixels)
+        if tool_idx.size:
+            z[0] = tool_tip_depth(depth, xy[tool_idx[0]], mask)
+        landmarks[k, tool_idx] = camera.back_project(xy[tool_idx], z)
+        landmarks[k, ~vis] = np.nan
+        if np.isfinite(tip_xy[k]).all():
+            dist[k], tip[k] = tool_surface_distance(camera, depth, tip_xy[k], mask)
+        if k % settings.cloud_stride == 0:
+            cloud = point_cloud(camera, depth, rgb, mask, budget=settings.cloud_points)
+            clouds.append((k, cloud))
+    lifted = landmarks[:, tissue]
+    means = region_means_3d(lifted, regions.labels, regions.n_regions)
+    weights = None if region_valid is None else np.asarray(region_valid, dtype=np.float64)
+    frame = tissue_frames_3d(means, weights=weights)
+    return Session3D(
+        camera=camera,
+        landmarks=landmarks,
+        region_means=means,
+        region_covariances=region_covariances(lifted, regions.labels, regions.n_regions),
+        frame=frame,
+        tool=landmarks[:, tool_idx],
+        tip=tip,
+        distance=dist,
+        contact_threshold=float(settings.contact_threshold),
+        cloud_positions=np.concatenate(
+            [c.positions for _, c in clouds] or [np.empty((0, 3), np.float32)]
+        ),
+        cloud_colors=np.concatenate([c.colors for _, c in clouds] or [np.empty((0, 3), np.uint8)]),
+        cloud_frames=np.concatenate(
+            [np.full(c.n_points, k, np.int32) for k, c in clouds] or [np.empty(0, np.int32)]
+        ),
+    )
+
+
+def session_geometry(
+    session: S,
+    prepared: _Prepared,
+    settings: GeometrySettings = GeometrySettings(),
+    ready: Callable[[S, Session3D], object] | None = None,
+) -> Session3D | None:
+    """The 3D stage of one session after its tool stage: :func:`lift_session` on its depth
+    (handed to ``ready(session, geometry)``, the observer's ``geometry_ready``, when made), or
+    None for a session without depth (and, with a warning, one whose regions give no 3D frame:
+    fewer than three, or never three with depth)."""
+    if session.iter_depth is None or session.camera is None:
+        return None
+    frames = session.iter_frames() if session.iter_frames is not None else itertools.repeat(None)
+    try:
+        geometry = lift_session(
+            session.camera,
+            session.iter_depth(),
+            _masks(session),
+            frames,
+            prepared.tracks,
+            session.annotation,
+            prepared.regions,
+            prepared.demonstration.tool_xy,
+            prepared.gaussians.valid,
+            settings,
+        )
+    except ValueError as err:
+        warnings.warn(f"session {session.name!r}: no 3D view ({err})", stacklevel=2)
+        return None
+    if ready is not None:
+        ready(session, geometry)
+    return geometry
+
+
+def surface_points(
+    camera: Pinhole,
+    depths: Iterable[NDArray],
+    masks: Iterable[NDArray[np.bool_] | None],
+    xy: Array,
+) -> Array:
+    """Pixels ``xy`` (T, P, 2) put on the tissue surface frame by frame
+    (:func:`~tt_viz.surface.surface_point`), (T, P, 3); NaN where a pixel is NaN or the surface
+    around it has too little depth."""
+    out = np.full((*xy.shape[:-1], 3), np.nan)
+    for k, depth, mask in zip(range(xy.shape[0]), depths, masks, strict=False):
+        for i, p in enumerate(xy[k]):
+            if np.isfinite(p).all():
+                out[k, i] = surface_point(camera, depth, p, mask)
+    return out
+
+
+def predict_contact(session: _Input, result: R, geometry: Session3D | None) -> R:
+    """``result`` with ``geometry`` (the session's :func:`session_geometry`) and in it
+    ``predicted_tip`` (the predicted tip pixel put on the tissue surface: the predicted contact
+    point) and ``tip_surface`` (the observed tip pixel put there the same way), from one more
+    pass over the depth maps and masks; ``result`` itself for a session without geometry."""
+    g = geometry
+    if g is None or session.iter_depth is None:
+        return result
+    xy = np.stack([result.prediction.xy, result.demonstration.tool_xy], axis=1)
+    both = surface_points(g.camera, session.iter_depth(), _masks(session), xy)
+    g = dataclasses.replace(g, predicted_tip=both[:, 0], tip_surface=both[:, 1])
+    return dataclasses.replace(result, geometry=g)  # type: ignore[type-var]
+
+
+def contact_error(g: Session3D) -> Array:
+    """Distance (T,), mm, of the predicted contact point from the observed tip's surface point;
+    NaN where either is unknown (or before prediction)."""
+    if g.predicted_tip is None or g.tip_surface is None:
+        return np.full(g.n_frames, np.nan)
+    return np.linalg.norm(g.predicted_tip - g.tip_surface, axis=-1)
+
+
+def _stats(v: Array) -> dict[str, float | None]:
+    f = v[np.isfinite(v)]
+    if not f.size:
+        return {"min": None, "median": None, "max": None}
+    return {"min": float(f.min()), "median": float(np.median(f)), "max": float(f.max())}
+
+
+def contact_summary(result: _Result) -> dict[str, object]:
+    """``metrics.json``'s ``sessions/<s>/contact`` block, as ``{"contact": {...}}`` (``{}``
+    for a session without geometry): unit, threshold, the frames with a distance and its
+    min / median / max, the contact frames (count and inclusive ranges), the share of visible
+    tissue landmarks lifted, and the predicted contact's error (mean and median, mm, over the
+    train / test frames scored where both points are known)."""
+    g = result.geometry
+    if g is None:
+        return {}
+    contact = g.contact
+    err = contact_error(g)
+    scored = result.errors.scored & np.isfinite(err)
+    prediction: dict[str, object] = {}
+    for split, mask in (("train", scored & ~result.test), ("test", scored & result.test)):
+        e = err[mask]
+        prediction[split] = {
+            "mean": float(e.mean()) if e.size else None,
+            "median": float(np.median(e)) if e.size else None,
+            "frames": int(e.size),
+        }
+    idx = result.regions.landmark_index
+    visible = result.tracks.visible[:, idx]
+    lifted = np.isfinite(g.landmarks[:, idx]).all(axis=-1)[visible]
+    return {
+        "contact": {
+            "unit": UNIT,
+            "threshold": g.contact_threshold,
+            "frames_measured": int(np.isfinite(g.distance).sum()),
+            "distance": _stats(g.distance),
+            "contact_frames": int(contact.sum()),
+            "contact_ranges": frame_ranges(contact).tolist(),
+            "landmarks_lifted": float(lifted.mean()) if lifted.size else None,
+            "predicted_contact_error": prediction,
+        }
+    }
