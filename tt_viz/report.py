@@ -167,13 +167,14 @@ def contact_lines(metrics: dict[str, object]) -> list[str]:
         ranges = compact_ranges(c["contact_ranges"])
         err = c["predicted_contact_error"]
         where = ", ".join(
-            f"{fmt(err[split]['mean'], f' {unit}', missing=TEXT_MISSING)} {split}"
+            f"{err[split]['mean']:.2f} {unit} ({split})"
             for split in ("train", "test")
+            if err[split]["frames"]
         )
         lines.append(
             f"{name} in 3D: tip {span} from the tissue; contact (< {c['threshold']:g} {unit}) "
             f"in {c['contact_frames']} of {s['frames']} frames{f' ({ranges})' if ranges else ''}; "
-            f"predicted contact point off by {where}"
+            f"predicted contact point off by {where or 'unknown'}"
         )
     return lines
 

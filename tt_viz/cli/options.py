@@ -129,9 +129,9 @@ def _millimetres(ctx: click.Context, param: click.Parameter, value: str) -> floa
     return number
 
 
-def depth_options(f):
-    """--depth-scale and --contact-threshold, for sessions with depth/ and poses_bounds.npy."""
-    f = click.option(
+def contact_option(f):
+    """--contact-threshold (mm), for sessions with depth."""
+    return click.option(
         "--contact-threshold",
         metavar="MM",
         default=str(CONTACT_THRESHOLD_MM),
@@ -140,6 +140,11 @@ def depth_options(f):
         help="Sessions with depth: the tool tip touches the tissue below this distance (mm) "
         "from its surface.",
     )(f)
+
+
+def depth_options(f):
+    """--depth-scale and --contact-threshold, for sessions with depth/ and poses_bounds.npy."""
+    f = contact_option(f)
     f = click.option(
         "--depth-scale",
         metavar="MM",

@@ -13,6 +13,7 @@ from tt_viz.cli.options import (
     QUIET_HELP,
     Echo,
     command_name,
+    contact_option,
     deprecated_alias,
     depth_options,
     fail_on_input,
@@ -102,6 +103,15 @@ def _execute(
 @click.option(
     "--gt-tracks", is_flag=True, help="Use the scenes' exact tracks instead of tracking them."
 )
+@click.option(
+    "--depth",
+    type=click.Choice(["held-out", "all", "none"]),
+    default="held-out",
+    show_default=True,
+    help="Sessions given the scene's depth maps and camera (3D view, contact): the held-out "
+    "one, all, or none.",
+)
+@contact_option
 @click.option("--quiet", "-q", is_flag=True, help=QUIET_HELP)
 @recording_options
 @tracker_options
@@ -113,6 +123,8 @@ def demo(
     seed: int,
     n_components: int,
     gt_tracks: bool,
+    depth: str,
+    contact_threshold: float,
     quiet: bool,
     save: Path | None,
     spawn: bool,
@@ -122,9 +134,11 @@ def demo(
     """Run the whole pipeline on synthetic sessions made on the fly (the last one held out).
 
     The landmarks are tracked through the rendered frames (Lucas-Kanade with the tool masks),
-    as for a real session, unless --gt-tracks is given.
+    as for a real session, unless --gt-tracks is given. The held-out session has depth maps
+    and a camera (its 3D view and the tool's contact with the tissue) unless --depth says
+    otherwise.
     """
-    from tt_viz.synthetic import make_demonstrations, session_input
+    from tt_viz.synthetic import make_demonstrations, scene_depth, session_input
 
     n_frames = renamed(n_frames, n_frames_old, "--frames", "--n-frames") or 156
     if gt_tracks and tracking.tracker is not None:
@@ -132,13 +146,18 @@ def demo(
     echo = Echo(quiet)
     echo(f"tt-viz demo: {n_sessions} synthetic sessions x {n_frames} frames (seed {seed})")
     scenes = make_demonstrations(n_sessions, n_frames=n_frames, seed=seed)
-    sessions = [
-        session_input(s, held_out=i == n_sessions - 1, exact_tracks=gt_tracks)
-        for i, s in enumerate(scenes)
-    ]
+    sessions = []
+    for i, s in enumerate(scenes):
+        held_out = i == n_sessions - 1
+        session = session_input(s, held_out=held_out, exact_tracks=gt_tracks)
+        if depth == "all" or (depth == "held-out" and held_out):
+            d = scene_depth(s)  # in millimetres: no depth scale
+            session = dataclasses.replace(session, iter_depth=d.iter_depth, camera=d.camera)
+        sessions.append(session)
     model = ToolTissueModel(n_components=n_components)
+    settings = Settings(geometry=GeometrySettings(contact_threshold=contact_threshold))
     _execute(
-        sessions, model, Settings(), out, save, spawn, connect, echo, not gt_tracks, None, tracking
+        sessions, model, settings, out, save, spawn, connect, echo, not gt_tracks, None, tracking
     )
 
 
