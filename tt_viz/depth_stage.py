@@ -311,7 +311,7 @@ def predict_contact(session: _Input, result: R, geometry: Session3D | None) -> R
     xy = np.stack([result.prediction.xy, result.demonstration.tool_xy], axis=1)
     both = surface_points(g.camera, session.iter_depth(), _masks(session), xy)
     g = dataclasses.replace(g, predicted_tip=both[:, 0], tip_surface=both[:, 1])
-    return dataclasses.replace(result, geometry=g)  # type: ignore[type-var]
+    return dataclasses.replace(result, geometry=g)
 
 
 def contact_error(g: Session3D) -> Array:
