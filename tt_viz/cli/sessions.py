@@ -13,7 +13,9 @@ from tt_viz.cli.options import (
     QUIET_HELP,
     Echo,
     command_name,
+    contact_option,
     deprecated_alias,
+    depth_options,
     fail_on_input,
     main,
     model_options,
@@ -22,6 +24,7 @@ from tt_viz.cli.options import (
     renamed,
     tracker_options,
 )
+from tt_viz.depth_stage import GeometrySettings
 from tt_viz.interaction import TooFewFramesError, ToolTissueModel
 from tt_viz.io.errors import InputError
 from tt_viz.pipeline import SessionInput, Settings
@@ -100,6 +103,15 @@ def _execute(
 @click.option(
     "--gt-tracks", is_flag=True, help="Use the scenes' exact tracks instead of tracking them."
 )
+@click.option(
+    "--depth",
+    type=click.Choice(["held-out", "all", "none"]),
+    default="held-out",
+    show_default=True,
+    help="Sessions given the scene's depth maps and camera (3D view, contact): the held-out "
+    "one, all, or none.",
+)
+@contact_option
 @click.option("--quiet", "-q", is_flag=True, help=QUIET_HELP)
 @recording_options
 @tracker_options
@@ -111,6 +123,8 @@ def demo(
     seed: int,
     n_components: int,
     gt_tracks: bool,
+    depth: str,
+    contact_threshold: float,
     quiet: bool,
     save: Path | None,
     spawn: bool,
@@ -120,9 +134,11 @@ def demo(
     """Run the whole pipeline on synthetic sessions made on the fly (the last one held out).
 
     The landmarks are tracked through the rendered frames (Lucas-Kanade with the tool masks),
-    as for a real session, unless --gt-tracks is given.
+    as for a real session, unless --gt-tracks is given. The held-out session has depth maps
+    and a camera (its 3D view and the tool's contact with the tissue) unless --depth says
+    otherwise.
     """
-    from tt_viz.synthetic import make_demonstrations, session_input
+    from tt_viz.synthetic import make_demonstrations, scene_depth, session_input
 
     n_frames = renamed(n_frames, n_frames_old, "--frames", "--n-frames") or 156
     if gt_tracks and tracking.tracker is not None:
@@ -130,13 +146,18 @@ def demo(
     echo = Echo(quiet)
     echo(f"tt-viz demo: {n_sessions} synthetic sessions x {n_frames} frames (seed {seed})")
     scenes = make_demonstrations(n_sessions, n_frames=n_frames, seed=seed)
-    sessions = [
-        session_input(s, held_out=i == n_sessions - 1, exact_tracks=gt_tracks)
-        for i, s in enumerate(scenes)
-    ]
+    sessions = []
+    for i, s in enumerate(scenes):
+        held_out = i == n_sessions - 1
+        session = session_input(s, held_out=held_out, exact_tracks=gt_tracks)
+        if depth == "all" or (depth == "held-out" and held_out):
+            d = scene_depth(s)  # in millimetres: no depth scale
+            session = dataclasses.replace(session, iter_depth=d.iter_depth, camera=d.camera)
+        sessions.append(session)
     model = ToolTissueModel(n_components=n_components)
+    settings = Settings(geometry=GeometrySettings(contact_threshold=contact_threshold))
     _execute(
-        sessions, model, Settings(), out, save, spawn, connect, echo, not gt_tracks, None, tracking
+        sessions, model, settings, out, save, spawn, connect, echo, not gt_tracks, None, tracking
     )
 
 
@@ -183,6 +204,7 @@ def demo(
     help="Output folder.",
 )
 @model_options
+@depth_options
 @recording_options
 @tracker_options
 def run(
@@ -200,6 +222,8 @@ def run(
     n_clusters: int | None,
     scale: bool | None,
     quiet: bool,
+    depth_scale: float,
+    contact_threshold: float,
     save: Path | None,
     spawn: bool,
     connect: str | None,
@@ -228,7 +252,7 @@ def run(
     try:
         names = session_names([p for p, _ in given])
         for (path, held_out), name in zip(given, names, strict=True):
-            s = load_session(path, video=video)
+            s = load_session(path, video=video, depth_scale=depth_scale)
             tracks = s.read_tracks() if use_tracks else None
             if test_frames is not None and not held_out and test_frames >= s.n_frames:
                 raise InputError(
@@ -239,7 +263,12 @@ def run(
             inputs.append(dataclasses.replace(session, name=name))
     except InputError as err:
         fail_on_input(err)
-    settings = Settings(test_frames=test_frames, n_clusters=n_clusters, horizons=tuple(horizons))
+    settings = Settings(
+        test_frames=test_frames,
+        n_clusters=n_clusters,
+        horizons=tuple(horizons),
+        geometry=GeometrySettings(contact_threshold=contact_threshold),
+    )
     _execute(
         inputs,
         model,
