@@ -139,7 +139,7 @@ def test_region_means_and_3d_frame_against_the_truth(lifted):
 
 def test_clouds_every_fifth_frame_at_the_budget_on_the_true_surface(lifted):
     scene, d, _p, g, _ = lifted
-    assert (CLOUD_POINTS, CLOUD_STRIDE) == (1_000, 5)
+    assert (CLOUD_POINTS, CLOUD_STRIDE) == (1_000, 10)
     frames = np.unique(g.cloud_frames)
     np.testing.assert_array_equal(frames, np.arange(0, CFG.n_frames, CLOUD_STRIDE))
     assert (np.diff(g.cloud_frames) >= 0).all()

@@ -44,8 +44,9 @@ Array = NDArray[np.float64]
 
 CLOUD_POINTS = 1_000
 """Default most points of a frame's tissue cloud (of 327,680 pixels at 640x512)."""
-CLOUD_STRIDE = 5
-"""Default frames between two clouds (frames 0, 5, 10, ...): 32 clouds of a 156-frame session."""
+CLOUD_STRIDE = 10
+"""Default frames between two clouds (frames 0, 10, 20, ...): 16 clouds of a 156-frame session,
+about 0.25 MB of the recording (``benchmarks/bench_recording.py --space3d``)."""
 CONTACT_THRESHOLD_MM = 1.0
 """Default distance (mm) of the tool tip from the tissue surface below which it touches."""
 UNIT = "mm"
