@@ -667,6 +667,11 @@ def test_session_notes_and_legend_say_what_is_there(recorded):
     for rgb in (OBSERVED_COLOR, PREDICTED_COLOR, TOOL_SHAFT_COLOR, E1_COLOR, E2_COLOR):
         assert style.color_name(rgb) in legend
     assert "red rings: hidden (occluded)" in legend
+    for rgb in (style.NORMAL_COLOR, style.CONTACT_COLOR, style.CAMERA_COLOR):
+        assert style.color_name(rgb) in legend.split("**Camera space**")[1]
+    deep = SessionLayout("d", space_eye=((0.0, 0.0, 0.0), (0.0, 0.0, 50.0)))
+    assert "depth and camera: camera space in 3D" in documents.session_markdown(deep, 10)
+    assert "depth" not in note and "camera space" not in held
     # The recording holds the legend and one note per session, read back.
     text = read_columns(recorded.path, paths.LEGEND, static=True)["TextDocument:text"][0][0]
     assert text == legend

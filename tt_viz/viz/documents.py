@@ -12,10 +12,13 @@ from tt_viz.report import metrics_json, summary_markdown
 from tt_viz.viz import paths
 from tt_viz.viz.blueprint import SessionLayout
 from tt_viz.viz.style import (
+    CAMERA_COLOR,
     CARRIED_COLOR,
+    CONTACT_COLOR,
     E1_COLOR,
     E2_COLOR,
     FRAME_KIND_COLORS,
+    NORMAL_COLOR,
     OBSERVED_COLOR,
     PREDICTED_COLOR,
     TEST_COLOR,
@@ -55,6 +58,14 @@ PCA tissue reference frame. Every stage of the pipeline is logged here.
 - `sessions/<s>/tissue_frame`: 3D transform hierarchy image → tissue reference frame (scaled as
   the model's, with `--scale`) → tool (observed `tool`, where it was seen; predicted
   `tool_predicted`): the poses under it are the model's own local samples.
+- `sessions/<s>/camera_space` (sessions with depth and a camera only): the camera space in
+  scene units (mm for EndoNeRF; x right, y down, z forward), the camera a `Pinhole` on
+  `sessions/<s>/video` so the video is its image; the tissue surface as coloured points
+  back-projected from the depth maps (every few frames, tool pixels left out), the landmarks
+  lifted onto it, each region's 3D Gaussian (1σ ellipsoid), the 3D tissue frame (the plane
+  through the region means), the tool's shaft and tip, and the predicted tip put on the
+  surface (`predicted_contact`); `plots/<s>/contact`: the tip's signed distance from the
+  surface, the contact threshold and the frames in contact.
 - `model/<frame>`: the TP-GMM components (1σ ellipsoids) in each task frame over (x, y, t), with
   the training samples and the GMR mean. **t is scaled to {TIME_SCALE_PX:g} px** (t = 1 is drawn
   {TIME_SCALE_PX:g} px deep) so it is visible beside positions in pixels; the arrows are the
@@ -90,6 +101,12 @@ image frame's own prediction
 
 **3D**: tool {c(OBSERVED_COLOR)} observed, {c(PREDICTED_COLOR)} predicted; model \
 components in region colours, {c(PREDICTED_COLOR)} GMR mean
+
+**Camera space** (sessions with depth): surface points in the video's colours; landmarks and \
+ellipsoids in region colours; tissue frame {c(E1_COLOR)} e1, {c(E2_COLOR)} e2, \
+{c(NORMAL_COLOR)} normal; tool {c(TOOL_SHAFT_COLOR)} shaft, {c(OBSERVED_COLOR)} tip; \
+{c(PREDICTED_COLOR)} predicted contact point; {c(CAMERA_COLOR)} camera. Distance plot: \
+{c(OBSERVED_COLOR)} distance, {c(CARRIED_COLOR)} threshold, {c(CONTACT_COLOR)} frames in contact
 """
 
 
@@ -107,6 +124,8 @@ def session_markdown(layout: SessionLayout, n_frames: int | None = None) -> str:
     if layout.regions:
         named = ", ".join(f"{r} {region_color_name(i)}" for i, r in enumerate(layout.regions))
         lines.append(f"- regions: {named}")
+    if layout.has_depth:
+        lines.append("- depth and camera: camera space in 3D, tip-to-tissue distance plot")
     if not layout.has_tool:
         lines.append("- no tool in this session: no observed pose, no pose plots, no errors")
     if not layout.has_prediction:
