@@ -248,3 +248,40 @@ def test_ctrl_c_leaves_no_worker(sessions, tmp_path):
         p for p in everything if psutil.pid_exists(p) and psutil.Process(p).status() != "zombie"
     ]
     assert alive == []
+
+
+def _worker_state(dask_worker) -> tuple[dict[str, str | None], list[str], list[int]]:
+    import threadpoolctl
+
+    names = ("MALLOC_TRIM_THRESHOLD_", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+    return (
+        {k: os.environ.get(k) for k in names},
+        sorted(dask_worker.periodic_callbacks),
+        sorted({i["num_threads"] for i in threadpoolctl.threadpool_info()}),
+    )
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_the_local_cluster_shares_the_cores_out(workers, monkeypatch):
+    """The LocalCluster's workers: the machine's cores shared out among them for the numerical
+    libraries, glibc's own memory trimming, no statistical profiler; the client's environment
+    is as it was once the cluster is gone."""
+    from tt_viz.batch.graph import connect
+
+    names = ("MALLOC_TRIM_THRESHOLD_", "PYTHONHASHSEED", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+    for k in (*names, "OPENBLAS_NUM_THREADS"):  # unset, as in a shell (other clusters set them)
+        monkeypatch.delenv(k, raising=False)
+    before = {k: os.environ.get(k) for k in names}
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    with connect(workers, None) as client:
+        states = list(client.run(_worker_state).values())
+    assert len(states) == workers
+    for env, callbacks, blas in states:
+        assert env == {
+            "MALLOC_TRIM_THRESHOLD_": None,
+            "OMP_NUM_THREADS": str(threads),
+            "OPENBLAS_NUM_THREADS": str(threads),
+        }
+        assert "heartbeat" in callbacks and "profile" not in callbacks
+        assert blas == [threads]
+    assert {k: os.environ.get(k) for k in names} == before

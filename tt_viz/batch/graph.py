@@ -90,6 +90,27 @@ def _has_bokeh() -> bool:
     return True
 
 
+SPAWN_ENVIRON = "distributed.nanny.pre-spawn-environ"
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+def worker_settings(n_workers: int, cores: int | None = None) -> dict[str, object]:
+    """Dask settings for a LocalCluster of ``n_workers`` worker processes on ``cores`` cores
+    (default: the machine's), where Dask's defaults cost a batch time (measured with
+    ``benchmarks/bench_batch.py``): ``cores // n_workers`` threads each (at least 1) for the
+    numerical libraries, not Dask's 1 (one worker on two cores fitted on one); glibc's own memory
+    trimming, not ``MALLOC_TRIM_THRESHOLD_=65536`` (which turned every frame-sized array into a
+    fresh mapping: 45x the page faults, 40 % more CPU time to prepare a session); and no
+    statistical profiler sampling the workers' stacks every 10 ms (16 % more CPU time; the
+    dashboard's Profile page stays empty). Variables set in the user's environment still win."""
+    threads = str(max(1, (cores or os.cpu_count() or 1) // max(1, n_workers)))
+    return {
+        f"{SPAWN_ENVIRON}.MALLOC_TRIM_THRESHOLD_": None,
+        **{f"{SPAWN_ENVIRON}.{k}": threads for k in THREAD_VARIABLES},
+        "distributed.worker.profile.enabled": False,
+    }
+
+
 @contextmanager
 def connect(workers: int | None, scheduler: str | None) -> Iterator[object]:
     """A Dask client: on the scheduler at ``scheduler``, or on a LocalCluster of ``workers``
@@ -110,24 +131,45 @@ def connect(workers: int | None, scheduler: str | None) -> Iterator[object]:
         finally:
             client.close()
         return
+    import dask
+
     cluster = None
-    try:
-        with _sigint_deferred():  # a Ctrl-C while it starts stops it once it has started
-            cluster = LocalCluster(
-                n_workers=workers or os.cpu_count() or 1,
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=":0",
-                silence_logs=logging.CRITICAL,
-            )
-        client = Client(cluster)
+    n = workers or os.cpu_count() or 1
+    with _environ_kept():
         try:
-            yield client
+            with _sigint_deferred(), dask.config.set(worker_settings(n)):
+                # a Ctrl-C while it starts stops it once it has started
+                cluster = LocalCluster(
+                    n_workers=n,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=":0",
+                    silence_logs=logging.CRITICAL,
+                )
+            client = Client(cluster)
+            try:
+                yield client
+            finally:
+                client.close()
         finally:
-            client.close()
+            if cluster is not None:
+                cluster.close()
+
+
+@contextmanager
+def _environ_kept() -> Iterator[None]:
+    """Undo, on the way out, what Dask's nannies write into this process's environment before
+    spawning a worker (so the next cluster's workers see the user's environment, not ours)."""
+    names = ("MALLOC_TRIM_THRESHOLD_", "PYTHONHASHSEED", *THREAD_VARIABLES)
+    kept = {k: os.environ.get(k) for k in names}
+    try:
+        yield
     finally:
-        if cluster is not None:
-            cluster.close()
+        for k, v in kept.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 @contextmanager
