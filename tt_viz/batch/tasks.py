@@ -8,7 +8,7 @@ so one bad session does not stop the others; anything else raises, and Dask retr
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -189,10 +189,35 @@ def _dask_mapper() -> Callable:
         return map
 
     def mapper(fn: Callable, jobs: Sequence[object]) -> list[object]:
+        jobs = list(jobs)
         with worker_client() as client:
-            return client.gather(client.map(fn, list(jobs), pure=False, retries=2))
+            # each demonstration goes to the cluster once, not once per job that uses it
+            demos = {id(d): d for job in jobs for d in _demonstrations(job)}
+            scattered = client.scatter(list(demos.values()), hash=False)  # fresh keys per stage
+            futures = dict(zip(demos, scattered, strict=True))
+            refs = [_replaced(job, futures) for job in jobs]
+            return client.gather(client.map(fn, refs, pure=False, retries=2))
 
     return mapper
+
+
+def _demonstrations(item: object) -> Iterator[Demonstration]:
+    """The demonstrations in ``item`` and the tuples and lists inside it."""
+    if isinstance(item, Demonstration):
+        yield item
+    elif isinstance(item, tuple | list):
+        for x in item:
+            yield from _demonstrations(x)
+
+
+def _replaced(item: object, futures: dict[int, object]) -> object:
+    """``item`` with each demonstration in it (and its tuples and lists) replaced by its
+    future; Dask hands the task the demonstration itself."""
+    if isinstance(item, Demonstration):
+        return futures[id(item)]
+    if isinstance(item, tuple | list):
+        return type(item)(_replaced(x, futures) for x in item)
+    return item
 
 
 @dataclass(frozen=True)
