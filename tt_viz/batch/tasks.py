@@ -10,7 +10,7 @@ from __future__ import annotations
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from tt_viz.batch import keys
@@ -22,6 +22,7 @@ from tt_viz.batch.outputs import (
     store_cached,
 )
 from tt_viz.batch.sources import BatchOptions, SessionSpec
+from tt_viz.batch.video import FramesTee
 from tt_viz.interaction import Demonstration, ToolTissueModel
 from tt_viz.io.errors import InputError
 from tt_viz.io.session import Session, load_session
@@ -142,29 +143,24 @@ def prepare_task(
         with warnings.catch_warnings(record=True) as caught, ThreadPoolExecutor(1) as pool:
             warnings.simplefilter("always")
             s = _session_input(spec, options, open_session(spec, options))
-            # the video is encoded on a thread while the landmarks are tracked, as in `run`
-            video = pool.submit(_encode, s)
-            prepared = prepare_session(
-                s, options.settings(), tracker=None if options.use_tracks else _track
-            )
-            encoded = video.result()
+            # the video is encoded on a thread, from the frames as the tracker reads them
+            tee = FramesTee(s.iter_frames, s.fps, pool) if s.iter_frames is not None else None
+            try:
+                prepared = prepare_session(
+                    s if tee is None else replace(s, iter_frames=tee.frames),
+                    options.settings(),
+                    tracker=None if options.use_tracks else _track,
+                )
+            except BaseException:
+                if tee is not None:
+                    tee.finish(ok=False)
+                raise
+            encoded = None if tee is None else tee.result()
     except BAD_INPUT as err:
         return Failure(spec.name, str(err))
     store_cached(cache, key, (prepared, encoded))
     noted = tuple(dict.fromkeys(str(w.message) for w in caught))
     return Prepared(prepared, key, True, noted, encoded)
-
-
-def _encode(s: SessionInput) -> bytes | None:
-    """The session's frames as an H.264 MP4, or None where they cannot be encoded."""
-    from tt_viz.viz.video import EncodingError, encode_h264
-
-    if s.iter_frames is None:
-        return None
-    try:
-        return encode_h264(s.iter_frames(), fps=s.fps).data
-    except EncodingError:
-        return None
 
 
 def status(item: object) -> tuple[str | None, int | None, bool, tuple[str, ...]]:

@@ -1,0 +1,77 @@
+"""A batch session's video encoded from the frames its tracker reads (tt_viz.batch.video): the
+same MP4 as encoding the frames directly, each frame read once, whatever the tracker reads."""
+
+from __future__ import annotations
+
+import itertools
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import pytest
+
+from tt_viz.batch.video import QUEUE_FRAMES, FramesTee
+from tt_viz.viz.video import encode_h264
+
+N = 40
+
+
+class Source:
+    """Frames (48, 64, 3) uint8, a different pattern each; counts the frames read."""
+
+    def __init__(self, n: int = N, bad_at: int | None = None) -> None:
+        self.n, self.bad_at, self.read = n, bad_at, 0
+
+    def __call__(self):
+        for k in range(self.n):
+            if k == self.bad_at:
+                raise ValueError(f"frame {k}: unreadable")
+            self.read += 1
+            yield np.random.default_rng(k).integers(0, 256, (48, 64, 3), dtype=np.uint8)
+
+
+@pytest.fixture(scope="module")
+def direct() -> bytes:
+    return encode_h264(Source()(), fps=25.0).data
+
+
+def test_a_tracker_pass_feeds_the_encoder(direct):
+    src = Source()
+    with ThreadPoolExecutor(1) as pool:
+        tee = FramesTee(src, 25.0, pool)
+        seen = [f.sum() for f in tee.frames()]  # the tracker's pass
+        again = sum(1 for _ in tee.frames())  # a second pass reads the source again
+        video = tee.result()
+    assert len(seen) == N and again == N
+    assert video == direct
+    assert src.read == 2 * N  # the two passes; none for the encoder
+
+
+@pytest.mark.parametrize("read", [0, 7, N - 1])
+def test_frames_the_tracker_did_not_read_the_encoder_reads(direct, read):
+    """No tracking (``--use-tracks``), or a first pass stopped early: the video still holds
+    every frame, in order."""
+    src = Source()
+    with ThreadPoolExecutor(1) as pool:
+        tee = FramesTee(src, 25.0, pool)
+        if read:
+            first = tee.frames()
+            assert len(list(itertools.islice(first, read))) == read
+        video = tee.result()
+    assert video == direct
+
+
+def test_a_tracker_far_ahead_waits_and_a_failed_preparation_stops_the_encoder():
+    src = Source(n=3 * QUEUE_FRAMES)
+    with ThreadPoolExecutor(1) as pool:
+        tee = FramesTee(src, 25.0, pool)
+        assert sum(1 for _ in tee.frames()) == 3 * QUEUE_FRAMES
+        tee.finish(ok=False)
+        assert tee.result() is None
+    src = Source(bad_at=5)
+    with ThreadPoolExecutor(1) as pool:
+        tee = FramesTee(src, 25.0, pool)
+        with pytest.raises(ValueError, match="frame 5: unreadable"):
+            list(tee.frames())
+        tee.finish(ok=False)
+        assert tee.result() is None
+    assert src.read == 5
