@@ -14,6 +14,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -285,3 +286,62 @@ def test_the_local_cluster_shares_the_cores_out(workers, monkeypatch):
         assert "heartbeat" in callbacks and "profile" not in callbacks
         assert blas == [threads]
     assert {k: os.environ.get(k) for k in names} == before
+
+
+def _padded_copy(src: Path, dest: Path, left: int, top: int) -> None:
+    """``src`` with every frame and mask inside a larger picture (``left`` / ``top`` pixels of
+    border, 5 more right and below), as lossless PNG; landmarks and tracks unchanged."""
+    import cv2
+
+    dest.mkdir(parents=True)
+    for name in ("landmarks.json", "tracks.npz"):
+        shutil.copy(src / name, dest / name)
+    for sub in ("images", "masks"):
+        if not (src / sub).is_dir():
+            continue
+        (dest / sub).mkdir()
+        for f in sorted((src / sub).iterdir()):
+            img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+            pad = [(top, 5), (left, 5)] + [(0, 0)] * (img.ndim - 2)
+            cv2.imwrite(str(dest / sub / f"{f.stem}.png"), np.pad(img, pad))
+
+
+def test_a_manifest_crops_a_session_and_a_bad_crop_fails_only_its_session(
+    sessions, cluster, run_out, tmp_path
+):
+    """A manifest row's crop cuts the session's frames and masks before anything reads them:
+    a session padded by a border and cropped back gives ``tt-viz run``'s results on the
+    original and the video of the original frames; a crop that leaves the frames is that
+    session's one-line error, and the others finish."""
+    import pickle
+
+    from tt_viz.io.session import load_session
+    from tt_viz.viz.video import encode_h264
+
+    names = sorted(p.name for p in sessions.iterdir())
+    w, h = load_session(sessions / names[1]).size
+    _padded_copy(sessions / names[1], tmp_path / "padded" / names[1], left=8, top=6)
+    shutil.copytree(sessions / names[2], tmp_path / "bad" / "broken")
+    manifest = tmp_path / "batch.csv"
+    manifest.write_text(
+        "session,split,crop\n"
+        f"{sessions / names[0]},train,\n"
+        f'padded/{names[1]},train,"8,6,{w},{h}"\n'
+        f"{sessions / names[2]},train,\n"
+        f'bad/broken,train,"0,0,{w + 1},{h}"\n'
+        f"{sessions / names[3]},test,\n"
+    )
+    out = tmp_path / "batch"
+    args = ["batch", str(manifest), "--use-tracks", "--out", str(out)]
+    res = CliRunner().invoke(main, [*args, "--scheduler", cluster[0].scheduler_address])
+    assert res.exit_code == 1, res.output
+    error = f"{tmp_path / 'bad' / 'broken' / 'images'}: crop '0,0,{w + 1},{h}' reaches"
+    assert f"broken        train  failed   Error: {error}" in res.output
+    assert (out / "predictions.csv").read_bytes() == (run_out / "predictions.csv").read_bytes()
+    metrics = json.loads((out / "metrics.json").read_text())
+    block = metrics.pop("batch")
+    assert metrics == json.loads((run_out / "metrics.json").read_text())
+    assert block["failed"] == ["broken"] and block["sessions"]["broken"]["error"].startswith(error)
+    with open(out / "sessions" / names[1] / "prepared.pkl", "rb") as f:
+        _, (_, video) = pickle.load(f)
+    assert video == encode_h264(load_session(sessions / names[1]).iter_frames()).data

@@ -65,9 +65,22 @@ def test_manifests_csv_and_json(root, tmp_path):
         (names[2], False),
         (names[0], False),
     ]
+    crops = root / "crops.csv"
+    crops.write_text(f'session,crop\n{names[0]}, left \n{names[1]},\n{names[2]},"4,2,30,20"\n')
+    assert [(s.name, s.crop, s.held_out) for s in resolve_sources([crops], [root / names[0]])] == [
+        (names[1], None, False),
+        (names[2], "4,2,30,20", False),
+        (names[0], "left", True),  # held out by --test, its crop kept
+    ]
+    js.write_text(json.dumps([{"session": names[1], "crop": "right", "video": "v.mp4"}]))
+    right = SessionSpec(names[1], root / names[1], False, root / "v.mp4", "right")
+    assert read_manifest(js) == [right]
     bad = root / "bad.csv"
-    bad.write_text(f"session,split,crop\n{names[0]},train,1\n")
-    with pytest.raises(InputError, match=r"unknown field\(s\) \['crop'\]"):
+    bad.write_text(f"session,crop\n{names[0]},4,2,30,20\n")
+    with pytest.raises(InputError, match=r"session 1: 5 values for 2 columns \(quote a crop:"):
+        read_manifest(bad)
+    bad.write_text(f"session,split,zoom\n{names[0]},train,1\n")
+    with pytest.raises(InputError, match=r"unknown field\(s\) \['zoom'\]; known: \[.*'crop'\]"):
         read_manifest(bad)
     bad.write_text(f"session,split\n{names[0]},validation\n")
     with pytest.raises(InputError, match="split must be train or test"):
@@ -103,6 +116,33 @@ def test_input_key_follows_the_bytes_of_every_file(root):
     frame.write_bytes(bytes(data))
     assert K.input_key(s.name, False, files, {"a": 1}) != key
     assert K.file_digest(frame) == __import__("hashlib").sha256(bytes(data)).hexdigest()
+
+
+def test_a_crop_is_checked_on_the_frames_and_changes_the_key(root):
+    """A session's crop (from its manifest row): checked as ``tt-viz track --crop`` checks it,
+    one line naming the session's frames when it does not fit; part of its input key; the
+    files hashed are the uncropped frames'."""
+    from tt_viz.batch import BatchOptions
+    from tt_viz.batch.tasks import Failure, key_task, open_session
+
+    path = sorted(p for p in root.iterdir() if p.is_dir())[0]
+    w, h = load_session(path).size
+    opts = BatchOptions()
+    whole = key_task(SessionSpec(path.name, path), opts)
+    crop = f"0,0,{w - 1},{h}"
+    cut = key_task(SessionSpec(path.name, path, crop=crop), opts)
+    assert isinstance(whole, str) and isinstance(cut, str) and cut != whole
+    s = open_session(SessionSpec(path.name, path, crop=crop), opts)
+    assert s.size == (w - 1, h)
+    assert K.session_files(s, False) == K.session_files(load_session(path), False)
+    bad = key_task(SessionSpec(path.name, path, crop=f"0,0,{w + 1},{h}"), opts)
+    assert bad == Failure(
+        path.name,
+        f"{path / 'images'}: crop '0,0,{w + 1},{h}' reaches ({w + 1}, {h}), outside the "
+        f"{w}x{h} frames",
+    )
+    odd = key_task(SessionSpec(path.name, path, crop="middle"), opts)
+    assert isinstance(odd, Failure) and "expected left, right or x,y,w,h" in odd.message
 
 
 def test_session_outputs_complete_only_with_their_key(tmp_path):

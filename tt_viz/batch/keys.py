@@ -35,7 +35,7 @@ def combine(*parts: object) -> str:
 
 def session_files(session: Session, use_tracks: bool) -> list[Path]:
     """The files a session's preparation reads, in a fixed order."""
-    frames = session.frames
+    frames = getattr(session.frames, "source", session.frames)  # the frames under a crop
     files = list(getattr(frames, "paths", None) or [frames.path])  # image folder or video
     files += list(session.mask_paths or ())
     files.append(session.path / "landmarks.json")

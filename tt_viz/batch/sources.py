@@ -5,26 +5,31 @@ from __future__ import annotations
 
 import csv
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from tt_viz.io.errors import InputError
 from tt_viz.pipeline import Settings
 
-MANIFEST_FIELDS = ("session", "split", "video")
+MANIFEST_FIELDS = ("session", "split", "video", "crop")
 """A manifest's columns (CSV header, JSON keys): the session folder (relative to the manifest's
-folder), ``train`` or ``test`` (default ``train``), and an optional video file for its frames."""
+folder), ``train`` or ``test`` (default ``train``), an optional video file for its frames
+(relative to the manifest's folder) and an optional crop of its frames and masks (``left``,
+``right`` or ``x,y,w,h``, as ``tt-viz track --crop``; ``landmarks.json`` is then in the
+cropped image's pixels). Only ``session`` is required; a CSV may leave any other column out."""
 
 
 @dataclass(frozen=True)
 class SessionSpec:
-    """One session of a batch: its folder, whether it is held out, and a video to take its
-    frames from instead of ``images/`` (None: the folder's own)."""
+    """One session of a batch: its folder, whether it is held out, a video to take its
+    frames from instead of ``images/`` (None: the folder's own), and the crop of its frames
+    and masks (None: whole frames; see :meth:`tt_viz.io.frames.Crop.parse`)."""
 
     name: str
     path: Path
     held_out: bool = False
     video: Path | None = None
+    crop: str | None = None
 
 
 @dataclass(frozen=True)
@@ -93,12 +98,18 @@ def read_manifest(path: Path) -> list[SessionSpec]:
         raise InputError(f"{path}: cannot read the manifest ({err})") from None
     specs = []
     for i, row in enumerate(rows, start=1):
+        if None in row:  # csv's key for the values past the header's columns
+            n, columns = len(row) - 1 + len(row[None]), len(row) - 1
+            raise InputError(
+                f'{path}: session {i}: {n} values for {columns} columns (quote a crop: "x,y,w,h")'
+            )
         unknown = sorted(set(row) - set(MANIFEST_FIELDS))
         if unknown:
             raise InputError(
                 f"{path}: session {i}: unknown field(s) {unknown}; known: {list(MANIFEST_FIELDS)}"
             )
         folder, split, video = row.get("session"), row.get("split") or "train", row.get("video")
+        crop = str(row.get("crop") or "").strip() or None  # checked on the session's frames
         if not folder:
             raise InputError(f"{path}: session {i} has no 'session' (its folder)")
         if split not in ("train", "test"):
@@ -110,6 +121,7 @@ def read_manifest(path: Path) -> list[SessionSpec]:
                 path=where,
                 held_out=split == "test",
                 video=path.parent / str(video) if video else None,
+                crop=crop,
             )
         )
     return specs
@@ -149,10 +161,7 @@ def resolve_sources(sources: list[Path], tests: list[Path] = ()) -> list[Session
             if s.name == t.name and (not t.exists() or s.path.resolve() == t.resolve())
         ]
         if hit:
-            specs = [
-                SessionSpec(s.name, s.path, True, s.video) if i in hit else s
-                for i, s in enumerate(specs)
-            ]
+            specs = [replace(s, held_out=True) if i in hit else s for i, s in enumerate(specs)]
         elif t.is_dir() and is_session_folder(t):
             specs.append(SessionSpec(t.resolve().name, t, True))
         else:

@@ -90,7 +90,7 @@ class Recorded:
 
 def open_session(spec: SessionSpec, options: BatchOptions) -> Session:
     """The session folder, validated as ``tt-viz run`` validates it."""
-    s = load_session(spec.path, video=spec.video)
+    s = load_session(spec.path, video=spec.video, crop=spec.crop)
     t = options.test_frames
     if t is not None and not spec.held_out and t >= s.n_frames:
         raise InputError(
@@ -106,7 +106,8 @@ def key_task(spec: SessionSpec, options: BatchOptions) -> str | Failure:
     try:
         s = open_session(spec, options)
         files = keys.session_files(s, options.use_tracks)
-        return keys.input_key(spec.name, spec.held_out, files, options.prepare_fingerprint())
+        settings = {**options.prepare_fingerprint(), "crop": spec.crop}
+        return keys.input_key(spec.name, spec.held_out, files, settings)
     except (*BAD_INPUT, OSError) as err:
         return Failure(spec.name, str(err))
 
