@@ -10,20 +10,25 @@ the last one held out, then in one run, each command in a fresh process:
 2. ``tt-viz batch --workers 1`` and ``--workers 2`` (a LocalCluster started and stopped by the
    command, its start-up included; a fresh output folder each, so nothing is skipped).
 
-It prints the wall times, the speed-up from 1 to 2 workers, the overhead of ``batch --workers 1``
-over ``run``, the peak resident memory of each worker process (sampled every 50 ms) and checks
-that the three ``predictions.csv`` are the same bytes. Targets (2-core machine, nothing else
-running, 16 x 156): speed-up at least 1.6x, overhead at most 10 %.
+It prints the wall times and the CPU time of each command (its processes together: with a
+machine shared with other work the CPU times are the steadier figure), the wall time of each
+stage of the batches (``start``: the cluster; ``other``: the process's start and the cluster's
+stop), the speed-up from 1 to 2 workers, the overhead of ``batch --workers 1`` over ``run``, the
+peak resident memory of each worker process (sampled every 50 ms) and checks that the three
+``predictions.csv`` are the same bytes. Targets (2-core machine, nothing else running, 16 x
+156): speed-up at least 1.6x, overhead at most 10 %.
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
 import subprocess
 import sys
 import tempfile
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import psutil
@@ -40,9 +45,32 @@ def write_sessions(root: Path, n: int, frames: int) -> list[Path]:
     ]
 
 
-def timed(args: list[str]) -> tuple[float, dict[int, float], int]:
-    """Wall time of a command, the peak RSS (MB) of each of its descendant processes that ran
-    a Dask worker, and the command's own peak RSS (MB)."""
+@dataclass(frozen=True)
+class Timed:
+    """A command's wall and CPU seconds, the peak RSS (MB) of each of its descendant processes
+    that ran a Dask worker, its own peak RSS (MB) and what it wrote on stderr."""
+
+    wall: float
+    cpu: float
+    workers: dict[int, float]
+    own_mb: int
+    stderr: str
+
+    def stages(self) -> dict[str, float]:
+        """The batch's wall time per stage, from the ``time`` line of its summary."""
+        line = next(ln for ln in self.stderr.splitlines() if ln.startswith("  time "))
+        parts = (p.split() for p in line.split(None, 1)[1].split(","))
+        return {name: float(v) for name, v, _ in parts}
+
+
+def cpu_of_children() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def timed(args: list[str]) -> Timed:
+    """Run a command (see :class:`Timed`)."""
+    cpu0 = cpu_of_children()
     start = time.perf_counter()
     proc = subprocess.Popen([*CLI, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     peaks: dict[int, float] = {}
@@ -64,12 +92,13 @@ def timed(args: list[str]) -> tuple[float, dict[int, float], int]:
     watcher.start()
     _, err = proc.communicate()
     elapsed = time.perf_counter() - start
+    cpu = cpu_of_children() - cpu0
     watcher.join()
     if proc.returncode != 0:
         sys.exit(f"{' '.join(args[:2])} failed ({proc.returncode}):\n{err.decode()[-2000:]}")
     # the multiprocessing helper (resource tracker) is small; workers hold numpy, rerun, OpenCV
     workers = {pid: mb for pid, mb in peaks.items() if mb > 150}
-    return elapsed, workers, int(own[0])
+    return Timed(elapsed, cpu, workers, int(own[0]), err.decode(errors="replace"))
 
 
 def main() -> None:
@@ -83,24 +112,35 @@ def main() -> None:
         dirs = write_sessions(root / "sessions", args.sessions, args.frames)
         took = time.perf_counter() - t0
         print(f"{args.sessions} sessions x {args.frames} frames written in {took:.1f} s")
-        run_s, _, run_mb = timed(
+        run = timed(
             ["run", *map(str, dirs[:-1]), "--test", str(dirs[-1]), "--out", str(root / "run"), "-q"]
         )
-        print(f"tt-viz run:              {run_s:7.1f} s   (peak {run_mb} MB)")
-        times, mems = {}, {}
+        print(f"tt-viz run:              {run.wall:7.1f} s   CPU {run.cpu:6.1f} s   "
+              f"(peak {run.own_mb} MB)")  # fmt: skip
+        batch: dict[int, Timed] = {}
         for n in (1, 2):
             out = root / f"batch{n}"
-            times[n], mems[n], own = timed(
+            batch[n] = b = timed(
                 [
                     *("batch", str(root / "sessions"), "--test", dirs[-1].name),
-                    *("--out", str(out), "--workers", str(n), "-q"),
+                    *("--out", str(out), "--workers", str(n)),
                 ]
             )
-            per = ", ".join(f"{mb:.0f}" for mb in sorted(mems[n].values()))
+            per = ", ".join(f"{mb:.0f}" for mb in sorted(b.workers.values()))
             print(
-                f"tt-viz batch --workers {n}: {times[n]:7.1f} s   "
-                f"(workers' peak MB: {per}; client {own} MB)"
+                f"tt-viz batch --workers {n}: {b.wall:7.1f} s   CPU {b.cpu:6.1f} s   "
+                f"(workers' peak MB: {per}; client {b.own_mb} MB)"
             )
+        print()
+        stages = {n: b.stages() for n, b in batch.items()}
+        print(f"{'stage (wall s)':<16}" + "".join(f"{f'{n} worker(s)':>14}" for n in batch))
+        for name in stages[1]:
+            print(f"{name:<16}" + "".join(f"{stages[n].get(name, 0.0):14.1f}" for n in batch))
+        other = {n: batch[n].wall - sum(stages[n].values()) for n in batch}
+        print(f"{'other':<16}" + "".join(f"{other[n]:14.1f}" for n in batch))
+        times = {n: b.wall for n, b in batch.items()}
+        mems = {n: b.workers for n, b in batch.items()}
+        run_s = run.wall
         same = all(
             (root / f"batch{n}" / "predictions.csv").read_bytes()
             == (root / "run" / "predictions.csv").read_bytes()
@@ -111,6 +151,8 @@ def main() -> None:
         print()
         print(f"speed-up 1 -> 2 workers:       {speedup:.2f}x   (target >= 1.6x)")
         print(f"overhead of --workers 1 / run: {100 * overhead:+.1f} %   (target <= 10 %)")
+        cpu = batch[1].cpu / run.cpu - 1.0
+        print(f"CPU time of --workers 1 / run: {100 * cpu:+.1f} %")
         peak = max(max(m.values(), default=0) for m in mems.values())
         print(f"peak memory per worker:        {peak:.0f} MB")
         print(f"predictions.csv identical to run's: {'yes' if same else 'NO'}")

@@ -97,6 +97,9 @@ def test_the_same_files_as_run(sessions, cluster, run_out, tmp_path):
     res = _batch(sessions, cluster, out)
     assert res.exit_code == 0, res.output
     _same_as_run(out, run_out)
+    took = next(ln for ln in res.output.splitlines() if ln.startswith("  time "))
+    stages = [part.split()[0] for part in took.split(None, 1)[1].split(",")]
+    assert stages == ["start", "keys", "prepare", "fit", "predict", "record", "summary"]
     names = sorted(p.name for p in sessions.iterdir())
     for name in names:
         folder = out / "sessions" / name

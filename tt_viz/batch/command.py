@@ -96,9 +96,11 @@ def report_lines(result: BatchResult, out: Path) -> list[str]:
             f"  test: {test['position_px']:.2f} px / {test['angle_deg']:.2f} deg (all sessions)",
         ]
     ran = ", ".join(f"{k} {v}" for k, v in result.tasks.items() if not k.endswith("_computed"))
+    took = ", ".join(f"{k} {v:.1f} s" for k, v in result.seconds.items())
     lines += [
         "",
         f"  tasks        {ran}",
+        f"  time         {took}",
         f"  sessions     {out / 'sessions'}/NAME/ (tracks.npz, predictions.csv, recording.rrd)",
         f"  predictions  {out / 'predictions.csv'}",
         f"  metrics      {out / 'metrics.json'}",

@@ -21,7 +21,7 @@ import uuid
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from tt_viz.batch import keys
@@ -67,7 +67,8 @@ class BatchResult:
     """What a batch did: each session's ``split``, ``status`` (``done``, ``skipped`` or
     ``failed``) and ``error``; the tasks run per stage; the batch's metrics (None when no
     session got through), the dashboard's address, the number of workers, the preparation's
-    warnings, and the wall time of each stage in seconds."""
+    warnings, and the wall time of each stage in seconds (from the end of the one before:
+    ``keys``, ``prepare``, ``fit``, ``predict``, ``record``, ``summary``)."""
 
     sessions: dict[str, dict[str, object]]
     tasks: dict[str, int]
@@ -200,9 +201,13 @@ def run_batch(
     quiet: bool = False,
     echo: Echo = print,
 ) -> BatchResult:
-    """Run the batch on a new LocalCluster or a running scheduler (see :func:`connect`)."""
+    """Run the batch on a new LocalCluster or a running scheduler (see :func:`connect`); its
+    ``seconds`` start with ``start``, the time to start the cluster or reach the scheduler."""
+    t0 = time.perf_counter()
     with _sigint_restored(), connect(workers, scheduler) as client:
-        return run_on(client, specs, options, out, force=force, quiet=quiet, echo=echo)
+        start = time.perf_counter() - t0
+        result = run_on(client, specs, options, out, force=force, quiet=quiet, echo=echo)
+        return replace(result, seconds={"start": start, **result.seconds})
 
 
 @contextmanager
