@@ -8,9 +8,9 @@ so one bad session does not stop the others; anything else raises, and Dask retr
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from tt_viz.batch import keys
@@ -22,6 +22,7 @@ from tt_viz.batch.outputs import (
     store_cached,
 )
 from tt_viz.batch.sources import BatchOptions, SessionSpec
+from tt_viz.batch.video import FramesTee
 from tt_viz.interaction import Demonstration, ToolTissueModel
 from tt_viz.io.errors import InputError
 from tt_viz.io.session import Session, load_session
@@ -89,7 +90,7 @@ class Recorded:
 
 def open_session(spec: SessionSpec, options: BatchOptions) -> Session:
     """The session folder, validated as ``tt-viz run`` validates it."""
-    s = load_session(spec.path, video=spec.video)
+    s = load_session(spec.path, video=spec.video, crop=spec.crop)
     t = options.test_frames
     if t is not None and not spec.held_out and t >= s.n_frames:
         raise InputError(
@@ -105,7 +106,8 @@ def key_task(spec: SessionSpec, options: BatchOptions) -> str | Failure:
     try:
         s = open_session(spec, options)
         files = keys.session_files(s, options.use_tracks)
-        return keys.input_key(spec.name, spec.held_out, files, options.prepare_fingerprint())
+        settings = {**options.prepare_fingerprint(), "crop": spec.crop}
+        return keys.input_key(spec.name, spec.held_out, files, settings)
     except (*BAD_INPUT, OSError) as err:
         return Failure(spec.name, str(err))
 
@@ -142,29 +144,24 @@ def prepare_task(
         with warnings.catch_warnings(record=True) as caught, ThreadPoolExecutor(1) as pool:
             warnings.simplefilter("always")
             s = _session_input(spec, options, open_session(spec, options))
-            # the video is encoded on a thread while the landmarks are tracked, as in `run`
-            video = pool.submit(_encode, s)
-            prepared = prepare_session(
-                s, options.settings(), tracker=None if options.use_tracks else _track
-            )
-            encoded = video.result()
+            # the video is encoded on a thread, from the frames as the tracker reads them
+            tee = FramesTee(s.iter_frames, s.fps, pool) if s.iter_frames is not None else None
+            try:
+                prepared = prepare_session(
+                    s if tee is None else replace(s, iter_frames=tee.frames),
+                    options.settings(),
+                    tracker=None if options.use_tracks else _track,
+                )
+            except BaseException:
+                if tee is not None:
+                    tee.finish(ok=False)
+                raise
+            encoded = None if tee is None else tee.result()
     except BAD_INPUT as err:
         return Failure(spec.name, str(err))
     store_cached(cache, key, (prepared, encoded))
     noted = tuple(dict.fromkeys(str(w.message) for w in caught))
     return Prepared(prepared, key, True, noted, encoded)
-
-
-def _encode(s: SessionInput) -> bytes | None:
-    """The session's frames as an H.264 MP4, or None where they cannot be encoded."""
-    from tt_viz.viz.video import EncodingError, encode_h264
-
-    if s.iter_frames is None:
-        return None
-    try:
-        return encode_h264(s.iter_frames(), fps=s.fps).data
-    except EncodingError:
-        return None
 
 
 def status(item: object) -> tuple[str | None, int | None, bool, tuple[str, ...]]:
@@ -189,10 +186,35 @@ def _dask_mapper() -> Callable:
         return map
 
     def mapper(fn: Callable, jobs: Sequence[object]) -> list[object]:
+        jobs = list(jobs)
         with worker_client() as client:
-            return client.gather(client.map(fn, list(jobs), pure=False, retries=2))
+            # each demonstration goes to the cluster once, not once per job that uses it
+            demos = {id(d): d for job in jobs for d in _demonstrations(job)}
+            scattered = client.scatter(list(demos.values()), hash=False)  # fresh keys per stage
+            futures = dict(zip(demos, scattered, strict=True))
+            refs = [_replaced(job, futures) for job in jobs]
+            return client.gather(client.map(fn, refs, pure=False, retries=2))
 
     return mapper
+
+
+def _demonstrations(item: object) -> Iterator[Demonstration]:
+    """The demonstrations in ``item`` and the tuples and lists inside it."""
+    if isinstance(item, Demonstration):
+        yield item
+    elif isinstance(item, tuple | list):
+        for x in item:
+            yield from _demonstrations(x)
+
+
+def _replaced(item: object, futures: dict[int, object]) -> object:
+    """``item`` with each demonstration in it (and its tuples and lists) replaced by its
+    future; Dask hands the task the demonstration itself."""
+    if isinstance(item, Demonstration):
+        return futures[id(item)]
+    if isinstance(item, tuple | list):
+        return type(item)(_replaced(x, futures) for x in item)
+    return item
 
 
 @dataclass(frozen=True)
