@@ -346,5 +346,43 @@ def test_a_manifest_crops_a_session_and_a_bad_crop_fails_only_its_session(
     assert metrics == json.loads((run_out / "metrics.json").read_text())
     assert block["failed"] == ["broken"] and block["sessions"]["broken"]["error"].startswith(error)
     with open(out / "sessions" / names[1] / "prepared.pkl", "rb") as f:
-        _, (_, video) = pickle.load(f)
+        _, (_, video, _) = pickle.load(f)  # (key, (prepared, video, 3D))
     assert video == encode_h264(load_session(sessions / names[1]).iter_frames()).data
+
+
+def test_sessions_with_depth_give_runs_3d_files(cluster, tmp_path):
+    """Sessions with depth/ and poses_bounds.npy: batch writes run's contact.csv and contact
+    metrics (per session and for the batch), and each session's recording has its camera space."""
+    from tt_viz.synthetic import SceneConfig, scene_depth
+
+    cfg = SceneConfig(width=320, height=256, n_frames=N_FRAMES)
+    root = tmp_path / "depth"
+    for s in make_demonstrations(3, n_frames=N_FRAMES, seed=7, config=cfg):
+        write_session(s, root / s.name, layout="endonerf", depth=scene_depth(s))
+    names = sorted(p.name for p in root.iterdir())
+    model = ["--use-tracks", "--no-select", "--components", "3"]
+    scale = ["--depth-scale", "0.01"]
+    training = [str(root / n) for n in names[:2]]
+    run_out, out = tmp_path / "run", tmp_path / "batch"
+    run_args = ["run", *training, "--test", str(root / names[2]), *model, *scale]
+    res = CliRunner().invoke(main, [*run_args, "--out", str(run_out), "-q"])
+    assert res.exit_code == 0, res.output
+    batch = ["batch", str(root), "--test", names[2], *model, "--out", str(out)]
+    batch += ["--scheduler", cluster[0].scheduler_address]
+    res = CliRunner().invoke(main, [*batch, *scale], catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    _same_as_run(out, run_out)  # metrics.json's contact blocks included
+    assert (out / "contact.csv").read_bytes() == (run_out / "contact.csv").read_bytes()
+    assert "contact" in json.loads((out / "metrics.json").read_text())["sessions"][names[2]]
+    rows = _rows(run_out / "contact.csv")
+    for name in names:
+        folder = out / "sessions" / name
+        assert _rows(folder / "contact.csv") == [rows[0], *(r for r in rows[1:] if r[0] == name)]
+        reader = validate_recording(folder / "recording.rrd")
+        assert f"/sessions/{name}/camera_space/surface" in {
+            str(c.entity_path) for c in reader.stream()
+        }
+    # Without --depth-scale the depth maps read 100x deeper: other inputs, every session redone.
+    again = CliRunner().invoke(main, batch, catch_exceptions=False)
+    assert again.exit_code == 0, again.output
+    assert (out / "contact.csv").read_bytes() != (run_out / "contact.csv").read_bytes()

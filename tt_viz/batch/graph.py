@@ -363,7 +363,7 @@ def run_on(
             (session_dir(out, s.name) / KEY_FILE).unlink(missing_ok=True)
     # predict, then record: per session
     pred_futs = {
-        s.name: submit("predict", s.name, predict_task, prep_futs[s.name], fit_fut, options)
+        s.name: submit("predict", s.name, predict_task, prep_futs[s.name], fit_fut, options, s)
         for s in todo
     }
     _wait(list(pred_futs.values()), "predict", quiet, seconds)

@@ -12,6 +12,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 from tt_viz import __version__
+from tt_viz.io.depth import POSES_FILE
 from tt_viz.io.session import Session
 
 CHUNK = 1 << 20
@@ -39,6 +40,8 @@ def session_files(session: Session, use_tracks: bool) -> list[Path]:
     files = list(getattr(frames, "paths", None) or [frames.path])  # image folder or video
     files += list(session.mask_paths or ())
     files.append(session.path / "landmarks.json")
+    if session.has_depth:  # the 3D stage's inputs
+        files += [*(session.depth_paths or ()), session.path / POSES_FILE]
     if use_tracks and session.tracks_path is not None:
         files.append(session.tracks_path)
     return files

@@ -8,6 +8,7 @@ import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from tt_viz.depth_stage import CONTACT_THRESHOLD_MM, GeometrySettings
 from tt_viz.io.errors import InputError
 from tt_viz.pipeline import Settings
 
@@ -44,10 +45,15 @@ class BatchOptions:
     task_frames: tuple[str, ...] | None = None
     scale: bool | None = None
     select: bool = True
+    depth_scale: float = 1.0
+    contact_threshold: float = CONTACT_THRESHOLD_MM
 
     def settings(self) -> Settings:
         return Settings(
-            test_frames=self.test_frames, n_clusters=self.n_clusters, horizons=self.horizons
+            test_frames=self.test_frames,
+            n_clusters=self.n_clusters,
+            horizons=self.horizons,
+            geometry=GeometrySettings(contact_threshold=self.contact_threshold),
         )
 
     def prepare_fingerprint(self) -> dict[str, object]:
@@ -59,6 +65,12 @@ class BatchOptions:
             "n_clusters": s.n_clusters,
             "min_region_points": s.min_region_points,
             "process_noise_px2": s.process_noise_px2,
+            "depth_scale": self.depth_scale,
+            "geometry": [
+                s.geometry.contact_threshold,
+                s.geometry.cloud_points,
+                s.geometry.cloud_stride,
+            ],
         }
 
     def model_fingerprint(self) -> dict[str, object]:

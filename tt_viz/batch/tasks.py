@@ -23,6 +23,7 @@ from tt_viz.batch.outputs import (
 )
 from tt_viz.batch.sources import BatchOptions, SessionSpec
 from tt_viz.batch.video import FramesTee
+from tt_viz.depth_stage import predict_contact, session_geometry
 from tt_viz.interaction import Demonstration, ToolTissueModel
 from tt_viz.io.errors import InputError
 from tt_viz.io.session import Session, load_session
@@ -41,6 +42,7 @@ from tt_viz.pipeline import (
 )
 from tt_viz.runner import model_and_selection, write_run_outputs
 from tt_viz.selection import SelectionResult
+from tt_viz.session3d import Session3D
 
 BAD_INPUT = (InputError, ValueError)
 
@@ -64,6 +66,7 @@ class Prepared:
     computed: bool
     warnings: tuple[str, ...] = ()
     video: bytes | None = None
+    geometry: Session3D | None = None
 
 
 @dataclass(frozen=True)
@@ -90,7 +93,7 @@ class Recorded:
 
 def open_session(spec: SessionSpec, options: BatchOptions) -> Session:
     """The session folder, validated as ``tt-viz run`` validates it."""
-    s = load_session(spec.path, video=spec.video, crop=spec.crop)
+    s = load_session(spec.path, video=spec.video, crop=spec.crop, depth_scale=options.depth_scale)
     t = options.test_frames
     if t is not None and not spec.held_out and t >= s.n_frames:
         raise InputError(
@@ -138,8 +141,8 @@ def prepare_task(
     disk); read from ``prepared.pkl`` when it was made under ``key`` (unless ``force``)."""
     cache = session_dir(out, spec.name) / "prepared.pkl"
     hit = None if force else load_cached(cache, key)
-    if isinstance(hit, tuple) and len(hit) == 2:  # (prepared session, encoded video)
-        return Prepared(hit[0], key, False, video=hit[1])
+    if isinstance(hit, tuple) and len(hit) == 3:  # (prepared session, video, 3D)
+        return Prepared(hit[0], key, False, video=hit[1], geometry=hit[2])
     try:
         with warnings.catch_warnings(record=True) as caught, ThreadPoolExecutor(1) as pool:
             warnings.simplefilter("always")
@@ -157,11 +160,12 @@ def prepare_task(
                     tee.finish(ok=False)
                 raise
             encoded = None if tee is None else tee.result()
+            geometry = session_geometry(s, prepared, options.settings().geometry)
     except BAD_INPUT as err:
         return Failure(spec.name, str(err))
-    store_cached(cache, key, (prepared, encoded))
+    store_cached(cache, key, (prepared, encoded, geometry))
     noted = tuple(dict.fromkeys(str(w.message) for w in caught))
-    return Prepared(prepared, key, True, noted, encoded)
+    return Prepared(prepared, key, True, noted, encoded, geometry)
 
 
 def status(item: object) -> tuple[str | None, int | None, bool, tuple[str, ...]]:
@@ -263,9 +267,10 @@ def fit_task(
 
 
 def predict_task(
-    prepared: Prepared, fitted: Fitted, options: BatchOptions
+    prepared: Prepared, fitted: Fitted, options: BatchOptions, spec: SessionSpec | None = None
 ) -> SessionResult | Failure:
-    """The fitted model's predictions and errors for one session."""
+    """The fitted model's predictions and errors for one session (with depth, and ``spec`` to
+    read its depth maps again, the predicted contact point: ``SessionResult.geometry``)."""
     p = prepared.prepared
     if p.regions.n_regions != fitted.n_regions:
         return Failure(
@@ -274,7 +279,13 @@ def predict_task(
             f"training sessions {fitted.n_regions}",
         )
     try:
-        return predict_session(p, fitted.model, tuple(sorted(set(options.horizons))), fitted.online)
+        result = predict_session(
+            p, fitted.model, tuple(sorted(set(options.horizons))), fitted.online
+        )
+        if prepared.geometry is None or spec is None:
+            return result
+        s = _session_input(spec, options, open_session(spec, options))
+        return predict_contact(s, result, prepared.geometry)
     except BAD_INPUT as err:
         return Failure(p.name, str(err))
 

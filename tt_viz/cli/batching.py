@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from tt_viz.cli.options import Echo, fail_on_input, main, model_options
+from tt_viz.cli.options import Echo, depth_options, fail_on_input, main, model_options
 from tt_viz.io.errors import InputError
 
 
@@ -22,6 +22,7 @@ from tt_viz.io.errors import InputError
 @click.option("--scheduler", metavar="ADDRESS", help="A running cluster (tcp://HOST:PORT).")
 @click.option("--force", is_flag=True, help="Redo sessions whose outputs are current.")
 @model_options
+@depth_options
 def batch(sources, tests, out, workers, scheduler, force, quiet, task_frames_old, **options):
     """Many sessions on Dask: SOURCE is a session folder, a folder of them or a manifest."""
     from tt_viz.batch.command import batch_command

@@ -45,6 +45,8 @@ def record_session(
             session, result.tracks, result.regions, result.gaussians, result.tissue_frames
         )
         obs.tool_ready(session, result.demonstration)
+        if result.geometry is not None:
+            obs.geometry_ready(session, result.geometry)
         obs.model_fitted(model, ())
         obs.prediction_ready(result)
         obs.run_finished(RunResult((result,), model, metrics, selection))
