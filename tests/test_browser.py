@@ -1,7 +1,7 @@
 """The web viewer in a real browser: a demo recording served on loopback, opened in Debian's
 headless Chromium through Playwright: its frame view is drawn, it opens paused on the held-out
-session's first test frame, choosing another session's tab moves every view, and the legend is
-there, the same in every tab.
+session's first test frame, choosing another session's tab moves every view, the legend is
+there, the same in every tab, and the video follows the time cursor to a middle frame.
 
 Needs a Chromium (``apt-get install -y chromium``; found on PATH or named by ``$TT_VIZ_CHROMIUM``,
 see ``browser.py`` beside this file) and the ``playwright`` package (``pip install playwright``;
@@ -145,3 +145,35 @@ def test_web_viewer_draws_the_frame_view(tmp_path):
     # The saved file is what was measured.
     again = region_stats(png_to_rgb(shot.read_bytes()))
     assert again == capture.stats
+
+
+def test_the_video_follows_the_time_cursor(tmp_path):
+    # The video is an H.264 stream of keyframes: stepping the paused viewer to a middle frame
+    # shows that frame's picture (not a neighbour's), as the overlays drawn over it are.
+    rrd = tmp_path / "two.rrd"
+    sessions = _demo_recording(rrd, 2)
+    frames = list(sessions[-1].iter_frames())
+    target = len(frames) // 2
+    with (
+        serve_web(rrd, web_port=free_port(), grpc_port=free_port()) as url,
+        viewer_page(url) as page,
+    ):
+        opened, seconds, ok = wait_until(
+            page, lambda rgb: region_stats(rgb, FRAME_VIEW_BOX).rendered, timeout_s=150.0
+        )
+        assert ok, f"frame view not drawn after {seconds:.0f} s"
+        h, w = opened.shape[:2]
+        page.mouse.click(0.2 * w, 0.3 * h)  # into the frame view, so the keys go to the viewer
+        for _ in range(target):  # the arrow key steps the time cursor one frame
+            page.keyboard.press("ArrowRight")
+            time.sleep(0.3)
+        sought, seconds, ok = wait_until(
+            page,
+            lambda rgb: int(np.argmax(_similarities(rgb, frames))) == target,
+            timeout_s=60.0,
+        )
+        (tmp_path / "sought.png").write_bytes(page.screenshot())
+    sim = _similarities(sought, frames)
+    assert ok, f"frame {int(np.argmax(sim))} shown, not {target}: {np.round(sim, 2)}"
+    assert region_stats(sought, FRAME_VIEW_BOX).rendered
+    assert sim[target] > max(sim[0], sim[-1]) + 0.05, np.round(sim, 2)

@@ -318,10 +318,10 @@ def test_merged_recording_holds_both_trees_and_the_differences(runs, tmp_path):
             m = merged["entities"][f"/{s}{ep}"]
             assert (m["rows"], m["static_rows"]) == (e["rows"], e["static_rows"]), ep
     names = [f"synthetic_{i:02d}" for i in range(N_SESSIONS)]
-    for name in names:  # the video asset (static) came along for both runs
+    for name in names:  # the video stream (its static codec too) came along for both runs
         for s in SIDES:
             video = merged["entities"][f"/{s}/{paths.video(name)}"]
-            assert "AssetVideo" in video["archetypes"] and video["static_rows"] >= 1
+            assert "VideoStream" in video["archetypes"] and video["static_rows"] >= 1
     # the blueprint: each session's frame views and error plots of both runs, and the difference
     views = {(v["kind"], v["origin"]) for v in merged["views"]}
     for name in names:

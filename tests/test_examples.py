@@ -105,7 +105,7 @@ def test_real_clip_recording(tmp_path):
     summary = inspect_recording(tmp_path / "real.rrd")
     entities = summary["entities"]
     video = entities["/sessions/surgt_in_vivo/video"]
-    assert "VideoFrameReference" in video["archetypes"] and video["rows"] == 10
+    assert "VideoStream" in video["archetypes"] and video["rows"] == 10
     assert entities["/sessions/surgt_in_vivo/video/regions/auto_2"]["rows"] == 10
     # A finished tissue-only recording, not an unfinished run.
     assert summary["kind"] == "tissue" and summary["metrics"] is None

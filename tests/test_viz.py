@@ -7,7 +7,6 @@ it holds with the stage results the pipeline returned.
 
 from __future__ import annotations
 
-import io
 import json
 import shutil
 from dataclasses import dataclass
@@ -159,7 +158,7 @@ def test_entities_archetypes_and_row_counts(recorded, summary):
     for r in recorded.result.sessions:
         n = r.name
         expect = {
-            paths.video(n): ({"AssetVideo", "VideoFrameReference"}, T),
+            paths.video(n): ({"VideoStream"}, T),
             paths.landmarks(n): ({"Points2D"}, T),
             paths.trails(n): ({"LineStrips2D"}, T),
             paths.lost(n): ({"Ellipses2D"}, T),
@@ -211,24 +210,38 @@ def test_entities_archetypes_and_row_counts(recorded, summary):
 # --- values per entity -------------------------------------------------------------------------
 
 
-def test_video_is_h264_with_one_reference_per_frame(recorded):
+PSNR_DB = 27.0
+"""Decoded H.264 frames (crf 29, yuv420p) against their own frame: 28.8-33.6 dB measured on the
+demo scenes; against any other frame of the session at most 22.6 dB."""
+
+
+def _psnr(a: np.ndarray, b: np.ndarray) -> float:
+    mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
+    return float(10 * np.log10(255.0**2 / mse))
+
+
+def test_video_is_an_h264_stream_one_keyframe_sample_per_frame(recorded):
+    import rerun as rr
+
     for s in recorded.sessions:
         static = read_columns(recorded.path, paths.video(s.name), static=True)
-        blob = bytes(static["AssetVideo:blob"][0][0])
-        assert static["AssetVideo:media_type"][0] == ["video/mp4"]
-        with av.open(io.BytesIO(blob)) as container:
-            stream = container.streams.video[0]
-            assert stream.codec_context.name == "h264"
-            assert (stream.width, stream.height) == (640, 512)
-            frames = list(container.decode(stream))
-        assert len(frames) == N_FRAMES
-        assert all(f.format.name == "yuv420p" for f in frames)
-        assert PictureType.B not in {PictureType(f.pict_type) for f in frames}
+        assert static["VideoStream:codec"] == [[int(rr.VideoCodec.H264.value)]]
         rows = read_columns(recorded.path, paths.video(s.name))
         assert rows["frame"] == list(range(N_FRAMES))
-        ts = np.array([r[0] for r in rows["VideoFrameReference:timestamp"]])
-        np.testing.assert_array_equal(ts, np.round(np.arange(N_FRAMES) / s.fps * 1e9))
         assert rows["t"] == t_permille(np.arange(N_FRAMES), N_FRAMES).tolist()
+        assert rows["VideoStream:is_keyframe"] == [[True]] * N_FRAMES
+        originals = list(s.iter_frames())
+        for k, sample in enumerate(rows["VideoStream:sample"]):
+            # each sample decodes alone (a keyframe) to exactly one frame: frame k
+            decoder = av.CodecContext.create("h264", "r")
+            (frame,) = decoder.decode(av.Packet(bytes(sample[0]))) + decoder.decode(None)
+            assert frame.format.name == "yuv420p" and frame.key_frame
+            assert PictureType(frame.pict_type) == PictureType.I
+            rgb = frame.to_ndarray(format="rgb24")
+            assert rgb.shape == (512, 640, 3)
+            psnr = [_psnr(rgb, o) for o in originals]
+            assert psnr[k] > PSNR_DB, (s.name, k, psnr[k])
+            assert max(psnr[:k] + psnr[k + 1 :]) < PSNR_DB, (s.name, k)
 
 
 def test_landmarks_positions_classes_visibility(recorded):
@@ -505,8 +518,9 @@ def test_jpeg_fallback_when_h264_fails(recorded, tmp_path, monkeypatch):
 
     def broken(*args, **kwargs):
         raise video.EncodingError("no encoder here")
+        yield  # a generator, as h264_samples is: it fails on the first sample
 
-    monkeypatch.setattr(log_video, "encode_h264", broken)
+    monkeypatch.setattr(log_video, "h264_samples", broken)
     path = tmp_path / "jpeg.rrd"
     obs = open_recording(save=path)
     obs.session_started(_tiny_session("tiny one", recorded.sessions[0].annotation))
@@ -515,7 +529,8 @@ def test_jpeg_fallback_when_h264_fails(recorded, tmp_path, monkeypatch):
     assert rows["frame"] == list(range(5))
     assert all(m == ["image/jpeg"] for m in rows["EncodedImage:media_type"])
     assert bytes(rows["EncodedImage:blob"][0][0])[:2] == b"\xff\xd8"  # JPEG start marker
-    assert "/sessions/tiny\\ one/video" in inspect_recording(path)["entities"]
+    video_entity = inspect_recording(path)["entities"]["/sessions/tiny\\ one/video"]
+    assert video_entity["archetypes"] == ["EncodedImage"]  # no VideoStream codec either
 
 
 def test_several_recordings_and_files_at_once(recorded, tmp_path):
@@ -545,11 +560,16 @@ def test_several_recordings_and_files_at_once(recorded, tmp_path):
 
 
 def test_odd_frame_sizes_are_cropped_to_even(tmp_path):
-    from tt_viz.viz.video import encode_h264
+    from tt_viz.viz.video import encode_h264, h264_samples
 
     frames = [np.full((47, 63, 3), 100 + k, dtype=np.uint8) for k in range(4)]
     enc = encode_h264(iter(frames), fps=10.0)
     assert (enc.width, enc.height, enc.n_frames) == (62, 46, 4)
+    samples = list(h264_samples(iter(frames), fps=10.0))
+    assert [s.frame for s in samples] == [0, 1, 2, 3]
+    decoder = av.CodecContext.create("h264", "r")
+    (frame,) = decoder.decode(av.Packet(samples[2].data)) + decoder.decode(None)
+    assert (frame.width, frame.height) == (62, 46)
 
 
 def test_observer_without_sinks_sends_blueprint_at_the_end(recorded, tmp_path):

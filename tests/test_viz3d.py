@@ -107,10 +107,7 @@ def test_camera_space_only_for_sessions_with_depth(recorded, summary):
     assert not any(e.startswith("/" + paths.camera_space(plain)) for e in ents)
     assert not any(e.startswith("/" + paths.contact_plots(plain)) for e in ents)
     assert "Pinhole" not in ents["/" + paths.video(plain)]["archetypes"]
-    assert set(ents["/" + paths.video(plain)]["archetypes"]) == {
-        "AssetVideo",
-        "VideoFrameReference",
-    }
+    assert set(ents["/" + paths.video(plain)]["archetypes"]) == {"VideoStream"}
 
 
 @pytest.mark.slow

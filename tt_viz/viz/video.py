@@ -1,7 +1,10 @@
-"""Video frames for a recording: H.264 in an MP4 (PyAV), JPEG frames as the fallback.
+"""Video frames for a recording: H.264 samples (PyAV), JPEG frames as the fallback.
 
-Frames are consumed one at a time from an iterator, so a session's raw frames are never all in
-memory; only the compressed stream is.
+Frames are consumed one at a time from an iterator and :func:`h264_samples` yields each frame's
+compressed sample as soon as the encoder gives it, so neither a session's raw frames nor its
+whole compressed stream need be in memory. :func:`encode_h264` muxes a whole session into an
+in-memory MP4 instead (a file to cache or to measure seeking on); :func:`mp4_samples` turns such
+an MP4 back into samples.
 """
 
 from __future__ import annotations
@@ -68,6 +71,127 @@ def _check_frame(rgb: NDArray, k: int) -> NDArray[np.uint8]:
     return a
 
 
+@dataclass(frozen=True)
+class VideoSample:
+    """One frame's H.264 access unit, Annex B (start codes; a keyframe carries its SPS and PPS).
+
+    Attributes
+    ----------
+    frame : the frame number k (0-based), also its presentation order.
+    data : the sample's bytes.
+    keyframe : True for an IDR frame (decodable with no earlier sample).
+    """
+
+    frame: int
+    data: bytes
+    keyframe: bool
+
+
+def _x264_options(fps: float, crf: int, keyframe_s: float | None, tune: str | None) -> dict:
+    options = {"crf": str(crf), "preset": "veryfast", "bf": "0"}
+    if keyframe_s is not None:
+        options["g"] = str(max(1, round(fps * keyframe_s)))
+    if tune:
+        options["tune"] = tune
+    return options
+
+
+def h264_samples(
+    frames: Iterable[NDArray[np.uint8]],
+    fps: float = 25.0,
+    *,
+    crf: int = CRF,
+    keyframe_s: float | None = KEYFRAME_S,
+    tune: str | None = TUNE,
+) -> Iterator[VideoSample]:
+    """Encode RGB frames (H, W, 3) uint8 to H.264 Annex B samples, yielding each as it is made.
+
+    The encoder (x264 through PyAV's codec context, no container) gets the settings of
+    :func:`encode_h264`; frames of odd size lose their last row / column (:func:`even_crop`).
+    Without B-frames the encoder gives the samples in frame order, one per frame; with these
+    settings each comes out at most one input frame later (measured), so a consumer that sends
+    them on holds a bounded number of frames whatever the video's length.
+
+    Raises
+    ------
+    EncodingError
+        If PyAV or an H.264 encoder is missing, or encoding fails (possibly after some samples
+        were yielded).
+    ValueError
+        If a frame has the wrong shape or dtype, or frames differ in size.
+    """
+    try:
+        import av
+    except ImportError as err:  # pragma: no cover - av is a declared dependency
+        raise EncodingError(f"PyAV is not installed ({err})") from None
+    rate = Fraction(fps).limit_denominator(1001)
+    codec = None
+    size: tuple[int, int] | None = None
+    n = 0
+
+    def packets(frame: object) -> Iterator[VideoSample]:
+        nonlocal n
+        try:
+            out = codec.encode(frame)  # type: ignore[union-attr]
+        except Exception as err:  # av raises its own error types (FFmpegError, ...)
+            raise EncodingError(f"H.264 encoding failed at frame {n}: {err}") from err
+        for p in out:
+            yield VideoSample(frame=n, data=bytes(p), keyframe=bool(p.is_keyframe))
+            n += 1
+
+    for k, frame in enumerate(frames):
+        rgb = even_crop(_check_frame(frame, k))
+        if codec is None:
+            size = (rgb.shape[1], rgb.shape[0])
+            try:
+                codec = av.CodecContext.create("libx264", "w")
+                codec.width, codec.height = size
+                codec.pix_fmt = "yuv420p"
+                codec.time_base = 1 / rate
+                codec.framerate = rate
+                codec.max_b_frames = 0
+                codec.options = _x264_options(fps, crf, keyframe_s, tune)
+                codec.open()
+            except Exception as err:
+                raise EncodingError(f"H.264 encoding failed: {err}") from err
+        elif (rgb.shape[1], rgb.shape[0]) != size:
+            raise ValueError(f"frame {k} has size {rgb.shape[1::-1]}, frame 0 had {size}")
+        vf = av.VideoFrame.from_ndarray(rgb, format="rgb24")
+        vf.pts = k
+        yield from packets(vf)
+    if codec is None:
+        raise EncodingError("no frames to encode")
+    yield from packets(None)
+
+
+def mp4_samples(data: bytes) -> Iterator[VideoSample]:
+    """The H.264 samples of an MP4 (:func:`encode_h264`) in Annex B, one per frame in
+    presentation order (the file has no B-frames, so that is its storage order).
+
+    Raises
+    ------
+    EncodingError
+        If ``data`` is not an MP4 with an H.264 stream.
+    """
+    import av
+
+    try:
+        with av.open(io.BytesIO(data)) as container:
+            stream = container.streams.video[0]
+            if stream.codec_context.name != "h264":
+                raise EncodingError(f"the video is {stream.codec_context.name}, not H.264")
+            bsf = av.BitStreamFilterContext("h264_mp4toannexb", stream)
+            n = 0
+            for packet in container.demux(stream):
+                for p in bsf.filter(packet if packet.size else None):
+                    yield VideoSample(frame=n, data=bytes(p), keyframe=bool(p.is_keyframe))
+                    n += 1
+    except EncodingError:
+        raise
+    except Exception as err:
+        raise EncodingError(f"the MP4 could not be read: {err}") from err
+
+
 def encode_h264(
     frames: Iterable[NDArray[np.uint8]],
     fps: float = 25.0,
@@ -116,12 +240,7 @@ def encode_h264(
                     stream.width, stream.height = size
                     stream.pix_fmt = "yuv420p"
                     stream.codec_context.max_b_frames = 0
-                    options = {"crf": str(crf), "preset": "veryfast", "bf": "0"}
-                    if keyframe_s is not None:
-                        options["g"] = str(max(1, round(fps * keyframe_s)))
-                    if tune:
-                        options["tune"] = tune
-                    stream.options = options
+                    stream.options = _x264_options(fps, crf, keyframe_s, tune)
                 elif (rgb.shape[1], rgb.shape[0]) != size:
                     raise ValueError(f"frame {k} has size {rgb.shape[1::-1]}, frame 0 had {size}")
                 for packet in stream.encode(av.VideoFrame.from_ndarray(rgb, format="rgb24")):

@@ -1,0 +1,184 @@
+"""The session video as an H.264 ``VideoStream``: samples sent in batches while the encoder
+runs (memory bounded whatever the length), one per frame, each a keyframe that decodes alone to
+its frame; the ``t`` timeline with repeated values; an encoder failing midway; an MP4 (tt-viz
+batch's cached encoding) logged as the same stream.
+"""
+
+from __future__ import annotations
+
+import logging
+import weakref
+from pathlib import Path
+
+import av
+import numpy as np
+import rerun as rr
+
+from tt_viz.viz import paths
+from tt_viz.viz.columns import t_permille
+from tt_viz.viz.inspect import read_columns
+from tt_viz.viz.log_video import log_h264, log_h264_samples
+from tt_viz.viz.video import EncodingError, VideoSample, encode_h264, h264_samples
+from tt_viz.viz.writer import Writer
+
+ENTITY = paths.video("s")
+SIZE = (96, 64)
+
+
+def _frame(k: int) -> np.ndarray:
+    """A smooth test picture whose content moves with ``k`` (H, W, 3) uint8."""
+    y, x = np.mgrid[: SIZE[1], : SIZE[0]].astype(np.float64)
+    a = 127 + 100 * np.sin((x + 3 * k) / 9.0) * np.cos((y - 2 * k) / 7.0)
+    return np.stack([a, 0.6 * a + 40, 255 - a], axis=-1).astype(np.uint8)
+
+
+def _decode(sample: bytes) -> np.ndarray:
+    """One sample decoded with a fresh decoder (so it must be a keyframe): RGB (H, W, 3)."""
+    decoder = av.CodecContext.create("h264", "r")
+    (frame,) = decoder.decode(av.Packet(sample)) + decoder.decode(None)
+    return frame.to_ndarray(format="rgb24")
+
+
+def _psnr(a: np.ndarray, b: np.ndarray) -> float:
+    mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
+    return float(10 * np.log10(255.0**2 / mse))
+
+
+class _Spy:
+    """A recording stream that notes, at each ``send_columns``, how many frames the source
+    had produced, and forwards everything to a real stream."""
+
+    def __init__(self, rec: rr.RecordingStream, produced: list[int]) -> None:
+        self.rec, self.produced, self.sends = rec, produced, []
+
+    def log(self, *args, **kwargs) -> None:
+        self.rec.log(*args, **kwargs)
+
+    def send_columns(self, entity, indexes, columns) -> None:
+        frames = indexes[0].times
+        self.sends.append((self.produced[0], len(frames)))
+        self.rec.send_columns(entity, indexes=indexes, columns=columns)
+
+
+def _recording(path: Path) -> rr.RecordingStream:
+    rec = rr.RecordingStream(application_id="tt-viz-test", recording_id=path.stem)
+    rec.save(path)
+    return rec
+
+
+PSNR_DB = 26.0
+"""These pictures decode at 28.7-30.9 dB against their own frame (measured, crf 29, yuv420p);
+against the frame before or after at most 22.1."""
+
+
+def test_samples_are_sent_in_batches_while_the_frames_are_encoded(tmp_path):
+    n, batch = 40, 8
+    produced, alive, most_alive = [0], [0], [0]
+
+    def frames():
+        for k in range(n):
+            f = _frame(k)
+            alive[0] += 1
+            most_alive[0] = max(most_alive[0], alive[0])
+            weakref.finalize(f, lambda: alive.__setitem__(0, alive[0] - 1))
+            produced[0] += 1
+            yield f
+            del f
+
+    path = tmp_path / "v.rrd"
+    rec = _recording(path)
+    spy = _Spy(rec, produced)
+    sent = log_h264_samples(Writer(spy), ENTITY, h264_samples(frames()), n, batch=batch)
+    rec.flush()
+    rec.disconnect()
+    # One call per batch, each sent after at most its own frames and one more were made: the
+    # first went out with 9 of the 40 frames made, and raw frames never pile up.
+    assert [rows for _, rows in spy.sends] == [batch] * (n // batch)
+    for i, (made, _) in enumerate(spy.sends):
+        assert made <= batch * (i + 1) + 1, spy.sends
+    assert spy.sends[0][0] < n
+    assert most_alive[0] <= 2
+    rows = read_columns(path, ENTITY)
+    assert rows["frame"] == list(range(n))
+    assert rows["t"] == t_permille(np.arange(n), n).tolist()
+    assert rows["VideoStream:is_keyframe"] == [[True]] * n
+    assert sent == sum(len(bytes(s[0])) for s in rows["VideoStream:sample"])
+    static = read_columns(path, ENTITY, static=True)
+    assert static["VideoStream:codec"] == [[int(rr.VideoCodec.H264.value)]]
+    for k, s in enumerate(rows["VideoStream:sample"]):
+        rgb = _decode(bytes(s[0]))
+        assert _psnr(rgb, _frame(k)) > PSNR_DB, k
+        for other in (k - 1, k + 1):
+            if 0 <= other < n:
+                assert _psnr(rgb, _frame(other)) < PSNR_DB, (k, other)
+
+
+def test_every_sample_is_an_annex_b_keyframe_with_its_parameter_sets():
+    samples = list(h264_samples(_frame(k) for k in range(6)))
+    assert [s.frame for s in samples] == list(range(6))
+    for s in samples:
+        assert s.keyframe and s.data[:4] == b"\x00\x00\x00\x01"
+        nal_types = {
+            s.data[i + 3] & 0x1F for i in range(len(s.data) - 3) if s.data[i : i + 3] == b"\0\0\1"
+        }
+        assert {7, 8, 5} <= nal_types  # SPS, PPS, IDR slice: each decodes with no other
+
+
+def test_t_timeline_gets_the_last_frame_of_each_repeated_value(tmp_path):
+    # 1,500 frames: normalised time in per-mille repeats values; a sample's time is its
+    # presentation time, so each t value gets one sample, the frame the other entities'
+    # latest rows at that t show (the last), and the frame timeline gets every frame.
+    n = 1500
+    samples = (VideoSample(k, k.to_bytes(2, "big"), True) for k in range(n))
+    path = tmp_path / "t.rrd"
+    rec = _recording(path)
+    log_h264_samples(Writer(rec), ENTITY, samples, n, batch=64)
+    rec.flush()
+    rec.disconnect()
+    rows = read_columns(path, ENTITY)
+    assert rows["frame"] == list(range(n))
+    t_all = t_permille(np.arange(n), n)
+    with_t = [(f, t) for f, t in zip(rows["frame"], rows["t"], strict=True) if t is not None]
+    assert [t for _, t in with_t] == list(range(1001))
+    for f, t in with_t:
+        assert f == int(np.flatnonzero(t_all == t)[-1])
+    assert [int.from_bytes(bytes(s[0]), "big") for s in rows["VideoStream:sample"]] == list(
+        range(n)
+    )
+
+
+def test_an_encoder_failing_midway_ends_the_video_there(tmp_path, caplog):
+    def samples():
+        for k in range(5):
+            yield VideoSample(k, b"\0\0\0\1" + bytes([k]), True)
+        raise EncodingError("H.264 encoding failed at frame 5: out of luck")
+
+    path = tmp_path / "f.rrd"
+    rec = _recording(path)
+    with caplog.at_level(logging.WARNING):
+        sent = log_h264_samples(Writer(rec), ENTITY, samples(), 10, batch=2)
+    rec.flush()
+    rec.disconnect()
+    assert sent == 5 * 5 - 5  # the last, unsent batch (frame 4) is not counted
+    assert read_columns(path, ENTITY)["frame"] == [0, 1, 2, 3]
+    assert "frame 5" in caplog.text and "the video stops there" in caplog.text
+
+
+def test_an_mp4_is_logged_as_the_same_stream(tmp_path):
+    n = 12
+    mp4 = encode_h264((_frame(k) for k in range(n)), fps=10.0).data
+    path = tmp_path / "m.rrd"
+    rec = _recording(path)
+    sent = log_h264(Writer(rec), ENTITY, mp4)
+    rec.flush()
+    rec.disconnect()
+    rows = read_columns(path, ENTITY)
+    assert rows["frame"] == list(range(n))
+    assert rows["VideoStream:is_keyframe"] == [[True]] * n
+    direct = list(h264_samples((_frame(k) for k in range(n)), fps=10.0))
+    assert abs(sent - sum(len(s.data) for s in direct)) < 0.01 * sent
+    for k, s in enumerate(rows["VideoStream:sample"]):
+        assert bytes(s[0])[:4] == b"\x00\x00\x00\x01"  # Annex B, not the MP4's lengths
+        rgb = _decode(bytes(s[0]))
+        np.testing.assert_array_equal(rgb, _decode(direct[k].data))
+        assert _psnr(rgb, _frame(k)) > PSNR_DB
