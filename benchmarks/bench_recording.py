@@ -9,8 +9,9 @@
    once with one ``rr.log`` per frame and entity, side by side. Reported: the whole observer
    (drawing geometry included, identical in both) and the sending alone (the same prepared
    columns sent both ways), best of ``--repeat`` runs. Target: send_columns at least 20x faster.
-3. The full recording with the video as H.264 (PyAV) is written and its size per session
-   reported (target: at most 3 MB per 156-frame session), beside JPEG frames for comparison.
+3. The full recording with the video as an H.264 ``VideoStream`` (PyAV, one keyframe sample
+   per frame, sent in batches while encoding) is written and its size per session reported
+   (target: at most 3 MB per 156-frame session), beside JPEG frames for comparison.
 
     .venv/bin/python benchmarks/bench_recording.py --seek [--frames 156]
 
@@ -401,10 +402,11 @@ def main() -> None:
         size = full.stat().st_size
         video = sum(obs.video_bytes.values())
         print(
-            f"full recording with H.264 video (PyAV, crf {CRF}, tune {TUNE}, yuv420p, "
-            "no B-frames, every frame a keyframe)"
+            f"full recording with an H.264 VideoStream (PyAV, crf {CRF}, tune {TUNE}, yuv420p, "
+            "no B-frames, every frame a keyframe sample)"
         )
         print(f"  written in {t_video:.1f} s (encoding included), {summary['chunks']} chunks")
+        print(f"  the video alone: {t_video - t_cols:.1f} s more than without it")
         print(f"  total {size / 1e6:.2f} MB = {size / 1e6 / n_s:.2f} MB per {n_f}-frame session")
         print(f"  of which video {video / 1e6 / n_s:.2f} MB per session")
         raw = 640 * 512 * 3 * n_f

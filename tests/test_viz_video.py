@@ -1,7 +1,8 @@
 """The session video as an H.264 ``VideoStream``: samples sent in batches while the encoder
 runs (memory bounded whatever the length), one per frame, each a keyframe that decodes alone to
 its frame; the ``t`` timeline with repeated values; an encoder failing midway; an MP4 (tt-viz
-batch's cached encoding) logged as the same stream.
+batch's cached encoding) logged as the same stream; and the other per-frame columns, sent in
+slices for the same reason.
 """
 
 from __future__ import annotations
@@ -182,3 +183,27 @@ def test_an_mp4_is_logged_as_the_same_stream(tmp_path):
         rgb = _decode(bytes(s[0]))
         np.testing.assert_array_equal(rgb, _decode(direct[k].data))
         assert _psnr(rgb, _frame(k)) > PSNR_DB
+
+
+def test_long_per_frame_columns_are_sent_in_slices(tmp_path, monkeypatch):
+    # Not only the video: every entity's rows go out SEND_ROWS at a time, instances and all.
+    from tt_viz.viz import columns
+
+    n = 600
+    lengths = np.arange(n) % 4  # 0..3 points a row
+    xy = np.arange(2 * lengths.sum(), dtype=np.float64).reshape(-1, 2)
+    cols = columns.Columns.of(
+        "pts", rr.Points2D, {"positions": xy}, np.arange(n), n, lengths=lengths
+    )
+    path = tmp_path / "c.rrd"
+    rec = _recording(path)
+    spy = _Spy(rec, [0])
+    columns.send(spy, cols)
+    rec.flush()
+    rec.disconnect()
+    assert [rows for _, rows in spy.sends] == [256, 256, 88]
+    rows = read_columns(path, "pts")
+    assert rows["frame"] == list(range(n))
+    assert [len(p or []) for p in rows["Points2D:positions"]] == lengths.tolist()
+    back = [q for p in rows["Points2D:positions"] if p for q in p]
+    np.testing.assert_array_equal(np.asarray(back), xy)

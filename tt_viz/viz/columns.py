@@ -80,17 +80,30 @@ class Columns:
         return len(self.frames)
 
 
+SEND_ROWS = 256
+"""Rows per ``send_columns`` call: a long session's rows go out in slices, so the copies made to
+send them stay bounded (one call for all rows made the run's memory grow with its length)."""
+
+
 def send(rec: rr.RecordingStream, cols: Columns) -> None:
-    """All rows in one ``send_columns`` call."""
-    if cols.n_rows == 0:
-        return
-    batches: list[Any] = []
-    for archetype, fields in cols.parts:
-        batch = archetype.columns(**fields)
-        if cols.lengths is not None:
-            batch = batch.partition(np.asarray(cols.lengths, dtype=np.int64))
-        batches.extend(batch)
-    rec.send_columns(cols.entity, indexes=time_indexes(cols.frames, cols.n_frames), columns=batches)
+    """The rows in ``send_columns`` calls of at most :data:`SEND_ROWS` rows each."""
+    ends = None if cols.lengths is None else np.cumsum(cols.lengths)
+    for r0 in range(0, cols.n_rows, SEND_ROWS):
+        r1 = min(r0 + SEND_ROWS, cols.n_rows)
+        if ends is None:
+            cut, lengths = slice(r0, r1), None
+        else:
+            cut = slice(int(ends[r0 - 1]) if r0 else 0, int(ends[r1 - 1]))
+            lengths = np.asarray(cols.lengths[r0:r1], dtype=np.int64)
+        batches: list[Any] = []
+        for archetype, fields in cols.parts:
+            batch = archetype.columns(**{name: v[cut] for name, v in fields.items()})
+            if lengths is not None:
+                batch = batch.partition(lengths)
+            batches.extend(batch)
+        rec.send_columns(
+            cols.entity, indexes=time_indexes(cols.frames[r0:r1], cols.n_frames), columns=batches
+        )
 
 
 def log_rows(rec: rr.RecordingStream, cols: Columns) -> None:
