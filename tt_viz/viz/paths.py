@@ -7,7 +7,7 @@ The tree (``<s>`` a session, ``<r>`` a region, ``<q>`` a quantity, ``<kind>`` a 
     run/sessions/<s>                                 text: the session's split, what it has and
                                                      what it lacks (no tool, no model)
     sessions/<s>                                     3D root = the image plane (x right, y down)
-    sessions/<s>/video                               H.264 asset + one frame reference per frame
+    sessions/<s>/video                               H.264 VideoStream, one sample per frame
     sessions/<s>/video/landmarks                     tracked landmarks, coloured by confidence
                                                      (class = region / tool part; hidden ones
                                                      transparent)
