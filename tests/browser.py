@@ -170,45 +170,26 @@ def capture_viewer(
     FileNotFoundError
         If no Chromium binary is given or found.
     """
-    from playwright.sync_api import sync_playwright
-
-    chromium = chromium or find_chromium()
-    if chromium is None:
-        raise FileNotFoundError(
-            f"no Chromium found: set {CHROMIUM_ENV} or put one of {CHROMIUM_NAMES} on PATH"
-        )
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     history: list[tuple[float, ViewStats]] = []
-    with tempfile.TemporaryDirectory(prefix="tt-viz-chromium-") as profile, sync_playwright() as p:
-        ctx = p.chromium.launch_persistent_context(
-            profile,
-            executable_path=chromium,
-            headless=True,
-            args=chromium_args(),
-            viewport={"width": viewport[0], "height": viewport[1]},
-        )
-        try:
-            page = ctx.new_page()
-            t0 = time.monotonic()
-            page.goto(url, wait_until="load")
-            first_png = page.screenshot()
-            first = region_stats(png_to_rgb(first_png))
-            stats = first
-            while time.monotonic() - t0 < timeout_s:
-                time.sleep(poll_s)
-                stats = region_stats(png_to_rgb(page.screenshot()))
-                history.append((time.monotonic() - t0, stats))
-                if stats.rendered:
-                    break
-            seconds = time.monotonic() - t0
+    t0 = time.monotonic()
+    with viewer_page(url, viewport=viewport, chromium=chromium) as page:
+        first_png = page.screenshot()
+        first = region_stats(png_to_rgb(first_png))
+        stats = first
+        while time.monotonic() - t0 < timeout_s:
+            time.sleep(poll_s)
+            stats = region_stats(png_to_rgb(page.screenshot()))
+            history.append((time.monotonic() - t0, stats))
             if stats.rendered:
-                time.sleep(settle_s)
-            png = page.screenshot()
-            stats = region_stats(png_to_rgb(png))
-            out.write_bytes(png)
-        finally:
-            ctx.close()
+                break
+        seconds = time.monotonic() - t0
+        if stats.rendered:
+            time.sleep(settle_s)
+        png = page.screenshot()
+        stats = region_stats(png_to_rgb(png))
+        out.write_bytes(png)
     return Capture(out, stats, first, first_png, seconds, history)
 
 

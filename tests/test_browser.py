@@ -79,6 +79,15 @@ def _similarities(rgb, firsts) -> list[float]:
     return [frame_similarity(rgb, f, box) for f in firsts]
 
 
+def _frame_view_drawn(page):
+    """The page's screenshot once the frame view is drawn (waited for in real time)."""
+    opened, seconds, ok = wait_until(
+        page, lambda rgb: region_stats(rgb, FRAME_VIEW_BOX).rendered, timeout_s=150.0
+    )
+    assert ok, f"frame view not drawn after {seconds:.0f} s"
+    return opened
+
+
 def test_viewer_opens_on_the_held_out_session_and_tabs_move_every_view(tmp_path):
     rrd = tmp_path / "three.rrd"
     sessions = _demo_recording(rrd, 3)
@@ -88,10 +97,7 @@ def test_viewer_opens_on_the_held_out_session_and_tabs_move_every_view(tmp_path)
         serve_web(rrd, web_port=free_port(), grpc_port=free_port()) as url,
         viewer_page(url) as page,
     ):
-        opened, seconds, ok = wait_until(
-            page, lambda rgb: region_stats(rgb, FRAME_VIEW_BOX).rendered, timeout_s=150.0
-        )
-        assert ok, f"frame view not drawn after {seconds:.0f} s"
+        opened = _frame_view_drawn(page)
         time.sleep(5.0)
         opened = screenshot(page)
         (tmp_path / "opened.png").write_bytes(page.screenshot())
@@ -158,16 +164,13 @@ def test_the_video_follows_the_time_cursor(tmp_path):
         serve_web(rrd, web_port=free_port(), grpc_port=free_port()) as url,
         viewer_page(url) as page,
     ):
-        opened, seconds, ok = wait_until(
-            page, lambda rgb: region_stats(rgb, FRAME_VIEW_BOX).rendered, timeout_s=150.0
-        )
-        assert ok, f"frame view not drawn after {seconds:.0f} s"
+        opened = _frame_view_drawn(page)
         h, w = opened.shape[:2]
         page.mouse.click(0.2 * w, 0.3 * h)  # into the frame view, so the keys go to the viewer
         for _ in range(target):  # the arrow key steps the time cursor one frame
             page.keyboard.press("ArrowRight")
             time.sleep(0.3)
-        sought, seconds, ok = wait_until(
+        sought, _, ok = wait_until(
             page,
             lambda rgb: int(np.argmax(_similarities(rgb, frames))) == target,
             timeout_s=60.0,

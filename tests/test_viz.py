@@ -16,6 +16,7 @@ import av
 import numpy as np
 import pytest
 from av.video.frame import PictureType
+from blueprint_views import views as _views
 from scipy.spatial.transform import Rotation
 
 from tt_viz.interaction import ToolTissueModel
@@ -593,18 +594,6 @@ def test_blueprint_for_one_and_several_sessions():
     assert isinstance(make_blueprint(["a", "b c"], frame_kinds=("tissue",)), rrb.Blueprint)
     with pytest.raises(ValueError, match="at least one"):
         make_blueprint([])
-
-
-def _views(container) -> list[tuple[str, str, tuple[str, ...]]]:
-    """(kind, origin, contents) of every view under a blueprint container, in order."""
-    out = []
-    for c in container.contents:
-        if hasattr(c, "class_identifier"):
-            contents = (c.contents,) if isinstance(c.contents, str) else tuple(c.contents)
-            out.append((c.class_identifier, str(c.origin), contents))
-        else:
-            out += _views(c)
-    return out
 
 
 def test_blueprint_one_tab_per_session_the_held_out_first_and_active(recorded):

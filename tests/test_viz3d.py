@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rerun as rr
+from blueprint_views import views as _views
 from scene3d import CONTACT_MM, GeometryObserver, exact_session3d, tool_points
 from scipy.spatial.transform import Rotation
 
@@ -120,21 +121,10 @@ def test_blueprint_has_the_camera_space_view_only_with_depth(recorded, summary):
         assert (("TimeSeries", paths.contact_plots(name)) in views) == has_depth
 
 
-def _view_list(container) -> list[tuple[str, str, tuple[str, ...]]]:
-    out = []
-    for c in container.contents:
-        if hasattr(c, "class_identifier"):
-            contents = (c.contents,) if isinstance(c.contents, str) else tuple(c.contents)
-            out.append((c.class_identifier, str(c.origin), contents))
-        else:
-            out += _view_list(c)
-    return out
-
-
 def test_blueprint_without_depth_is_unchanged_and_with_depth_adds_two_views():
-    plain = _view_list(make_blueprint([SessionLayout("s")]).root_container)
+    plain = _views(make_blueprint([SessionLayout("s")]).root_container)
     eye = ((30.0, -40.0, 10.0), (0.0, 0.0, 80.0))
-    deep = _view_list(make_blueprint([SessionLayout("s", space_eye=eye)]).root_container)
+    deep = _views(make_blueprint([SessionLayout("s", space_eye=eye)]).root_container)
     assert not SessionLayout("s").has_depth and SessionLayout("s", space_eye=eye).has_depth
     added = [v for v in deep if v not in plain]
     assert [v for v in deep if v in plain] == plain  # the same views in the same order
