@@ -127,6 +127,7 @@ def test_resume_skips_finished_sessions(sessions, cluster, run_out, tmp_path):
         return run_on(client, specs, opts, out, quiet=True, echo=lambda m: None, **kw)
 
     first = batch()
+    assert "key" not in first.tasks  # sessions new to ``out``: hashed by their prepare tasks
     assert first.tasks["prepare_computed"] == 4 and first.tasks["fit"] == 1
     assert first.tasks["record"] == 4
     again = batch()
@@ -207,6 +208,27 @@ def test_a_worker_killed_mid_run(sessions, cluster, run_out, tmp_path):
     for spec in specs:
         validate_recording(out / "sessions" / spec.name / "recording.rrd")
     client.wait_for_workers(2, timeout=60)  # the nanny brought it back
+
+
+def _fold_tasks(client, specs, out) -> int:
+    """The fold fits that ran as tasks of their own in a fresh batch on ``client``."""
+    with distributed.get_task_stream(client) as stream:
+        run_on(client, specs, BatchOptions(use_tracks=True), out, quiet=True, echo=lambda m: None)
+    return sum(str(t["key"]).startswith("_fit_and_score") for t in stream.data)
+
+
+def test_fold_fits_are_tasks_where_more_than_one_thread_can_run_them(sessions, cluster, tmp_path):
+    specs = resolve_sources([sessions], [sessions / sorted(p.name for p in sessions.iterdir())[3]])
+    assert _fold_tasks(cluster[1], specs, tmp_path / "two") > 10
+    with (
+        distributed.LocalCluster(
+            n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0"
+        ) as one,
+        distributed.Client(one) as client,
+    ):
+        assert _fold_tasks(client, specs, tmp_path / "one") == 0  # run in the fit task itself
+    a, b = (json.loads((tmp_path / d / "metrics.json").read_text()) for d in ("two", "one"))
+    assert a == b
 
 
 def _descendants(pid: int) -> list[int]:

@@ -27,6 +27,7 @@ from pathlib import Path
 from tt_viz.batch import keys
 from tt_viz.batch.outputs import (
     KEY_FILE,
+    has_outputs,
     is_complete,
     load_cached,
     remove_leftovers,
@@ -38,6 +39,7 @@ from tt_viz.batch.summary import summary_task
 from tt_viz.batch.tasks import (
     Failure,
     Fitted,
+    Status,
     fit_task,
     key_task,
     predict_task,
@@ -271,64 +273,69 @@ def run_on(
         tasks[stage] += 1
         return client.submit(fn, *args, key=f"{stage}-{name}-{run_id}", retries=RETRIES)
 
-    def statuses(futs: dict[str, object], stage: str) -> dict[str, tuple]:
+    def statuses(futs: dict[str, object], stage: str) -> dict[str, Status]:
         got = dict(zip(futs, client.gather(client.map(status, list(futs.values()))), strict=True))
-        for name, (err, _, computed, _) in got.items():
-            if err is not None:
-                errors.setdefault(name, err)
-            elif computed:
+        for name, st in got.items():
+            if st.error is not None:
+                errors.setdefault(name, st.error)
+            elif st.computed:
                 tasks[f"{stage}_computed"] += 1
         return got
 
-    # keys: every session's input key (hashing its files)
-    key_futs = {s.name: submit("key", s.name, key_task, s, options) for s in specs}
+    # keys: the input key of each session an earlier batch left outputs or caches of (hashing
+    # its files); a session new to ``out`` has its files hashed by its prepare task instead,
+    # beside its tracking
+    earlier = [s for s in specs if not force and has_outputs(session_dir(out, s.name))]
+    key_futs = {s.name: submit("key", s.name, key_task, s, options) for s in earlier}
     _wait(list(key_futs.values()), "keys", quiet, seconds)
-    input_keys = {}
+    input_keys: dict[str, str] = {}
     for name, k in zip(key_futs, client.gather(list(key_futs.values())), strict=True):
         if isinstance(k, Failure):
             errors[name] = k.message
         else:
             input_keys[name] = k
-    ok = [s for s in specs if s.name in input_keys]
+    ok = [s for s in specs if s.name not in errors]
     train = [s for s in ok if not s.held_out]
 
     def out_key(name: str, fitted_key: str) -> str:
         return keys.output_key(input_keys[name], fitted_key, options.horizons)
 
-    expected = keys.model_key(
-        [(s.name, input_keys[s.name]) for s in train], options.model_fingerprint()
-    )
-    fitted: Fitted | None = None if force else load_cached(out / "model.pkl", expected)
+    fitted: Fitted | None = None
+    if not force and all(s.name in input_keys for s in train):
+        expected = keys.model_key(
+            [(s.name, input_keys[s.name]) for s in train], options.model_fingerprint()
+        )
+        fitted = load_cached(out / "model.pkl", expected)
     if fitted is not None:
         need = [
-            s
-            for s in ok
-            if force or not is_complete(session_dir(out, s.name), out_key(s.name, fitted.key))
+            s for s in ok if not is_complete(session_dir(out, s.name), out_key(s.name, fitted.key))
         ]
     else:
         need = list(ok)
     # prepare: tracking, regions, frames (cached per session under its input key)
     prep_futs = {
-        s.name: submit("prepare", s.name, prepare_task, s, options, input_keys[s.name], out, force)
+        s.name: submit(
+            "prepare", s.name, prepare_task, s, options, input_keys.get(s.name), out, force
+        )
         for s in need
     }
     _wait(list(prep_futs.values()), "prepare", quiet, seconds)
     prep = statuses(prep_futs, "prepare")
-    warned = tuple(dict.fromkeys(w for _, _, _, ws in prep.values() for w in ws))
+    input_keys.update({n: st.key for n, st in prep.items() if st.key is not None})
+    warned = tuple(dict.fromkeys(w for st in prep.values() for w in st.warnings))
     for w in warned:
         echo(f"warning: {w}")
     if fitted is None:
-        ready = [s for s in train if s.name in prep and prep[s.name][0] is None]
+        ready = [s for s in train if s.name in prep and prep[s.name].error is None]
         if not ready:
             raise BatchError("no training session could be prepared: " + _first(errors), 1)
-        counts = Counter(prep[s.name][1] for s in ready)
-        n_regions = max(
-            counts, key=lambda n: (counts[n], -[prep[s.name][1] for s in ready].index(n))
-        )
+        regions = [prep[s.name].n_regions for s in ready]
+        counts = Counter(regions)
+        n_regions = max(counts, key=lambda n: (counts[n], -regions.index(n)))
         for s in ready:
-            if prep[s.name][1] != n_regions:
+            if prep[s.name].n_regions != n_regions:
                 errors[s.name] = (
-                    f"session {s.name!r} has {prep[s.name][1]} tissue regions, the other "
+                    f"session {s.name!r} has {prep[s.name].n_regions} tissue regions, the other "
                     f"training sessions {n_regions}"
                 )
         ready = [s for s in ready if s.name not in errors]

@@ -52,6 +52,12 @@ def read_key(folder: Path) -> dict[str, object] | None:
         return None
 
 
+def has_outputs(folder: Path) -> bool:
+    """True when ``folder`` holds a session's outputs or its preparation's cache (whole or
+    not), from an earlier batch."""
+    return (folder / KEY_FILE).is_file() or (folder / "prepared.pkl").is_file()
+
+
 def is_complete(folder: Path, key: str) -> bool:
     """True when ``folder`` holds a session's outputs made under output key ``key``."""
     info = read_key(folder)

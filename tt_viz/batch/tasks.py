@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -104,13 +104,17 @@ def open_session(spec: SessionSpec, options: BatchOptions) -> Session:
     return s
 
 
+def session_key(spec: SessionSpec, options: BatchOptions, session: Session) -> str:
+    """The input key of ``session`` opened from ``spec`` (hashing its files)."""
+    files = keys.session_files(session, options.use_tracks)
+    settings = {**options.prepare_fingerprint(), "crop": spec.crop}
+    return keys.input_key(spec.name, spec.held_out, files, settings)
+
+
 def key_task(spec: SessionSpec, options: BatchOptions) -> str | Failure:
     """The session's input key (:func:`tt_viz.batch.keys.input_key`)."""
     try:
-        s = open_session(spec, options)
-        files = keys.session_files(s, options.use_tracks)
-        settings = {**options.prepare_fingerprint(), "crop": spec.crop}
-        return keys.input_key(spec.name, spec.held_out, files, settings)
+        return session_key(spec, options, open_session(spec, options))
     except (*BAD_INPUT, OSError) as err:
         return Failure(spec.name, str(err))
 
@@ -135,18 +139,22 @@ def _track(session: SessionInput, segments) -> object:
 
 
 def prepare_task(
-    spec: SessionSpec, options: BatchOptions, key: str, out: Path, force: bool
+    spec: SessionSpec, options: BatchOptions, key: str | None, out: Path, force: bool
 ) -> Prepared | Failure:
     """Tracks, regions, frames and the demonstration of one session (frames streamed from
-    disk); read from ``prepared.pkl`` when it was made under ``key`` (unless ``force``)."""
+    disk); read from ``prepared.pkl`` when it was made under ``key`` (unless ``force``). With
+    ``key`` None (a session new to ``out``) its files are hashed here, on a thread beside the
+    tracking, for the key the result is stored under."""
     cache = session_dir(out, spec.name) / "prepared.pkl"
-    hit = None if force else load_cached(cache, key)
+    hit = None if force or key is None else load_cached(cache, key)
     if isinstance(hit, tuple) and len(hit) == 3:  # (prepared session, video, 3D)
         return Prepared(hit[0], key, False, video=hit[1], geometry=hit[2])
     try:
-        with warnings.catch_warnings(record=True) as caught, ThreadPoolExecutor(1) as pool:
+        with warnings.catch_warnings(record=True) as caught, ThreadPoolExecutor(2) as pool:
             warnings.simplefilter("always")
-            s = _session_input(spec, options, open_session(spec, options))
+            session = open_session(spec, options)
+            hashed = None if key is not None else pool.submit(session_key, spec, options, session)
+            s = _session_input(spec, options, session)
             # the video is encoded on a thread, from the frames as the tracker reads them
             tee = FramesTee(s.iter_frames, s.fps, pool) if s.iter_frames is not None else None
             try:
@@ -161,6 +169,7 @@ def prepare_task(
                 raise
             encoded = None if tee is None else tee.result()
             geometry = session_geometry(s, prepared, options.settings().geometry)
+            key = key if hashed is None else _hashed(hashed)
     except BAD_INPUT as err:
         return Failure(spec.name, str(err))
     store_cached(cache, key, (prepared, encoded, geometry))
@@ -168,25 +177,49 @@ def prepare_task(
     return Prepared(prepared, key, True, noted, encoded, geometry)
 
 
-def status(item: object) -> tuple[str | None, int | None, bool, tuple[str, ...]]:
-    """A small summary of a task's result for the client: the error (None when it worked), the
-    number of tissue regions of a prepared session, whether it was computed (not read from a
-    cache or skipped), and the warnings of a prepared session."""
+@dataclass(frozen=True)
+class Status:
+    """A small summary of a task's result for the client: the ``error`` (None when it
+    worked); of a prepared session its number of tissue regions, warnings and input key;
+    whether it was ``computed`` (not read from a cache or skipped)."""
+
+    error: str | None
+    n_regions: int | None = None
+    computed: bool = True
+    warnings: tuple[str, ...] = ()
+    key: str | None = None
+
+
+def _hashed(future: Future[str]) -> str:
+    """A key hashed on a thread; a file that cannot be read is bad input, as in
+    :func:`key_task`."""
+    try:
+        return future.result()
+    except OSError as err:
+        raise InputError(str(err)) from None
+
+
+def status(item: object) -> Status:
+    """The :class:`Status` of a task's result."""
     if isinstance(item, Failure):
-        return item.message, None, True, ()
+        return Status(item.message)
     if isinstance(item, Prepared):
-        return None, item.prepared.regions.n_regions, item.computed, item.warnings
-    return None, None, bool(getattr(item, "computed", True)), ()
+        p = item.prepared
+        return Status(None, p.regions.n_regions, item.computed, item.warnings, item.key)
+    return Status(None, computed=bool(getattr(item, "computed", True)))
 
 
 def _dask_mapper() -> Callable:
     """A ``map`` whose calls run as tasks on the cluster this task runs on, or the builtin map
-    outside a Dask worker."""
+    outside a Dask worker and on a cluster of one thread (where the tasks could only run one
+    after another, here, after a round trip each through the scheduler)."""
     try:
-        from distributed import get_worker, worker_client
+        from distributed import get_client, get_worker, worker_client
 
         get_worker()
     except (ImportError, ValueError):
+        return map
+    if sum(get_client().nthreads().values()) <= 1:
         return map
 
     def mapper(fn: Callable, jobs: Sequence[object]) -> list[object]:
