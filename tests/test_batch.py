@@ -276,7 +276,7 @@ def test_ctrl_c_leaves_no_worker(sessions, tmp_path):
     assert alive == []
 
 
-def _worker_state(dask_worker) -> tuple[dict[str, str | None], list[str], list[int]]:
+def _worker_state(dask_worker) -> tuple[dict[str, str | None], list[str], list[int], list[str]]:
     import threadpoolctl
 
     names = ("MALLOC_TRIM_THRESHOLD_", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")
@@ -284,15 +284,16 @@ def _worker_state(dask_worker) -> tuple[dict[str, str | None], list[str], list[i
         {k: os.environ.get(k) for k in names},
         sorted(dask_worker.periodic_callbacks),
         sorted({i["num_threads"] for i in threadpoolctl.threadpool_info()}),
+        [m for m in ("tt_viz.batch.tasks", "tt_viz.viz.log_batch", "rerun") if m in sys.modules],
     )
 
 
 @pytest.mark.parametrize("workers", [1, 2])
 def test_the_local_cluster_shares_the_cores_out(workers, monkeypatch):
     """The LocalCluster's workers: the machine's cores shared out among them for the numerical
-    libraries, glibc's own memory trimming, no statistical profiler; the client's environment
-    is as it was once the cluster is gone."""
-    from tt_viz.batch.graph import connect
+    libraries, glibc's own memory trimming, no statistical profiler, the tasks' modules imported
+    as they started; the client's environment is as it was once the cluster is gone."""
+    from tt_viz.batch.cluster import connect
 
     names = ("MALLOC_TRIM_THRESHOLD_", "PYTHONHASHSEED", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
     for k in (*names, "OPENBLAS_NUM_THREADS"):  # unset, as in a shell (other clusters set them)
@@ -302,7 +303,7 @@ def test_the_local_cluster_shares_the_cores_out(workers, monkeypatch):
     with connect(workers, None) as client:
         states = list(client.run(_worker_state).values())
     assert len(states) == workers
-    for env, callbacks, blas in states:
+    for env, callbacks, blas, modules in states:
         assert env == {
             "MALLOC_TRIM_THRESHOLD_": None,
             "OMP_NUM_THREADS": str(threads),
@@ -310,6 +311,7 @@ def test_the_local_cluster_shares_the_cores_out(workers, monkeypatch):
         }
         assert "heartbeat" in callbacks and "profile" not in callbacks
         assert blas == [threads]
+        assert modules == ["tt_viz.batch.tasks", "tt_viz.viz.log_batch", "rerun"]
     assert {k: os.environ.get(k) for k in names} == before
 
 

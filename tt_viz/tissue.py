@@ -11,7 +11,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from sklearn.cluster import KMeans
 
 from tt_viz.geometry import (
     angle_from_direction,
@@ -81,6 +80,8 @@ def assign_regions(
                 f"n_clusters={n_clusters} needs between 1 and {unlabelled.size} unlabelled points"
             )
         xy = annotation.xy[tissue[unlabelled]]
+        from sklearn.cluster import KMeans  # imported here: scikit-learn takes a second to load
+
         km = KMeans(n_clusters=n_clusters, n_init=10, random_state=random_state).fit(xy)
         # KMeans numbers clusters arbitrarily: order them by their centre, left to right.
         order = np.lexsort((km.cluster_centers_[:, 1], km.cluster_centers_[:, 0]))

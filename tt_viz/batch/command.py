@@ -7,9 +7,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-from tt_viz.batch.graph import BatchError, BatchResult, run_batch
+from tt_viz.batch.cluster import BatchError, BatchResult, run_batch
 from tt_viz.batch.sources import BatchOptions, resolve_sources
-from tt_viz.interaction import check_task_frames
 from tt_viz.io.errors import InputError
 
 __all__ = ["BatchError", "batch_command", "report_lines"]
@@ -37,6 +36,8 @@ def batch_command(
         raise InputError("--workers starts a local cluster, --scheduler uses a running one")
     frames = options.pop("task_frames", None)
     if frames is not None:
+        from tt_viz.interaction import check_task_frames
+
         kinds = tuple(k.strip() for k in str(frames).split(",") if k.strip())
         try:
             options["task_frames"] = check_task_frames(kinds)

@@ -1,30 +1,21 @@
-"""The batch as a Dask task graph: per session a key task (content hashes), a prepare task
-(tracking, regions, frames; frames streamed inside it), once every training session is ready the
-fit task (model selection's fold fits as tasks of their own), then per session a predict and a
-record task, and a summary task for the batch's files. Dask (``distributed``) is imported here
-only, when a batch runs: ``pip install "tt-viz[batch]"``.
-
-Without a scheduler address a :class:`distributed.LocalCluster` of worker processes is started
-and stopped at the end (Ctrl-C too); with one, the running cluster's workers do the work: they
-need tt-viz installed and the session folders and ``--out`` at the same paths.
+"""The batch as a Dask task graph: per session a prepare task (tracking, regions, frames; frames
+streamed inside it; a session an earlier batch left outputs of gets a key task first, hashing
+its files, to tell whether they are current), once every training session is ready the fit task
+(model selection's fold fits as tasks of their own), then per session a predict and a record
+task, and a summary task for the batch's files. The cluster is :mod:`tt_viz.batch.cluster`'s.
 """
 
 from __future__ import annotations
 
-import logging
-import os
-import signal
 import sys
-import threading
 import time
 import uuid
 from collections import Counter
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from tt_viz.batch import keys
+from tt_viz.batch.cluster import BatchError, BatchResult
 from tt_viz.batch.outputs import (
     KEY_FILE,
     has_outputs,
@@ -48,41 +39,10 @@ from tt_viz.batch.tasks import (
     status,
     training_task,
 )
-from tt_viz.io.errors import InputError
 
 Echo = Callable[[str], object]
 RETRIES = 2
 """Reruns of a task that raised (a worker that dies has its tasks rerun by the scheduler)."""
-
-
-class BatchError(InputError):
-    """The batch could not run: one line for the user, and the exit code (2: no Dask or no
-    scheduler; 1: no model, as every training session failed)."""
-
-    def __init__(self, message: str, code: int = 2) -> None:
-        super().__init__(message)
-        self.code = code
-
-
-@dataclass(frozen=True)
-class BatchResult:
-    """What a batch did: each session's ``split``, ``status`` (``done``, ``skipped`` or
-    ``failed``) and ``error``; the tasks run per stage; the batch's metrics (None when no
-    session got through), the dashboard's address, the number of workers, the preparation's
-    warnings, and the wall time of each stage in seconds (from the end of the one before:
-    ``keys``, ``prepare``, ``fit``, ``predict``, ``record``, ``summary``)."""
-
-    sessions: dict[str, dict[str, object]]
-    tasks: dict[str, int]
-    metrics: dict[str, object] | None = None
-    dashboard: str | None = None
-    workers: int = 0
-    warnings: tuple[str, ...] = field(default=())
-    seconds: dict[str, float] = field(default_factory=dict)
-
-    @property
-    def failed(self) -> list[str]:
-        return [n for n, s in self.sessions.items() if s["status"] == "failed"]
 
 
 def _has_bokeh() -> bool:
@@ -91,139 +51,6 @@ def _has_bokeh() -> bool:
     except ImportError:
         return False
     return True
-
-
-SPAWN_ENVIRON = "distributed.nanny.pre-spawn-environ"
-THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
-
-
-def worker_settings(n_workers: int, cores: int | None = None) -> dict[str, object]:
-    """Dask settings for a LocalCluster of ``n_workers`` worker processes on ``cores`` cores
-    (default: the machine's), where Dask's defaults cost a batch time (measured with
-    ``benchmarks/bench_batch.py``): ``cores // n_workers`` threads each (at least 1) for the
-    numerical libraries, not Dask's 1 (one worker on two cores fitted on one); glibc's own memory
-    trimming, not ``MALLOC_TRIM_THRESHOLD_=65536`` (which turned every frame-sized array into a
-    fresh mapping: 45x the page faults, 40 % more CPU time to prepare a session); and no
-    statistical profiler sampling the workers' stacks every 10 ms (16 % more CPU time; the
-    dashboard's Profile page stays empty). Variables set in the user's environment still win."""
-    threads = str(max(1, (cores or os.cpu_count() or 1) // max(1, n_workers)))
-    return {
-        f"{SPAWN_ENVIRON}.MALLOC_TRIM_THRESHOLD_": None,
-        **{f"{SPAWN_ENVIRON}.{k}": threads for k in THREAD_VARIABLES},
-        "distributed.worker.profile.enabled": False,
-    }
-
-
-@contextmanager
-def connect(workers: int | None, scheduler: str | None) -> Iterator[object]:
-    """A Dask client: on the scheduler at ``scheduler``, or on a LocalCluster of ``workers``
-    processes (default: the machine's cores), one thread each, closed on the way out."""
-    try:
-        from distributed import Client, LocalCluster
-    except ImportError:
-        raise BatchError(
-            'tt-viz batch needs Dask\'s distributed scheduler: pip install "tt-viz[batch]"'
-        ) from None
-    if scheduler is not None:
-        try:
-            client = Client(scheduler, timeout="10s")
-        except (OSError, TimeoutError, ValueError) as err:
-            raise BatchError(f"cannot reach the Dask scheduler at {scheduler}: {err}") from None
-        try:
-            yield client
-        finally:
-            client.close()
-        return
-    import dask
-
-    cluster = None
-    n = workers or os.cpu_count() or 1
-    with _environ_kept():
-        try:
-            with _sigint_deferred(), dask.config.set(worker_settings(n)):
-                # a Ctrl-C while it starts stops it once it has started
-                cluster = LocalCluster(
-                    n_workers=n,
-                    threads_per_worker=1,
-                    processes=True,
-                    dashboard_address=":0",
-                    silence_logs=logging.CRITICAL,
-                )
-            client = Client(cluster)
-            try:
-                yield client
-            finally:
-                client.close()
-        finally:
-            if cluster is not None:
-                cluster.close()
-
-
-@contextmanager
-def _environ_kept() -> Iterator[None]:
-    """Undo, on the way out, what Dask's nannies write into this process's environment before
-    spawning a worker (so the next cluster's workers see the user's environment, not ours)."""
-    names = ("MALLOC_TRIM_THRESHOLD_", "PYTHONHASHSEED", *THREAD_VARIABLES)
-    kept = {k: os.environ.get(k) for k in names}
-    try:
-        yield
-    finally:
-        for k, v in kept.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
-@contextmanager
-def _sigint_deferred() -> Iterator[None]:
-    """Hold SIGINT back inside the block (main thread only) and raise KeyboardInterrupt after
-    it when one came."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    got: list[int] = []
-    old = signal.signal(signal.SIGINT, lambda signum, frame: got.append(signum))
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, old)
-    if got:
-        raise KeyboardInterrupt
-
-
-def run_batch(
-    specs: Sequence[SessionSpec],
-    options: BatchOptions,
-    out: Path,
-    *,
-    workers: int | None = None,
-    scheduler: str | None = None,
-    force: bool = False,
-    quiet: bool = False,
-    echo: Echo = print,
-) -> BatchResult:
-    """Run the batch on a new LocalCluster or a running scheduler (see :func:`connect`); its
-    ``seconds`` start with ``start``, the time to start the cluster or reach the scheduler."""
-    t0 = time.perf_counter()
-    with _sigint_restored(), connect(workers, scheduler) as client:
-        start = time.perf_counter() - t0
-        result = run_on(client, specs, options, out, force=force, quiet=quiet, echo=echo)
-        return replace(result, seconds={"start": start, **result.seconds})
-
-
-@contextmanager
-def _sigint_restored() -> Iterator[None]:
-    """Ctrl-C raises KeyboardInterrupt inside the block (main thread only), even when the
-    process was started with SIGINT ignored (a shell script's background job inherits that)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = signal.signal(signal.SIGINT, signal.default_int_handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, old)
 
 
 def _bar(desc: str, total: int, quiet: bool):

@@ -7,10 +7,13 @@ import csv
 import json
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from tt_viz.depth_stage import CONTACT_THRESHOLD_MM, GeometrySettings
 from tt_viz.io.errors import InputError
-from tt_viz.pipeline import Settings
+
+if TYPE_CHECKING:
+    from tt_viz.pipeline import Settings
 
 MANIFEST_FIELDS = ("session", "split", "video", "crop")
 """A manifest's columns (CSV header, JSON keys): the session folder (relative to the manifest's
@@ -49,6 +52,8 @@ class BatchOptions:
     contact_threshold: float = CONTACT_THRESHOLD_MM
 
     def settings(self) -> Settings:
+        from tt_viz.pipeline import Settings
+
         return Settings(
             test_frames=self.test_frames,
             n_clusters=self.n_clusters,

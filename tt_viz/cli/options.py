@@ -1,4 +1,7 @@
-"""The ``tt-viz`` command group and what its commands share: options, parsing, one-line errors."""
+"""The ``tt-viz`` command group and what its commands share: options, parsing, one-line errors.
+
+The command line loads in a fraction of a second: the pipeline's modules (scikit-learn among
+them) are imported by the commands that run them, not here."""
 
 from __future__ import annotations
 
@@ -10,16 +13,15 @@ import click
 import numpy as np
 
 from tt_viz.depth_stage import CONTACT_THRESHOLD_MM
-from tt_viz.interaction import check_task_frames
 from tt_viz.io.errors import InputError
-from tt_viz.runner import command_to_paste
-from tt_viz.tracking.choice import choose_tracker
 
 QUIET_HELP = "No progress or status lines on stderr (the summary still goes to stdout)."
 
 
 def command_name() -> str:
     """How this process was started, as a command to paste (:func:`runner.command_to_paste`)."""
+    from tt_viz.runner import command_to_paste
+
     return command_to_paste(sys.argv[0] if sys.argv else "")
 
 
@@ -60,6 +62,8 @@ def tracker_options(f):
 
     @functools.wraps(f)
     def wrapper(*args, tracker, device, window, overlap, model_size, **kwargs):
+        from tt_viz.tracking.choice import choose_tracker
+
         try:
             tracking = choose_tracker(tracker, device, window or None, overlap, model_size)
         except InputError as err:
@@ -178,6 +182,8 @@ def renamed(new_value, old_value, old: str, new: str):
 
 
 def parse_task_frames(value: str) -> tuple[str, ...]:
+    from tt_viz.interaction import check_task_frames
+
     kinds = tuple(k.strip() for k in value.split(",") if k.strip())
     try:
         return check_task_frames(kinds)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
@@ -25,12 +26,13 @@ from tt_viz.cli.options import (
     tracker_options,
 )
 from tt_viz.depth_stage import GeometrySettings
-from tt_viz.interaction import TooFewFramesError, ToolTissueModel
 from tt_viz.io.errors import InputError
-from tt_viz.pipeline import SessionInput, Settings
-from tt_viz.runner import execute, model_and_selection
-from tt_viz.selection import ModelSelection, SelectionError
-from tt_viz.tracking.choice import Tracking
+
+if TYPE_CHECKING:
+    from tt_viz.interaction import ToolTissueModel
+    from tt_viz.pipeline import SessionInput, Settings
+    from tt_viz.selection import ModelSelection
+    from tt_viz.tracking.choice import Tracking
 
 
 def _execute(
@@ -46,6 +48,9 @@ def _execute(
     selection: ModelSelection | None = None,
     tracking: Tracking | None = None,
 ) -> None:
+    from tt_viz.interaction import TooFewFramesError
+    from tt_viz.runner import execute
+    from tt_viz.selection import SelectionError
     from tt_viz.viz import ViewerError
 
     try:
@@ -138,6 +143,8 @@ def demo(
     and a camera (its 3D view and the tool's contact with the tissue) unless --depth says
     otherwise.
     """
+    from tt_viz.interaction import ToolTissueModel
+    from tt_viz.pipeline import Settings
     from tt_viz.synthetic import make_demonstrations, scene_depth, session_input
 
     n_frames = renamed(n_frames, n_frames_old, "--frames", "--n-frames") or 156
@@ -236,6 +243,8 @@ def run(
     the summary, with the command that opens the recording, to stdout.
     """
     from tt_viz.io.session import load_session, session_names
+    from tt_viz.pipeline import SessionInput, Settings
+    from tt_viz.runner import model_and_selection
 
     echo = Echo(quiet)
     task_frames = renamed(task_frames, task_frames_old, "--frames", "--task-frames")
@@ -313,6 +322,7 @@ def track(
     """Tissue only, no tool needed: track SESSION's landmarks, group the tissue ones in regions,
     build the tissue reference frame; write OUT/tracks/SESSION.npz, OUT/tissue.json (visible
     fractions, regions, frames carried, frame conditioning) and OUT/recording.rrd."""
+    from tt_viz.pipeline import Settings
     from tt_viz.track_session import execute_track, load_tissue_session
     from tt_viz.viz import ViewerError
 
