@@ -1,6 +1,6 @@
 """``tt-viz batch`` on 1 and 2 Dask workers beside ``tt-viz run`` on the same sessions.
 
-Run by hand: ``python benchmarks/bench_batch.py [--sessions 16] [--frames 156]``.
+Run by hand: ``python benchmarks/bench_batch.py [--sessions 16] [--frames 156] [--repeat 3]``.
 
 Writes synthetic sessions (EndoNeRF layout, PNG, 640x512, no tracks.npz) to a temporary folder,
 the last one held out, then in one run, each command in a fresh process:
@@ -15,8 +15,9 @@ machine shared with other work the CPU times are the steadier figure), the wall 
 stage of the batches (``start``: the cluster; ``other``: the process's start and the cluster's
 stop), the speed-up from 1 to 2 workers, the overhead of ``batch --workers 1`` over ``run``, the
 peak resident memory of each worker process (sampled every 50 ms) and checks that the three
-``predictions.csv`` are the same bytes. Targets (2-core machine, nothing else running, 16 x
-156): speed-up at least 1.6x, overhead at most 10 %.
+``predictions.csv`` are the same bytes. With ``--repeat N`` the three commands run N rounds,
+one after another, and each command's round of median wall time is reported. Targets (2-core
+machine, nothing else running, 16 x 156): speed-up at least 1.6x, overhead at most 10 %.
 """
 
 from __future__ import annotations
@@ -101,10 +102,22 @@ def timed(args: list[str]) -> Timed:
     return Timed(elapsed, cpu, workers, int(own[0]), err.decode(errors="replace"))
 
 
+def median_of(runs: list[Timed]) -> Timed:
+    """The run of median wall time among ``runs`` (an odd count gives the middle one)."""
+    return sorted(runs, key=lambda t: t.wall)[(len(runs) - 1) // 2]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sessions", type=int, default=16)
     ap.add_argument("--frames", type=int, default=156)
+    ap.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        help="rounds of the three commands, one after another; each command's median round is "
+        "reported (a shared machine's noise is often 10 %% between rounds)",
+    )
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="tt-viz-bench-batch.") as tmp:
         root = Path(tmp)
@@ -112,24 +125,36 @@ def main() -> None:
         dirs = write_sessions(root / "sessions", args.sessions, args.frames)
         took = time.perf_counter() - t0
         print(f"{args.sessions} sessions x {args.frames} frames written in {took:.1f} s")
-        run = timed(
-            ["run", *map(str, dirs[:-1]), "--test", str(dirs[-1]), "--out", str(root / "run"), "-q"]
-        )
-        print(f"tt-viz run:              {run.wall:7.1f} s   CPU {run.cpu:6.1f} s   "
-              f"(peak {run.own_mb} MB)")  # fmt: skip
-        batch: dict[int, Timed] = {}
-        for n in (1, 2):
-            out = root / f"batch{n}"
-            batch[n] = b = timed(
-                [
-                    *("batch", str(root / "sessions"), "--test", dirs[-1].name),
-                    *("--out", str(out), "--workers", str(n)),
-                ]
+        rounds: dict[str, list[Timed]] = {"run": [], "1": [], "2": []}
+        for r in range(args.repeat):
+            out = root / f"run{r}"
+            rounds["run"].append(
+                timed(
+                    ["run", *map(str, dirs[:-1]), "--test", str(dirs[-1]), "--out", str(out), "-q"]
+                )
             )
+            for n in (1, 2):
+                rounds[str(n)].append(
+                    timed(
+                        [
+                            *("batch", str(root / "sessions"), "--test", dirs[-1].name),
+                            *("--out", str(root / f"batch{n}-{r}"), "--workers", str(n)),
+                        ]
+                    )
+                )
+            if args.repeat > 1:
+                walls = ", ".join(f"{k} {v[-1].wall:.1f} s" for k, v in rounds.items())
+                print(f"round {r + 1}: {walls}")
+        run = median_of(rounds["run"])
+        batch = {n: median_of(rounds[str(n)]) for n in (1, 2)}
+        label = f" (median of {args.repeat})" if args.repeat > 1 else ""
+        print(f"tt-viz run:              {run.wall:7.1f} s   CPU {run.cpu:6.1f} s   "
+              f"(peak {run.own_mb} MB){label}")  # fmt: skip
+        for n, b in batch.items():
             per = ", ".join(f"{mb:.0f}" for mb in sorted(b.workers.values()))
             print(
                 f"tt-viz batch --workers {n}: {b.wall:7.1f} s   CPU {b.cpu:6.1f} s   "
-                f"(workers' peak MB: {per}; client {b.own_mb} MB)"
+                f"(workers' peak MB: {per}; client {b.own_mb} MB){label}"
             )
         print()
         stages = {n: b.stages() for n, b in batch.items()}
@@ -138,16 +163,15 @@ def main() -> None:
             print(f"{name:<16}" + "".join(f"{stages[n].get(name, 0.0):14.1f}" for n in batch))
         other = {n: batch[n].wall - sum(stages[n].values()) for n in batch}
         print(f"{'other':<16}" + "".join(f"{other[n]:14.1f}" for n in batch))
-        times = {n: b.wall for n, b in batch.items()}
         mems = {n: b.workers for n, b in batch.items()}
-        run_s = run.wall
+        first = (root / "run0" / "predictions.csv").read_bytes()
         same = all(
-            (root / f"batch{n}" / "predictions.csv").read_bytes()
-            == (root / "run" / "predictions.csv").read_bytes()
-            for n in (1, 2)
+            (root / d / "predictions.csv").read_bytes() == first
+            for d in [f"run{r}" for r in range(args.repeat)]
+            + [f"batch{n}-{r}" for n in (1, 2) for r in range(args.repeat)]
         )
-        speedup = times[1] / times[2]
-        overhead = times[1] / run_s - 1.0
+        speedup = batch[1].wall / batch[2].wall
+        overhead = batch[1].wall / run.wall - 1.0
         print()
         print(f"speed-up 1 -> 2 workers:       {speedup:.2f}x   (target >= 1.6x)")
         print(f"overhead of --workers 1 / run: {100 * overhead:+.1f} %   (target <= 10 %)")
