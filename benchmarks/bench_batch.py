@@ -177,6 +177,16 @@ def main() -> None:
         print(f"overhead of --workers 1 / run: {100 * overhead:+.1f} %   (target <= 10 %)")
         cpu = batch[1].cpu / run.cpu - 1.0
         print(f"CPU time of --workers 1 / run: {100 * cpu:+.1f} %")
+        if args.repeat > 1:  # each round's own ratios: the commands of a round ran back to back
+            pairs = list(zip(rounds["1"], rounds["run"], rounds["2"], strict=True))
+            over = sorted(a.wall / r.wall - 1.0 for a, r, _ in pairs)
+            ups = sorted(a.wall / b.wall for a, _, b in pairs)
+            mid = (args.repeat - 1) // 2
+            print(
+                f"per round: overhead {', '.join(f'{100 * o:+.1f} %' for o in over)} (median "
+                f"{100 * over[mid]:+.1f} %); speed-up {', '.join(f'{u:.2f}x' for u in ups)} "
+                f"(median {ups[mid]:.2f}x)"
+            )
         peak = max(max(m.values(), default=0) for m in mems.values())
         print(f"peak memory per worker:        {peak:.0f} MB")
         print(f"predictions.csv identical to run's: {'yes' if same else 'NO'}")
