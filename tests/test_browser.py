@@ -88,7 +88,7 @@ def _frame_view_drawn(page):
     return opened
 
 
-def test_viewer_opens_on_the_held_out_session_and_tabs_move_every_view(tmp_path):
+def test_viewer_opens_on_the_held_out_session_tabs_move_every_view_and_video_seeks(tmp_path):
     rrd = tmp_path / "three.rrd"
     sessions = _demo_recording(rrd, 3)
     firsts = [next(iter(s.iter_frames())) for s in sessions]
@@ -127,11 +127,30 @@ def test_viewer_opens_on_the_held_out_session_and_tabs_move_every_view(tmp_path)
         assert ok, f"frame view still not on synthetic_00 {seconds:.0f} s after the click"
         time.sleep(3.0)
         moved = screenshot(page)
-    # Every view moved with the tab: the plots and the 3D view show the other session.
-    assert _changed(opened, moved, PLOTS_BOX) > 0.003
-    assert _changed(opened, moved, VIEW_3D_BOX) > 0.003
-    # The same legend in that tab.
-    assert _changed(opened, moved, LEGEND_BOX) < 0.002
+        # Every view moved with the tab: the plots and the 3D view show the other session.
+        assert _changed(opened, moved, PLOTS_BOX) > 0.003
+        assert _changed(opened, moved, VIEW_3D_BOX) > 0.003
+        # The same legend in that tab.
+        assert _changed(opened, moved, LEGEND_BOX) < 0.002
+        # The video is an H.264 stream of keyframes: stepping the paused viewer to a middle
+        # frame shows that frame's picture (not a neighbour's), as the overlays drawn over it.
+        frames = list(sessions[0].iter_frames())
+        target = len(frames) // 2
+        h, w = moved.shape[:2]
+        page.mouse.click(0.2 * w, 0.3 * h)  # into the frame view, so the keys go to the viewer
+        for _ in range(target):  # the arrow key steps the time cursor one frame
+            page.keyboard.press("ArrowRight")
+            time.sleep(0.3)
+        sought, _, ok = wait_until(
+            page,
+            lambda rgb: int(np.argmax(_similarities(rgb, frames))) == target,
+            timeout_s=60.0,
+        )
+        (tmp_path / "sought.png").write_bytes(page.screenshot())
+    sim = _similarities(sought, frames)
+    assert ok, f"frame {int(np.argmax(sim))} shown, not {target}: {np.round(sim, 2)}"
+    assert region_stats(sought, FRAME_VIEW_BOX).rendered
+    assert sim[target] > max(sim[0], sim[-1]) + 0.05, np.round(sim, 2)
 
 
 def test_web_viewer_draws_the_frame_view(tmp_path):
@@ -151,32 +170,3 @@ def test_web_viewer_draws_the_frame_view(tmp_path):
     # The saved file is what was measured.
     again = region_stats(png_to_rgb(shot.read_bytes()))
     assert again == capture.stats
-
-
-def test_the_video_follows_the_time_cursor(tmp_path):
-    # The video is an H.264 stream of keyframes: stepping the paused viewer to a middle frame
-    # shows that frame's picture (not a neighbour's), as the overlays drawn over it are.
-    rrd = tmp_path / "two.rrd"
-    sessions = _demo_recording(rrd, 2)
-    frames = list(sessions[-1].iter_frames())
-    target = len(frames) // 2
-    with (
-        serve_web(rrd, web_port=free_port(), grpc_port=free_port()) as url,
-        viewer_page(url) as page,
-    ):
-        opened = _frame_view_drawn(page)
-        h, w = opened.shape[:2]
-        page.mouse.click(0.2 * w, 0.3 * h)  # into the frame view, so the keys go to the viewer
-        for _ in range(target):  # the arrow key steps the time cursor one frame
-            page.keyboard.press("ArrowRight")
-            time.sleep(0.3)
-        sought, _, ok = wait_until(
-            page,
-            lambda rgb: int(np.argmax(_similarities(rgb, frames))) == target,
-            timeout_s=60.0,
-        )
-        (tmp_path / "sought.png").write_bytes(page.screenshot())
-    sim = _similarities(sought, frames)
-    assert ok, f"frame {int(np.argmax(sim))} shown, not {target}: {np.round(sim, 2)}"
-    assert region_stats(sought, FRAME_VIEW_BOX).rendered
-    assert sim[target] > max(sim[0], sim[-1]) + 0.05, np.round(sim, 2)
