@@ -154,6 +154,32 @@ def test_resume_skips_finished_sessions(sessions, cluster, run_out, tmp_path):
     _same_as_run(out, run_out)
 
 
+def test_a_held_out_session_added_to_a_finished_batch(sessions, cluster, tmp_path):
+    """A rerun with one more held-out session: the model and the finished sessions are reused;
+    only the new one (no key yet) is prepared, predicted and recorded."""
+    from tt_viz.batch import SessionSpec
+
+    client = cluster[1]
+    specs = resolve_sources([sessions], [sessions / sorted(p.name for p in sessions.iterdir())[3]])
+    opts = BatchOptions(use_tracks=True)
+    out = tmp_path / "batch"
+    first = run_on(client, specs, opts, out, quiet=True, echo=lambda m: None)
+    assert first.failed == []
+    late = shutil.copytree(specs[3].path, tmp_path / "more" / "late")
+    more = [*specs, SessionSpec("late", late, held_out=True)]
+    again = run_on(client, more, opts, out, quiet=True, echo=lambda m: None)
+    assert again.tasks == {
+        "key": 4, "prepare": 1, "prepare_computed": 1, "predict": 1, "predict_computed": 1,
+        "record": 1, "record_computed": 1, "summary": 1,
+    }  # fmt: skip
+    assert again.sessions["late"]["status"] == "done"
+    assert {again.sessions[s.name]["status"] for s in specs} == {"skipped"}
+    rows = _rows(out / "predictions.csv")
+    late_rows = [r[1:] for r in rows[1:] if r[0] == "late"]
+    twin = [r[1:] for r in rows[1:] if r[0] == specs[3].name]
+    assert late_rows == twin and len(twin) == N_FRAMES  # the same frames, the same predictions
+
+
 def test_a_bad_session_is_reported_and_the_others_finish(sessions, cluster, tmp_path):
     root = shutil.copytree(sessions, tmp_path / "sessions")
     names = sorted(p.name for p in root.iterdir())

@@ -134,8 +134,11 @@ def run_on(
         )
         fitted = load_cached(out / "model.pkl", expected)
     if fitted is not None:
-        need = [
-            s for s in ok if not is_complete(session_dir(out, s.name), out_key(s.name, fitted.key))
+        need = [  # new to ``out`` (no key yet), or not complete under the current keys
+            s
+            for s in ok
+            if s.name not in input_keys
+            or not is_complete(session_dir(out, s.name), out_key(s.name, fitted.key))
         ]
     else:
         need = list(ok)
