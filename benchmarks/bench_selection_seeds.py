@@ -3,7 +3,7 @@
 Run by hand::
 
     .venv/bin/python benchmarks/bench_selection_seeds.py [--family own|regional] [--seeds 1,2]
-        [--default-only]
+        [--default-only | --settings "tie 0.15 (default); tie 0.15 + 1 SE"]
 
 ``bench_accuracy.py`` reports seed 0; the selection's own settings (the tie tolerance, the
 regularisation grid) are compared here on other seeds, so that the default is not tuned on the
@@ -47,6 +47,8 @@ SETTINGS = {
     "tie 0.05": {"tie_tolerance": 0.05},
     "tie 0.15, reg 1e-4": {"tie_tolerance": 0.15, "reg_covar": (1e-4,)},
     "tie 0.05, reg 1e-4": {"tie_tolerance": 0.05, "reg_covar": (1e-4,)},
+    "tie 0.15 + 1 SE": {"tie_tolerance": 0.15, "tie_se": 1.0},
+    "tie 0.15 + 2 SE": {"tie_tolerance": 0.15, "tie_se": 2.0},
 }
 
 
@@ -66,8 +68,19 @@ def main() -> None:
         action="store_true",
         help="Only the default setting beside the reference (e.g. over --seeds 0,1,2,3,4).",
     )
+    ap.add_argument(
+        "--settings",
+        default=None,
+        help="Settings to compare, by name, separated by ';' (default: all). Names: "
+        + "; ".join(SETTINGS),
+    )
     args = ap.parse_args()
     names = [next(iter(SETTINGS))] if args.default_only else list(SETTINGS)
+    if args.settings is not None:
+        names = [n.strip() for n in args.settings.split(";") if n.strip()]
+        unknown = [n for n in names if n not in SETTINGS]
+        if unknown:
+            ap.error(f"unknown settings {unknown}; known: {list(SETTINGS)}")
     wins = dict.fromkeys(names, 0)
     cases = 0
     pooled: dict[tuple[str, str], list[np.ndarray]] = {}

@@ -26,6 +26,7 @@ from tt_viz.pipeline import Settings, run_pipeline
 from tt_viz.reference_model import PlainReferenceModel
 from tt_viz.selection import (
     Candidate,
+    CandidateScore,
     ModelSelection,
     blocked_folds,
     forward_folds,
@@ -91,6 +92,33 @@ def test_selection_prefers_the_preferred_candidate_on_near_ties():
     assert loose.best_params_["n_components"] == 4
     fewest = ModelSelection((3, 4), **grid, tie_tolerance=10.0, preferred=None).fit(demos)
     assert fewest.best_params_["n_components"] == 3
+
+
+def _score(c: Candidate, fold_px: list[float], fold_deg: list[float]) -> CandidateScore:
+    """A candidate's score from its per-fold errors (equal-sized folds: pooled = mean)."""
+    px, deg = float(np.mean(fold_px)), float(np.mean(fold_deg))
+    return CandidateScore(
+        c, px, deg, 0.0, (), None, 2, fold_px=tuple(fold_px), fold_deg=tuple(fold_deg)
+    )
+
+
+def test_the_k_standard_error_rule_keeps_the_preferred_unless_beaten_fold_by_fold():
+    pref = Candidate(8, 1e-3, ("tissue",), True)
+    other = Candidate(8, 1e-3, ("region:1",), False)
+    deg = [2.0, 2.0, 2.0, 2.0]
+    # The other candidate is better overall, but in one fold only: the per-fold score
+    # differences (preferred - other, px / 4 px) are 0.75, 0, 0, -0.125: mean 0.156, SE 0.200.
+    one_fold = [_score(pref, [7.0, 4.0, 4.0, 3.5], deg), _score(other, [4.0, 4.0, 4.0, 4.0], deg)]
+    # Better in every fold by about as much: differences 0.25 +- 0.02, SE 0.01.
+    every = [_score(pref, [5.0, 5.1, 4.9, 5.0], deg), _score(other, [4.0, 4.0, 4.0, 4.02], deg)]
+    for scores, keep_at_1se in ((one_fold, True), (every, False)):
+        ranked = ModelSelection()._rank(scores)
+        assert ranked[0].criterion > ranked[1].criterion + 0.15  # beyond the tolerance
+        assert ModelSelection()._pick(ranked, pref) == other  # the tolerance alone
+        got = ModelSelection(tie_se=1.0)._pick(ranked, pref)
+        assert got == (pref if keep_at_1se else other)
+    # 0.156 is 0.78 SE: kept at 1 SE, not at 0.5 SE.
+    assert ModelSelection(tie_se=0.5)._pick(ModelSelection()._rank(one_fold), pref) == other
 
 
 def test_blocked_folds_are_contiguous_and_cover_once():

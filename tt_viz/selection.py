@@ -110,6 +110,8 @@ class CandidateScore:
     bic : BIC of the model fitted on all training frames (None where that fit failed).
     stage : 1 (frame sets), 2 (components x regularisation) or 3 (extrapolation rules).
     error : why a fit failed, or None.
+    fold_px, fold_deg : per fold, the mean position (px) and angle (°) error over its held-out
+        frames (empty where a fold failed).
     """
 
     candidate: Candidate
@@ -121,6 +123,8 @@ class CandidateScore:
     stage: int
     error: str | None = None
     criterion: float = np.inf
+    fold_px: tuple[float, ...] = ()
+    fold_deg: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -134,6 +138,7 @@ class SelectionResult:
     n_training_frames: int
     tie_tolerance: float
     overridden: tuple[str, ...] = field(default=())
+    tie_se: float | None = None
 
     def to_dict(self) -> dict[str, object]:
         """JSON-ready: the scheme, folds, the choice and one row per candidate."""
@@ -143,6 +148,7 @@ class SelectionResult:
             "folds": list(self.folds),
             "training_frames": self.n_training_frames,
             "tie_tolerance": self.tie_tolerance,
+            "tie_se": self.tie_se,
             "overridden": list(self.overridden),
             "chosen": self.best.to_json(),
             "candidates": [
@@ -158,6 +164,8 @@ class SelectionResult:
                     "criterion": _finite_or_none(s.criterion),
                     "heldout_ll": _finite_or_none(s.heldout_ll),
                     "fold_ll": [_finite_or_none(v) for v in s.fold_ll],
+                    "fold_px": [_finite_or_none(v) for v in s.fold_px],
+                    "fold_deg": [_finite_or_none(v) for v in s.fold_deg],
                     "bic": s.bic,
                     "stage": s.stage,
                     "chosen": s.candidate == self.best,
@@ -378,7 +386,7 @@ class _Failed:
 
 def _candidate_score(c: Candidate, done: Sequence[object], stage: int) -> CandidateScore:
     """A candidate's score from its fold jobs' results and its full fit's (the last)."""
-    fold_ll, lls, pxs, degs = [], [], [], []
+    fold_ll, lls, pxs, degs, fold_px, fold_deg = [], [], [], [], [], []
     error = None
     try:
         for out in done[:-1]:
@@ -389,6 +397,8 @@ def _candidate_score(c: Candidate, done: Sequence[object], stage: int) -> Candid
             lls.append(ll)
             pxs += px_fold
             degs += deg_fold
+            fold_px.append(_mean_or_nan(px_fold))
+            fold_deg.append(_mean_or_nan(deg_fold))
         heldout = float(np.concatenate(lls).mean())
         px = float(np.concatenate(pxs).mean())
         deg = float(np.concatenate(degs).mean())
@@ -404,7 +414,17 @@ def _candidate_score(c: Candidate, done: Sequence[object], stage: int) -> Candid
         heldout = -np.inf
     if not (np.isfinite(px) and np.isfinite(deg)):
         px = deg = np.inf
-    return CandidateScore(c, px, deg, heldout, tuple(fold_ll), bic, stage, error)
+        fold_px, fold_deg = [], []
+    return CandidateScore(
+        c, px, deg, heldout, tuple(fold_ll), bic, stage, error,
+        fold_px=tuple(fold_px), fold_deg=tuple(fold_deg),
+    )  # fmt: skip
+
+
+def _mean_or_nan(errors: Sequence[Array]) -> float:
+    """The mean of one fold's per-session error arrays (nan for no frames)."""
+    joined = np.concatenate(errors) if len(errors) else np.empty(0)
+    return float(joined.mean()) if joined.size else np.nan
 
 
 class ModelSelection(BaseEstimator):
@@ -425,6 +445,11 @@ class ModelSelection(BaseEstimator):
     tie_tolerance : float, default=0.15
         Candidates whose score (:data:`CRITERION`) is within this of the best count as ties:
         the preferred candidate wins among them, else the one with the fewest parameters.
+    tie_se : float or None, default=None
+        With a number k, the preferred candidate also wins over a better-scored one unless that
+        one is better fold by fold: the mean of the per-fold score differences (preferred -
+        best) exceeds k standard errors of that mean (the k-standard-error rule). None: the
+        tolerance alone.
     preferred : Candidate or None, default=PREFERRED
         The candidate preferred on ties (where it is in the grid).
     extrapolation : sequence of str, default=("velocity", "last", "clamp", "gmr")
@@ -455,6 +480,7 @@ class ModelSelection(BaseEstimator):
         n_blocks: int = 3,
         time_folds: str = "forward",
         tie_tolerance: float = 0.15,
+        tie_se: float | None = None,
         preferred: Candidate | None = PREFERRED,
         extrapolation: Sequence[str] = ("velocity", "last", "clamp", "gmr"),
         model_params: dict[str, object] | None = None,
@@ -466,6 +492,7 @@ class ModelSelection(BaseEstimator):
         self.n_blocks = n_blocks
         self.time_folds = time_folds
         self.tie_tolerance = tie_tolerance
+        self.tie_se = tie_se
         self.preferred = preferred
         self.extrapolation = tuple(extrapolation)
         self.model_params = model_params
@@ -501,7 +528,33 @@ class ModelSelection(BaseEstimator):
         for s in ties:
             if s.candidate == preferred:
                 return s.candidate
+        if self.tie_se is not None and preferred is not None:
+            kept = self._within_se(scores, preferred)
+            if kept is not None:
+                return kept
         return min(ties, key=lambda s: (s.candidate.n_parameters, s.criterion)).candidate
+
+    def _within_se(
+        self, scores: Sequence[CandidateScore], preferred: Candidate
+    ) -> Candidate | None:
+        """``preferred`` when the best-scored candidate does not beat it fold by fold by more
+        than ``tie_se`` standard errors (see the parameter), else None."""
+        pref = next((s for s in scores if s.candidate == preferred), None)
+        top = min(scores, key=lambda s: s.criterion)
+        if pref is None or len(pref.fold_px) < 2 or len(pref.fold_px) != len(top.fold_px):
+            return None
+        finite = [s for s in scores if np.isfinite(s.heldout_px)]
+        px0 = max(min(s.heldout_px for s in finite), 1e-9)
+        deg0 = max(min(s.heldout_deg for s in finite), 1e-9)
+
+        def folds(s: CandidateScore) -> Array:
+            return np.asarray(s.fold_px) / px0 + np.asarray(s.fold_deg) / deg0
+
+        diff = folds(pref) - folds(top)
+        if not np.isfinite(diff).all():
+            return None
+        se = diff.std(ddof=1) / np.sqrt(diff.size)
+        return preferred if diff.mean() <= self.tie_se * se else None
 
     def fit(self, demos: Sequence[Demonstration], *, mapper: Callable = map) -> ModelSelection:
         """Score the grid on the (training) demonstrations and choose; each stage's fits (a
@@ -586,6 +639,7 @@ class ModelSelection(BaseEstimator):
             n_training_frames=int(sum(int(d.tool_visible.sum()) for d in demos)),
             tie_tolerance=self.tie_tolerance,
             overridden=overridden,
+            tie_se=self.tie_se,
         )
         self.best_params_ = best.params()
         return self
