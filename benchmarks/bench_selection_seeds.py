@@ -49,6 +49,7 @@ SETTINGS = {
     "tie 0.05, reg 1e-4": {"tie_tolerance": 0.05, "reg_covar": (1e-4,)},
     "tie 0.15 + 1 SE": {"tie_tolerance": 0.15, "tie_se": 1.0},
     "tie 0.15 + 2 SE": {"tie_tolerance": 0.15, "tie_se": 2.0},
+    "tie 0.15 + init stage": {"tie_tolerance": 0.15, "init": ("quantile", "kmeans")},
 }
 
 

@@ -121,6 +121,34 @@ def test_the_k_standard_error_rule_keeps_the_preferred_unless_beaten_fold_by_fol
     assert ModelSelection(tie_se=0.5)._pick(ModelSelection()._rank(one_fold), pref) == other
 
 
+def test_initialisations_compared_in_a_last_stage():
+    rng = np.random.default_rng(0)
+    demos = [_mixture_demo(rng, f"d{i}") for i in range(3)]
+    grid = {"reg_covar": (1e-3,), "frame_sets": [(("tissue",), False)]}
+    one = ModelSelection((3, 4), **grid).fit(demos)
+    assert {s.stage for s in one.result_.scores} == {2} and "init" not in one.best_params_
+    both = ModelSelection((3, 4), **grid, init=("quantile", "kmeans"), tie_tolerance=10.0)
+    both.fit(demos)
+    last = [s for s in both.result_.scores if s.stage == 4]
+    assert [s.candidate.init for s in last] == [None, "kmeans"]  # its own (quantile), k-means
+    assert last[0].heldout_px == next(
+        s.heldout_px
+        for s in both.result_.scores
+        if s.stage == 2 and s.candidate == last[0].candidate
+    )  # the stage-2 score reused
+    assert both.result_.best == last[0].candidate  # its own wins the tie
+    rows = both.result_.to_dict()["candidates"]
+    assert [r["init"] for r in rows if r["stage"] == 4] == [None, "kmeans"]
+    # k-means the model's own (model_params): the time bins are the alternative.
+    km = ModelSelection(
+        (3, 4), **grid, init=("quantile", "kmeans"), model_params={"init": "kmeans"}
+    )
+    assert [s.candidate.init for s in km.fit(demos).result_.scores if s.stage == 4] == [
+        None,
+        "quantile",
+    ]
+
+
 def test_blocked_folds_are_contiguous_and_cover_once():
     folds = blocked_folds(30, 4)
     cover = np.sum(folds, axis=0)

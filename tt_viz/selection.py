@@ -25,7 +25,8 @@ Candidates within ``tie_tolerance`` of the best score count as ties: the preferr
 wins among them where it is one, else the fewest parameters. The grid is walked in stages: (1) the
 frame sets at the preferred K and regularisation; (2) K in 4..12 x regularisation for the chosen
 frame set; (3) with forward-chaining folds only, the extrapolation rules for the chosen
-candidate (velocity preferred on ties).
+candidate (velocity preferred on ties); (4) where more than one is given, the EM
+initialisations for it (its own preferred on ties). The folds are :mod:`tt_viz.folds`'.
 
 Nothing here sees a test frame: :class:`ModelSelection` is fitted on the demonstrations the model
 is fitted on, which the pipeline has already cut to the training split.
@@ -33,7 +34,6 @@ is fitted on, which the pipeline has already cut to the training split.
 
 from __future__ import annotations
 
-import itertools
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -43,6 +43,13 @@ from numpy.typing import NDArray
 from sklearn.base import BaseEstimator
 from sklearn.exceptions import ConvergenceWarning
 
+from tt_viz.folds import (  # noqa: F401  (the folds' names, as selection's own)
+    TIME_FOLDS,
+    SelectionError,
+    blocked_folds,
+    forward_folds,
+    training_folds,
+)
 from tt_viz.geometry import wrap_angle
 from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel, region_kind
 
@@ -64,11 +71,13 @@ class Candidate:
     task_frames: tuple[str, ...]
     scale: bool
     extrapolation: str = "velocity"
+    init: str | None = None
 
     @property
     def frames_label(self) -> str:
-        """``"tissue+region:0 (scaled)"``: the frame set as shown in tables."""
-        return "+".join(self.task_frames) + (" (scaled)" if self.scale else "")
+        """``"tissue+region:0 (scaled)"`` (`` [kmeans]`` with an init): as shown in tables."""
+        init = f" [{self.init}]" if self.init else ""
+        return "+".join(self.task_frames) + (" (scaled)" if self.scale else "") + init
 
     @property
     def n_parameters(self) -> int:
@@ -91,6 +100,7 @@ class Candidate:
             "task_frames": self.task_frames,
             "scale": self.scale,
             "extrapolation": self.extrapolation,
+            **({} if self.init is None else {"init": self.init}),
         }
 
 
@@ -108,7 +118,8 @@ class CandidateScore:
         fold failed): reported, not used to choose.
     fold_ll : per fold, the mean log-likelihood over its held-out frames.
     bic : BIC of the model fitted on all training frames (None where that fit failed).
-    stage : 1 (frame sets), 2 (components x regularisation) or 3 (extrapolation rules).
+    stage : 1 (frame sets), 2 (components x regularisation), 3 (extrapolation rules) or 4
+        (initialisations).
     error : why a fit failed, or None.
     fold_px, fold_deg : per fold, the mean position (px) and angle (°) error over its held-out
         frames (empty where a fold failed).
@@ -158,6 +169,7 @@ class SelectionResult:
                     "frames": list(s.candidate.task_frames),
                     "scale": s.candidate.scale,
                     "extrapolation": s.candidate.extrapolation,
+                    "init": s.candidate.init,
                     "n_parameters": s.candidate.n_parameters,
                     "heldout_px": _finite_or_none(s.heldout_px),
                     "heldout_deg": _finite_or_none(s.heldout_deg),
@@ -231,105 +243,6 @@ def pose_errors(prediction: PosePrediction, demo: Demonstration) -> tuple[Array,
     px = np.linalg.norm(demo.tool_xy[ok] - prediction.xy[ok], axis=1)
     deg = np.degrees(np.abs(wrap_angle(demo.tool_angle[ok] - prediction.angle[ok])))
     return px, deg
-
-
-def blocked_folds(n_frames: int, n_blocks: int) -> list[NDArray[np.bool_]]:
-    """Contiguous time folds of one demonstration: ``n_blocks`` masks (n_frames,), each True on
-    one run of consecutive frames; together they cover every frame once.
-
-    Raises
-    ------
-    ValueError
-        If there are fewer than 2 frames per block.
-    """
-    if n_blocks < 2 or n_frames < 2 * n_blocks:
-        raise ValueError(
-            f"blocked folds need n_blocks >= 2 and at least 2 frames per block; got {n_blocks} "
-            f"blocks for {n_frames} frames"
-        )
-    edges = np.linspace(0, n_frames, n_blocks + 1).round().astype(int)
-    k = np.arange(n_frames)
-    return [(k >= a) & (k < b) for a, b in itertools.pairwise(edges)]
-
-
-def forward_folds(n_frames: int, n_folds: int) -> list[tuple[NDArray[np.bool_], NDArray[np.bool_]]]:
-    """Forward-chaining time folds of one demonstration: per fold, masks (n_frames,) of the
-    frames fitted on, a prefix ``[0, a)``, and of those scored on, the next block ``[a, a + h)``.
-
-    The scored block lies wholly beyond the fitted times, as a single session's test frames do
-    (the paper's protocol), so the score measures the extrapolation the test needs. The blocks
-    are ``h = n_frames // (n_folds + 2)`` frames long and end at the last frame; the shortest
-    prefix has ``2 h`` frames. Early frames are fitted on, never scored.
-
-    Raises
-    ------
-    ValueError
-        If ``n_folds < 1`` or the blocks would be shorter than 2 frames.
-    """
-    h = n_frames // (n_folds + 2) if n_folds >= 1 else 0
-    if h < 2:
-        raise ValueError(
-            f"forward folds need n_folds >= 1 and blocks of at least 2 frames; got {n_folds} "
-            f"folds for {n_frames} frames"
-        )
-    k = np.arange(n_frames)
-    starts = n_frames - h * np.arange(n_folds, 0, -1)
-    return [(k < a, (k >= a) & (k < a + h)) for a in starts]
-
-
-TIME_FOLDS = ("forward", "blocked")
-
-
-class SelectionError(ValueError):
-    """Model selection cannot score its candidates on these training frames."""
-
-
-def training_folds(
-    demos: Sequence[Demonstration], n_blocks: int = 3, time_folds: str = "forward"
-) -> tuple[str, list[tuple[str, list[Demonstration], list[Demonstration]]]]:
-    """The cross-validation folds of the training demonstrations.
-
-    Parameters
-    ----------
-    demos : the training demonstrations.
-    n_blocks : number of time folds with a single demonstration.
-    time_folds : {"forward", "blocked"}, with a single demonstration: :func:`forward_folds`
-        (fit on a prefix, score on the next block) or :func:`blocked_folds` (each block held
-        out once, fitted on the rest).
-
-    Returns
-    -------
-    scheme : ``"leave-one-session-out"`` (several demonstrations), ``"forward-chaining"`` or
-        ``"blocked-time"`` (one).
-    folds : ``(name, fit_on, score_on)`` per fold; a fold's ``fit_on`` and ``score_on`` share no
-        frame (with ``"blocked"``, every frame is scored in exactly one fold).
-    """
-    if len(demos) >= 2:
-        return "leave-one-session-out", [
-            (d.name, [o for j, o in enumerate(demos) if j != i], [d]) for i, d in enumerate(demos)
-        ]
-    if time_folds not in TIME_FOLDS:
-        raise ValueError(f"time_folds must be one of {TIME_FOLDS}, got {time_folds!r}")
-    (d,) = demos
-    need = 2 * (n_blocks + 2) if time_folds == "forward" else 2 * n_blocks
-    if len(d) < need:
-        raise SelectionError(
-            f"session {d.name}: model selection on one session needs {need} training frames or "
-            f"more, it has {len(d)}"
-        )
-    out = []
-    if time_folds == "forward":
-        for fit, score in forward_folds(len(d), n_blocks):
-            k, j = d.frame[fit], d.frame[score]
-            name = f"{d.name}[{k[0]}:{k[-1] + 1}] -> [{j[0]}:{j[-1] + 1}]"
-            out.append((name, [d.subset(fit)], [d.subset(score)]))
-        return "forward-chaining", out
-    for b, mask in enumerate(blocked_folds(len(d), n_blocks)):
-        k = d.frame[mask]
-        out.append(
-            (f"{d.name}[{k[0]}:{k[-1] + 1}] (block {b})", [d.subset(~mask)], [d.subset(mask)])
-        )
-    return "blocked-time", out
 
 
 def default_frame_sets(
@@ -462,6 +375,10 @@ class ModelSelection(BaseEstimator):
     fixed_scale : bool or None, default=None
         With ``frame_sets`` None, compare only the default sets with this scale (the user's
         ``--scale`` / ``--no-scale``).
+    init : sequence of str, default=("quantile",)
+        EM initialisations compared (:class:`ToolTissueModel`'s ``init``) in a last stage, for
+        the candidate the stages before chose, whose own (``model_params``' or the model's
+        default) wins ties; one value (the default): no such stage.
 
     Attributes
     ----------
@@ -485,6 +402,7 @@ class ModelSelection(BaseEstimator):
         extrapolation: Sequence[str] = ("velocity", "last", "clamp", "gmr"),
         model_params: dict[str, object] | None = None,
         fixed_scale: bool | None = None,
+        init: Sequence[str] = ("quantile",),
     ) -> None:
         self.n_components = n_components
         self.reg_covar = reg_covar
@@ -497,6 +415,7 @@ class ModelSelection(BaseEstimator):
         self.extrapolation = tuple(extrapolation)
         self.model_params = model_params
         self.fixed_scale = fixed_scale
+        self.init = init
 
     def _score(self, cands: Sequence[Candidate], folds, demos, stage: int, mapper: Callable):
         """The candidates' scores: every fold fit and full fit (for the BIC) of every candidate
@@ -620,7 +539,17 @@ class ModelSelection(BaseEstimator):
             stage3 = [replace(first, stage=3), *self._score(more, folds, demos, 3, mapper)]
             stage3 = self._rank(stage3)
             best = self._pick(stage3, best)
-        ordered = stage1 + stage2 + stage3
+        # Stage 4 (more than one initialisation): the initialisations for that candidate.
+        stage4: list[CandidateScore] = []
+        own = str((self.model_params or {}).get("init", ToolTissueModel().init))
+        inits = [str(i) for i in dict.fromkeys(self.init) if i != own]
+        if inits:
+            first = next(s for s in (stage3 or stage2) if s.candidate == best)
+            more = [replace(best, init=i) for i in inits]
+            stage4 = [replace(first, stage=4), *self._score(more, folds, demos, 4, mapper)]
+            stage4 = self._rank(stage4)
+            best = self._pick(stage4, best)
+        ordered = stage1 + stage2 + stage3 + stage4
         overridden = tuple(
             name
             for name, grid in (
