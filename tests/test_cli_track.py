@@ -214,6 +214,10 @@ def test_track_a_session_without_its_tool(scene, tissue_dir, tmp_path):
         str(out / "recording.rrd"),
     ):
         assert said in res.output, said
+    quiet = _invoke(["track", tissue_dir, "--out", tmp_path / "quiet", "-q"])
+    assert quiet.exit_code == 0 and quiet.stderr == ""  # -q: no status, no progress
+    assert "tracked by lk" in quiet.stdout  # the summary, on stdout, as run's
+    assert str(tmp_path / "quiet" / "recording.rrd") in quiet.stdout
     # The tracks: the tissue landmarks, close to the scene's exact tracks where it shows them.
     tracks = read_tracks(out / "tracks" / "tissue_only.npz")
     np.testing.assert_array_equal(tracks.ids, ann.ids)

@@ -275,11 +275,12 @@ def execute_track(
     tracking: Tracking | None = None,
     crop: Crop | None = None,
     command: str = "tt-viz",
+    report: Echo = print,
 ) -> TissueRun:
     """Track ``session`` (unless it has tracks), build its tissue frames and write
     ``out/tracks/<session>.npz``, ``out/tissue.json`` and ``out/recording.rrd`` (copied to
-    ``save`` too), with the point tracker of ``tracking`` (default LK); then print the summary
-    with ``echo``.
+    ``save`` too), with the point tracker of ``tracking`` (default LK); status lines go to
+    ``echo``, then the summary to ``report`` (as ``tt-viz run``'s: stdout, with ``-q`` too).
 
     Raises
     ------
@@ -318,5 +319,5 @@ def execute_track(
         )
         write_tracks(folder / "tracks" / f"{run.name}.npz", run.tracks)
         atomic_write_text(folder / SUMMARY_FILE, metrics_json(run.summary, sort_keys=False))
-    echo(summary_text(run, out, save, command))
+    report(summary_text(run, out, save, command))
     return run

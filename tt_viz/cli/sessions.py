@@ -331,8 +331,9 @@ def track(
         s, cut = load_tissue_session(session, video=video, crop=crop, n_clusters=n_clusters)
         settings = Settings(n_clusters=n_clusters)
         execute_track(
-            s, settings, out, save, spawn, connect, echo, quiet, tracking, cut, command_name()
-        )
+            s, settings, out, save, spawn, connect, echo, quiet, tracking, cut, command_name(),
+            report=click.echo,
+        )  # fmt: skip
     except ViewerError as err:
         raise click.ClickException(str(err)) from None
     except (InputError, ValueError) as err:  # also regions that cannot be formed
