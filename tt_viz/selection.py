@@ -334,6 +334,15 @@ def _candidate_score(c: Candidate, done: Sequence[object], stage: int) -> Candid
     )  # fmt: skip
 
 
+def _scales(finite: Sequence[CandidateScore]) -> tuple[float, float]:
+    """The best held-out position (px) and angle (°) among ``finite`` scores: the criterion's
+    units."""
+    return (
+        max(min(s.heldout_px for s in finite), 1e-9),
+        max(min(s.heldout_deg for s in finite), 1e-9),
+    )
+
+
 def _mean_or_nan(errors: Sequence[Array]) -> float:
     """The mean of one fold's per-session error arrays (nan for no frames)."""
     joined = np.concatenate(errors) if len(errors) else np.empty(0)
@@ -437,9 +446,17 @@ class ModelSelection(BaseEstimator):
                 "model selection: every candidate failed; "
                 + (scores[0].error or "no scores" if scores else "no candidates")
             )
-        px0 = max(min(s.heldout_px for s in finite), 1e-9)
-        deg0 = max(min(s.heldout_deg for s in finite), 1e-9)
+        px0, deg0 = _scales(finite)
         return [replace(s, criterion=s.heldout_px / px0 + s.heldout_deg / deg0) for s in scores]
+
+    def _variants(
+        self, chosen: CandidateScore, more: Sequence[Candidate], stage: int, folds, demos, mapper
+    ) -> list[CandidateScore]:
+        """The ranked scores of ``chosen`` (kept, as stage ``stage``) and of ``more``, its
+        variants in one setting, scored on the same folds."""
+        return self._rank(
+            [replace(chosen, stage=stage), *self._score(more, folds, demos, stage, mapper)]
+        )
 
     def _pick(self, scores: Sequence[CandidateScore], preferred: Candidate | None) -> Candidate:
         best = min(s.criterion for s in scores)
@@ -462,9 +479,7 @@ class ModelSelection(BaseEstimator):
         top = min(scores, key=lambda s: s.criterion)
         if pref is None or len(pref.fold_px) < 2 or len(pref.fold_px) != len(top.fold_px):
             return None
-        finite = [s for s in scores if np.isfinite(s.heldout_px)]
-        px0 = max(min(s.heldout_px for s in finite), 1e-9)
-        deg0 = max(min(s.heldout_deg for s in finite), 1e-9)
+        px0, deg0 = _scales([s for s in scores if np.isfinite(s.heldout_px)])
 
         def folds(s: CandidateScore) -> Array:
             return np.asarray(s.fold_px) / px0 + np.asarray(s.fold_deg) / deg0
@@ -536,8 +551,7 @@ class ModelSelection(BaseEstimator):
         if scheme == "forward-chaining" and fixed_rule is None and rules:
             first = next(s for s in stage2 if s.candidate == best)
             more = [replace(best, extrapolation=r) for r in rules]
-            stage3 = [replace(first, stage=3), *self._score(more, folds, demos, 3, mapper)]
-            stage3 = self._rank(stage3)
+            stage3 = self._variants(first, more, 3, folds, demos, mapper)
             best = self._pick(stage3, best)
         # Stage 4 (more than one initialisation): the initialisations for that candidate.
         stage4: list[CandidateScore] = []
@@ -546,8 +560,7 @@ class ModelSelection(BaseEstimator):
         if inits:
             first = next(s for s in (stage3 or stage2) if s.candidate == best)
             more = [replace(best, init=i) for i in inits]
-            stage4 = [replace(first, stage=4), *self._score(more, folds, demos, 4, mapper)]
-            stage4 = self._rank(stage4)
+            stage4 = self._variants(first, more, 4, folds, demos, mapper)
             best = self._pick(stage4, best)
         ordered = stage1 + stage2 + stage3 + stage4
         overridden = tuple(
