@@ -240,6 +240,42 @@ def tab_centres(rgb: NDArray[np.uint8], rows: tuple[float, float] = TAB_BAR_ROWS
     return [int((a + b) // 2) for a, b in zip(starts, ends, strict=True)]
 
 
+def tab_highlighted(
+    rgb: NDArray[np.uint8], x: int, rows: tuple[float, float] = TAB_BAR_ROWS
+) -> bool:
+    """Whether the tab whose title is centred at ``x`` is drawn selected (rerun's blue fill)."""
+    h = rgb.shape[0]
+    row = np.asarray(rgb[round(rows[0] * h) : round(rows[1] * h), max(0, x - 30) : x + 30])
+    blue = (row[..., 2].astype(int) > 180) & (row[..., 0].astype(int) < 120)
+    return bool(blue.mean() > 0.3)
+
+
+def time_cursor_frame(rgb: NDArray[np.uint8], n_frames: int) -> int | None:
+    """The frame the time panel's cursor is on, read from its position along the time bar.
+
+    The bar (rerun's blue data range at the bottom of the viewport) spans frames 0 to
+    ``n_frames - 1``; the cursor is the dark line that crosses the whole bar. None when no bar
+    or no cursor is found.
+    """
+    h = rgb.shape[0]
+    band = np.asarray(rgb[round(0.955 * h) :, :, :3], dtype=int)
+    blue = (band[..., 2] > 200) & (band[..., 0] > 80) & (band[..., 0] < 160)
+    cols = np.flatnonzero(blue.mean(axis=0) > 0.3)
+    if cols.size < 2:
+        return None
+    x0, x1 = int(cols[0]), int(cols[-1])
+    rows = np.flatnonzero(blue[:, x0 : x1 + 1].mean(axis=1) > 0.5)
+    if rows.size < 5:
+        return None
+    lo = max(x0 - 4, 0)
+    bar = band[rows[0] : rows[-1] + 1, lo : x1 + 5]
+    line = np.flatnonzero((bar.mean(axis=-1) < 90).mean(axis=0) > 0.7)
+    if line.size == 0:
+        return None
+    x = float(np.median(line)) + lo
+    return int(np.clip(round((x - x0) / (x1 - x0) * (n_frames - 1)), 0, n_frames - 1))
+
+
 def text_rows(
     rgb: NDArray[np.uint8], box: tuple[float, float, float, float] = LEGEND_BOX
 ) -> tuple[float, int]:

@@ -31,7 +31,9 @@ from browser import (
     region_stats,
     screenshot,
     tab_centres,
+    tab_highlighted,
     text_rows,
+    time_cursor_frame,
     viewer_page,
     wait_until,
 )
@@ -88,11 +90,40 @@ def _frame_view_drawn(page):
     return opened
 
 
+def _choose_tab(page, x: int, y: int, *, attempts: int = 4, wait_s: float = 20.0) -> int:
+    """Click the tab at (x, y) until rerun draws it selected; returns the clicks it took.
+
+    A click that reaches the page while the software-rendered viewer is busy decoding can be
+    lost: the tab's selected fill tells a click taken from one that was not.
+    """
+    for clicks in range(1, attempts + 1):
+        page.mouse.click(x, y)
+        _, _, ok = wait_until(page, lambda rgb: tab_highlighted(rgb, x), timeout_s=wait_s)
+        if ok:
+            return clicks
+    raise AssertionError(f"the tab at x={x} was not selected after {attempts} clicks")
+
+
+def _step_to(page, target: int, n_frames: int, *, pause_s: float = 0.3) -> int | None:
+    """Step the paused viewer's time cursor with the arrow key until it reads ``target``
+    (a key press lost by a busy viewer is made up for); returns the frame it ends on."""
+    at = time_cursor_frame(screenshot(page), n_frames)
+    for _ in range(3 * target):
+        if at is None or at >= target:
+            break
+        for _ in range(target - at):
+            page.keyboard.press("ArrowRight")
+            time.sleep(pause_s)
+        time.sleep(1.0)
+        at = time_cursor_frame(screenshot(page), n_frames)
+    return at
+
+
 def test_viewer_opens_on_the_held_out_session_tabs_move_every_view_and_video_seeks(tmp_path):
     rrd = tmp_path / "three.rrd"
     sessions = _demo_recording(rrd, 3)
     firsts = [next(iter(s.iter_frames())) for s in sessions]
-    last_of_held_out = list(sessions[-1].iter_frames())[-1]
+    held_out_frames = list(sessions[-1].iter_frames())
     with (
         serve_web(rrd, web_port=free_port(), grpc_port=free_port()) as url,
         viewer_page(url) as page,
@@ -105,26 +136,30 @@ def test_viewer_opens_on_the_held_out_session_tabs_move_every_view_and_video_see
         # and the viewer is paused: five seconds later the frame view is the same.
         sim = _similarities(opened, firsts)
         assert int(np.argmax(sim)) == 2 and sim[2] > 0.5, sim
-        assert sim[2] > frame_similarity(opened, last_of_held_out, image_box(opened)), sim
+        assert sim[2] > frame_similarity(opened, held_out_frames[-1], image_box(opened)), sim
         time.sleep(5.0)
         assert _changed(opened, screenshot(page), FRAME_VIEW_BOX) < 0.01
+        assert time_cursor_frame(opened, len(held_out_frames)) == 0
         # The legend beside the frame view: a light text panel with many lines.
         light, lines = text_rows(opened, LEGEND_BOX)
         assert light > 0.7 and lines >= 8, (light, lines)
         # One tab per session, the held-out one first; choose the second (synthetic_00).
         tabs = tab_centres(opened)
         assert len(tabs) == 3, tabs
-        page.mouse.click(tabs[1], round(0.05 * opened.shape[0]))
+        clicks = _choose_tab(page, tabs[1], round(0.05 * opened.shape[0]))
         moved, seconds, ok = wait_until(
             page,
             lambda rgb: (
                 int(np.argmax(_similarities(rgb, firsts))) == 0
                 and region_stats(rgb, FRAME_VIEW_BOX).rendered
             ),
-            timeout_s=90.0,
+            timeout_s=120.0,
         )
         (tmp_path / "moved.png").write_bytes(page.screenshot())
-        assert ok, f"frame view still not on synthetic_00 {seconds:.0f} s after the click"
+        assert ok, (
+            f"frame view still not on synthetic_00 {seconds:.0f} s after the tab was taken"
+            f" ({clicks} click(s)): similarities {np.round(_similarities(moved, firsts), 2)}"
+        )
         time.sleep(3.0)
         moved = screenshot(page)
         # Every view moved with the tab: the plots and the 3D view show the other session.
@@ -136,11 +171,13 @@ def test_viewer_opens_on_the_held_out_session_tabs_move_every_view_and_video_see
         # frame shows that frame's picture (not a neighbour's), as the overlays drawn over it.
         frames = list(sessions[0].iter_frames())
         target = len(frames) // 2
+        assert time_cursor_frame(moved, len(frames)) == 0
         h, w = moved.shape[:2]
         page.mouse.click(0.2 * w, 0.3 * h)  # into the frame view, so the keys go to the viewer
-        for _ in range(target):  # the arrow key steps the time cursor one frame
-            page.keyboard.press("ArrowRight")
-            time.sleep(0.3)
+        at = _step_to(page, target, len(frames))
+        assert at == target, f"the time cursor is on frame {at}, not {target}"
+        # Off the frame view, so that no hover tooltip covers the picture compared.
+        page.mouse.move(0.47 * w, 0.14 * h)
         sought, _, ok = wait_until(
             page,
             lambda rgb: int(np.argmax(_similarities(rgb, frames))) == target,
