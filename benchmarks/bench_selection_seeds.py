@@ -20,11 +20,18 @@ of leave one out, each session of the paper's protocol) are paired with the refe
 is better) with its 95 % bootstrap interval, the cases won and lost, and the Wilcoxon signed-rank
 p-value, for the test position and the test angle. One seed's mean says little where the two
 models are close; the paired differences over 25 cases say how close.
+
+The ``average W`` settings are not selection settings but a model-averaging alternative to a
+single choice (Occam's window): the selected model's prediction is averaged with those of every
+stage-1 frame set scored within W of the best stage-1 score, each fitted with the selected
+candidate's components, regularisation and extrapolation rule (positions: the moment-matched
+mixture; angles: the circular mean).
 """
 
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 
 import numpy as np
 
@@ -35,6 +42,7 @@ from tt_viz.benchmark import (
     protocol_cases,
     rows_from_cases,
 )
+from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel
 from tt_viz.reference_model import PlainReferenceModel
 from tt_viz.selection import ModelSelection, SelectedModel
 from tt_viz.synthetic import make_demonstrations, make_regional_demonstrations
@@ -52,11 +60,54 @@ SETTINGS = {
     "tie 0.15 + init stage": {"tie_tolerance": 0.15, "init": ("quantile", "kmeans")},
 }
 
+AVERAGED = {"average 0.15": 0.15, "average 0.3": 0.3, "average 0.5": 0.5}
+"""Occam's-window averages of the default selection (see the module's docstring), by window."""
+
+
+class AveragedModel:
+    """The default selection's model averaged with the stage-1 frame sets within ``window``."""
+
+    def __init__(self, window: float) -> None:
+        self.window = window
+
+    def fit(self, demos: list[Demonstration]) -> AveragedModel:
+        result = ModelSelection().fit(demos).result_
+        stage1 = [s for s in result.scores if s.stage == 1 and np.isfinite(s.criterion)]
+        best = min((s.criterion for s in stage1), default=np.inf)
+        members = [result.best] + [
+            replace(result.best, task_frames=s.candidate.task_frames, scale=s.candidate.scale)
+            for s in stage1
+            if s.criterion <= best + self.window
+        ]
+        self.models_ = [
+            ToolTissueModel(**{"reg_type": "relative", **c.params()}).fit(demos)
+            for c in dict.fromkeys(members)
+        ]
+        return self
+
+    def predict(self, demo: Demonstration) -> PosePrediction:
+        preds = [m.predict(demo) for m in self.models_]
+        xy = np.mean([p.xy for p in preds], axis=0)
+        spread = [(p.xy - xy)[..., :, None] * (p.xy - xy)[..., None, :] for p in preds]
+        cov = np.mean([p.xy_covariance for p in preds], axis=0) + np.mean(spread, axis=0)
+        direction = np.mean([np.exp(1j * p.angle) for p in preds], axis=0)
+        return PosePrediction(
+            xy=xy,
+            xy_covariance=cov,
+            angle=np.angle(direction),
+            angle_std=np.mean([p.angle_std for p in preds], axis=0),
+            frame_xy=np.concatenate([p.frame_xy for p in preds]),
+            frame_xy_covariance=np.concatenate([p.frame_xy_covariance for p in preds]),
+        )
+
 
 def variants(names: list[str]) -> dict:
     out = {"plain reference": lambda K: PlainReferenceModel(K)}
-    for name, kw in ((n, SETTINGS[n]) for n in names):
-        out[name] = lambda K, kw=kw: SelectedModel(ModelSelection(**kw))
+    for name in names:
+        if name in AVERAGED:
+            out[name] = lambda K, w=AVERAGED[name]: AveragedModel(w)
+        else:
+            out[name] = lambda K, kw=SETTINGS[name]: SelectedModel(ModelSelection(**kw))
     return out
 
 
@@ -73,15 +124,15 @@ def main() -> None:
         "--settings",
         default=None,
         help="Settings to compare, by name, separated by ';' (default: all). Names: "
-        + "; ".join(SETTINGS),
+        + "; ".join([*SETTINGS, *AVERAGED]),
     )
     args = ap.parse_args()
     names = [next(iter(SETTINGS))] if args.default_only else list(SETTINGS)
     if args.settings is not None:
         names = [n.strip() for n in args.settings.split(";") if n.strip()]
-        unknown = [n for n in names if n not in SETTINGS]
+        unknown = [n for n in names if n not in SETTINGS and n not in AVERAGED]
         if unknown:
-            ap.error(f"unknown settings {unknown}; known: {list(SETTINGS)}")
+            ap.error(f"unknown settings {unknown}; known: {[*SETTINGS, *AVERAGED]}")
     wins = dict.fromkeys(names, 0)
     cases = 0
     pooled: dict[tuple[str, str], list[np.ndarray]] = {}

@@ -28,6 +28,7 @@ from tt_viz.selection import (
     Candidate,
     CandidateScore,
     ModelSelection,
+    SelectedModel,
     blocked_folds,
     forward_folds,
     training_folds,
@@ -412,3 +413,55 @@ def test_paired_comparison_against_direct_computation():
     assert same.difference == 0 and same.p_value == 1.0 and (same.wins, same.losses) == (0, 0)
     with pytest.raises(ValueError, match="one shape"):
         paired_comparison(ref, ref[:-1])
+
+
+def _bench_selection_seeds():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_selection_seeds.py"
+    spec = importlib.util.spec_from_file_location("bench_selection_seeds", path)
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    return bench
+
+
+def test_benchmark_model_average_is_the_mixture_of_its_members():
+    bench = _bench_selection_seeds()
+    rng = np.random.default_rng(3)
+    demos = [_region_demo(rng, f"d{i}") for i in range(3)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        # An empty window: the selected model alone, its prediction unchanged.
+        alone = bench.AveragedModel(-1.0).fit(demos)
+        selected = ModelSelection().fit(demos)
+        assert len(alone.models_) == 1
+        assert (
+            alone.models_[0].get_params()
+            == ToolTissueModel(**{"reg_type": "relative", **selected.best_params_}).get_params()
+        )
+        single = SelectedModel().fit(demos)
+        np.testing.assert_array_equal(alone.predict(demos[1]).xy, single.predict(demos[1]).xy)
+        # Every stage-1 frame set, each with the selected components, regulariser and rule.
+        every = bench.AveragedModel(np.inf).fit(demos)
+    got = {(tuple(m.task_frames), m.scale) for m in every.models_}
+    assert got == {
+        (s.candidate.task_frames, s.candidate.scale)
+        for s in selected.result_.scores
+        if s.stage == 1
+    }
+    assert {m.n_components for m in every.models_} == {selected.best_params_["n_components"]}
+    d = demos[0]
+    members = [m.predict(d) for m in every.models_]
+    p = every.predict(d)
+    xy = sum(q.xy for q in members) / len(members)
+    np.testing.assert_allclose(p.xy, xy)
+    second = sum(q.xy_covariance + np.einsum("ti,tj->tij", q.xy, q.xy) for q in members)
+    np.testing.assert_allclose(
+        p.xy_covariance, second / len(members) - np.einsum("ti,tj->tij", xy, xy), atol=1e-6
+    )
+    s = sum(np.sin(q.angle) for q in members)
+    c = sum(np.cos(q.angle) for q in members)
+    np.testing.assert_allclose(p.angle, np.arctan2(s, c))
+    assert p.frame_xy.shape[0] == sum(q.frame_xy.shape[0] for q in members)
