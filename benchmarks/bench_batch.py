@@ -49,17 +49,17 @@ def write_sessions(root: Path, n: int, frames: int) -> list[Path]:
 @dataclass(frozen=True)
 class Timed:
     """A command's wall and CPU seconds, the peak RSS (MB) of each of its descendant processes
-    that ran a Dask worker, its own peak RSS (MB) and what it wrote on stderr."""
+    that ran a Dask worker, its own peak RSS (MB) and what it wrote (stdout and stderr)."""
 
     wall: float
     cpu: float
     workers: dict[int, float]
     own_mb: int
-    stderr: str
+    output: str
 
     def stages(self) -> dict[str, float]:
         """The batch's wall time per stage, from the ``time`` line of its summary."""
-        line = next(ln for ln in self.stderr.splitlines() if ln.startswith("  time "))
+        line = next(ln for ln in self.output.splitlines() if ln.startswith("  time "))
         parts = (p.split() for p in line.split(None, 1)[1].split(","))
         return {name: float(v) for name, v, _ in parts}
 
@@ -73,7 +73,7 @@ def timed(args: list[str]) -> Timed:
     """Run a command (see :class:`Timed`)."""
     cpu0 = cpu_of_children()
     start = time.perf_counter()
-    proc = subprocess.Popen([*CLI, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen([*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     peaks: dict[int, float] = {}
     own = [0.0]
 
@@ -91,7 +91,7 @@ def timed(args: list[str]) -> Timed:
 
     watcher = threading.Thread(target=sample, daemon=True)
     watcher.start()
-    _, err = proc.communicate()
+    err, _ = proc.communicate()
     elapsed = time.perf_counter() - start
     cpu = cpu_of_children() - cpu0
     watcher.join()

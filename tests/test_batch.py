@@ -97,7 +97,7 @@ def test_the_same_files_as_run(sessions, cluster, run_out, tmp_path):
     res = _batch(sessions, cluster, out)
     assert res.exit_code == 0, res.output
     _same_as_run(out, run_out)
-    took = next(ln for ln in res.output.splitlines() if ln.startswith("  time "))
+    took = next(ln for ln in res.stdout.splitlines() if ln.startswith("  time "))  # stdout
     stages = [part.split()[0] for part in took.split(None, 1)[1].split(",")]
     assert stages == ["start", "keys", "prepare", "fit", "predict", "record", "summary"]
     names = sorted(p.name for p in sessions.iterdir())
@@ -115,6 +115,11 @@ def test_the_same_files_as_run(sessions, cluster, run_out, tmp_path):
     assert summary["batch"]["sessions"][names[3]]["status"] == "done"
     assert summary["test"] == json.loads((run_out / "metrics.json").read_text())["test"]
     assert not list(out.glob("**/.tt-viz-run.*"))
+    # Again, with -q: every session current, the summary still on stdout, nothing on stderr.
+    quiet = _batch(sessions, cluster, out, "-q")
+    assert quiet.exit_code == 0, quiet.output
+    assert quiet.stdout.splitlines()[1] == "tt-viz batch: done" and quiet.stderr == ""
+    assert "skipped" in quiet.stdout
 
 
 def test_resume_skips_finished_sessions(sessions, cluster, run_out, tmp_path):

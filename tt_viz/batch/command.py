@@ -22,10 +22,12 @@ def batch_command(
     scheduler: str | None,
     force: bool,
     echo: Callable[[str], object],
+    report: Callable[[str], object],
     **options: object,
 ) -> int:
     """Run ``tt-viz batch``; ``options`` are :class:`BatchOptions`' fields (``task_frames`` as
-    the comma-separated text of ``--task-frames``); returns the exit code.
+    the comma-separated text of ``--task-frames``); returns the exit code. Status lines go to
+    ``echo`` (silent with ``--quiet``), the summary of what was done to ``report``.
 
     Raises
     ------
@@ -69,7 +71,7 @@ def batch_command(
         echo(f"Error: {err}")
         return 1
     for line in report_lines(result, out):
-        echo(line)
+        report(line)
     return 1 if result.failed else 0
 
 

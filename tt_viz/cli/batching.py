@@ -29,6 +29,6 @@ def batch(sources, tests, out, workers, scheduler, force, quiet, task_frames_old
 
     try:  # exit 1: a session failed; 2: bad input or no scheduler
         args = (list(sources), list(tests), out, workers, scheduler, force, Echo(quiet))
-        sys.exit(batch_command(*args, **options))
+        sys.exit(batch_command(*args, report=click.echo, **options))
     except InputError as err:
         fail_on_input(err)
