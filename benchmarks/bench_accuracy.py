@@ -11,8 +11,9 @@ camera zoom).
 Both tables come from :func:`tt_viz.benchmark.protocol_rows` (which the tests run on a small
 case): the plain reference (scikit-learn GaussianMixture + GMR in the similarity tissue frame),
 tt-viz's default (components, regularisation, task frames and, for one session, the
-extrapolation rule chosen by held-out prediction error on the training data) and each
-task-frame option at ``--components``, fitted on the same data.
+extrapolation rule chosen by held-out prediction error on the training data; the chosen model
+averaged with the frame sets scored within the selection's window), the chosen model alone
+(``--no-average``) and each task-frame option at ``--components``, fitted on the same data.
 
 1. Leave one session out, for every choice of held-out session. Targets: tt-viz's default no
    worse than the plain reference (position and angle), test/train <= 1.5, on the first family

@@ -3,7 +3,7 @@
 Run by hand::
 
     .venv/bin/python benchmarks/bench_selection_seeds.py [--family own|regional] [--seeds 1,2]
-        [--default-only | --settings "tie 0.15 (default); tie 0.15 + 1 SE"]
+        [--default-only | --settings "average 0.3 (default); tie 0.15; tie 0.15 + 1 SE"]
 
 ``bench_accuracy.py`` reports seed 0; the selection's own settings (the tie tolerance, the
 regularisation grid) are compared here on other seeds, so that the default is not tuned on the
@@ -21,17 +21,13 @@ is better) with its 95 % bootstrap interval, the cases won and lost, and the Wil
 p-value, for the test position and the test angle. One seed's mean says little where the two
 models are close; the paired differences over 25 cases say how close.
 
-The ``average W`` settings are not selection settings but a model-averaging alternative to a
-single choice (Occam's window): the selected model's prediction is averaged with those of every
-stage-1 frame set scored within W of the best stage-1 score, each fitted with the selected
-candidate's components, regularisation and extrapolation rule (positions: the moment-matched
-mixture; angles: the circular mean).
+The ``average W`` settings average the selected model with the other stage-1 frame sets scored
+within W of the best (``ModelSelection(average=W)``, Occam's window) instead of choosing one.
 """
 
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
 
 import numpy as np
 
@@ -42,72 +38,34 @@ from tt_viz.benchmark import (
     protocol_cases,
     rows_from_cases,
 )
-from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel
 from tt_viz.reference_model import PlainReferenceModel
 from tt_viz.selection import ModelSelection, SelectedModel
 from tt_viz.synthetic import make_demonstrations, make_regional_demonstrations
 
 FAMILIES = {"own": make_demonstrations, "regional": make_regional_demonstrations}
 
-SETTINGS = {
-    "tie 0.15 (default)": {"tie_tolerance": 0.15},
-    "tie 0.10": {"tie_tolerance": 0.10},
-    "tie 0.05": {"tie_tolerance": 0.05},
-    "tie 0.15, reg 1e-4": {"tie_tolerance": 0.15, "reg_covar": (1e-4,)},
-    "tie 0.05, reg 1e-4": {"tie_tolerance": 0.05, "reg_covar": (1e-4,)},
-    "tie 0.15 + 1 SE": {"tie_tolerance": 0.15, "tie_se": 1.0},
-    "tie 0.15 + 2 SE": {"tie_tolerance": 0.15, "tie_se": 2.0},
-    "tie 0.15 + init stage": {"tie_tolerance": 0.15, "init": ("quantile", "kmeans")},
+SETTINGS: dict[str, dict[str, object]] = {
+    "average 0.3 (default)": {},
+    "tie 0.15": {"tie_tolerance": 0.15, "average": None},
+    "tie 0.10": {"tie_tolerance": 0.10, "average": None},
+    "tie 0.05": {"tie_tolerance": 0.05, "average": None},
+    "tie 0.15, reg 1e-4": {"tie_tolerance": 0.15, "reg_covar": (1e-4,), "average": None},
+    "tie 0.05, reg 1e-4": {"tie_tolerance": 0.05, "reg_covar": (1e-4,), "average": None},
+    "tie 0.15 + 1 SE": {"tie_tolerance": 0.15, "tie_se": 1.0, "average": None},
+    "tie 0.15 + 2 SE": {"tie_tolerance": 0.15, "tie_se": 2.0, "average": None},
+    "tie 0.15 + init stage": {"init": ("quantile", "kmeans"), "average": None},
+    "average 0.15": {"average": 0.15},
+    "average 0.5": {"average": 0.5},
 }
-
-AVERAGED = {"average 0.15": 0.15, "average 0.3": 0.3, "average 0.5": 0.5}
-"""Occam's-window averages of the default selection (see the module's docstring), by window."""
-
-
-class AveragedModel:
-    """The default selection's model averaged with the stage-1 frame sets within ``window``."""
-
-    def __init__(self, window: float) -> None:
-        self.window = window
-
-    def fit(self, demos: list[Demonstration]) -> AveragedModel:
-        result = ModelSelection().fit(demos).result_
-        stage1 = [s for s in result.scores if s.stage == 1 and np.isfinite(s.criterion)]
-        best = min((s.criterion for s in stage1), default=np.inf)
-        members = [result.best] + [
-            replace(result.best, task_frames=s.candidate.task_frames, scale=s.candidate.scale)
-            for s in stage1
-            if s.criterion <= best + self.window
-        ]
-        self.models_ = [
-            ToolTissueModel(**{"reg_type": "relative", **c.params()}).fit(demos)
-            for c in dict.fromkeys(members)
-        ]
-        return self
-
-    def predict(self, demo: Demonstration) -> PosePrediction:
-        preds = [m.predict(demo) for m in self.models_]
-        xy = np.mean([p.xy for p in preds], axis=0)
-        spread = [(p.xy - xy)[..., :, None] * (p.xy - xy)[..., None, :] for p in preds]
-        cov = np.mean([p.xy_covariance for p in preds], axis=0) + np.mean(spread, axis=0)
-        direction = np.mean([np.exp(1j * p.angle) for p in preds], axis=0)
-        return PosePrediction(
-            xy=xy,
-            xy_covariance=cov,
-            angle=np.angle(direction),
-            angle_std=np.mean([p.angle_std for p in preds], axis=0),
-            frame_xy=np.concatenate([p.frame_xy for p in preds]),
-            frame_xy_covariance=np.concatenate([p.frame_xy_covariance for p in preds]),
-        )
+"""Selection settings by name: ``ModelSelection`` keywords (``{}``: its defaults). The ``tie``
+settings choose one model (``average=None``: ``tt-viz run --no-average``); ``tie 0.15`` is the
+default before averaging."""
 
 
 def variants(names: list[str]) -> dict:
     out = {"plain reference": lambda K: PlainReferenceModel(K)}
-    for name in names:
-        if name in AVERAGED:
-            out[name] = lambda K, w=AVERAGED[name]: AveragedModel(w)
-        else:
-            out[name] = lambda K, kw=SETTINGS[name]: SelectedModel(ModelSelection(**kw))
+    for name, kw in ((n, SETTINGS[n]) for n in names):
+        out[name] = lambda K, kw=kw: SelectedModel(ModelSelection(**kw))
     return out
 
 
@@ -124,15 +82,15 @@ def main() -> None:
         "--settings",
         default=None,
         help="Settings to compare, by name, separated by ';' (default: all). Names: "
-        + "; ".join([*SETTINGS, *AVERAGED]),
+        + "; ".join(SETTINGS),
     )
     args = ap.parse_args()
     names = [next(iter(SETTINGS))] if args.default_only else list(SETTINGS)
     if args.settings is not None:
         names = [n.strip() for n in args.settings.split(";") if n.strip()]
-        unknown = [n for n in names if n not in SETTINGS and n not in AVERAGED]
+        unknown = [n for n in names if n not in SETTINGS]
         if unknown:
-            ap.error(f"unknown settings {unknown}; known: {[*SETTINGS, *AVERAGED]}")
+            ap.error(f"unknown settings {unknown}; known: {list(SETTINGS)}")
     wins = dict.fromkeys(names, 0)
     cases = 0
     pooled: dict[tuple[str, str], list[np.ndarray]] = {}

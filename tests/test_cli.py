@@ -113,6 +113,50 @@ def test_run_cross_session_writes_design_outputs(scenes, session_dirs, tmp_path)
     assert not [p for p in out.iterdir() if p.name.startswith(".")]
 
 
+@pytest.mark.slow
+def test_run_average_is_the_mixture_of_each_member_run_alone(session_dirs, tmp_path):
+    train, test = [str(p) for p in session_dirs[:3]], str(session_dirs[3])
+    common = ["run", *train, "--test", test, "--use-tracks", "--components", "5", "-q"]
+    res = _run([*common, "--out", str(tmp_path / "avg")])  # averaged by default
+    assert res.exit_code == 0, res.output
+    metrics = json.loads((tmp_path / "avg" / "metrics.json").read_text())
+    sel, model = metrics["model_selection"], metrics["model"]
+    assert sel["average"] == 0.3 and sel["averaged_with"], sel["averaged_with"]
+    assert model["average_frames"] == [[s["frames"], s["scale"]] for s in sel["averaged_with"]]
+    assert "averaged with (stage-1 score within 0.3)" in res.stdout
+    # The settings --no-select fixes besides the frames are the ones selection chose here.
+    assert (model["reg_covar"], model["extrapolation"]) == (1e-3, "velocity"), model
+    # Each member run alone, its settings fixed: the averaged run's predictions are their mean.
+    members = [(model["frames"], model["scale"]), *model["average_frames"]]
+    xy, direction = [], []
+    for i, (frames, scale) in enumerate(members):
+        fixed = ["--no-select", "--task-frames", ",".join(frames)]
+        fixed += ["--scale" if scale else "--no-scale"]
+        one = _run([*common, *fixed, "--out", str(tmp_path / f"m{i}")])
+        assert one.exit_code == 0, one.output
+        _, rows = _read_csv(tmp_path / f"m{i}" / "predictions.csv")
+        xy.append([[float(r[4]), float(r[5])] for r in rows])
+        direction.append(np.exp(1j * np.radians([float(r[6]) for r in rows])))
+    _, rows = _read_csv(tmp_path / "avg" / "predictions.csv")
+    got = [[float(r[4]), float(r[5])] for r in rows]
+    np.testing.assert_allclose(got, np.mean(xy, 0), atol=2e-3)
+    angle = np.degrees(np.angle(np.mean(direction, 0)))
+    np.testing.assert_allclose([float(r[6]) for r in rows], angle, atol=2e-3)
+    # --no-average: the chosen model alone, as the first member's run.
+    alone = _run([*common, "--no-average", "--out", str(tmp_path / "alone")])
+    assert alone.exit_code == 0, alone.output
+    m = json.loads((tmp_path / "alone" / "metrics.json").read_text())
+    assert m["model"]["average_frames"] == [] and m["model_selection"]["average"] is None
+    _, rows = _read_csv(tmp_path / "alone" / "predictions.csv")
+    np.testing.assert_allclose([[float(r[4]), float(r[5])] for r in rows], xy[0], atol=2e-3)
+    for extra, message in (
+        (["--no-select", "--average", "0.3"], "--average needs model selection"),
+        (["--average", "0.3", "--no-average"], "--average W and --no-average: give one"),
+    ):
+        bad = _run([*common, *extra, "--out", str(tmp_path / "bad")])
+        assert bad.exit_code == 2 and message in bad.output, bad.output
+
+
 def test_run_paper_protocol_single_session(session_dirs, tmp_path):
     out = tmp_path / "out"
     res = _run(

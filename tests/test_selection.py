@@ -25,10 +25,10 @@ from tt_viz.model import TPGMM, gmr
 from tt_viz.pipeline import Settings, run_pipeline
 from tt_viz.reference_model import PlainReferenceModel
 from tt_viz.selection import (
+    AVERAGE_WINDOW,
     Candidate,
     CandidateScore,
     ModelSelection,
-    SelectedModel,
     blocked_folds,
     forward_folds,
     training_folds,
@@ -415,53 +415,74 @@ def test_paired_comparison_against_direct_computation():
         paired_comparison(ref, ref[:-1])
 
 
-def _bench_selection_seeds():
-    import importlib.util
-    from pathlib import Path
+def test_an_averaged_model_predicts_the_mixture_of_its_members():
+    rng = np.random.default_rng(3)
+    demos = [_region_demo(rng, f"d{i}") for i in range(3)]
+    sets = [(("region:1",), True), (("tissue", "region:0"), True)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        avg = ToolTissueModel(4, average_frames=[*sets, (("tissue",), False), sets[0]]).fit(demos)
+        alone = [ToolTissueModel(4, task_frames=f, scale=sc).fit(demos) for f, sc in sets]
+        own = ToolTissueModel(4).fit(demos)
+    # Its own set and the repeat left out; each member the model's settings in its frames.
+    assert [(m.task_frames, m.scale) for m in avg.members_] == sets
+    assert all(m.n_components == 4 and m.average_frames == () for m in avg.members_)
+    d = demos[0]
+    members = [own.predict(d), *(m.predict(d) for m in alone)]
+    p = avg.predict(d)
+    xy = sum(q.xy for q in members) / 3
+    np.testing.assert_allclose(p.xy, xy)
+    second = sum(q.xy_covariance + np.einsum("ti,tj->tij", q.xy, q.xy) for q in members) / 3
+    np.testing.assert_allclose(p.xy_covariance, second - np.einsum("ti,tj->tij", xy, xy))
+    s, c = sum(np.sin(q.angle) for q in members), sum(np.cos(q.angle) for q in members)
+    np.testing.assert_allclose(p.angle, np.arctan2(s, c))
+    dev = [np.angle(np.exp(1j * (q.angle - p.angle))) for q in members]
+    var = sum(q.angle_std**2 + e**2 for q, e in zip(members, dev, strict=True)) / 3
+    np.testing.assert_allclose(p.angle_std, np.sqrt(var))
+    # The task frames, the per-frame predictions and the samples are the model's own.
+    assert avg.task_frames_ == ("tissue",)
+    np.testing.assert_array_equal(p.frame_xy, members[0].frame_xy)
+    np.testing.assert_array_equal(avg.tpgmm_.means_, own.tpgmm_.means_)
+    with pytest.raises(ValueError, match="pairs"):
+        ToolTissueModel(4, average_frames=[("tissue",)]).fit(demos)
+    with pytest.raises(ValueError, match="task frames must be distinct names"):
+        ToolTissueModel(4, average_frames=[(("liver",), True)]).fit(demos)
 
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_selection_seeds.py"
-    spec = importlib.util.spec_from_file_location("bench_selection_seeds", path)
-    assert spec is not None and spec.loader is not None
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    return bench
 
-
-def test_benchmark_model_average_is_the_mixture_of_its_members():
-    bench = _bench_selection_seeds()
+def test_selection_averages_the_frame_sets_within_its_window():
     rng = np.random.default_rng(3)
     demos = [_region_demo(rng, f"d{i}") for i in range(3)]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        # An empty window: the selected model alone, its prediction unchanged.
-        alone = bench.AveragedModel(-1.0).fit(demos)
-        selected = ModelSelection().fit(demos)
-        assert len(alone.models_) == 1
-        assert (
-            alone.models_[0].get_params()
-            == ToolTissueModel(**{"reg_type": "relative", **selected.best_params_}).get_params()
-        )
-        single = SelectedModel().fit(demos)
-        np.testing.assert_array_equal(alone.predict(demos[1]).xy, single.predict(demos[1]).xy)
-        # Every stage-1 frame set, each with the selected components, regulariser and rule.
-        every = bench.AveragedModel(np.inf).fit(demos)
-    got = {(tuple(m.task_frames), m.scale) for m in every.models_}
-    assert got == {
-        (s.candidate.task_frames, s.candidate.scale)
-        for s in selected.result_.scores
-        if s.stage == 1
+        single = ModelSelection(reg_covar=(1e-3,), average=None).fit(demos)
+        default = ModelSelection(reg_covar=(1e-3,)).fit(demos)
+        wide = ModelSelection(reg_covar=(1e-3,), average=np.inf).fit(demos)
+        none = ModelSelection(reg_covar=(1e-3,), average=-1.0).fit(demos)
+    assert "average_frames" not in single.best_params_
+    assert wide.result_.best == single.result_.best  # the same choice, averaged
+    best = single.result_.best
+    stage1 = [s for s in single.result_.scores if s.stage == 1]
+    others = {(s.candidate.task_frames, s.candidate.scale) for s in stage1} - {
+        (best.task_frames, best.scale)
     }
-    assert {m.n_components for m in every.models_} == {selected.best_params_["n_components"]}
-    d = demos[0]
-    members = [m.predict(d) for m in every.models_]
-    p = every.predict(d)
-    xy = sum(q.xy for q in members) / len(members)
-    np.testing.assert_allclose(p.xy, xy)
-    second = sum(q.xy_covariance + np.einsum("ti,tj->tij", q.xy, q.xy) for q in members)
-    np.testing.assert_allclose(
-        p.xy_covariance, second / len(members) - np.einsum("ti,tj->tij", xy, xy), atol=1e-6
-    )
-    s = sum(np.sin(q.angle) for q in members)
-    c = sum(np.cos(q.angle) for q in members)
-    np.testing.assert_allclose(p.angle, np.arctan2(s, c))
-    assert p.frame_xy.shape[0] == sum(q.frame_xy.shape[0] for q in members)
+    assert set(wide.best_params_["average_frames"]) == others and len(others) >= 3
+    crit = [
+        next(s.criterion for s in stage1 if (s.candidate.task_frames, s.candidate.scale) == fs)
+        for fs in wide.result_.averaged
+    ]
+    assert crit == sorted(crit)  # best-scored first
+    assert none.best_params_["average_frames"] == () and none.result_.averaged == ()
+    # The default window: the frame sets within AVERAGE_WINDOW of the best stage-1 score.
+    top = min(s.criterion for s in stage1)
+    within = {
+        (s.candidate.task_frames, s.candidate.scale)
+        for s in stage1
+        if s.criterion <= top + AVERAGE_WINDOW
+    } - {(best.task_frames, best.scale)}
+    assert set(default.best_params_["average_frames"]) == within
+    assert default.result_.average == AVERAGE_WINDOW == 0.3
+    table = wide.result_.to_dict()
+    assert table["average"] == np.inf and len(table["averaged_with"]) == len(others)
+    assert wide.result_.table_lines()[-1].startswith("  * averaged with")
+    model = ToolTissueModel(**wide.best_params_).fit(demos)
+    assert len(model.members_) == len(others)

@@ -27,7 +27,7 @@ from tt_viz.interaction import Demonstration, ToolTissueModel
 from tt_viz.io.tracks import Tracks
 from tt_viz.pipeline import SessionInput, Settings, run_pipeline
 from tt_viz.reference_model import PlainReferenceModel
-from tt_viz.selection import SelectedModel
+from tt_viz.selection import ModelSelection, SelectedModel
 from tt_viz.synthetic import session_input
 
 Array = NDArray[np.float64]
@@ -38,6 +38,7 @@ ModelFactory = Callable[[int], PoseModel]
 VARIANTS: dict[str, ModelFactory] = {
     "plain reference": lambda K: PlainReferenceModel(K),
     "tt-viz default": lambda K: SelectedModel(),
+    "tt-viz, one model": lambda K: SelectedModel(ModelSelection(average=None)),
     "tissue": lambda K: ToolTissueModel(K),
     "tissue scaled": lambda K: ToolTissueModel(K, scale=True),
     "tissue+image": lambda K: ToolTissueModel(K, task_frames=("tissue", "image"), scale=True),
@@ -45,7 +46,9 @@ VARIANTS: dict[str, ModelFactory] = {
     "tissue+region:0": lambda K: ToolTissueModel(K, task_frames=("tissue", "region:0"), scale=True),
     "image only": lambda K: ToolTissueModel(K, task_frames=("image",)),
 }
-"""The models of each table, by row label (``tt-viz default`` is the selected model)."""
+"""The models of each table, by row label (``tt-viz default`` is the selected model, averaged
+over the frame sets within the selection's window; ``tt-viz, one model`` the chosen one alone,
+``tt-viz run --no-average``)."""
 
 
 @dataclass(frozen=True)

@@ -36,7 +36,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from sklearn.base import BaseEstimator
+from sklearn.base import BaseEstimator, clone
 from sklearn.utils._param_validation import Interval, StrOptions
 
 from tt_viz.model import TPGMM, angle_gaussian_from_direction, to_local
@@ -333,6 +333,12 @@ class ToolTissueModel(BaseEstimator):
     output_reg : regularisation added to each frame's GMR output covariance.
     scale : whether the tissue frame scales with the tissue's spread (a similarity instead of the
         paper's SE(2) frame): absorbs zoom and tissue stretch between demonstrations.
+    average_frames : other task-frame sets, ``(task_frames, scale)`` pairs, whose models (the same
+        settings otherwise) are fitted beside this one and averaged with it: the prediction is
+        the equal-weight mixture of the models' (positions: its mean and moment-matched
+        covariance; angles: the circular mean, the spread of the members' angles added to
+        their variance). Empty (the default): this model alone. Everything else (the task
+        frames, the TP-GMM, the samples, ``frame_xy``) is this model's own.
     max_iter, tol, random_state : EM settings.
     """
 
@@ -345,6 +351,7 @@ class ToolTissueModel(BaseEstimator):
         "extrapolation": [StrOptions(set(EXTRAPOLATION_RULES))],
         "output_reg": [Interval(Real, 0.0, None, closed="left")],
         "scale": ["boolean"],
+        "average_frames": [list, tuple],
         "max_iter": [Interval(Integral, 1, None, closed="left")],
         "tol": [Interval(Real, 0.0, None, closed="left")],
         "random_state": ["random_state"],
@@ -361,6 +368,7 @@ class ToolTissueModel(BaseEstimator):
         extrapolation: str = "velocity",
         output_reg: float = 1e-4,
         scale: bool = False,
+        average_frames: Sequence[tuple[Sequence[str], bool]] = (),
         max_iter: int = 200,
         tol: float = 1e-5,
         random_state: int | None = 0,
@@ -373,12 +381,29 @@ class ToolTissueModel(BaseEstimator):
         self.extrapolation = extrapolation
         self.output_reg = output_reg
         self.scale = scale
+        self.average_frames = average_frames
         self.max_iter = max_iter
         self.tol = tol
         self.random_state = random_state
 
     def _check_task_frames(self) -> tuple[str, ...]:
         return check_task_frames(self.task_frames)
+
+    def _check_average_frames(self, own: tuple[str, ...]) -> list[tuple[tuple[str, ...], bool]]:
+        """``average_frames`` checked, this model's own set and repeats left out."""
+        sets: list[tuple[tuple[str, ...], bool]] = []
+        for item in self.average_frames:
+            if not (isinstance(item, tuple | list) and len(item) == 2):
+                raise ValueError(
+                    f"average_frames: expected (task_frames, scale) pairs, got {item!r}"
+                )
+            frames, scale = item
+            if not isinstance(scale, bool | np.bool_):
+                raise ValueError(f"average_frames: scale must be a bool, got {scale!r}")
+            key = (check_task_frames(frames), bool(scale))
+            if key != (own, bool(self.scale)) and key not in sets:
+                sets.append(key)
+        return sets
 
     def local_samples(self, demo: Demonstration) -> Array:
         """The demonstration's samples in each of the model's task frames, shape (T, P, 5).
@@ -437,11 +462,14 @@ class ToolTissueModel(BaseEstimator):
         n_unseen_frames_ : frames of the demonstrations left out because the tool was not seen.
         time_range_ : (t_min, t_max), the training times; beyond them a prediction is an
             extrapolation.
+        members_ : tuple of ToolTissueModel, the fitted models of ``average_frames`` (empty
+            without).
         """
         self._validate_params()
         if not demos:
             raise ValueError("fit needs at least one demonstration")
         kinds = self._check_task_frames()
+        averaged = self._check_average_frames(kinds)
         local = [_local_samples(d, kinds, self.scale) for d in demos]
         seen = [
             d.tool_visible & np.isfinite(z).all(axis=(1, 2))
@@ -472,6 +500,10 @@ class ToolTissueModel(BaseEstimator):
         self.n_training_frames_ = int(Z.shape[0])
         self.n_unseen_frames_ = int(sum(int((~ok).sum()) for ok in seen))
         self.time_range_ = (float(Z[:, 0, 0].min()), float(Z[:, 0, 0].max()))
+        self.members_ = tuple(
+            clone(self).set_params(task_frames=f, scale=sc, average_frames=()).fit(demos)
+            for f, sc in averaged
+        )
         return self
 
     def _check_fitted(self) -> None:
@@ -480,8 +512,16 @@ class ToolTissueModel(BaseEstimator):
 
     def predict(self, demo: Demonstration) -> PosePrediction:
         """Predict the tool pose at every one of the demonstration's times from its tissue
-        frames alone (the observed tool pose is not used, seen or not)."""
+        frames alone (the observed tool pose is not used, seen or not); with ``average_frames``,
+        the mixture of this model's prediction and its members' (see the parameter)."""
         self._check_fitted()
+        own = self._predict_own(demo)
+        members = getattr(self, "members_", ())  # a model pickled before averaging existed
+        if not members:
+            return own
+        return average_predictions([own, *(m.predict(demo) for m in members)])
+
+    def _predict_own(self, demo: Demonstration) -> PosePrediction:
         A, b = task_parameters(demo, self.task_frames_, scale=self.scale)
         rep = self.tpgmm_.predict(
             demo.t[:, None],
@@ -505,3 +545,32 @@ class ToolTissueModel(BaseEstimator):
             frame_xy_covariance=rep.frame_covariances[..., :2, :2],
             extrapolated=(demo.t < lo) | (demo.t > hi),
         )
+
+
+def average_predictions(preds: Sequence[PosePrediction]) -> PosePrediction:
+    """The equal-weight mixture of pose predictions of one demonstration.
+
+    Positions: the mixture's mean and moment-matched covariance (mean of the covariances plus
+    the spread of the means). Angles: the circular mean; the variance is the mean of the
+    members' variances plus the mean squared (wrapped) deviation of their angles from it.
+    ``frame_xy``, ``frame_xy_covariance`` and ``extrapolated`` are the first prediction's.
+    """
+    if not preds:
+        raise ValueError("average_predictions needs at least one prediction")
+    xy = np.mean([p.xy for p in preds], axis=0)
+    dev = np.stack([p.xy - xy for p in preds])  # (M, T, 2)
+    cov = np.mean([p.xy_covariance for p in preds], axis=0)
+    cov = cov + np.einsum("mti,mtj->tij", dev, dev) / len(preds)
+    angle = np.angle(np.mean([np.exp(1j * p.angle) for p in preds], axis=0))
+    d_angle = np.angle(np.exp(1j * (np.stack([p.angle for p in preds]) - angle)))
+    var = np.mean([p.angle_std**2 for p in preds], axis=0) + np.mean(d_angle**2, axis=0)
+    first = preds[0]
+    return PosePrediction(
+        xy=xy,
+        xy_covariance=cov,
+        angle=angle,
+        angle_std=np.sqrt(var),
+        frame_xy=first.frame_xy,
+        frame_xy_covariance=first.frame_xy_covariance,
+        extrapolated=first.extrapolated,
+    )

@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 from tt_viz.depth_stage import contact_error
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.io.atomic import atomic_copy
+from tt_viz.io.errors import InputError
 from tt_viz.io.outputs import (
     CONTACT_COLUMNS,
     ONLINE_PREDICTION_COLUMNS,
@@ -50,21 +51,35 @@ def model_and_selection(
     task_frames: tuple[str, ...] | None,
     scale: bool | None,
     select: bool,
+    average: float | None = None,
+    no_average: bool = False,
 ) -> tuple[ToolTissueModel, ModelSelection | None]:
     """The model, and the selection that sets what the user did not fix (None: no selection).
 
     ``n_components``, ``task_frames`` and ``scale`` are the user's choices, None where left to
     the selection (or, with ``select`` False, to the defaults: 8 components, the tissue frame,
-    no scale).
+    no scale). ``average``: the selection's Occam's window (None: its default,
+    :data:`~tt_viz.selection.AVERAGE_WINDOW`); ``no_average``: the chosen model alone.
+
+    Raises
+    ------
+    InputError
+        ``average`` without ``select``, or with ``no_average``.
     """
     model = ToolTissueModel(
         n_components=n_components if n_components is not None else 8,
         task_frames=task_frames if task_frames is not None else ("tissue",),
         scale=bool(scale),
     )
+    if average is not None and no_average:
+        raise InputError("--average W and --no-average: give one")
     if not select:
+        if average is not None:
+            raise InputError("--average needs model selection (drop --no-select)")
         return model, None
     grid: dict[str, object] = {}
+    if average is not None or no_average:
+        grid["average"] = None if no_average else average
     if n_components is not None:
         grid["n_components"] = (n_components,)
     if task_frames is not None:

@@ -26,7 +26,9 @@ wins among them where it is one, else the fewest parameters. The grid is walked 
 frame sets at the preferred K and regularisation; (2) K in 4..12 x regularisation for the chosen
 frame set; (3) with forward-chaining folds only, the extrapolation rules for the chosen
 candidate (velocity preferred on ties); (4) where more than one is given, the EM
-initialisations for it (its own preferred on ties). The folds are :mod:`tt_viz.folds`'.
+initialisations for it (its own preferred on ties). The folds are :mod:`tt_viz.folds`'. The
+chosen model is then averaged with the other frame sets that stage 1 scored within
+``average`` of its best (Occam's window, :data:`AVERAGE_WINDOW`; ``average=None``: not).
 
 Nothing here sees a test frame: :class:`ModelSelection` is fitted on the demonstrations the model
 is fitted on, which the pipeline has already cut to the training split.
@@ -150,6 +152,8 @@ class SelectionResult:
     tie_tolerance: float
     overridden: tuple[str, ...] = field(default=())
     tie_se: float | None = None
+    average: float | None = None
+    averaged: tuple[tuple[tuple[str, ...], bool], ...] = ()
 
     def to_dict(self) -> dict[str, object]:
         """JSON-ready: the scheme, folds, the choice and one row per candidate."""
@@ -162,6 +166,8 @@ class SelectionResult:
             "tie_se": self.tie_se,
             "overridden": list(self.overridden),
             "chosen": self.best.to_json(),
+            "average": self.average,
+            "averaged_with": [{"frames": list(f), "scale": sc} for f, sc in self.averaged],
             "candidates": [
                 {
                     "n_components": s.candidate.n_components,
@@ -209,6 +215,9 @@ class SelectionResult:
                 f"  {mark:<2}{c.frames_label:<30}{c.n_components:>4}{c.reg_covar:>8.0e}"
                 f"{c.extrapolation:>10}{c.n_parameters:>8}{px:>8}{deg:>7}{crit:>7}{ll:>13}{bic:>11}"
             )
+        if self.averaged:
+            labels = ", ".join(Candidate(1, 0.0, f, sc).frames_label for f, sc in self.averaged)
+            lines.append(f"  * averaged with (stage-1 score within {self.average:g}): {labels}")
         return lines
 
 
@@ -266,6 +275,11 @@ def default_frame_sets(
         sets.append((("tissue", region_kind(j)), s))
     return sets
 
+
+AVERAGE_WINDOW = 0.3
+"""The default Occam's window of :class:`ModelSelection` (``average``): the smallest of the
+windows measured (0.15, 0.3, 0.5) with which no mean test error over 25 cases per scene family
+and protocol is above the plain reference's (README, accuracy section)."""
 
 PREFERRED = Candidate(8, 1e-3, ("tissue",), True)
 """The configuration preferred on near-ties: the similarity tissue frame, 8 components, relative
@@ -388,6 +402,11 @@ class ModelSelection(BaseEstimator):
         EM initialisations compared (:class:`ToolTissueModel`'s ``init``) in a last stage, for
         the candidate the stages before chose, whose own (``model_params``' or the model's
         default) wins ties; one value (the default): no such stage.
+    average : float or None, default=AVERAGE_WINDOW (0.3)
+        With a window W, the chosen model is averaged with every other stage-1 frame set whose
+        score is within W of the best stage-1 score (Occam's window; ``best_params_`` then sets
+        :class:`ToolTissueModel`'s ``average_frames``): each fitted with the chosen components,
+        regularisation, rule and initialisation. None: the chosen model alone.
 
     Attributes
     ----------
@@ -412,6 +431,7 @@ class ModelSelection(BaseEstimator):
         model_params: dict[str, object] | None = None,
         fixed_scale: bool | None = None,
         init: Sequence[str] = ("quantile",),
+        average: float | None = AVERAGE_WINDOW,
     ) -> None:
         self.n_components = n_components
         self.reg_covar = reg_covar
@@ -425,6 +445,7 @@ class ModelSelection(BaseEstimator):
         self.model_params = model_params
         self.fixed_scale = fixed_scale
         self.init = init
+        self.average = average
 
     def _score(self, cands: Sequence[Candidate], folds, demos, stage: int, mapper: Callable):
         """The candidates' scores: every fold fit and full fit (for the BIC) of every candidate
@@ -562,6 +583,15 @@ class ModelSelection(BaseEstimator):
             more = [replace(best, init=i) for i in inits]
             stage4 = self._variants(first, more, 4, folds, demos, mapper)
             best = self._pick(stage4, best)
+        averaged: tuple[tuple[tuple[str, ...], bool], ...] = ()
+        if self.average is not None and stage1:
+            top = min(s.criterion for s in stage1)
+            averaged = tuple(
+                (s.candidate.task_frames, s.candidate.scale)
+                for s in sorted(stage1, key=lambda s: s.criterion)
+                if s.criterion <= top + self.average
+                and (s.candidate.task_frames, s.candidate.scale) != (best.task_frames, best.scale)
+            )
         ordered = stage1 + stage2 + stage3 + stage4
         overridden = tuple(
             name
@@ -582,8 +612,12 @@ class ModelSelection(BaseEstimator):
             tie_tolerance=self.tie_tolerance,
             overridden=overridden,
             tie_se=self.tie_se,
+            average=self.average,
+            averaged=averaged,
         )
         self.best_params_ = best.params()
+        if self.average is not None:
+            self.best_params_["average_frames"] = averaged
         return self
 
 

@@ -48,6 +48,8 @@ class BatchOptions:
     task_frames: tuple[str, ...] | None = None
     scale: bool | None = None
     select: bool = True
+    average: float | None = None
+    no_average: bool = False
     depth_scale: float = 1.0
     contact_threshold: float = CONTACT_THRESHOLD_MM
 
@@ -85,6 +87,8 @@ class BatchOptions:
             "task_frames": list(self.task_frames) if self.task_frames is not None else None,
             "scale": self.scale,
             "select": self.select,
+            **({} if self.average is None else {"average": self.average}),
+            **({"no_average": True} if self.no_average else {}),
         }
 
 

@@ -283,7 +283,12 @@ def fit_task(
     training sessions' training frames, in the order given, as ``tt-viz run`` fits them."""
     demos = [t.demonstration for t in training if t.demonstration is not None]
     model, selection = model_and_selection(
-        options.n_components, options.task_frames, options.scale, options.select
+        options.n_components,
+        options.task_frames,
+        options.scale,
+        options.select,
+        options.average,
+        options.no_average,
     )
     try:
         if not demos:

@@ -106,6 +106,20 @@ def model_options(f):
         "--task-frames, --scale fix their part).",
     )(f)
     f = click.option(
+        "--no-average",
+        is_flag=True,
+        help="The chosen model alone, not averaged (see --average).",
+    )(f)
+    f = click.option(
+        "--average",
+        type=click.FloatRange(0.0, None),
+        default=None,
+        metavar="W",
+        help="Average the chosen model with every other task-frame set whose selection score "
+        "is within W of the best (Occam's window; see the README's accuracy section) "
+        "[default: 0.3 with --select].",
+    )(f)
+    f = click.option(
         "--clusters",
         "n_clusters",
         type=click.IntRange(1, 100),

@@ -226,6 +226,8 @@ def run(
     task_frames: str | None,
     task_frames_old: str | None,
     select: bool,
+    average: float | None,
+    no_average: bool,
     n_clusters: int | None,
     scale: bool | None,
     quiet: bool,
@@ -249,7 +251,12 @@ def run(
     echo = Echo(quiet)
     task_frames = renamed(task_frames, task_frames_old, "--frames", "--task-frames")
     kinds = parse_task_frames(task_frames) if task_frames is not None else None
-    model, selection = model_and_selection(n_components, kinds, scale, select)
+    try:
+        model, selection = model_and_selection(
+            n_components, kinds, scale, select, average, no_average
+        )
+    except InputError as err:
+        raise click.UsageError(str(err)) from None
     if not test_sessions and test_frames is None:
         raise click.UsageError("nothing to test: give --test SESSION or --test-frames N")
     if video is not None and len(sessions) + len(test_sessions) != 1:
