@@ -443,6 +443,19 @@ def test_an_averaged_model_predicts_the_mixture_of_its_members():
     assert avg.task_frames_ == ("tissue",)
     np.testing.assert_array_equal(p.frame_xy, members[0].frame_xy)
     np.testing.assert_array_equal(avg.tpgmm_.means_, own.tpgmm_.means_)
+    # The members' fits go through the mapper given, one job each, to the same models.
+    calls = []
+
+    def mapper(fn, jobs):
+        jobs = list(jobs)
+        calls.append(len(jobs))
+        return [fn(j) for j in reversed(jobs)][::-1]
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        mapped = ToolTissueModel(4, average_frames=sets).fit(demos, mapper=mapper)
+    assert calls == [2]
+    np.testing.assert_array_equal(mapped.predict(d).xy, p.xy)
     with pytest.raises(ValueError, match="pairs"):
         ToolTissueModel(4, average_frames=[("tissue",)]).fit(demos)
     with pytest.raises(ValueError, match="task frames must be distinct names"):

@@ -36,7 +36,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from sklearn.base import BaseEstimator, clone
+from sklearn.base import BaseEstimator
 from sklearn.utils._param_validation import Interval, StrOptions
 
 from tt_viz.model import TPGMM, angle_gaussian_from_direction, to_local
@@ -444,12 +444,15 @@ class ToolTissueModel(BaseEstimator):
         demos: Sequence[Demonstration],
         *,
         progress: Callable[[int, float], object] | None = None,
+        mapper: Callable = map,
     ) -> ToolTissueModel:
         """Fit the TP-GMM with EM on the demonstrations' frame-relative samples.
 
         Only the frames where the tool was seen (``Demonstration.tool_visible``) enter EM; the
         others are counted in ``n_unseen_frames_``. ``progress``, if given, is called with
-        ``(iteration, mean log-likelihood)`` after each EM iteration.
+        ``(iteration, mean log-likelihood)`` after each EM iteration (of this model's own fit).
+        The members of ``average_frames`` are fitted through ``mapper(function, jobs)``: the
+        builtin ``map`` or a parallel one (e.g. a Dask client's); the result is the same.
 
         Attributes set
         --------------
@@ -500,10 +503,9 @@ class ToolTissueModel(BaseEstimator):
         self.n_training_frames_ = int(Z.shape[0])
         self.n_unseen_frames_ = int(sum(int((~ok).sum()) for ok in seen))
         self.time_range_ = (float(Z[:, 0, 0].min()), float(Z[:, 0, 0].max()))
-        self.members_ = tuple(
-            clone(self).set_params(task_frames=f, scale=sc, average_frames=()).fit(demos)
-            for f, sc in averaged
-        )
+        own = {**self.get_params(), "average_frames": ()}
+        jobs = [({**own, "task_frames": f, "scale": sc}, list(demos)) for f, sc in averaged]
+        self.members_ = tuple(mapper(_fit_member, jobs))
         return self
 
     def _check_fitted(self) -> None:
@@ -545,6 +547,12 @@ class ToolTissueModel(BaseEstimator):
             frame_xy_covariance=rep.frame_covariances[..., :2, :2],
             extrapolated=(demo.t < lo) | (demo.t > hi),
         )
+
+
+def _fit_member(job: tuple[dict[str, Any], list[Demonstration]]) -> ToolTissueModel:
+    """One job of :meth:`ToolTissueModel.fit`'s ``mapper``: a member fitted."""
+    params, demos = job
+    return ToolTissueModel(**params).fit(demos)
 
 
 def average_predictions(preds: Sequence[PosePrediction]) -> PosePrediction:

@@ -517,18 +517,18 @@ def fit_model(
     mapper: Callable = map,
 ) -> SelectionResult | None:
     """Fit ``model`` on the training demonstrations, after choosing its settings with
-    ``selection`` when given (its fold fits go through ``mapper``, e.g. a Dask client's); returns
-    the selection's table (None without one)."""
+    ``selection`` when given (its fold fits and the averaged members' fits go through ``mapper``,
+    e.g. a Dask client's); returns the selection's table (None without one)."""
     chosen: SelectionResult | None = None
     if selection is not None:
         chosen = selection.fit(training, mapper=mapper).result_
         model.set_params(**selection.best_params_)
     if progress is None:
-        model.fit(training)
+        model.fit(training, mapper=mapper)
     else:
         bar = progress("fitting TP-GMM (EM iterations)", int(getattr(model, "max_iter", 0)))
         try:
-            model.fit(training, progress=lambda i, ll: bar.update(1))
+            model.fit(training, progress=lambda i, ll: bar.update(1), mapper=mapper)
         finally:
             bar.close()
     return chosen
