@@ -39,6 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 from sklearn.base import BaseEstimator
 from sklearn.utils._param_validation import Interval, StrOptions
 
+from tt_viz.geometry import wrap_angle
 from tt_viz.model import TPGMM, angle_gaussian_from_direction, to_local
 from tt_viz.model.extrapolation import EXTRAPOLATION_RULES
 from tt_viz.tissue import TissueFrames
@@ -570,7 +571,7 @@ def average_predictions(preds: Sequence[PosePrediction]) -> PosePrediction:
     cov = np.mean([p.xy_covariance for p in preds], axis=0)
     cov = cov + np.einsum("mti,mtj->tij", dev, dev) / len(preds)
     angle = np.angle(np.mean([np.exp(1j * p.angle) for p in preds], axis=0))
-    d_angle = np.angle(np.exp(1j * (np.stack([p.angle for p in preds]) - angle)))
+    d_angle = wrap_angle(np.stack([p.angle for p in preds]) - angle)
     var = np.mean([p.angle_std**2 for p in preds], axis=0) + np.mean(d_angle**2, axis=0)
     first = preds[0]
     return PosePrediction(

@@ -46,6 +46,24 @@ Echo = Callable[[str], object]
 """Where a line of text goes (the CLI: the summary to stdout)."""
 
 
+def averaging(average: float | None, no_average: bool, select: bool) -> dict[str, object]:
+    """The :class:`ModelSelection` keyword for the user's ``--average W`` / ``--no-average``
+    (empty: the selection's default window).
+
+    Raises
+    ------
+    InputError
+        Both given, or ``--average`` without model selection.
+    """
+    if average is not None and no_average:
+        raise InputError("--average W and --no-average: give one")
+    if average is not None and not select:
+        raise InputError("--average needs model selection (drop --no-select)")
+    if no_average:
+        return {"average": None}
+    return {} if average is None else {"average": average}
+
+
 def model_and_selection(
     n_components: int | None,
     task_frames: tuple[str, ...] | None,
@@ -71,15 +89,9 @@ def model_and_selection(
         task_frames=task_frames if task_frames is not None else ("tissue",),
         scale=bool(scale),
     )
-    if average is not None and no_average:
-        raise InputError("--average W and --no-average: give one")
+    grid: dict[str, object] = averaging(average, no_average, select)
     if not select:
-        if average is not None:
-            raise InputError("--average needs model selection (drop --no-select)")
         return model, None
-    grid: dict[str, object] = {}
-    if average is not None or no_average:
-        grid["average"] = None if no_average else average
     if n_components is not None:
         grid["n_components"] = (n_components,)
     if task_frames is not None:

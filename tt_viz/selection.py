@@ -64,6 +64,12 @@ _LOG_2PI = float(np.log(2.0 * np.pi))
 _D = 5
 
 
+def frames_label(task_frames: Sequence[str], scale: bool, init: str | None = None) -> str:
+    """A frame set as tables show it: ``"tissue+region:0 (scaled)"``, `` [kmeans]`` with an
+    init."""
+    return "+".join(task_frames) + (" (scaled)" if scale else "") + (f" [{init}]" if init else "")
+
+
 @dataclass(frozen=True)
 class Candidate:
     """One point of the grid: the model settings that selection chooses between."""
@@ -78,8 +84,7 @@ class Candidate:
     @property
     def frames_label(self) -> str:
         """``"tissue+region:0 (scaled)"`` (`` [kmeans]`` with an init): as shown in tables."""
-        init = f" [{self.init}]" if self.init else ""
-        return "+".join(self.task_frames) + (" (scaled)" if self.scale else "") + init
+        return frames_label(self.task_frames, self.scale, self.init)
 
     @property
     def n_parameters(self) -> int:
@@ -216,7 +221,7 @@ class SelectionResult:
                 f"{c.extrapolation:>10}{c.n_parameters:>8}{px:>8}{deg:>7}{crit:>7}{ll:>13}{bic:>11}"
             )
         if self.averaged:
-            labels = ", ".join(Candidate(1, 0.0, f, sc).frames_label for f, sc in self.averaged)
+            labels = ", ".join(frames_label(f, sc) for f, sc in self.averaged)
             lines.append(f"  * averaged with (stage-1 score within {self.average:g}): {labels}")
         return lines
 

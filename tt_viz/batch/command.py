@@ -48,10 +48,9 @@ def batch_command(
                 f"--task-frames: expected distinct names of tissue, image, region:J; got {frames!r}"
             ) from None
     opts = BatchOptions(**options)  # type: ignore[arg-type]
-    if opts.average is not None and opts.no_average:
-        raise InputError("--average W and --no-average: give one")
-    if opts.average is not None and not opts.select:
-        raise InputError("--average needs model selection (drop --no-select)")
+    from tt_viz.runner import averaging
+
+    averaging(opts.average, opts.no_average, opts.select)  # InputError before any work
     specs = resolve_sources(sources, tests)
     if opts.test_frames is None and not any(s.held_out for s in specs):
         raise InputError(
