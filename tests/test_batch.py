@@ -308,13 +308,14 @@ def test_ctrl_c_leaves_no_worker(sessions, tmp_path):
 
 
 def _worker_state(dask_worker) -> tuple[dict[str, str | None], list[str], list[int], list[str]]:
+    import cv2
     import threadpoolctl
 
     names = ("MALLOC_TRIM_THRESHOLD_", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")
     return (
         {k: os.environ.get(k) for k in names},
         sorted(dask_worker.periodic_callbacks),
-        sorted({i["num_threads"] for i in threadpoolctl.threadpool_info()}),
+        sorted({i["num_threads"] for i in threadpoolctl.threadpool_info()} | {cv2.getNumThreads()}),
         [m for m in ("tt_viz.batch.tasks", "tt_viz.viz.log_batch", "rerun") if m in sys.modules],
     )
 
@@ -322,11 +323,15 @@ def _worker_state(dask_worker) -> tuple[dict[str, str | None], list[str], list[i
 @pytest.mark.parametrize("workers", [1, 2])
 def test_the_local_cluster_shares_the_cores_out(workers, monkeypatch):
     """The LocalCluster's workers: the machine's cores shared out among them for the numerical
-    libraries, glibc's own memory trimming, no statistical profiler, the tasks' modules imported
-    as they started; the client's environment is as it was once the cluster is gone."""
+    libraries and OpenCV (the thread counts threadpoolctl and OpenCV report), glibc's own memory
+    trimming, no statistical profiler, the tasks' modules imported as they started; the client's
+    environment is as it was once the cluster is gone."""
     from tt_viz.batch.cluster import connect
 
-    names = ("MALLOC_TRIM_THRESHOLD_", "PYTHONHASHSEED", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+    names = (
+        *("MALLOC_TRIM_THRESHOLD_", "PYTHONHASHSEED", "OMP_NUM_THREADS", "MKL_NUM_THREADS"),
+        "OPENCV_FOR_THREADS_NUM",
+    )
     for k in (*names, "OPENBLAS_NUM_THREADS"):  # unset, as in a shell (other clusters set them)
         monkeypatch.delenv(k, raising=False)
     before = {k: os.environ.get(k) for k in names}
@@ -341,7 +346,7 @@ def test_the_local_cluster_shares_the_cores_out(workers, monkeypatch):
             "OPENBLAS_NUM_THREADS": str(threads),
         }
         assert "heartbeat" in callbacks and "profile" not in callbacks
-        assert blas == [threads]
+        assert blas == [threads]  # BLAS and OpenCV alike
         assert modules == ["tt_viz.batch.tasks", "tt_viz.viz.log_batch", "rerun"]
     assert {k: os.environ.get(k) for k in names} == before
 

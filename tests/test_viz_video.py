@@ -8,11 +8,13 @@ slices for the same reason.
 from __future__ import annotations
 
 import logging
+import os
 import weakref
 from pathlib import Path
 
 import av
 import numpy as np
+import pytest
 import rerun as rr
 
 from tt_viz.viz import paths
@@ -207,3 +209,35 @@ def test_long_per_frame_columns_are_sent_in_slices(tmp_path, monkeypatch):
     assert [len(p or []) for p in rows["Points2D:positions"]] == lengths.tolist()
     back = [q for p in rows["Points2D:positions"] if p for q in p]
     np.testing.assert_array_equal(np.asarray(back), xy)
+
+
+_ENCODE = """
+import hashlib, os, sys
+import numpy as np
+if sys.argv[1] == "pinned":
+    os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+from tt_viz.viz.video import encode_h264
+base = np.random.default_rng(0).integers(0, 255, (128, 160, 3), dtype=np.uint8)
+print(hashlib.sha1(encode_h264([np.roll(base, k, axis=1) for k in range(20)]).data).hexdigest())
+"""
+
+
+@pytest.mark.skipif(
+    not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
+    reason="needs two CPUs and CPU affinity",
+)
+def test_the_same_frames_give_the_same_bytes_whatever_the_cores():
+    """x264 runs one thread: an encoder pinned to one CPU writes the bytes one with every CPU
+    writes (x264's default, 1.5 threads per core, gave other bytes on one core than on two)."""
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    digests = []
+    for cpus in ("pinned", "all"):
+        done = subprocess.run(
+            [sys.executable, "-c", _ENCODE, cpus], env=env, capture_output=True, text=True
+        )
+        assert done.returncode == 0, done.stderr
+        digests.append(done.stdout.strip())
+    assert len(digests[0]) == 40 and digests[0] == digests[1]

@@ -59,7 +59,13 @@ class BatchResult:
 
 
 SPAWN_ENVIRON = "distributed.nanny.pre-spawn-environ"
-THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+THREAD_VARIABLES = (
+    "OMP_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "OPENCV_FOR_THREADS_NUM",
+)
+"""The thread pools sized per worker: OpenMP's, the BLAS libraries' and OpenCV's own."""
 PRELOAD = ("tt_viz.batch.tasks", "tt_viz.viz.log_batch")
 """The modules a local cluster's workers import as they start: the tasks' and the recording's."""
 
@@ -68,7 +74,9 @@ def worker_settings(n_workers: int, cores: int | None = None) -> dict[str, objec
     """Dask settings for a LocalCluster of ``n_workers`` worker processes on ``cores`` cores
     (default: the machine's), where Dask's defaults cost a batch time (measured with
     ``benchmarks/bench_batch.py``): ``cores // n_workers`` threads each (at least 1) for the
-    numerical libraries, not Dask's 1 (one worker on two cores fitted on one); glibc's own memory
+    numerical libraries and OpenCV (:data:`THREAD_VARIABLES`), not Dask's 1 (one worker on two
+    cores fitted on one) nor OpenCV's one per core in every worker (two workers' trackers on two
+    cores spent a quarter more CPU time, waiting on each other's threads); glibc's own memory
     trimming, not ``MALLOC_TRIM_THRESHOLD_=65536`` (which turned every frame-sized array into a
     fresh mapping: 45x the page faults, 40 % more CPU time to prepare a session); and no
     statistical profiler sampling the workers' stacks every 10 ms (16 % more CPU time; the
