@@ -13,16 +13,20 @@ the last one held out, then in one run, each command in a fresh process:
 It prints the wall times and the CPU time of each command (its processes together: with a
 machine shared with other work the CPU times are the steadier figure), the wall time of each
 stage of the batches (``start``: the cluster; ``other``: the process's start and the cluster's
-stop), the speed-up from 1 to 2 workers, the overhead of ``batch --workers 1`` over ``run``, the
-peak resident memory of each worker process (sampled every 50 ms) and checks that the three
-``predictions.csv`` are the same bytes. With ``--repeat N`` the three commands run N rounds,
-one after another, and each command's round of median wall time is reported. Targets (2-core
+stop), the speed-up from 1 to 2 workers (with the cores each batch kept busy, and the speed-up
+that 2 workers' CPU time spread evenly over the cores would give: its ceiling on this machine,
+since one worker's tracking, encoding and BLAS threads already use more than one core), the
+overhead of ``batch --workers 1`` over ``run``, the peak resident memory of each worker process
+(sampled every 50 ms) and checks that the three ``predictions.csv`` are the same bytes. With
+``--repeat N`` the three commands run N rounds, one after another, and each command's round of
+median wall time is reported. Targets (2-core
 machine, nothing else running, 16 x 156): speed-up at least 1.6x, overhead at most 10 %.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import resource
 import subprocess
 import sys
@@ -174,6 +178,15 @@ def main() -> None:
         overhead = batch[1].wall / run.wall - 1.0
         print()
         print(f"speed-up 1 -> 2 workers:       {speedup:.2f}x   (target >= 1.6x)")
+        # one worker's tracking, video encoding and BLAS share its cores: it is not one core's
+        # work, and two workers can at best spread their CPU time over the machine's cores
+        cores = os.cpu_count() or 1
+        ceiling = batch[1].wall * cores / batch[2].cpu
+        print(
+            f"  one worker kept {batch[1].cpu / batch[1].wall:.2f} cores busy, two "
+            f"{batch[2].cpu / batch[2].wall:.2f} of {cores}; with two's CPU time spread "
+            f"evenly over {cores} cores the speed-up would be {ceiling:.2f}x"
+        )
         print(f"overhead of --workers 1 / run: {100 * overhead:+.1f} %   (target <= 10 %)")
         cpu = batch[1].cpu / run.cpu - 1.0
         print(f"CPU time of --workers 1 / run: {100 * cpu:+.1f} %")
