@@ -225,9 +225,13 @@ def _dask_mapper() -> Callable:
     def mapper(fn: Callable, jobs: Sequence[object]) -> list[object]:
         jobs = list(jobs)
         with worker_client() as client:
-            # each demonstration goes to the cluster once, not once per job that uses it
+            # Each demonstration goes to every worker once (fresh keys per stage), not once per
+            # job that uses it. A fold's job needs all demonstrations but one, so every worker
+            # that runs one fetches them anyway; sent up front, they do not tie the jobs to this
+            # worker, which left another idle until Dask's work stealing moved some (a second
+            # or more of a 15 s selection on 2 workers; Dask's task stream).
             demos = {id(d): d for job in jobs for d in _demonstrations(job)}
-            scattered = client.scatter(list(demos.values()), hash=False)  # fresh keys per stage
+            scattered = client.scatter(list(demos.values()), hash=False, broadcast=True)
             futures = dict(zip(demos, scattered, strict=True))
             refs = [_replaced(job, futures) for job in jobs]
             return client.gather(client.map(fn, refs, pure=False, retries=2))
