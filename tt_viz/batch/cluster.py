@@ -75,8 +75,9 @@ def worker_settings(n_workers: int, cores: int | None = None) -> dict[str, objec
     (default: the machine's), where Dask's defaults cost a batch time (measured with
     ``benchmarks/bench_batch.py``): ``cores // n_workers`` threads each (at least 1) for the
     numerical libraries and OpenCV (:data:`THREAD_VARIABLES`), not Dask's 1 (one worker on two
-    cores fitted on one) nor OpenCV's one per core in every worker (two workers' trackers on two
-    cores spent a quarter more CPU time, waiting on each other's threads); glibc's own memory
+    cores fitted on one) nor OpenCV's one per core in every worker (one session's tracking took
+    a quarter more CPU time on 2 OpenCV threads than on 1, for 8 % less wall time with a core
+    to spare: CPU time that workers on every core take from each other); glibc's own memory
     trimming, not ``MALLOC_TRIM_THRESHOLD_=65536`` (which turned every frame-sized array into a
     fresh mapping: 45x the page faults, 40 % more CPU time to prepare a session); and no
     statistical profiler sampling the workers' stacks every 10 ms (16 % more CPU time; the

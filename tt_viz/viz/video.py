@@ -90,7 +90,7 @@ class VideoSample:
 def _x264_options(fps: float, crf: int, keyframe_s: float | None, tune: str | None) -> dict:
     # One thread: x264's output depends on its thread count (by default 1.5 per core), so the
     # same frames give the same bytes on every machine, in `run` and in a batch's workers alike;
-    # the encoder runs beside the tracker, which takes three times as long per frame.
+    # the encoder runs beside the tracker, which takes about three times as long per frame.
     options = {"crf": str(crf), "preset": "veryfast", "bf": "0", "threads": "1"}
     if keyframe_s is not None:
         options["g"] = str(max(1, round(fps * keyframe_s)))
