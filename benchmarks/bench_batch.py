@@ -19,8 +19,8 @@ since one worker's tracking, encoding and BLAS threads already use more than one
 overhead of ``batch --workers 1`` over ``run``, the peak resident memory of each worker process
 (sampled every 50 ms) and checks that the three ``predictions.csv`` are the same bytes. With
 ``--repeat N`` the three commands run N rounds, one after another, and each command's round of
-median wall time is reported. Targets (2-core
-machine, nothing else running, 16 x 156): speed-up at least 1.6x, overhead at most 10 %.
+median wall time is reported. Targets (2-core machine, nothing else running, 16 x 156): speed-up
+at least 1.6x, overhead at most 10 %.
 """
 
 from __future__ import annotations

@@ -307,7 +307,9 @@ def test_ctrl_c_leaves_no_worker(sessions, tmp_path):
     assert alive == []
 
 
-def _worker_state(dask_worker) -> tuple[dict[str, str | None], list[str], list[int], list[str]]:
+def _worker_state(
+    dask_worker,
+) -> tuple[dict[str, str | None], list[str], list[int], int, list[str]]:
     import cv2
     import threadpoolctl
 
@@ -315,7 +317,8 @@ def _worker_state(dask_worker) -> tuple[dict[str, str | None], list[str], list[i
     return (
         {k: os.environ.get(k) for k in names},
         sorted(dask_worker.periodic_callbacks),
-        sorted({i["num_threads"] for i in threadpoolctl.threadpool_info()} | {cv2.getNumThreads()}),
+        sorted({i["num_threads"] for i in threadpoolctl.threadpool_info()}),
+        cv2.getNumThreads(),
         [m for m in ("tt_viz.batch.tasks", "tt_viz.viz.log_batch", "rerun") if m in sys.modules],
     )
 
@@ -329,7 +332,10 @@ def test_the_local_cluster_shares_the_cores_out(workers, monkeypatch):
     from tt_viz.batch.cluster import connect
 
     names = (
-        *("MALLOC_TRIM_THRESHOLD_", "PYTHONHASHSEED", "OMP_NUM_THREADS", "MKL_NUM_THREADS"),
+        "MALLOC_TRIM_THRESHOLD_",
+        "PYTHONHASHSEED",
+        "OMP_NUM_THREADS",
+        "MKL_NUM_THREADS",
         "OPENCV_FOR_THREADS_NUM",
     )
     for k in (*names, "OPENBLAS_NUM_THREADS"):  # unset, as in a shell (other clusters set them)
@@ -339,14 +345,15 @@ def test_the_local_cluster_shares_the_cores_out(workers, monkeypatch):
     with connect(workers, None) as client:
         states = list(client.run(_worker_state).values())
     assert len(states) == workers
-    for env, callbacks, blas, modules in states:
+    for env, callbacks, blas, opencv, modules in states:
         assert env == {
             "MALLOC_TRIM_THRESHOLD_": None,
             "OMP_NUM_THREADS": str(threads),
             "OPENBLAS_NUM_THREADS": str(threads),
         }
         assert "heartbeat" in callbacks and "profile" not in callbacks
-        assert blas == [threads]  # BLAS and OpenCV alike
+        assert blas == [threads]
+        assert opencv == threads
         assert modules == ["tt_viz.batch.tasks", "tt_viz.viz.log_batch", "rerun"]
     assert {k: os.environ.get(k) for k in names} == before
 

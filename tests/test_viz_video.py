@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import logging
 import os
+import subprocess
+import sys
 import weakref
 from pathlib import Path
 
@@ -229,9 +231,6 @@ print(hashlib.sha1(encode_h264([np.roll(base, k, axis=1) for k in range(20)]).da
 def test_the_same_frames_give_the_same_bytes_whatever_the_cores():
     """x264 runs one thread: an encoder pinned to one CPU writes the bytes one with every CPU
     writes (x264's default, 1.5 threads per core, gave other bytes on one core than on two)."""
-    import subprocess
-    import sys
-
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
     digests = []
     for cpus in ("pinned", "all"):
