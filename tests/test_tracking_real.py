@@ -224,3 +224,20 @@ def test_plain_lk_is_opencv_lk_without_checks():
 def test_dense_flow_rejects_unknown_methods():
     with pytest.raises(ValueError, match="unknown dense flow"):
         DenseFlowTracker("nope")  # type: ignore[arg-type]
+
+
+def test_tracks_do_not_depend_on_opencvs_thread_count(suite):
+    """A batch's workers run OpenCV on cores // workers threads, `run` on every core: the
+    tracks must be the same bits either way (on real texture with deformation)."""
+    s = suite["all"]
+    before = cv2.getNumThreads()
+    try:
+        runs = []
+        for n in (1, 2):
+            cv2.setNumThreads(n)
+            runs.append(_track(LKTracker(), s))
+    finally:
+        cv2.setNumThreads(before)
+    np.testing.assert_array_equal(runs[0].xy, runs[1].xy)
+    np.testing.assert_array_equal(runs[0].visible, runs[1].visible)
+    assert np.isfinite(runs[0].xy).any()
