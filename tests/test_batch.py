@@ -329,7 +329,7 @@ def test_the_local_cluster_shares_the_cores_out(workers, monkeypatch):
     libraries and OpenCV (the thread counts threadpoolctl and OpenCV report), glibc's own memory
     trimming, no statistical profiler, the tasks' modules imported as they started; the client's
     environment is as it was once the cluster is gone."""
-    from tt_viz.batch.cluster import connect
+    from tt_viz.batch.cluster import connect, usable_cores
 
     names = (
         "MALLOC_TRIM_THRESHOLD_",
@@ -341,7 +341,7 @@ def test_the_local_cluster_shares_the_cores_out(workers, monkeypatch):
     for k in (*names, "OPENBLAS_NUM_THREADS"):  # unset, as in a shell (other clusters set them)
         monkeypatch.delenv(k, raising=False)
     before = {k: os.environ.get(k) for k in names}
-    threads = max(1, (os.cpu_count() or 1) // workers)
+    threads = max(1, usable_cores() // workers)
     with connect(workers, None) as client:
         states = list(client.run(_worker_state).values())
     assert len(states) == workers
@@ -356,6 +356,31 @@ def test_the_local_cluster_shares_the_cores_out(workers, monkeypatch):
         assert opencv == threads
         assert modules == ["tt_viz.batch.tasks", "tt_viz.viz.log_batch", "rerun"]
     assert {k: os.environ.get(k) for k in names} == before
+
+
+@pytest.mark.skipif(
+    not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
+    reason="needs a CPU affinity to set and at least 2 cores",
+)
+def test_a_local_cluster_counts_only_the_cores_this_process_may_use(monkeypatch):
+    """Pinned to one of the machine's cores (as ``taskset`` or a batch scheduler's allocation
+    pins it), a batch without ``--workers`` starts one worker, its libraries on one thread: not
+    one worker per core of the machine, each with the machine's cores."""
+    from tt_viz.batch.cluster import connect
+
+    for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "OPENCV_FOR_THREADS_NUM"):
+        monkeypatch.delenv(k, raising=False)
+    allowed = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(allowed)})
+    try:
+        with connect(None, None) as client:
+            states = list(client.run(_worker_state).values())
+    finally:
+        os.sched_setaffinity(0, allowed)
+    assert len(states) == 1
+    env, _, blas, opencv, _ = states[0]
+    assert env["OMP_NUM_THREADS"] == env["OPENBLAS_NUM_THREADS"] == "1"
+    assert blas == [1] and opencv == 1
 
 
 def _padded_copy(src: Path, dest: Path, left: int, top: int) -> None:

@@ -70,9 +70,18 @@ PRELOAD = ("tt_viz.batch.tasks", "tt_viz.viz.log_batch")
 """The modules a local cluster's workers import as they start: the tasks' and the recording's."""
 
 
+def usable_cores() -> int:
+    """The cores this process may run on: the machine's, fewer where its CPU affinity
+    (``taskset``, a batch scheduler's allocation) or a cgroup quota (a container) limits it,
+    as Dask counts them (:func:`dask.system.cpu_count`)."""
+    from dask.system import cpu_count
+
+    return cpu_count()
+
+
 def worker_settings(n_workers: int, cores: int | None = None) -> dict[str, object]:
     """Dask settings for a LocalCluster of ``n_workers`` worker processes on ``cores`` cores
-    (default: the machine's), where Dask's defaults cost a batch time (measured with
+    (default: :func:`usable_cores`), where Dask's defaults cost a batch time (measured with
     ``benchmarks/bench_batch.py``): ``cores // n_workers`` threads each (at least 1) for the
     numerical libraries and OpenCV (:data:`THREAD_VARIABLES`), not Dask's 1 (one worker on two
     cores fitted on one) nor OpenCV's one per core in every worker (one session's tracking took
@@ -84,7 +93,7 @@ def worker_settings(n_workers: int, cores: int | None = None) -> dict[str, objec
     dashboard's Profile page stays empty). Variables set in the user's environment still win.
     Each worker imports the tasks' modules (:data:`PRELOAD`) as it starts, beside the client
     importing its own, not in its first task."""
-    threads = str(max(1, (cores or os.cpu_count() or 1) // max(1, n_workers)))
+    threads = str(max(1, (cores or usable_cores()) // max(1, n_workers)))
     return {
         f"{SPAWN_ENVIRON}.MALLOC_TRIM_THRESHOLD_": None,
         **{f"{SPAWN_ENVIRON}.{k}": threads for k in THREAD_VARIABLES},
@@ -96,7 +105,8 @@ def worker_settings(n_workers: int, cores: int | None = None) -> dict[str, objec
 @contextmanager
 def connect(workers: int | None, scheduler: str | None) -> Iterator[object]:
     """A Dask client: on the scheduler at ``scheduler``, or on a LocalCluster of ``workers``
-    processes (default: the machine's cores), one thread each, closed on the way out."""
+    processes (default: one per core this process may use, :func:`usable_cores`), one thread
+    each, closed on the way out."""
     try:
         from distributed import Client, LocalCluster
     except ImportError:
@@ -116,7 +126,7 @@ def connect(workers: int | None, scheduler: str | None) -> Iterator[object]:
     import dask
 
     cluster = None
-    n = workers or os.cpu_count() or 1
+    n = workers or usable_cores()
     with _environ_kept():
         try:
             with _sigint_deferred(), dask.config.set(worker_settings(n)):

@@ -18,7 +18,9 @@ from tt_viz.io.errors import InputError
 @click.option("--test-frames", type=click.IntRange(1, None), help="As for run.")
 @click.option("--use-tracks", is_flag=True, help="Use each session's tracks.npz, not tracking.")
 @click.option("--horizon", "horizons", multiple=True, type=click.IntRange(1, None))
-@click.option("--workers", type=click.IntRange(1, 1024), help="[default: the machine's cores]")
+@click.option(
+    "--workers", type=click.IntRange(1, 1024), help="[default: the cores this process may use]"
+)
 @click.option("--scheduler", metavar="ADDRESS", help="A running cluster (tcp://HOST:PORT).")
 @click.option("--force", is_flag=True, help="Redo sessions whose outputs are current.")
 @model_options
