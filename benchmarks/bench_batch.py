@@ -21,6 +21,13 @@ overhead of ``batch --workers 1`` over ``run``, the peak resident memory of each
 ``--repeat N`` the three commands run N rounds, one after another, and each command's round of
 median wall time is reported. Targets (2-core machine, nothing else running, 16 x 156): speed-up
 at least 1.6x, overhead at most 10 %.
+
+With ``--pin`` each command runs pinned to as many cores as it has workers (its CPU affinity,
+which its processes inherit and the batch counts its cores by): ``run`` and ``batch --workers
+1`` on one core, ``--workers 2`` on two. One worker then cannot spread its tracking, encoding
+and hashing threads over a second core, so the speed-up is the batch's own scaling from one
+core to two (the work's own threads set aside), and the overhead that of one worker over
+``run`` on one core.
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -73,11 +81,21 @@ def cpu_of_children() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def timed(args: list[str]) -> Timed:
-    """Run a command (see :class:`Timed`)."""
+def pinned_to(cores: set[int] | None) -> Callable[[], None] | None:
+    """For ``subprocess.Popen(preexec_fn=...)``: the child runs on ``cores`` (None: anywhere)."""
+    return None if cores is None else lambda: os.sched_setaffinity(0, cores)
+
+
+def timed(args: list[str], cores: set[int] | None = None) -> Timed:
+    """Run a command, on ``cores`` where given (see :class:`Timed`)."""
     cpu0 = cpu_of_children()
     start = time.perf_counter()
-    proc = subprocess.Popen([*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen(
+        [*CLI, *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        preexec_fn=pinned_to(cores),
+    )
     peaks: dict[int, float] = {}
     own = [0.0]
 
@@ -122,7 +140,22 @@ def main() -> None:
         help="rounds of the three commands, one after another; each command's median round is "
         "reported (a shared machine's noise is often 10 %% between rounds)",
     )
+    ap.add_argument(
+        "--pin",
+        action="store_true",
+        help="run each command on as many cores as it has workers (run on one)",
+    )
     args = ap.parse_args()
+    from tt_viz.batch.cluster import usable_cores
+
+    cores = usable_cores()
+    free = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if args.pin and len(free) < 2:
+        sys.exit("--pin needs a CPU affinity to set and at least 2 cores")
+
+    def on(n: int) -> set[int] | None:
+        return set(free[:n]) if args.pin else None
+
     with tempfile.TemporaryDirectory(prefix="tt-viz-bench-batch.") as tmp:
         root = Path(tmp)
         t0 = time.perf_counter()
@@ -134,7 +167,8 @@ def main() -> None:
             out = root / f"run{r}"
             rounds["run"].append(
                 timed(
-                    ["run", *map(str, dirs[:-1]), "--test", str(dirs[-1]), "--out", str(out), "-q"]
+                    ["run", *map(str, dirs[:-1]), "--test", str(dirs[-1]), "--out", str(out), "-q"],
+                    on(1),
                 )
             )
             for n in (1, 2):
@@ -143,7 +177,8 @@ def main() -> None:
                         [
                             *("batch", str(root / "sessions"), "--test", dirs[-1].name),
                             *("--out", str(root / f"batch{n}-{r}"), "--workers", str(n)),
-                        ]
+                        ],
+                        on(n),
                     )
                 )
             if args.repeat > 1:
@@ -152,6 +187,8 @@ def main() -> None:
         run = median_of(rounds["run"])
         batch = {n: median_of(rounds[str(n)]) for n in (1, 2)}
         label = f" (median of {args.repeat})" if args.repeat > 1 else ""
+        if args.pin:
+            print("pinned: run and --workers 1 on one core, --workers 2 on two")
         print(f"tt-viz run:              {run.wall:7.1f} s   CPU {run.cpu:6.1f} s   "
               f"(peak {run.own_mb} MB){label}")  # fmt: skip
         for n, b in batch.items():
@@ -180,7 +217,7 @@ def main() -> None:
         print(f"speed-up 1 -> 2 workers:       {speedup:.2f}x   (target >= 1.6x)")
         # one worker's tracking, video encoding and BLAS share its cores: it is not one core's
         # work, and two workers can at best spread their CPU time over the machine's cores
-        cores = os.cpu_count() or 1
+        cores = 2 if args.pin else cores
         ceiling = batch[1].wall * cores / batch[2].cpu
         print(
             f"  one worker kept {batch[1].cpu / batch[1].wall:.2f} cores busy, two "
