@@ -217,12 +217,12 @@ def main() -> None:
         print(f"speed-up 1 -> 2 workers:       {speedup:.2f}x   (target >= 1.6x)")
         # one worker's tracking, video encoding and BLAS share its cores: it is not one core's
         # work, and two workers can at best spread their CPU time over the machine's cores
-        cores = 2 if args.pin else cores
-        ceiling = batch[1].wall * cores / batch[2].cpu
+        of_two = len(on(2) or ()) or cores  # the cores the 2-worker batch ran on
+        ceiling = batch[1].wall * of_two / batch[2].cpu
         print(
             f"  one worker kept {batch[1].cpu / batch[1].wall:.2f} cores busy, two "
-            f"{batch[2].cpu / batch[2].wall:.2f} of {cores}; with two's CPU time spread "
-            f"evenly over {cores} cores the speed-up would be {ceiling:.2f}x"
+            f"{batch[2].cpu / batch[2].wall:.2f} of {of_two}; with two's CPU time spread "
+            f"evenly over {of_two} cores the speed-up would be {ceiling:.2f}x"
         )
         print(f"overhead of --workers 1 / run: {100 * overhead:+.1f} %   (target <= 10 %)")
         cpu = batch[1].cpu / run.cpu - 1.0

@@ -126,10 +126,11 @@ def connect(workers: int | None, scheduler: str | None) -> Iterator[object]:
     import dask
 
     cluster = None
-    n = workers or usable_cores()
+    cores = usable_cores()
+    n = workers or cores
     with _environ_kept():
         try:
-            with _sigint_deferred(), dask.config.set(worker_settings(n)):
+            with _sigint_deferred(), dask.config.set(worker_settings(n, cores)):
                 # a Ctrl-C while it starts stops it once it has started
                 cluster = LocalCluster(
                     n_workers=n,
