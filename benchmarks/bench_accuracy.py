@@ -40,9 +40,18 @@ from tt_viz.evaluate import session_errors
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.online import OnlinePredictor
 from tt_viz.pipeline import SessionInput, Settings, run_pipeline
-from tt_viz.synthetic import make_demonstrations, make_regional_demonstrations, session_input
+from tt_viz.synthetic import (
+    make_deforming_demonstrations,
+    make_demonstrations,
+    make_regional_demonstrations,
+    session_input,
+)
 
-FAMILIES = {"own": make_demonstrations, "regional": make_regional_demonstrations}
+FAMILIES = {
+    "own": make_demonstrations,
+    "regional": make_regional_demonstrations,
+    "deforming": make_deforming_demonstrations,
+}
 
 PAPER = {"train": (12.97, 1.93), "test": (67.69, 5.48)}
 

@@ -15,9 +15,9 @@ from hypothesis import strategies as st
 from tt_viz.geometry import rotation_matrix, wrap_angle
 from tt_viz.io.landmarks import Annotation, Landmark
 from tt_viz.io.tracks import Tracks
-from tt_viz.pipeline import Settings, frame_conditioning_summary, tissue_stage
+from tt_viz.pipeline import Settings, tissue_stage
 from tt_viz.report import isotropic_lines
-from tt_viz.tissue import CONDITIONING_THRESHOLD, tissue_frames
+from tt_viz.tissue import CONDITIONING_THRESHOLD, frame_conditioning_summary, tissue_frames
 
 DEG = np.pi / 180.0
 
@@ -96,20 +96,29 @@ def test_frame_follows_the_true_rotation(seed, k, offset, rate_deg, wobble_deg, 
 def test_issue_45_degree_crossing_layout_no_longer_ends_90_off():
     # Four regions on the layout's axes, the whole layout turned by 45°, spreads 100:80 ->
     # 80:100 over 41 frames (the middle one exactly isotropic). The old eigenvector matching
-    # ended with its first axis 90° off; the frame must not move at all.
+    # ended with its first axis 90° off; the frame must not move at all. Its layout (the
+    # session's Procrustes mean) is isotropic here, so which of the layout's two axes is the
+    # first is a convention: one of them, the same in every frame.
     T = 41
     base = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]]) * np.sqrt(2.0)
     theta = np.full(T, np.pi / 4)
     f = tissue_frames(_means(base, *_crossing(T), theta))
-    np.testing.assert_allclose(wrap_angle(f.angle - np.pi / 4), 0.0, atol=1e-9)
-    assert f.reference == 0
-    # The first axis stays on the tissue direction that was principal at the start, and is the
-    # minor one at the end; conditioning reports the isotropic middle frame.
-    assert f.spread[0, 0] > f.spread[0, 1] and f.spread[-1, 0] < f.spread[-1, 1]
+    np.testing.assert_allclose(np.ptp(np.unwrap(f.angle)), 0.0, atol=1e-9)
+    np.testing.assert_allclose(_wrap_quarter_deg(f.angle[0] - np.pi / 4), 0.0, atol=1e-7)
+    assert f.reference is None and f.layout is not None and f.layout.conditioning < 1e-6
+    # The first axis stays on one tissue direction, principal at one end and minor at the
+    # other; conditioning reports the isotropic middle frame.
+    assert (f.spread[0, 0] > f.spread[0, 1]) != (f.spread[-1, 0] > f.spread[-1, 1])
     assert f.conditioning[T // 2] < 1e-9
     np.testing.assert_allclose(f.conditioning[[0, -1]], (1 - 0.8**2) / (1 + 0.8**2))
-    # A stretch is no similarity motion: the coherence drops a little (1 only at the reference).
-    assert f.coherence[0] == 1.0 and (f.coherence[1:] < 1.0).all() and f.coherence.min() > 0.97
+    # A stretch is no similarity motion: the coherence drops a little, least at the ends.
+    assert (f.coherence < 1.0).all() and f.coherence.min() > 0.97
+    assert f.coherence.argmax() == T // 2
+
+
+def _wrap_quarter_deg(angle):
+    """Angles wrapped to [-45°, 45°), in degrees: equal up to a multiple of 90°."""
+    return np.degrees(np.mod(angle + np.pi / 4, np.pi / 2) - np.pi / 4)
 
 
 @pytest.mark.parametrize("ratio", [1.0, 0.99, 0.95])
@@ -154,15 +163,18 @@ def test_rigid_anisotropic_layout_gives_the_papers_pca_axes_exactly(seed, k, off
     # The sign: at frame 0 e1 points towards the later regions; then it turns with the tissue.
     assert np.sum((np.arange(k) - (k - 1) / 2) * (d[0] @ f.axes[0, :, 0])) > 0
     np.testing.assert_allclose(wrap_angle(f.angle - f.angle[0] - (theta - theta[0])), 0, atol=1e-9)
-    assert f.reference == 0
+    assert f.reference is None and f.layout.n_frames == T
     np.testing.assert_allclose(f.coherence, 1.0, atol=1e-9)
+    np.testing.assert_allclose(f.residual, 0.0, atol=1e-9 * np.abs(base).max())
     if f.conditioning[0] >= CONDITIONING_THRESHOLD:
         np.testing.assert_allclose(f.pca_offset, 0.0, atol=1e-9)
 
 
 def test_deforming_layout_turns_with_its_rotation_part_and_reports_the_pca_offset():
     # A sheared layout: its principal axis turns by a few degrees, its best-fit rotation by
-    # less. The frame takes the rotation; pca_offset tells how far that is from the PCA axis.
+    # less. The frame takes the rotation from the session's layout into each frame; pca_offset
+    # tells how far that is from the frame's own PCA axis, residual how far it is from a
+    # similarity of the layout.
     T = 30
     base = np.array([[-100.0, 0.0], [-30.0, 10.0], [30.0, -10.0], [100.0, 0.0]])
     A = np.tile(np.eye(2), (T, 1, 1))
@@ -173,10 +185,19 @@ def test_deforming_layout_turns_with_its_rotation_part_and_reports_the_pca_offse
     major = np.linalg.eigh(np.einsum("tki,tkj->tij", d, d))[1][..., 1]
     pca = np.arctan2(major[:, 1], major[:, 0])
     np.testing.assert_allclose(f.pca_offset, wrap_angle(2 * (pca - f.angle)) / 2, atol=1e-12)
-    assert abs(f.pca_offset[0]) < 1e-12 and 0.05 < np.degrees(f.pca_offset[-1]) < 1.0
-    z = d[..., 0] + 1j * d[..., 1]
-    kabsch = np.angle(np.sum(np.conj(z[0]) * z, axis=1))
-    np.testing.assert_allclose(f.angle - f.angle[0], kabsch, atol=1e-12)
+    assert np.degrees(np.abs(f.pca_offset)).max() < 1.0
+    # Each frame's rotation is the 2D Kabsch rotation of the layout onto it (an SVD here).
+    layout = f.layout.points
+    for t in (0, T // 2, T - 1):
+        u, _, vt = np.linalg.svd(d[t].T @ layout)
+        R = u @ vt
+        np.testing.assert_allclose(
+            wrap_angle(f.angle[t] - f.layout.angle - np.arctan2(R[1, 0], R[0, 0])), 0, atol=1e-9
+        )
+    # The frame turns by less than the principal axis does, in the same sense.
+    turned, pca_turned = wrap_angle(f.angle[-1] - f.angle[0]), wrap_angle(pca[-1] - pca[0])
+    assert 0 < turned < pca_turned
+    assert (f.residual > 0).all() and f.residual.max() < 10.0
 
 
 def test_region_weights_keep_a_carried_region_from_turning_the_frame():
@@ -221,17 +242,20 @@ def test_non_finite_means_never_give_nan_axes():
         tissue_frames(np.full((3, 2, 2), np.nan))
 
 
-def test_reference_is_the_first_well_conditioned_frame():
-    # Isotropic at the start, anisotropic later: the later frame's PCA axes define the frame.
+def test_orientation_comes_from_the_session_layout_not_its_first_frame():
+    # Isotropic at the start, anisotropic later: the session's layout (its Procrustes mean) is
+    # anisotropic along the stretched axis, and its axes define the frame from frame 0 on.
     T = 30
     base = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
     sx = np.linspace(80.0, 120.0, T)
     theta = np.full(T, 0.3)
     f = tissue_frames(_means(base, sx, np.full(T, 80.0), theta))
     assert f.conditioning[0] < CONDITIONING_THRESHOLD
-    r = int(np.argmax(f.conditioning >= CONDITIONING_THRESHOLD))
-    assert f.reference == r > 0
+    assert f.reference is None and f.layout.conditioning >= CONDITIONING_THRESHOLD
     np.testing.assert_allclose(wrap_angle(f.angle - 0.3), 0.0, atol=1e-9)
+    # The layout fitted on the later frames alone gives the same axes.
+    late = tissue_frames(_means(base, sx, np.full(T, 80.0), theta), layout_frames=sx > 100)
+    np.testing.assert_allclose(late.angle, f.angle, atol=1e-9)
 
 
 def test_one_region_carries_its_orientation_through_isotropy():
@@ -269,7 +293,9 @@ def test_two_regions_frame_is_the_line_through_them():
     means = _means(base, np.ones(T), np.ones(T), theta, 0.0)
     f = tissue_frames(means)
     line = means[:, 1] - means[:, 0]
-    np.testing.assert_allclose(f.axes[:, :, 0], line / np.linalg.norm(line, axis=1)[:, None])
+    np.testing.assert_allclose(
+        f.axes[:, :, 0], line / np.linalg.norm(line, axis=1)[:, None], atol=1e-12
+    )
     np.testing.assert_allclose(f.conditioning, 1.0)
 
 
@@ -316,18 +342,20 @@ def _session(centres, T=30, seed=0):
 def test_tissue_stage_warns_when_the_layout_is_too_isotropic_for_a_pca_frame():
     square = np.array([[200.0, 200.0], [300.0, 200.0], [300.0, 300.0], [200.0, 300.0]])
     annotation, tracks = _session(square)
-    with pytest.warns(UserWarning, match=r"session 'iso'.*too isotropic for a PCA frame in 100%"):
+    with pytest.warns(UserWarning, match=r"session 'iso'.*too isotropic for principal axes"):
         _, _, frames = tissue_stage(annotation, tracks, Settings(), session="iso")
     s = frame_conditioning_summary(frames)
     assert s["too_isotropic"] and s["fraction_below"] == 1.0
     assert s["threshold"] == CONDITIONING_THRESHOLD and s["max"] < CONDITIONING_THRESHOLD
-    assert s["reference_frame"] == int(np.argmax(frames.conditioning))
+    assert s["layout_conditioning"] < CONDITIONING_THRESHOLD and s["layout_sessions"] == 1
+    assert s["reference_frame"] is None and 0 < s["residual_median_px"] < 2.0
     assert 0.9 < s["coherence_min"] <= 1.0 and s["pca_offset_max_deg"] is None
     # The CLI and the recording's summary name the session.
     metrics = {"sessions": {"iso": {"frames": 30, "frame_conditioning": s}}}
-    assert "iso: layout too isotropic" in "\n".join(isotropic_lines(metrics))
+    assert "iso: region layout too isotropic" in "\n".join(isotropic_lines(metrics))
     assert any(
-        "iso: conditioning below 0.2" in line for line in isotropic_lines(metrics, markdown=True)
+        "iso: region layout too isotropic" in line and "convention" in line
+        for line in isotropic_lines(metrics, markdown=True)
     )
     # A clearly anisotropic layout: no warning, nothing listed.
     line = np.array([[100.0, 200.0], [200.0, 210.0], [300.0, 190.0], [400.0, 200.0]])
@@ -336,7 +364,7 @@ def test_tissue_stage_warns_when_the_layout_is_too_isotropic_for_a_pca_frame():
         warnings.simplefilter("error")
         _, _, frames = tissue_stage(annotation, tracks, Settings(), session="line")
     s = frame_conditioning_summary(frames)
-    assert not s["too_isotropic"] and s["fraction_below"] == 0.0 and s["reference_frame"] == 0
+    assert not s["too_isotropic"] and s["fraction_below"] == 0.0 and s["reference_frame"] is None
     assert s["pca_offset_max_deg"] < 1.0
     metrics = {"sessions": {"line": {"frames": 30, "frame_conditioning": s}}}
     assert isotropic_lines(metrics) == [] and isotropic_lines(metrics, markdown=True) == []

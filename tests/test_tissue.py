@@ -224,7 +224,12 @@ def test_reference_frame_keeps_axis_order_when_spreads_cross():
         + 200.0
     )
     f = tissue_frames(means)
-    np.testing.assert_allclose(np.abs(f.axes[:, :, 0] @ [1.0, 0.0]), 1.0, atol=1e-9)
+    # The session's layout is isotropic on average (which axis comes first is a convention):
+    # the first axis keeps to one of the two physical directions through the crossing.
+    e1 = f.axes[:, :, 0]
+    along_x = np.abs(e1 @ [1.0, 0.0])
+    np.testing.assert_allclose(np.minimum(along_x, np.abs(e1 @ [0.0, 1.0])), 0.0, atol=1e-9)
+    np.testing.assert_allclose(along_x, along_x[0], atol=1e-9)
 
 
 def test_reference_frame_two_regions_and_one_region():

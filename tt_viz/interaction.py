@@ -128,6 +128,8 @@ class Demonstration:
         seen). None (the default) means 1 where seen.
     region_means : shape (T, R, 2), pixels: each tissue region's mean (the origins of the
         ``"region:j"`` task frames), or None where not known.
+    region_valid : shape (T, R), where each region's mean was measured (not carried; the
+        weights of the layout's fit and alignment, :mod:`tt_viz.layout`), or None (all).
     """
 
     name: str
@@ -140,6 +142,7 @@ class Demonstration:
     tool_visible: NDArray[np.bool_] | None = None
     tool_confidence: Array | None = None
     region_means: Array | None = None
+    region_valid: NDArray[np.bool_] | None = None
 
     def __post_init__(self) -> None:
         T = int(np.shape(self.t)[0])
@@ -162,6 +165,13 @@ class Demonstration:
             if rm.ndim != 3 or rm.shape[0] != T or rm.shape[2] != 2:
                 raise ValueError(f"Expected region_means of shape ({T}, R, 2), got {rm.shape}")
             object.__setattr__(self, "region_means", rm)
+        if self.region_valid is not None:
+            rv = np.asarray(self.region_valid, dtype=bool)
+            if self.region_means is None or rv.shape != self.region_means.shape[:2]:
+                raise ValueError(
+                    f"Expected region_valid of the region means' shape (T, R), got {rv.shape}"
+                )
+            object.__setattr__(self, "region_valid", rv)
         object.__setattr__(self, "tool_visible", seen)
         object.__setattr__(self, "tool_confidence", conf)
 
@@ -178,11 +188,16 @@ class Demonstration:
             tool_xy=self.tool_xy[mask],
             tool_angle=self.tool_angle[mask],
             tissue_frames=TissueFrames(
-                origin=f.origin[mask], angle=f.angle[mask], axes=f.axes[mask], spread=f.spread[mask]
+                origin=f.origin[mask],
+                angle=f.angle[mask],
+                axes=f.axes[mask],
+                spread=f.spread[mask],
+                layout=f.layout,
             ),
             tool_visible=self.tool_visible[mask],
             tool_confidence=self.tool_confidence[mask],
             region_means=None if self.region_means is None else self.region_means[mask],
+            region_valid=None if self.region_valid is None else self.region_valid[mask],
         )
 
 

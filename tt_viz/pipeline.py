@@ -9,243 +9,71 @@ from __future__ import annotations
 
 import itertools
 import warnings
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Protocol
+from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
 
-from tt_viz.depth_stage import GeometrySettings, contact_summary, predict_contact, session_geometry
-from tt_viz.evaluate import Errors, holdout_last, session_errors, summarise
+from tt_viz.alignment import corresponding_names, shared_layout
+from tt_viz.depth_stage import predict_contact, session_geometry
+from tt_viz.evaluate import Errors, holdout_last, session_errors
 from tt_viz.geometry import angle_from_direction
-from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel, normalised_time
+from tt_viz.interaction import Demonstration, ToolTissueModel, normalised_time
 from tt_viz.io.landmarks import Annotation
 from tt_viz.io.tracks import ToolPose, Tracks
+from tt_viz.layout import RegionLayout
 from tt_viz.online import OnlinePrediction, OnlinePredictor
+from tt_viz.records import (
+    NullObserver,
+    Observer,
+    PreparedSession,
+    ProgressBar,
+    ProgressFactory,
+    RunResult,
+    SessionInput,
+    SessionResult,
+    Settings,
+    Tracker,
+)
+from tt_viz.run_metrics import run_metrics
 from tt_viz.selection import ModelSelection, SelectionResult
-from tt_viz.session3d import Session3D
 from tt_viz.tissue import (
-    PROCESS_NOISE_PX2,
     RegionGaussians,
     Regions,
     TissueFrames,
     assign_regions,
     frame_conditioning_summary,
-    frame_ranges,
     isotropy_message,
     region_gaussians,
     tissue_frames,
 )
 
-if TYPE_CHECKING:
-    from tt_viz.geometry.camera import Pinhole
-    from tt_viz.io.session import Session
+__all__ = [
+    "NullObserver",
+    "Observer",
+    "PreparedSession",
+    "ProgressBar",
+    "ProgressFactory",
+    "RunResult",
+    "SessionInput",
+    "SessionResult",
+    "Settings",
+    "Tracker",
+    "anchor_session",
+    "fit_model",
+    "observe_prepared",
+    "predict_session",
+    "prepare_session",
+    "run_pipeline",
+    "split_of",
+    "tissue_stage",
+    "tool_pose_from_tracks",
+    "tool_stage",
+    "training_demonstrations",
+]
 
 Array = NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class SessionInput:
-    """One session handed to the pipeline.
-
-    Attributes
-    ----------
-    name : session name.
-    annotation : its landmarks.json.
-    tracks : tracks ordered like ``annotation.ids``, or None to track them with ``tracker``.
-    image_size : (width, height) in pixels.
-    held_out : True for a cross-session test session.
-    iter_frames : returns an iterator over the RGB frames (H, W, 3) uint8, in order, or None.
-    iter_masks : returns an iterator over the tool masks (H, W) bool, or None without masks.
-    fps : frame rate of the video, for the recording's time axis.
-    n_frames : number of frames (needed by a tracker when ``tracks`` is None; taken from the
-        tracks when they are given, and must agree with them).
-    iter_depth : returns an iterator over the depth maps (H, W) float32 (NaN: no depth), or None
-        without depth.
-    camera : the camera the depth maps are lifted with, or None without depth.
-    """
-
-    name: str
-    annotation: Annotation
-    tracks: Tracks | None
-    image_size: tuple[int, int]
-    held_out: bool = False
-    iter_frames: Callable[[], Iterator[NDArray[np.uint8]]] | None = None
-    iter_masks: Callable[[], Iterator[NDArray[np.bool_]]] | None = None
-    fps: float = 25.0
-    n_frames: int | None = None
-    iter_depth: Callable[[], Iterator[NDArray[np.float32]]] | None = None
-    camera: Pinhole | None = None
-
-    def __post_init__(self) -> None:
-        # One frame count: the tracks' where they are given, checked against the video's.
-        if self.tracks is None:
-            return
-        if self.n_frames is None:
-            object.__setattr__(self, "n_frames", self.tracks.n_frames)
-        elif self.n_frames != self.tracks.n_frames:
-            raise ValueError(
-                f"session {self.name!r}: the tracks have {self.tracks.n_frames} frames, the "
-                f"session has {self.n_frames}"
-            )
-
-    @classmethod
-    def from_session(
-        cls, session: Session, *, held_out: bool = False, tracks: Tracks | None = None
-    ) -> SessionInput:
-        """A session folder on disk (frames and masks read lazily); ``tracks`` None: track it."""
-        return cls(
-            name=session.name,
-            annotation=session.annotation,
-            tracks=tracks,
-            image_size=session.size,
-            held_out=held_out,
-            iter_frames=session.iter_frames,
-            iter_masks=session.iter_masks if session.mask_paths is not None else None,
-            fps=session.fps,
-            n_frames=session.n_frames,
-            iter_depth=session.iter_depth if session.has_depth else None,
-            camera=session.camera.intrinsics if session.has_depth else None,
-        )
-
-
-@dataclass(frozen=True)
-class Settings:
-    """Pipeline settings (the model's own are in :class:`ToolTissueModel`).
-
-    Attributes
-    ----------
-    test_frames : hold out the last N frames of each training session (paper protocol), or None.
-    n_clusters : automatic regions for tissue landmarks without an expert cluster.
-    min_region_points : fewest visible points for a region's Gaussian at a frame (lowered to the
-        region's landmark count for smaller regions, never below 2).
-    process_noise_px2 : growth of a carried region Gaussian's covariance, px^2 per frame.
-    horizons : frames ahead of the online predictions (:mod:`tt_viz.online`), none by default.
-    online : settings of the :class:`~tt_viz.online.OnlinePredictor`.
-    geometry : the 3D stage's (:mod:`tt_viz.depth_stage`), for sessions with depth.
-    """
-
-    test_frames: int | None = None
-    n_clusters: int | None = None
-    min_region_points: int = 3
-    process_noise_px2: float = PROCESS_NOISE_PX2
-    horizons: tuple[int, ...] = ()
-    online: dict[str, object] = field(default_factory=dict)
-    geometry: GeometrySettings = field(default_factory=GeometrySettings)
-
-
-@dataclass(frozen=True)
-class PreparedSession:
-    """A session through the model-independent stages: tracks, tissue regions and their
-    Gaussians, the tissue reference frames, the model's inputs and the test mask (T,)."""
-
-    name: str
-    held_out: bool
-    tracks: Tracks
-    regions: Regions
-    gaussians: RegionGaussians
-    tissue_frames: TissueFrames
-    demonstration: Demonstration
-    test: NDArray[np.bool_]
-
-
-@dataclass(frozen=True)
-class SessionResult(PreparedSession):
-    """Everything computed for one session: its :class:`PreparedSession` and what the fitted
-    model made of it.
-
-    ``relative_xy`` (T, 2) / ``relative_angle`` (T,) are the observed tool pose in the tissue
-    frame as the fitted model measures it (:meth:`ToolTissueModel.tissue_pose`: scaled with the
-    model's ``scale``; NaN where the tool was not seen), ``tissue_scale`` (T,) that frame's
-    scale, and ``predicted_relative_xy`` / ``predicted_relative_angle`` the prediction in the
-    same frame. ``online`` maps each horizon of ``Settings.horizons`` to the online prediction
-    and its errors. ``geometry`` is the session in 3D (:class:`~tt_viz.session3d.Session3D`,
-    with the predicted contact point) for sessions with depth, else None.
-    """
-
-    relative_xy: Array
-    relative_angle: Array
-    tissue_scale: Array
-    prediction: PosePrediction
-    errors: Errors
-    predicted_relative_xy: Array
-    predicted_relative_angle: Array
-    online: dict[int, tuple[OnlinePrediction, Errors]] = field(default_factory=dict)
-    geometry: Session3D | None = None
-
-
-@dataclass(frozen=True)
-class RunResult:
-    """The sessions' results, the fitted model, the metrics and (when the model was chosen by
-    :class:`tt_viz.selection.ModelSelection`) the selection's table."""
-
-    sessions: tuple[SessionResult, ...]
-    model: ToolTissueModel
-    metrics: dict[str, object]
-    selection: SelectionResult | None = None
-
-
-class Observer:
-    """Receives each stage's result as it is computed; this base class does nothing with them.
-
-    Loggers subclass it and override the stages they draw (:class:`NullObserver` is this class
-    under the name that says so). Each event carries what its stage made, nothing computed
-    later: what depends on the fitted model (the pose in the model's tissue frame, that frame's
-    scale) arrives with :meth:`prediction_ready`, since model selection may change the frame.
-    """
-
-    def session_started(self, session: SessionInput) -> None:
-        """A session's inputs, before tracking."""
-
-    def tracks_ready(self, session: SessionInput, tracks: Tracks) -> None:
-        """The session's landmark tracks."""
-
-    def tissue_ready(
-        self,
-        session: SessionInput,
-        tracks: Tracks,
-        regions: Regions,
-        gaussians: RegionGaussians,
-        tissue_frames: TissueFrames,
-    ) -> None:
-        """The session's tissue regions (with the tracks they group), their Gaussians per frame
-        and the tissue reference frames."""
-
-    def tool_ready(self, session: SessionInput, demonstration: Demonstration) -> None:
-        """The model's inputs: times and the observed tool pose in the image."""
-
-    def geometry_ready(self, session: SessionInput, geometry: Session3D) -> None:
-        """A session with depth lifted to 3D (after its tool stage; without the prediction)."""
-
-    def model_fitted(self, model: ToolTissueModel, training: Sequence[Demonstration]) -> None:
-        """The model fitted on the training demonstrations."""
-
-    def prediction_ready(self, result: SessionResult) -> None:
-        """A session's predictions and errors."""
-
-    def run_finished(self, result: RunResult) -> None:
-        """Every session, the model and the metrics."""
-
-
-class NullObserver(Observer):
-    """Logs nothing."""
-
-
-Tracker = Callable[[SessionInput, "NDArray[np.intp] | None"], Tracks]
-"""Tracks a session: ``tracker(session, segments)``, ``segments`` (T,) labelling each frame's
-split (0 train, 1 test; None when the frame count is unknown before tracking) so that anything
-the tracker fills in stays within a split."""
-
-
-class ProgressBar(Protocol):
-    """What :func:`run_pipeline` needs of a progress bar (tqdm has it)."""
-
-    def update(self, n: int = 1) -> object: ...
-    def close(self) -> None: ...
-
-
-ProgressFactory = Callable[[str, int], ProgressBar]
 
 
 def _runs(segments: NDArray[np.integer]) -> list[slice]:
@@ -272,8 +100,9 @@ def tissue_stage(
     :func:`frame_conditioning_summary`). With ``segments`` (T,) (e.g. 0 for training frames, 1
     for held-out ones), the Gaussians are made separately in each run of equal labels, so a
     carried Gaussian never crosses a train/test boundary, and the reference frame's axes are
-    taken from a frame of the first run (the frame at ``t`` depends on that frame and ``t``
-    only), so no earlier frame depends on a later run."""
+    those of the session's own layout over the first run's frames (:mod:`tt_viz.layout`), so
+    no earlier frame depends on a later run (:func:`anchor_session` later aligns sessions whose
+    regions correspond to one layout shared by them)."""
     regions = assign_regions(annotation, settings.n_clusters)
     idx = regions.landmark_index
     runs = [slice(0, tracks.n_frames)] if segments is None else _runs(segments)
@@ -290,10 +119,10 @@ def tissue_stage(
         for run in runs
     ]
     gaussians = parts[0] if len(parts) == 1 else _concatenate_gaussians(parts)
-    candidates = np.zeros(tracks.n_frames, dtype=bool)
-    candidates[runs[0]] = True
+    first = np.zeros(tracks.n_frames, dtype=bool)
+    first[runs[0]] = True
     frames = tissue_frames(
-        gaussians.means, gaussians.covariances, weights=gaussians.valid, candidates=candidates
+        gaussians.means, gaussians.covariances, weights=gaussians.valid, layout_frames=first
     )
     summary = frame_conditioning_summary(frames)
     if summary["too_isotropic"]:
@@ -348,10 +177,12 @@ def tool_stage(
     tracks: Tracks,
     frames: TissueFrames,
     region_means: Array | None = None,
+    region_valid: NDArray[np.bool_] | None = None,
 ) -> Demonstration:
     """The demonstration of one session: times, the observed tool pose (seen flags and
-    confidence with it, see :func:`tool_pose_from_tracks`), the tissue frames and the region
-    means (T, R, 2) (the origins of the ``"region:j"`` task frames)."""
+    confidence with it, see :func:`tool_pose_from_tracks`), the tissue frames, the region
+    means (T, R, 2) (the origins of the ``"region:j"`` task frames) and where they were
+    measured (T, R)."""
     pose = tool_pose_from_tracks(annotation, tracks)
     T = tracks.n_frames
     k = np.arange(T)
@@ -365,6 +196,7 @@ def tool_stage(
         tool_visible=pose.seen,
         tool_confidence=pose.confidence,
         region_means=region_means,
+        region_valid=region_valid,
     )
 
 
@@ -378,90 +210,12 @@ def split_of(n_frames: int, held_out: bool, settings: Settings) -> NDArray[np.bo
     return np.zeros(n_frames, dtype=bool)
 
 
-def tracking_summary(
-    tracks: Tracks,
-    regions: Regions,
-    gaussians: RegionGaussians,
-    tool_seen: NDArray[np.bool_] | None = None,
-) -> dict[str, object]:
-    """How much of the session was seen: visible fractions, and per region the frames whose
-    Gaussian was carried from another frame (too few visible points): their count and inclusive
-    ``[start, end]`` ranges; regions never reliable in the session are listed apart. With
-    ``tool_seen`` (T,), the share of frames with a tool pose and the ranges without one."""
-    vis = tracks.visible
-    tissue = regions.landmark_index
-    tool = np.setdiff1d(np.arange(vis.shape[1]), tissue)
-    g = gaussians
-    carried = (~g.valid).sum(axis=0)
-    names = regions.names
-    seen: dict[str, object] = {}
-    if tool_seen is not None:
-        seen["tool_seen"] = float(tool_seen.mean())
-        seen["tool_unseen_ranges"] = frame_ranges(~tool_seen).tolist()
-    return {
-        "tissue_visible": float(vis[:, tissue].mean()),
-        "tool_visible": float(vis[:, tool].mean()) if tool.size else None,
-        **seen,
-        "tissue_confidence": float(tracks.effective_confidence[:, tissue].mean()),
-        "region_frames_carried": {name: int(n) for name, n in zip(names, carried, strict=True)},
-        "region_carried_ranges": {
-            name: frame_ranges(~g.valid[:, j]).tolist() for j, name in enumerate(names)
-        },
-        "region_min_visible": {name: int(n) for name, n in zip(names, g.min_visible, strict=True)},
-        "regions_never_valid": [name for name, v in zip(names, g.never_valid, strict=True) if v],
-    }
-
-
 def _check_horizons(horizons: Sequence[int]) -> tuple[int, ...]:
     """Distinct horizons in increasing order; each an integer >= 1."""
     ks = tuple(sorted(set(horizons)))
     if any(not isinstance(k, int | np.integer) or k < 1 for k in ks):
         raise ValueError(f"horizons must be integers >= 1 frame, got {list(horizons)}")
     return tuple(int(k) for k in ks)
-
-
-def model_settings(model: ToolTissueModel) -> dict[str, object]:
-    """The model's parameters as metrics.json's ``model`` block holds them: the task frames as a
-    list under the file's key ``frames``."""
-    params = model.get_params()
-    return {"frames": list(params.pop("task_frames")), **params}
-
-
-def online_summary(
-    results: Sequence[SessionResult],
-    offline: dict[str, dict[str, float | int | None]],
-    predictor: OnlinePredictor,
-) -> dict[str, object]:
-    """Metrics ``online``: the predictor's settings and, per horizon (key ``str(K)``), the errors
-    per split as :func:`~tt_viz.evaluate.summarise` gives them plus ``frames_fallback`` (frames
-    predicted offline: too few poses seen), and ``offline_over_online``: the offline over the
-    online mean position error per split (None where either is missing)."""
-    horizons = sorted({k for r in results for k in r.online})
-    params = predictor.get_params()
-    params["rate_bounds"] = list(params["rate_bounds"])
-    out: dict[str, object] = {"settings": params, "horizons": {}}
-    per: dict[str, object] = {}
-    for k in horizons:
-        s = summarise({r.name: r.online[k][1] for r in results})
-        for split, want in (("train", False), ("test", True)):
-            s[split]["frames_fallback"] = int(
-                sum(int((r.online[k][0].fallback & (r.test == want)).sum()) for r in results)
-            )
-        s.pop("position_ratio", None)
-        s["test"].pop("position_ratio", None)
-        ratio: dict[str, float | None] = {}
-        for split in ("train", "test"):
-            off, on = offline[split]["position_px"], s[split]["position_px"]
-            ratio[split] = float(off / on) if off is not None and on else None
-        per[str(k)] = {**s, "offline_over_online": ratio}
-    out["horizons"] = per
-    return out
-
-
-def _extrapolated(r: SessionResult) -> list[list[int]]:
-    """Inclusive ``[start, end]`` frame ranges where the prediction extrapolated in time."""
-    ext = r.prediction.extrapolated
-    return [] if ext is None else frame_ranges(ext).tolist()
 
 
 def prepare_session(
@@ -472,7 +226,10 @@ def prepare_session(
     observer: Observer | None = None,
 ) -> PreparedSession:
     """One session through the model-independent stages: tracks (``s.tracks``, or from
-    ``tracker`` within each split), regions, Gaussians, reference frames and the demonstration."""
+    ``tracker`` within each split), regions, Gaussians, the session's own reference frames and
+    the demonstration. The observer gets ``session_started`` and ``tracks_ready``; the tissue
+    and tool stages are handed to it by :func:`observe_prepared` once the frames are final
+    (:func:`anchor_session`)."""
     obs: Observer = observer if observer is not None else NullObserver()
     obs.session_started(s)
     tracks = s.tracks
@@ -490,10 +247,26 @@ def prepare_session(
     regions, gaussians, frames = tissue_stage(
         s.annotation, tracks, settings, session=s.name, segments=test.astype(np.intp)
     )
-    obs.tissue_ready(s, tracks, regions, gaussians, frames)
-    demo = tool_stage(s.name, s.annotation, tracks, frames, gaussians.means)
-    obs.tool_ready(s, demo)
+    demo = tool_stage(s.name, s.annotation, tracks, frames, gaussians.means, gaussians.valid)
     return PreparedSession(s.name, s.held_out, tracks, regions, gaussians, frames, demo, test)
+
+
+def observe_prepared(obs: Observer, s: SessionInput, p: PreparedSession) -> None:
+    """Hand a prepared session's tissue and tool stages to the observer."""
+    obs.tissue_ready(s, p.tracks, p.regions, p.gaussians, p.tissue_frames)
+    obs.tool_ready(s, p.demonstration)
+
+
+def anchor_session(p: PreparedSession, layout: RegionLayout | None) -> PreparedSession:
+    """The prepared session with its tissue frames aligned to ``layout`` (the demonstration's
+    too); unchanged when ``layout`` is None or does not name this session's regions (expert
+    regions of the same names, in the same order)."""
+    if layout is None or layout.names != tuple(p.regions.names) or not p.regions.expert.all():
+        return p
+    g = p.gaussians
+    frames = tissue_frames(g.means, g.covariances, weights=g.valid, layout=layout)
+    demo = replace(p.demonstration, tissue_frames=frames)
+    return replace(p, tissue_frames=frames, demonstration=demo)
 
 
 def training_demonstrations(prepared: Sequence[PreparedSession]) -> list[Demonstration]:
@@ -568,85 +341,10 @@ def predict_session(
     )
 
 
-def run_metrics(
-    results: Sequence[SessionResult],
-    model: ToolTissueModel,
-    settings: Settings,
-    *,
-    online: OnlinePredictor | None = None,
-    selection: SelectionResult | None = None,
-) -> dict[str, object]:
-    """metrics.json of a run: the errors over ``results`` (in their order), per session, the
-    model, the extrapolation, the settings, online errors and the selection's table."""
-    summary = summarise({r.name: r.errors for r in results})
-    metrics: dict[str, object] = {
-        **summary,
-        "sessions": {
-            r.name: {
-                "held_out": r.held_out,
-                "frames": int(r.test.size),
-                "test_frames": int(r.test.sum()),
-                **{
-                    f"{split}_{key}": (float(v[mask].mean()) if mask.any() else None)
-                    for split, mask in (
-                        ("train", ~r.test & r.errors.scored),
-                        ("test", r.test & r.errors.scored),
-                    )
-                    for key, v in (
-                        ("position_px", r.errors.position_px),
-                        ("angle_deg", r.errors.angle_deg),
-                    )
-                },
-                **{
-                    f"{split}_frames_{what}": int((mask & (r.errors.scored == want)).sum())
-                    for split, mask in (("train", ~r.test), ("test", r.test))
-                    for what, want in (("scored", True), ("unseen", False))
-                },
-                "extrapolated_frames": _extrapolated(r),
-                "tracking": tracking_summary(
-                    r.tracks, r.regions, r.gaussians, r.demonstration.tool_visible
-                ),
-                "frame_conditioning": frame_conditioning_summary(r.tissue_frames),
-                **contact_summary(r),
-            }
-            for r in results
-        },
-        "model": {
-            **model_settings(model),
-            "n_iter": int(model.tpgmm_.n_iter_),
-            "converged": bool(model.tpgmm_.converged_),
-            "training_frames": model.n_training_frames_,
-            "training_frames_unseen": model.n_unseen_frames_,
-        },
-        "extrapolation": {
-            "rule": model.extrapolation,
-            "training_time_range": list(model.time_range_),
-            "frames": {
-                split: int(
-                    sum(int((r.prediction.extrapolated & (r.test == want)).sum()) for r in results)
-                )
-                for split, want in (("train", False), ("test", True))
-            },
-        },
-        "settings": {
-            "test_frames": settings.test_frames,
-            "n_clusters": settings.n_clusters,
-            "min_region_points": settings.min_region_points,
-            "process_noise_px2": settings.process_noise_px2,
-            "regions": list(results[0].regions.names),
-        },
-    }
-    if online is not None:
-        metrics["online"] = online_summary(results, summary, online)
-    if selection is not None:
-        metrics["model_selection"] = selection.to_dict()
-    return metrics
-
-
 def run_pipeline(
     sessions: Sequence[SessionInput],
     model: ToolTissueModel,
-    settings: Settings = Settings(),
+    settings: Settings = Settings(),  # noqa: B008 (frozen)
     *,
     observer: Observer | None = None,
     tracker: Tracker | None = None,
@@ -654,6 +352,11 @@ def run_pipeline(
     selection: ModelSelection | None = None,
 ) -> RunResult:
     """Run every stage on the sessions, fit on the training frames, predict all frames.
+
+    Where every session's regions are the expert's with the same names, the tissue frames of
+    all sessions are aligned to one layout of the regions, fitted over every training frame of
+    every training session (:func:`shared_layout`), so that the frame means the same tissue
+    direction in each; otherwise each session's frames come from its own layout.
 
     Training frames are all frames of the sessions not ``held_out``, less the last
     ``settings.test_frames`` of each when that is set; EM sees those where the tool was seen.
@@ -681,9 +384,16 @@ def run_pipeline(
             "their paths)"
         )
     prepared, lifted = [], []
-    for s in sessions:  # each session's 3D stage right after its tool stage
+    for s in sessions:  # each session's 3D stage right after its tracks
         prepared.append(prepare_session(s, settings, tracker=tracker, observer=obs))
-        lifted.append(session_geometry(s, prepared[-1], settings.geometry, obs.geometry_ready))
+        lifted.append(session_geometry(s, prepared[-1], settings.geometry))
+    names = corresponding_names([p.regions for p in prepared if (~p.test).any()])
+    layout = shared_layout(training_demonstrations(prepared), names)
+    prepared = [anchor_session(p, layout) for p in prepared]
+    for s, p, g in zip(sessions, prepared, lifted, strict=True):
+        observe_prepared(obs, s, p)
+        if g is not None:
+            obs.geometry_ready(s, g)
     training = training_demonstrations(prepared)
     chosen = fit_model(training, model, selection=selection, progress=progress)
     obs.model_fitted(model, training)

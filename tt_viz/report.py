@@ -213,26 +213,29 @@ def unreliable_lines(metrics: dict[str, object], *, markdown: bool = False) -> l
 
 
 def isotropic_lines(metrics: dict[str, object], *, markdown: bool = False) -> list[str]:
-    """One item per session whose region layout is too isotropic for a PCA frame (metrics
-    ``sessions/<s>/frame_conditioning``); none when there are none. The markdown also names the
-    frame whose axes the orientation comes from."""
+    """One item per session whose region layout is too isotropic for principal axes (metrics
+    ``sessions/<s>/frame_conditioning``); none when there are none. The markdown also says
+    where the orientation comes from."""
     items = []
     sessions = metrics.get("sessions", {})
     for name, s in sessions.items() if isinstance(sessions, dict) else ():
         fc = s.get("frame_conditioning") or {}
         if not fc.get("too_isotropic"):
             continue
-        if markdown:
-            items.append(
-                f"{name}: conditioning below {fc['threshold']} in {fc['fraction_below']:.0%} of "
-                f"frames (median {fc['median']:.2f}); orientation from frame "
-                f"{fc['reference_frame']}'s PCA axes"
-            )
+        layout = fc.get("layout_conditioning")
+        if layout is not None:
+            what = f"region layout too isotropic for principal axes (conditioning {layout:.2f}"
+            where = "its axes are a convention"
         else:
-            items.append(
-                f"{name}: layout too isotropic for a PCA frame in {fc['fraction_below']:.0%} "
-                f"of frames (conditioning median {fc['median']:.2f} < {fc['threshold']})"
+            what = (
+                f"region too isotropic for a PCA frame in {fc['fraction_below']:.0%} of frames "
+                f"(conditioning median {fc['median']:.2f}"
             )
+            where = f"orientation from frame {fc['reference_frame']}'s PCA axes"
+        if markdown:
+            items.append(f"{name}: {what} < {fc['threshold']}); {where}")
+        else:
+            items.append(f"{name}: {what} < {fc['threshold']})")
     return _block(ISOTROPIC_TITLE if markdown else None, items, markdown=markdown)
 
 

@@ -19,6 +19,7 @@ from tt_viz.geometry import (
     wrap_angle,
 )
 from tt_viz.io.landmarks import Annotation
+from tt_viz.layout import DegenerateLayoutError, RegionLayout, align_to_layout, fit_layout
 
 Array = NDArray[np.float64]
 
@@ -289,21 +290,27 @@ class TissueFrames:
     angle : shape (T,), angle of the first axis in the image, radians in (-pi, pi].
     axes : shape (T, 2, 2), columns are the unit axes e1, e2 (right-handed: det = +1).
     spread : shape (T, 2), standard deviation of the region means along e1 and e2, pixels; for a
-        single region, of its landmarks. Where the frame carries its orientation through a
-        crossing of the spreads, ``spread[:, 1]`` can exceed ``spread[:, 0]``.
+        single region, of its landmarks. Where a layout's spreads cross, ``spread[:, 1]`` can
+        exceed ``spread[:, 0]``.
     conditioning : shape (T,), ``(l1 - l2) / (l1 + l2)`` of the eigenvalues ``l1 >= l2`` of the
         region means' scatter (one region: of its covariance), in [0, 1]: 0 where the layout is
         isotropic and its PCA axes are undefined, 1 for collinear means. None for frames put
         together by hand.
-    coherence : shape (T,), how well a rotation (with scale) about the centroid maps the
-        reference frame's layout onto each frame's, in [0, 1] (1: a similarity motion; see
-        :func:`tissue_frames`); NaN where it could not be estimated and for one region.
-        None for frames put together by hand.
+    coherence : shape (T,), how well a similarity maps the layout onto each frame's region means,
+        in [0, 1] (1: the frame is a similarity of the layout; see
+        :class:`tt_viz.layout.Alignment`); NaN where it could not be estimated and for one
+        region. None for frames put together by hand.
     pca_offset : shape (T,), radians in [-pi/4, pi/4): from the frame's axes to the nearest
         axis of its own per-frame PCA, where the conditioning is at least the threshold (NaN
         elsewhere); 0 where the layout moves rigidly. None for frames put together by hand.
-    reference : the frame index whose PCA axes define the orientation, or None.
+    reference : one region only: the frame index whose PCA axes define the orientation; None
+        with several regions (their orientation comes from ``layout``).
     min_conditioning : the conditioning below which the frame did not use a frame's PCA axes.
+    layout : with several regions, the layout the axes come from (:mod:`tt_viz.layout`): the
+        session's own (its frames' Procrustes mean) or one shared by sessions whose regions
+        correspond; None for one region and for frames put together by hand.
+    residual : shape (T,), pixels: RMS distance of each frame's region means from the layout
+        mapped onto them (NaN where not fitted); None without a layout.
     """
 
     origin: Array
@@ -315,6 +322,8 @@ class TissueFrames:
     pca_offset: Array | None = None
     reference: int | None = None
     min_conditioning: float = CONDITIONING_THRESHOLD
+    layout: RegionLayout | None = None
+    residual: Array | None = None
 
     @property
     def transform(self) -> Array:
@@ -347,6 +356,8 @@ class TissueFrames:
             pca_offset=pick(self.pca_offset),
             reference=self.reference,
             min_conditioning=self.min_conditioning,
+            layout=self.layout,
+            residual=pick(self.residual),
         )
 
 
@@ -356,69 +367,65 @@ def tissue_frames(
     *,
     weights: Array | None = None,
     min_conditioning: float = CONDITIONING_THRESHOLD,
-    candidates: NDArray[np.bool_] | None = None,
+    layout_frames: NDArray[np.bool_] | None = None,
+    layout: RegionLayout | None = None,
 ) -> TissueFrames:
-    """The tissue reference frame per frame: PCA axes where they are defined, carried by the
-    layout's rotation where they are not.
+    """The tissue reference frame per frame: a layout's principal axes, carried into each frame
+    by the similarity that maps the layout onto the frame's region means.
 
     What the frame is:
 
     - Origin: the mean of the region means (of the finite ones).
-    - Reference axes: the PCA axes of the region means (one region: of its covariance) at the
-      *reference frame* ``r``, the first frame whose conditioning is at least
-      ``min_conditioning`` (else the first best-conditioned frame). The first axis is the principal
-      direction there, pointing towards the later regions (in region order; one region: towards
-      +x); the second is the first turned by +90° (right-handed in image coordinates).
-    - Several regions: each frame's axes are the reference axes turned by the rotation that
-      best maps the reference layout onto the frame's layout, both centred (weighted 2D
-      Kabsch/Procrustes: ``phi(t) = arg sum_k w_k conj(z_k(r)) z_k(t)`` with ``z`` the centred
-      means as complex numbers, weighted by ``weights[r] * weights[t]``). This uses the known
-      correspondence of the regions, goes from ``r`` to each frame directly (no accumulation,
-      no drift) and is well conditioned whatever the layout's isotropy (it needs two distinct
-      regions). So where the layout moves rigidly the axes are exactly the paper's per-frame
-      PCA axes (order and sign kept); where it deforms, they turn with its rotation part only:
-      a layout whose spreads cross keeps its first axis on the same tissue direction (which
-      becomes the minor axis) instead of turning it by 90°. ``pca_offset`` says how far each
-      frame is from its own PCA axes.
+    - Several regions: the axes come from a *layout* of the regions (:mod:`tt_viz.layout`):
+      ``layout`` when given (e.g. one fitted over every training session, whose regions
+      correspond by name, so that the frame means one tissue direction in every session), else
+      the session's own, the generalised-Procrustes mean of its region means over the frames
+      ``layout_frames`` (all by default). The layout's first axis is its principal direction,
+      pointing towards the later regions (in region order), the second that turned by +90°
+      (right-handed in image coordinates). Each frame's axes are the layout's turned by the
+      rotation of the weighted least-squares similarity from the layout onto that frame's
+      region means (weights ``weights``: a carried region does not turn the frame). So no single
+      frame sets the orientation; where the layout moves rigidly the axes are exactly the
+      paper's per-frame PCA axes (order and sign kept); where it deforms, they turn with its
+      rotation part only, and a layout whose spreads cross keeps its first axis on the same
+      tissue direction (which becomes the minor axis) instead of turning it by 90°.
+      ``pca_offset`` says how far each frame is from its own PCA axes, ``residual`` how far
+      its means are from the aligned layout.
     - One region: no correspondence, so the PCA axes of its covariance at each frame whose
       conditioning is at least ``min_conditioning``, each matched to those of the previous such
-      frame (order and sign, within ±45°); the other frames carry the orientation of the last
-      such frame (before ``r``: of ``r``).
+      frame (order and sign, within ±45°), from the first such frame among ``layout_frames``
+      (``reference``, its sign towards +x); the other frames carry the orientation of the last
+      such frame (before ``reference``: of it).
 
-    The frame at ``t`` depends on frames ``r`` and ``t`` only (one region: on the frames up to
-    ``t``), so it is causal from ``r`` on; ``min_conditioning=0`` makes ``r = 0`` (the old
-    convention: order and sign from the first frame).
+    With a given ``layout`` the frame at ``t`` depends on frame ``t`` alone (causal); with the
+    session's own, also on the frames the layout is fitted on.
 
     Never NaN: non-finite region means are left out (of the origin, the scatter and the
-    rotation); a frame without any finite mean takes the nearest frame's origin; a frame whose
-    rotation cannot be estimated (fewer than two regions weighted in it and in ``r``, or a
-    degenerate layout) carries the last estimated one.
+    alignment); a frame without any finite mean takes the nearest frame's origin; a frame whose
+    rotation cannot be estimated (fewer than two finite regions) carries the nearest estimated
+    one.
 
     Parameters
     ----------
     region_means : shape (T, K, 2), pixels.
     region_covariances : shape (T, K, 2, 2), pixels^2; needed when K == 1.
-    weights : shape (T, K), >= 0, each region's weight in the rotation estimate at each frame,
-        e.g. :attr:`RegionGaussians.valid`, so that a region whose Gaussian is carried (its
-        motion unobserved) does not turn the frame. A frame pair with fewer than two weighted
-        regions falls back to all finite ones. Default: 1 for every finite mean.
+    weights : shape (T, K), >= 0, each region's weight in the alignment (and the own layout's
+        fit) at each frame, e.g. :attr:`RegionGaussians.valid`. A frame with fewer than two
+        weighted regions falls back to all finite ones. Default: 1 for every finite mean.
     min_conditioning : conditioning (see :attr:`TissueFrames.conditioning`) below which a
-        frame's PCA axes are not used, in [0, 1).
-    candidates : shape (T,) bool, the frames that may be the reference ``r`` (default: all).
-        The pipeline allows only training frames of a session, so that no training frame's axes
-        depend on a held-out frame.
-
-    Returns
-    -------
-    TissueFrames, with the per-frame conditioning, the Kabsch coherence
-    ``|sum_k w conj(z(r)) z(t)| / sqrt(sum_k w |z(r)|^2 sum_k w |z(t)|^2)``, the offset from
-    the per-frame PCA axes and ``r``.
+        frame's PCA axes are not used (one region) or its PCA offset not reported, in [0, 1).
+    layout_frames : shape (T,) bool, the frames the session's own layout is fitted on (one
+        region: the frames that may be the reference); default all. The pipeline gives a
+        session's training frames, so that no training frame's axes depend on a held-out frame.
+    layout : a layout of these K regions (in this order) to align to, instead of the session's
+        own.
 
     Raises
     ------
     ValueError
         For a wrong shape, no finite region mean at all, weights of the wrong shape or negative,
-        ``min_conditioning`` outside [0, 1), or K == 1 without covariances.
+        ``min_conditioning`` outside [0, 1), K == 1 without covariances, a layout of another
+        number of regions, or ``layout_frames`` without a frame that can be aligned.
     """
     mu = np.asarray(region_means, dtype=np.float64)
     if mu.ndim != 3 or mu.shape[-1] != 2 or mu.shape[0] == 0 or mu.shape[1] == 0:
@@ -435,6 +442,9 @@ def tissue_frames(
     origin = mu0.sum(axis=1) / np.maximum(n_finite, 1)[:, None]
     origin = origin[_nearest_index(has_any)]
     d = np.where(finite[..., None], mu0 - origin[:, None, :], 0.0)  # (T, K, 2)
+    allowed = np.ones(T, bool) if layout_frames is None else np.asarray(layout_frames, bool)
+    if allowed.shape != (T,) or not allowed.any():
+        raise ValueError(f"Expected layout_frames of shape ({T},) with at least one True")
     if K == 1:
         if region_covariances is None:
             raise ValueError("one region: its covariances are needed for the frame's axes")
@@ -447,35 +457,25 @@ def tissue_frames(
         scatter = np.einsum("tki,tkj->tij", d, d) / np.maximum(n_finite, 1)[:, None, None]
     theta_pca, conditioning = _principal(scatter)
     good = conditioning >= min_conditioning
-    allowed = np.ones(T, bool) if candidates is None else np.asarray(candidates, dtype=bool)
-    if allowed.shape != (T,) or not allowed.any():
-        raise ValueError(f"Expected candidates of shape ({T},) with at least one True")
-    # The first well-conditioned allowed frame, else the first of the best allowed (ties within
-    # rounding).
-    best = good & allowed
-    if not best.any():
-        c = np.where(allowed, conditioning, -np.inf)
-        best = allowed & (c >= c.max() - 1e-9)
-    r = int(np.argmax(best))
-    # Reference axes: the PCA axes at r, signed by the region order (one region: towards +x).
-    e1_r = np.array([np.cos(theta_pca[r]), np.sin(theta_pca[r])])
-    if K > 1:
-        sign = np.sum((np.arange(K) - (K - 1) / 2.0) * (d[r] @ e1_r))
-    else:
-        sign = e1_r[0]
-    theta_ref = theta_pca[r] + (np.pi if sign < 0 else 0.0)
-
+    reference, residual, coherence = None, None, np.full(T, np.nan)
     if K == 1:
-        used = good.copy()
-        used[r] = True
-        steps = _wrap_quarter(np.diff(theta_pca[used]))
-        theta_good = theta_ref + np.concatenate([[0.0], np.cumsum(steps)])
-        pos = np.cumsum(used) - 1  # index among the used frames of the last one at or before t
-        angle = theta_good[np.maximum(pos, 0)]
-        coherence = np.full(T, np.nan)
+        layout = None
+        angle, reference = _one_region_angle(theta_pca, conditioning, good, allowed)
     else:
-        phi, coherence = _kabsch_from(mu0, finite, weights, r)
-        angle = theta_ref + phi
+        if layout is None:
+            w = None if weights is None else np.asarray(weights, dtype=np.float64)[allowed]
+            try:
+                layout = fit_layout([mu[allowed]], None if w is None else [w])
+            except DegenerateLayoutError:  # every mean at one point: nothing turns the frame
+                layout = None
+        elif layout.n_regions != K:
+            raise ValueError(f"a layout of {layout.n_regions} regions for {K} regions")
+        if layout is None:
+            angle = np.zeros(T)
+        else:
+            aligned = align_to_layout(mu, layout, weights)
+            angle = layout.angle + aligned.rotation
+            residual, coherence = aligned.residual_px, aligned.coherence
     angle = wrap_angle(angle)
     pca_offset = np.where(good, _wrap_quarter(theta_pca - angle), np.nan)
     axes = rotation_matrix(angle)
@@ -488,56 +488,34 @@ def tissue_frames(
         conditioning=conditioning,
         coherence=coherence,
         pca_offset=pca_offset,
-        reference=r,
+        reference=reference,
         min_conditioning=float(min_conditioning),
+        layout=layout,
+        residual=residual,
     )
 
 
-def _kabsch_from(
-    mu: Array, finite: NDArray[np.bool_], weights: Array | None, r: int
-) -> tuple[Array, Array]:
-    """Weighted 2D Kabsch rotation from frame ``r``'s layout to every frame's.
-
-    Parameters
-    ----------
-    mu : shape (T, K, 2), region means (0 where not finite).
-    finite : shape (T, K), where the means are finite.
-    weights : shape (T, K) or None (1 where finite).
-    r : the reference frame.
-
-    Returns
-    -------
-    phi : shape (T,), radians, 0 at ``r``; carried from the last frame where it was estimated.
-    coherence : shape (T,), in [0, 1]; NaN where the rotation could not be estimated.
-    """
-    T, K, _ = mu.shape
-    if weights is None:
-        w = finite.astype(np.float64)
-    else:
-        w = np.asarray(weights, dtype=np.float64)
-        if w.shape != (T, K):
-            raise ValueError(f"Expected weights of shape ({T}, {K}), got {w.shape}")
-        if not (np.isfinite(w).all() and (w >= 0).all()):
-            raise ValueError("weights must be finite and >= 0")
-        w = np.where(finite, w, 0.0)
-    pair = w[r][None, :] * w  # (T, K)
-    few = (pair > 0).sum(axis=1) < 2
-    fallback = (finite[r][None, :] & finite).astype(np.float64)
-    pair = np.where(few[:, None], fallback, pair)
-    z = mu[..., 0] + 1j * mu[..., 1]  # (T, K)
-    total = np.maximum(pair.sum(axis=1), 1e-300)
-    zr = z[r][None, :] - (pair * z[r][None, :]).sum(axis=1, keepdims=True) / total[:, None]
-    zt = z - (pair * z).sum(axis=1, keepdims=True) / total[:, None]
-    h = (pair * np.conj(zr) * zt).sum(axis=1)
-    norm = np.sqrt((pair * np.abs(zr) ** 2).sum(axis=1) * (pair * np.abs(zt) ** 2).sum(axis=1))
-    scale = float(norm.max(initial=0.0))
-    ok = ((pair > 0).sum(axis=1) >= 2) & (np.abs(h) > 1e-12 * max(scale, 1e-300))
-    if not ok.any():  # a degenerate reference layout: nothing turns the frame
-        return np.zeros(T), np.full(T, np.nan)
-    phi = np.angle(h)
-    phi = np.where(ok, phi, phi[_nearest_index(ok)])  # exactly 0 at r
-    coherence = np.where(ok, np.abs(h) / np.where(ok, norm, 1.0), np.nan)
-    return phi, np.clip(coherence, 0.0, 1.0)
+def _one_region_angle(
+    theta_pca: Array, conditioning: Array, good: NDArray[np.bool_], allowed: NDArray[np.bool_]
+) -> tuple[Array, int]:
+    """One region's frame angle (T,) and reference frame: the PCA axes of its covariance where
+    well conditioned, matched frame to frame, carried elsewhere (see :func:`tissue_frames`)."""
+    # The first well-conditioned allowed frame, else the first of the best allowed (ties within
+    # rounding).
+    best = good & allowed
+    if not best.any():
+        c = np.where(allowed, conditioning, -np.inf)
+        best = allowed & (c >= c.max() - 1e-9)
+    r = int(np.argmax(best))
+    theta_ref = theta_pca[r] + (np.pi if np.cos(theta_pca[r]) < 0 else 0.0)
+    used = good.copy()
+    used[r] = True
+    steps = _wrap_quarter(np.diff(theta_pca[used]))
+    theta_good = theta_ref + np.concatenate([[0.0], np.cumsum(steps)])
+    pos = np.cumsum(used) - 1  # index among the used frames of the last one at or before t
+    # Frames before r carry r's orientation.
+    angle = theta_good[np.maximum(pos, 0)]
+    return angle, r
 
 
 def tool_pose(tip: Array, shaft: Array) -> tuple[Array, Array]:
@@ -572,24 +550,31 @@ def absolute_pose(p_rel: Array, angle_rel: Array, frames: TissueFrames) -> tuple
 
 
 def frame_conditioning_summary(frames: TissueFrames) -> dict[str, object]:
-    """How well the region layout defines PCA axes over a session (metrics ``frame_conditioning``).
+    """How well the region layout defines the frame's axes over a session (metrics
+    ``frame_conditioning``).
 
     Keys: ``threshold`` (the frames' ``min_conditioning``); ``min``, ``median``, ``max`` of the
     per-frame conditioning ``(l1 - l2) / (l1 + l2)`` (0 isotropic, 1 collinear; see
     :attr:`tt_viz.tissue.TissueFrames.conditioning`); ``fraction_below`` the threshold;
-    ``reference_frame`` (whose PCA axes define the orientation); ``coherence_min`` (the worst
-    Kabsch fit of a frame's layout to the reference's, None for one region);
-    ``pca_offset_max_deg`` (the largest angle between the frame and its own PCA axes where those
-    are well conditioned, None where none is); ``too_isotropic``: True when the median frame is
-    below the threshold, so that the layout's PCA axes are not a property of the tissue in most
-    of the session and the frame's orientation hangs on one frame's (or no) anisotropy.
+    ``reference_frame`` (one region: the frame whose PCA axes define the orientation; else
+    None); ``layout_conditioning`` (the layout's, whose principal axes the frame carries; None
+    for one region), ``layout_sessions`` (how many sessions the layout was fitted on: 1 for the
+    session's own) and ``residual_median_px`` / ``residual_max_px`` (each frame's distance from
+    the aligned layout); ``coherence_min`` (the worst similarity fit of a frame's layout, None
+    for one region); ``pca_offset_max_deg`` (the largest angle between the frame and its own PCA
+    axes where those are well conditioned, None where none is); ``too_isotropic``: True when the
+    axes are a convention rather than a property of the tissue — the layout's conditioning (one
+    region: the median frame's) is below the threshold.
     """
     c, threshold = frames.conditioning, frames.min_conditioning
     if c is None:
         raise ValueError("frames without a conditioning (put together by hand)")
     coherence = frames.coherence if frames.coherence is not None else np.full(c.shape, np.nan)
     offset = frames.pca_offset if frames.pca_offset is not None else np.full(c.shape, np.nan)
+    residual = frames.residual if frames.residual is not None else np.full(c.shape, np.nan)
     median = float(np.median(c))
+    layout = frames.layout
+    anchor = median if layout is None else layout.conditioning
     return {
         "threshold": float(threshold),
         "min": float(c.min()),
@@ -597,18 +582,34 @@ def frame_conditioning_summary(frames: TissueFrames) -> dict[str, object]:
         "max": float(c.max()),
         "fraction_below": float((c < threshold).mean()),
         "reference_frame": frames.reference,
-        "coherence_min": float(np.nanmin(coherence)) if np.isfinite(coherence).any() else None,
+        "layout_conditioning": None if layout is None else float(layout.conditioning),
+        "layout_sessions": None if layout is None else int(layout.n_sessions),
+        "residual_median_px": _nan_stat(np.nanmedian, residual),
+        "residual_max_px": _nan_stat(np.nanmax, residual),
+        "coherence_min": _nan_stat(np.nanmin, coherence),
         "pca_offset_max_deg": (
             float(np.degrees(np.nanmax(np.abs(offset)))) if np.isfinite(offset).any() else None
         ),
-        "too_isotropic": median < threshold,
+        "too_isotropic": anchor < threshold,
     }
 
 
+def _nan_stat(fn, values: Array) -> float | None:
+    return float(fn(values)) if np.isfinite(values).any() else None
+
+
 def isotropy_message(session: str | None, frames: TissueFrames) -> str:
-    """The warning for a session whose layout is too isotropic for a PCA frame."""
+    """The warning for a session whose layout is too isotropic for principal axes."""
     c, threshold = np.asarray(frames.conditioning), frames.min_conditioning
     who = f"session {session!r}" if session else "the session"
+    if frames.layout is not None:
+        return (
+            f"{who}: the region layout is too isotropic for principal axes (its conditioning "
+            f"{frames.layout.conditioning:.2f} < {threshold}): the tissue frame's orientation is "
+            "a convention, and another session's may point in another tissue direction unless "
+            "their regions correspond by name (expert clusters: then every session is aligned "
+            "to one layout)"
+        )
     if c.max() < threshold:
         anchor = (
             f"no frame reaches it (best {c.max():.2f}), so the frame's orientation relative to "
@@ -617,9 +618,9 @@ def isotropy_message(session: str | None, frames: TissueFrames) -> str:
     else:
         anchor = (
             f"the frame's orientation comes from frame {frames.reference}'s PCA axes, carried "
-            "by the regions' rotation, and another session's may come from a different direction"
+            "from frame to frame, and another session's may come from a different direction"
         )
     return (
-        f"{who}: the region layout is too isotropic for a PCA frame in {(c < threshold).mean():.0%}"
+        f"{who}: the region is too isotropic for a PCA frame in {(c < threshold).mean():.0%}"
         f" of frames (conditioning median {np.median(c):.2f} < {threshold}); {anchor}"
     )

@@ -9,7 +9,7 @@ and the tissue reference frame built from them; the output folder receives the t
 
 The tissue summary mirrors ``metrics.json``'s per-session block: ``tissue_only`` (True),
 ``sessions/<s>`` with ``frames``, ``image_size``, ``crop``, ``landmarks``, ``regions``,
-``tracking`` (:func:`tt_viz.pipeline.tracking_summary`), ``frame_conditioning``
+``tracking`` (:func:`tt_viz.run_metrics.tracking_summary`), ``frame_conditioning``
 (:func:`tt_viz.pipeline.frame_conditioning_summary`) and ``reference_frame`` (how far the frame
 moved and turned), then ``tracker`` and ``settings``.
 """
@@ -30,17 +30,11 @@ from tt_viz.io.errors import InputError
 from tt_viz.io.frames import Crop, CroppedFrames
 from tt_viz.io.session import load_session
 from tt_viz.io.tracks import Tracks, write_tracks
-from tt_viz.pipeline import (
-    Observer,
-    SessionInput,
-    Settings,
-    frame_conditioning_summary,
-    tissue_stage,
-    tracking_summary,
-)
+from tt_viz.pipeline import Observer, SessionInput, Settings, tissue_stage
 from tt_viz.report import isotropic_lines, metrics_json, settings_lists, unreliable_lines
+from tt_viz.run_metrics import tracking_summary
 from tt_viz.runner import Echo, landmark_tracker, outputs_tail, recorded_run
-from tt_viz.tissue import RegionGaussians, Regions, TissueFrames
+from tt_viz.tissue import RegionGaussians, Regions, TissueFrames, frame_conditioning_summary
 from tt_viz.tracking.base import PointTracker
 from tt_viz.tracking.choice import Tracking
 

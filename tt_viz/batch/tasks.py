@@ -13,6 +13,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from tt_viz.alignment import anchor_demonstration, corresponding_names, shared_layout
 from tt_viz.batch import keys
 from tt_viz.batch.outputs import (
     commit_session,
@@ -28,21 +29,24 @@ from tt_viz.interaction import Demonstration, ToolTissueModel
 from tt_viz.io.errors import InputError
 from tt_viz.io.session import Session, load_session
 from tt_viz.io.tracks import write_tracks
+from tt_viz.layout import RegionLayout
 from tt_viz.online import OnlinePredictor
 from tt_viz.pipeline import (
     PreparedSession,
     RunResult,
     SessionInput,
     SessionResult,
+    anchor_session,
     fit_model,
     predict_session,
     prepare_session,
-    run_metrics,
     training_demonstrations,
 )
+from tt_viz.run_metrics import run_metrics
 from tt_viz.runner import model_and_selection, write_run_outputs
 from tt_viz.selection import SelectionResult
 from tt_viz.session3d import Session3D
+from tt_viz.tissue import Regions
 
 BAD_INPUT = (InputError, ValueError)
 
@@ -72,7 +76,8 @@ class Prepared:
 @dataclass(frozen=True)
 class Fitted:
     """The fitted model, its selection's table, the online predictor (with horizons), the model
-    key and the training sessions ``(name, input key)`` it was fitted on."""
+    key, the training sessions ``(name, input key)`` it was fitted on, and the regions' layout
+    shared by the sessions whose regions correspond (None: each session keeps its own)."""
 
     model: ToolTissueModel
     selection: SelectionResult | None
@@ -80,6 +85,7 @@ class Fitted:
     key: str
     training: tuple[tuple[str, str], ...]
     n_regions: int
+    layout: RegionLayout | None = None
 
 
 @dataclass(frozen=True)
@@ -268,6 +274,7 @@ class Training:
     key: str
     demonstration: Demonstration | None
     n_regions: int
+    regions: Regions | None = None
 
 
 def training_task(prepared: Prepared) -> Training:
@@ -277,15 +284,19 @@ def training_task(prepared: Prepared) -> Training:
         (demo,) = training_demonstrations([p])
     except ValueError:  # no training frames in this session
         demo = None
-    return Training(p.name, prepared.key, demo, p.regions.n_regions)
+    return Training(p.name, prepared.key, demo, p.regions.n_regions, p.regions)
 
 
 def fit_task(
     training: Sequence[Training], options: BatchOptions, key: str, parallel: bool = True
 ) -> Fitted | Failure:
     """Model selection (each fold fit a task of its own with ``parallel``) and the fit on the
-    training sessions' training frames, in the order given, as ``tt-viz run`` fits them."""
+    training sessions' training frames, in the order given, as ``tt-viz run`` fits them (their
+    frames first aligned to the layout they share where their regions correspond)."""
     demos = [t.demonstration for t in training if t.demonstration is not None]
+    names = corresponding_names([t.regions for t in training if t.regions is not None])
+    if any(t.regions is None for t in training):
+        names = None
     model, selection = model_and_selection(
         options.n_components,
         options.task_frames,
@@ -297,6 +308,8 @@ def fit_task(
     try:
         if not demos:
             raise ValueError("no training frames: every session is held out")
+        layout = shared_layout(demos, names)
+        demos = [anchor_demonstration(d, layout) for d in demos]
         chosen = fit_model(
             demos, model, selection=selection, mapper=_dask_mapper() if parallel else map
         )
@@ -305,7 +318,7 @@ def fit_task(
     except BAD_INPUT as err:
         return Failure("model", str(err))
     pairs = tuple((t.name, t.key) for t in training)
-    return Fitted(model, chosen, online, key, pairs, training[0].n_regions)
+    return Fitted(model, chosen, online, key, pairs, training[0].n_regions, layout)
 
 
 def predict_task(
@@ -321,6 +334,7 @@ def predict_task(
             f"training sessions {fitted.n_regions}",
         )
     try:
+        p = anchor_session(p, fitted.layout)
         result = predict_session(
             p, fitted.model, tuple(sorted(set(options.horizons))), fitted.online
         )

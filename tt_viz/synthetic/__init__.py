@@ -30,17 +30,19 @@ from tt_viz.synthetic.real_texture import WarpedSequence, make_sequence
 from tt_viz.synthetic.real_warp import TissueWarp
 from tt_viz.synthetic.regional import (
     RegionalSession,
+    make_deforming_demonstrations,
     make_regional_demonstrations,
     make_regional_session,
     write_regional_session,
 )
-from tt_viz.synthetic.regional_scene import REGIONAL_VARIATION, RegionalConfig
+from tt_viz.synthetic.regional_scene import DEFORMING_CONFIG, REGIONAL_VARIATION, RegionalConfig
 from tt_viz.synthetic.scene import SceneConfig, Variation
 from tt_viz.synthetic.session import SyntheticSession, make_demonstrations, make_session
 from tt_viz.synthetic.writer import write_session
 
 __all__ = [
     "BUNDLED_FRAME",
+    "DEFORMING_CONFIG",
     "REGIONAL_VARIATION",
     "SHARED_CLIP",
     "DepthConfig",
@@ -56,6 +58,7 @@ __all__ = [
     "bundled_frame",
     "default_bases",
     "load_real_frames",
+    "make_deforming_demonstrations",
     "make_demonstrations",
     "make_regional_demonstrations",
     "make_regional_session",

@@ -68,6 +68,7 @@ from tt_viz.synthetic.regional_motion import (
 )
 from tt_viz.synthetic.regional_scene import (
     DEFORM,
+    DEFORMING_CONFIG,
     FLICKER,
     GLINTS,
     LOCAL,
@@ -89,6 +90,7 @@ from tt_viz.synthetic.scene import (
     region_envelope,
     rotation_of,
     scene_scale,
+    texture_centre,
     texture_covers_image,
 )
 from tt_viz.synthetic.session import SyntheticSession, frozen_array
@@ -99,9 +101,11 @@ from tt_viz.synthetic.writer import write_session
 Array = NDArray[np.float64]
 
 __all__ = [
+    "DEFORMING_CONFIG",
     "REGIONAL_VARIATION",
     "RegionalConfig",
     "RegionalSession",
+    "make_deforming_demonstrations",
     "make_regional_demonstrations",
     "make_regional_session",
     "write_regional_session",
@@ -118,14 +122,28 @@ def _zoomed_tool(
     return tool_layers(cfg.tool_width, length, cfg.size, tip, angle, scale=scale, colour=colour)
 
 
+def _task_frame(cfg: RegionalConfig, G: Array, A: Array, centres: Array) -> tuple[Array, Array]:
+    """The task's frame (T, 3, 3), tissue -> image, and its rest centre (2,) in tissue
+    coordinates: the working region's ``A_w`` and centre, or with ``task_frame="tissue"`` the
+    global ``G`` and the texture's centre."""
+    if cfg.task_frame == "tissue":
+        return G, texture_centre(cfg)
+    return A[:, cfg.working_region], centres[cfg.working_region]
+
+
 def _motion_ok(
-    cfg: RegionalConfig, G: Array, A_w: Array, A: Array, task: RegionalTask, zoom: Array
+    cfg: RegionalConfig,
+    G: Array,
+    A_w: Array,
+    c_w: Array,
+    A: Array,
+    task: RegionalTask,
+    zoom: Array,
 ) -> bool:
     """Tool and region landmarks (with a margin) inside the image; the image inside the texture."""
     f = scene_scale(cfg)
     margin = 20.0 * f
-    w = cfg.working_region
-    tip = apply_transform(A_w, (task.region_centres[w] + task.tip_local)[:, None])[:, 0]
+    tip = apply_transform(A_w, (c_w + task.tip_local)[:, None])[:, 0]
     angle = wrap_angle(task.angle_local + rotation_of(A_w))
     tool = tool_points(cfg.shaft_landmarks_px, tip, angle, zoom)
     if not inside(tool, cfg, margin).all():
@@ -174,7 +192,9 @@ class RegionalSession(SyntheticSession):
     phase : shape (T,), the task progress in [0, 1] each frame (non-decreasing; 1 = done).
     pace : the demonstration's pace (``phase = min(1, pace * warped t)``).
     zoom : shape (T,), camera zoom about the image centre relative to frame 0 (``zoom[0] = 1``).
-    working_region : index of the region the tool works on.
+    working_region : index of the region the tool works on; -1 with ``task_frame="tissue"``
+        (then ``tool_xy_region`` / ``tool_angle_region`` are relative to the tissue's global
+        frame about the texture's centre).
     region_transform : shape (T, R, 3, 3), each region's frame ``A_r(k) = G(k) L_r(k)``, tissue ->
         image; exact for every point of the region's core (all its landmarks).
     tool_xy_region : shape (T, 2), tool tip in the working region's frame relative to its rest
@@ -297,7 +317,7 @@ def make_regional_session(
         zoom = make_zoom(cfg, zoom_rng)
         G = zoom_transforms(cfg, zoom) @ make_motion(cfg, variation, motion_rng)
         A = G[:, None] @ L
-        if _motion_ok(cfg, G, A[:, w], A, task, zoom):
+        if _motion_ok(cfg, G, *_task_frame(cfg, G, A, task.region_centres), A, task, zoom):
             break
     else:
         raise RuntimeError(
@@ -309,8 +329,8 @@ def make_regional_session(
     texture.setflags(write=False)
     texture_rng = random_stream(seed, TEXTURE, 1)
 
-    A_w = A[:, w]
-    tool_xy = apply_transform(A_w, (centres[w] + task.tip_local)[:, None])[:, 0]
+    A_w, c_w = _task_frame(cfg, G, A, centres)
+    tool_xy = apply_transform(A_w, (c_w + task.tip_local)[:, None])[:, 0]
     tool_angle = wrap_angle(task.angle_local + rotation_of(A_w))
     tool_pts = tool_points(cfg.shaft_landmarks_px, tool_xy, tool_angle, zoom)
 
@@ -370,7 +390,7 @@ def make_regional_session(
         phase=frozen_array(task.phase),
         pace=float(task.pace),
         zoom=frozen_array(zoom),
-        working_region=w,
+        working_region=-1 if cfg.task_frame == "tissue" else w,
         region_transform=frozen_array(A),
         tool_xy_region=frozen_array(task.tip_local),
         tool_angle_region=frozen_array(task.angle_local),
@@ -388,8 +408,9 @@ def make_regional_demonstrations(
     seed: int = 0,
     config: RegionalConfig | None = None,
     variation: Variation | None = None,
+    prefix: str = "regional",
 ) -> list[RegionalSession]:
-    """Several demonstrations of one task, named ``regional_00``, ``regional_01``, ...
+    """Several demonstrations of one task, named ``<prefix>_00``, ``<prefix>_01``, ...
 
     Their paces are stratified over ``1 +- config.pace_spread`` (one in each of ``n_sessions``
     equal slices, in a seeded order), so that a set always spans the range.
@@ -416,10 +437,23 @@ def make_regional_demonstrations(
         s = int(np.random.SeedSequence([seed, SESSION, i]).generate_state(1)[0])
         sessions.append(
             make_regional_session(
-                s, name=f"regional_{i:02d}", config=cfg, variation=var, pace=float(paces[i])
+                s, name=f"{prefix}_{i:02d}", config=cfg, variation=var, pace=float(paces[i])
             )
         )
     return sessions
+
+
+def make_deforming_demonstrations(
+    n_sessions: int = 5, *, n_frames: int | None = None, seed: int = 0
+) -> list[RegionalSession]:
+    """Demonstrations of the *deforming* family (:data:`DEFORMING_CONFIG`), named
+    ``deforming_00``, ...: regions on a 2D layout whose local motion differs from frame to frame
+    and between sessions (from frame 0 on), so that any one frame's principal axes are several
+    degrees off the tissue's; the tool defined in the tissue's global frame; paces within +-6 %.
+    """
+    return make_regional_demonstrations(
+        n_sessions, n_frames=n_frames, seed=seed, config=DEFORMING_CONFIG, prefix="deforming"
+    )
 
 
 def write_regional_session(session: RegionalSession, folder: str | Path, **kwargs: object) -> Path:

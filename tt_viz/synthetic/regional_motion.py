@@ -130,6 +130,8 @@ def make_local_motion(
         u1 = np.stack([unit_curve(rng, t) for _ in range(R)], -1)  # (T, R)
         u2 = np.stack([unit_curve(rng, t) for _ in range(R)], -1)
         shift = peak[:, None] * (u1[..., None] * e + 0.4 * u2[..., None] * e_perp)
+        if cfg.local_jitter_px > 0:  # frame-to-frame local deformation on top
+            shift = shift + cfg.local_jitter_px * f * rng.normal(size=shift.shape)
         rotation = np.deg2rad(cfg.local_rotation_deg) * np.stack(
             [smooth_curve(rng, t) for _ in range(R)], -1
         )

@@ -186,7 +186,7 @@ def series_views(session: SessionLayout) -> rrb.Grid:
             contents=["+ $origin/**", f"+ /{paths.frame_plots(name)}/**"],
             name=(
                 "visible points per region; reliable 1 / carried 0; "
-                "frame conditioning (0 isotropic, 1 collinear) and its threshold"
+                "frame conditioning (0 isotropic, 1 collinear), its threshold; layout residual (px)"
             ),
             plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop),
         )

@@ -18,6 +18,7 @@ from tt_viz.viz.style import (
     E1_COLOR,
     E2_COLOR,
     FRAME_KIND_COLORS,
+    LAYOUT_COLOR,
     NORMAL_COLOR,
     OBSERVED_COLOR,
     PREDICTED_COLOR,
@@ -90,7 +91,8 @@ def legend_markdown() -> str:
 - thin lines: {TRAIL_FRAMES}-frame trails, {c(TOOL_TIP_COLOR)} tool tip, \
 {c(TOOL_SHAFT_COLOR)} shaft, region colour
 - ellipses 1σ, 2σ and large dot: region Gaussians ({c(CARRIED_COLOR)}: carried)
-- {c(E1_COLOR)} e1, {c(E2_COLOR)} e2: PCA reference frame
+- {c(E1_COLOR)} e1, {c(E2_COLOR)} e2: PCA reference frame; {c(LAYOUT_COLOR)} polygon: the \
+regions' layout mapped onto the frame (its axes come from the layout)
 - {c(OBSERVED_COLOR)}: tool observed (arrow, tip, path)
 - {c(PREDICTED_COLOR)}: tool predicted by GMR, 1σ and 2σ ellipses
 - small dots: {c(FRAME_KIND_COLORS["tissue"])} tissue, {c(FRAME_KIND_COLORS["image"])} \

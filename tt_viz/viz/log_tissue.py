@@ -11,6 +11,7 @@ import rerun as rr
 from numpy.typing import NDArray
 
 from tt_viz.io.tracks import Tracks
+from tt_viz.layout import align_to_layout, mapped_layout
 from tt_viz.tissue import RegionGaussians, Regions, TissueFrames
 from tt_viz.viz import paths, shapes
 from tt_viz.viz.columns import Columns
@@ -21,6 +22,7 @@ from tt_viz.viz.style import (
     E2_COLOR,
     HIDDEN,
     LANDMARK_RADIUS,
+    LAYOUT_COLOR,
     SIGMAS,
     TRAIL_FRAMES,
     region_color,
@@ -196,22 +198,45 @@ def log_reference_frame(out: Writer, name: str, frames: TissueFrames) -> None:
     )
 
 
+def log_layout(out: Writer, name: str, gaussians: RegionGaussians, frames: TissueFrames) -> None:
+    """The regions' layout mapped onto each frame by the similarity its axes come from, as a
+    closed polygon through the regions in order (nothing for frames without a layout)."""
+    if frames.layout is None:
+        return
+    T = frames.origin.shape[0]
+    alignment = align_to_layout(gaussians.means, frames.layout, gaussians.valid)
+    pts = mapped_layout(frames.layout, alignment)  # (T, K, 2)
+    strips = np.concatenate([pts, pts[:, :1]], axis=1)
+    entity = paths.layout(name)
+    out.static(
+        entity,
+        rr.LineStrips2D.from_fields(
+            colors=[LAYOUT_COLOR], radii=[1.0], labels=["region layout"], show_labels=False
+        ),
+    )
+    out.send(Columns.of(entity, rr.LineStrips2D, {"strips": strips}, np.arange(T), T))
+
+
 def log_frame_conditioning(out: Writer, name: str, frames: TissueFrames) -> None:
-    """The frame's conditioning per frame (0 isotropic, 1 collinear) and its threshold."""
+    """The frame's conditioning per frame (0 isotropic, 1 collinear), its threshold, and the
+    region means' distance from the mapped layout (px)."""
     if frames.conditioning is None:
         return
     T = frames.origin.shape[0]
     k = np.arange(T)
-    for series, values, color, width in (
-        ("conditioning", frames.conditioning, E1_COLOR, 2.0),
-        ("threshold", np.full(T, frames.min_conditioning), CARRIED_COLOR, 1.0),
-    ):
+    rows = [
+        ("conditioning", frames.conditioning, E1_COLOR, 2.0, "frame conditioning"),
+        ("threshold", np.full(T, frames.min_conditioning), CARRIED_COLOR, 1.0, "frame threshold"),
+    ]
+    if frames.residual is not None:
+        rows.append(("residual", frames.residual, LAYOUT_COLOR, 1.0, "layout residual (px)"))
+    for series, values, color, width, label in rows:
         out.series(
             paths.frame_plot(name, series),
             values,
             k,
             T,
-            label=f"frame {series}",
+            label=label,
             color=color,
             width=width,
         )

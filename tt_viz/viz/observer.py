@@ -220,6 +220,7 @@ class RecordingObserver(Observer):
         log_tissue.log_landmarks(self.out, name, tracks, classes)
         log_tissue.log_region_gaussians(self.out, name, regions, gaussians)
         log_tissue.log_reference_frame(self.out, name, tissue_frames)
+        log_tissue.log_layout(self.out, name, gaussians, tissue_frames)
         log_tissue.log_frame_conditioning(self.out, name, tissue_frames)
 
     def tool_ready(self, session: SessionInput, demonstration: Demonstration) -> None:

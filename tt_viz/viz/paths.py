@@ -18,6 +18,10 @@ The tree (``<s>`` a session, ``<r>`` a region, ``<q>`` a quantity, ``<kind>`` a 
                                                      the Gaussian is carried: unreliable)
     sessions/<s>/video/regions/<r>/mean              the region's mean
     sessions/<s>/video/reference_frame               PCA frame: e1, e2 scaled by the spreads
+    sessions/<s>/video/layout                        the regions' layout (the session's own or
+                                                     the one shared by the sessions) mapped
+                                                     onto the frame by its similarity: a closed
+                                                     polygon through the regions in order
     sessions/<s>/video/tool/observed                 tracked tool pose (arrow along the shaft, tip)
     sessions/<s>/video/tool/observed/path            its whole trajectory (static)
     sessions/<s>/video/tool/predicted                GMR tool pose (arrow, tip)
@@ -61,6 +65,8 @@ The tree (``<s>`` a session, ``<r>`` a region, ``<q>`` a quantity, ``<kind>`` a 
     plots/<s>/frame/conditioning|threshold           the reference frame's conditioning per frame
                                                      (0 isotropic layout, 1 collinear) and the
                                                      threshold below which PCA axes are not used
+    plots/<s>/frame/residual                         the region means' RMS distance from the
+                                                     mapped layout, px
 """
 
 from __future__ import annotations
@@ -123,6 +129,10 @@ def reference_frame(name: str) -> str:
     return f"{video(name)}/reference_frame"
 
 
+def layout(name: str) -> str:
+    return f"{video(name)}/layout"
+
+
 def tool(name: str, which: str) -> str:
     """``which`` is ``observed`` or ``predicted``."""
     return f"{video(name)}/tool/{which}"
@@ -181,7 +191,7 @@ def region_plot(name: str, region_name: str, series: str) -> str:
     return f"{region_plots(name)}/{part(region_name)}/{series}"
 
 
-FRAME_SERIES = ("conditioning", "threshold")
+FRAME_SERIES = ("conditioning", "threshold", "residual")
 
 
 def frame_plots(name: str) -> str:
@@ -190,7 +200,7 @@ def frame_plots(name: str) -> str:
 
 
 def frame_plot(name: str, series: str) -> str:
-    """``plots/<s>/frame/<series>``; series ``conditioning`` or ``threshold``."""
+    """``plots/<s>/frame/<series>``; series ``conditioning``, ``threshold`` or ``residual``."""
     return f"{frame_plots(name)}/{series}"
 
 

@@ -50,6 +50,8 @@ ONLINE_COLORS = ((0, 200, 200), (200, 0, 200), (255, 120, 0), (120, 220, 80))
 """Online predictions, by horizon rank (cycled)."""
 FRAME_KIND_COLORS = {"tissue": (255, 0, 255), "image": (200, 200, 200)}
 E1_COLOR, E2_COLOR = (255, 60, 60), (60, 255, 60)
+LAYOUT_COLOR = (255, 255, 255)
+"""The regions' layout mapped onto each frame (the shape the frame's axes come from)."""
 NORMAL_COLOR = (110, 110, 255)
 """The 3D tissue frame's normal n (beside e1 red, e2 green)."""
 CONTACT_COLOR = (255, 40, 40)
@@ -94,6 +96,7 @@ COLOR_NAMES = {
     PREDICTED_COLOR: "blue",
     E1_COLOR: "red",
     E2_COLOR: "green",
+    LAYOUT_COLOR: "white",
     NORMAL_COLOR: "light blue",
     CONTACT_COLOR: "red",
     CARRIED_COLOR: "grey",
