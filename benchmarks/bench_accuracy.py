@@ -35,7 +35,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from tt_viz.benchmark import Row, loso_splits, paper_split, protocol_rows
+from tt_viz.benchmark import Row, loso_splits, naive_online, paper_split, protocol_rows
 from tt_viz.evaluate import session_errors
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.online import OnlinePredictor
@@ -106,12 +106,20 @@ def _inputs(scenes, held_out: int | None, tracks: dict) -> list[SessionInput]:
 HORIZONS = (5, 10, 20)
 
 
+def _test_px(result, xy, angle) -> float:
+    """Mean test position error (px) of a pose per frame against a session's observed one."""
+    d = result.demonstration
+    e = session_errors(xy, angle, d.tool_xy, d.tool_angle, result.test, d.tool_visible)
+    return float(np.nanmean(e.position_px))
+
+
 def online_rows(
     scenes, tracks: dict, n_components: int, horizons: tuple[int, ...] = HORIZONS
 ) -> list[dict[str, float]]:
     """Leave one session out: per held-out session, the mean test position error (px) offline,
-    online (``online_<K>``) and of the nearest-template baseline (``nearest_<K>``) per horizon,
-    over the frames where the tool was seen (fallback frames included, as in metrics.json)."""
+    online (``online_<K>``), of the nearest-template baseline (``nearest_<K>``) and of the
+    naive rule (``naive_<K>``, :func:`tt_viz.benchmark.naive_online`) per horizon, over the
+    frames where the tool was seen (fallback frames included, as in metrics.json)."""
     rows = []
     baseline = OnlinePredictor("nearest", offset=False, n_align=0)
     for h in range(len(scenes)):
@@ -119,14 +127,14 @@ def online_rows(
         run = run_pipeline(_inputs(scenes, h, tracks), model, Settings(horizons=horizons))
         r = run.sessions[h]
         d = r.demonstration
+        training = [s.demonstration for i, s in enumerate(run.sessions) if i != h]
         row = {"session": scenes[h].name, "offline": run.metrics["test"]["position_px"]}
+
         for k in horizons:
             row[f"online_{k}"] = run.metrics["online"]["horizons"][str(k)]["test"]["position_px"]
             o = baseline.fit(model).predict(d, k)
-            e = session_errors(
-                o.pose.xy, o.pose.angle, d.tool_xy, d.tool_angle, r.test, d.tool_visible
-            )
-            row[f"nearest_{k}"] = float(np.nanmean(e.position_px))
+            row[f"nearest_{k}"] = _test_px(r, o.pose.xy, o.pose.angle)
+            row[f"naive_{k}"] = _test_px(r, *naive_online(training, d, k))
         rows.append(row)
     return rows
 
@@ -134,7 +142,7 @@ def online_rows(
 def online(scenes, tracks, n_components: int) -> None:
     print(f"\n== Online prediction: leave one of {len(scenes)} sessions out, test position px")
     rows = online_rows(scenes, tracks, n_components)
-    keys = ["offline"] + [f"{m}_{k}" for m in ("online", "nearest") for k in HORIZONS]
+    keys = ["offline"] + [f"{m}_{k}" for m in ("online", "nearest", "naive") for k in HORIZONS]
     print(f"{'held out':<14}" + "".join(f"{k:>11}" for k in keys))
     for r in rows:
         print(f"{r['session']:<14}" + "".join(f"{r[k]:>11.2f}" for k in keys))
@@ -143,11 +151,13 @@ def online(scenes, tracks, n_components: int) -> None:
     for k in HORIZONS:
         print(
             f"  K={k:<3} offline/online {mean['offline'] / mean[f'online_{k}']:.2f}x   "
-            f"offline/nearest {mean['offline'] / mean[f'nearest_{k}']:.2f}x"
+            f"offline/nearest {mean['offline'] / mean[f'nearest_{k}']:.2f}x   "
+            f"naive/online {mean[f'naive_{k}'] / mean[f'online_{k}']:.2f}x"
         )
     checks = {
         "online K=10 >= 2x better than offline": mean["offline"] / mean["online_10"] >= 2,
-        "online K=10 <= 5 px": mean["online_10"] <= 5,
+        "online K=10 <= 4 px": mean["online_10"] <= 4,
+        "online K=10 <= the naive rule": mean["online_10"] <= mean["naive_10"],
     }
     for name, ok in checks.items():
         print(f"  [{'ok' if ok else 'MISSED'}] {name}")

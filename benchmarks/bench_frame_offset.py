@@ -113,7 +113,7 @@ def measure(family: str, n_sessions: int, seed: int) -> dict[str, list[tuple[flo
         own = tissue_frames(g.means, g.covariances, weights=g.valid)
         rows["own layout"].append(offsets(own.angle, rot))
         scale_rows["own layout"].append(float(np.mean(tissue_scale(own) / scale)))
-    for h, s in enumerate(scenes):
+    for h in range(len(scenes)):
         inputs = [replace(session_input(x), held_out=i == h) for i, x in enumerate(scenes)]
         run = run_pipeline(inputs, _one_component(), settings)
         frames = run.sessions[h].tissue_frames

@@ -586,3 +586,29 @@ def test_unwritable_out_or_save_is_one_line_and_leaves_nothing(session_dirs, tmp
     )
     assert not out.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a file"]
+
+
+def test_a_run_whose_selection_cannot_score_fits_the_papers_model_and_exits_0(
+    one_session, tmp_path
+):
+    # 12 frames, the last 3 held out: 9 training frames are too few for the selection's time
+    # folds. The run warns in one line, fits the paper's model, writes everything, exits 0.
+    import subprocess
+    import sys
+
+    out = tmp_path / "out"
+    args = _run_args(one_session, tmp_path)
+    res = subprocess.run(
+        [sys.executable, "-m", "tt_viz", *args], capture_output=True, text=True, timeout=300
+    )
+    assert res.returncode == 0, res.stderr
+    warned = [ln for ln in res.stderr.splitlines() if "model selection failed" in ln]
+    assert len(warned) == 1 and warned[0].startswith("warning: ")
+    assert "paper's model instead: tissue, 2 components" in warned[0]
+    assert "Traceback" not in res.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert "needs 10 training frames" in metrics["model_selection"]["failed"]
+    assert metrics["model"]["frames"] == ["tissue"] and metrics["model"]["n_components"] == 2
+    assert metrics["test"]["position_px"] is not None
+    for name in ("predictions.csv", "recording.rrd", "tracks/broken.npz"):
+        assert (out / name).stat().st_size > 0

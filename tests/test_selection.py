@@ -20,21 +20,24 @@ from tt_viz.benchmark import (
     protocol_rows,
     rows_from_cases,
 )
-from tt_viz.interaction import Demonstration, ToolTissueModel
+from tt_viz.interaction import Demonstration, ToolTissueModel, tissue_scale
 from tt_viz.model import TPGMM, gmr
-from tt_viz.pipeline import Settings, run_pipeline
+from tt_viz.pipeline import Settings, fit_model, run_pipeline
 from tt_viz.reference_model import PlainReferenceModel
 from tt_viz.selection import (
     AVERAGE_WINDOW,
+    PLAIN,
     Candidate,
     CandidateScore,
     ModelSelection,
+    SelectionError,
+    SelectionFailure,
     blocked_folds,
     forward_folds,
     training_folds,
 )
 from tt_viz.synthetic import make_demonstrations, session_input
-from tt_viz.tissue import TissueFrames, tissue_frames
+from tt_viz.tissue import TissueFrames, pca_frames, tissue_frames
 
 
 def _identity_frames(T: int) -> TissueFrames:
@@ -474,7 +477,11 @@ def test_selection_averages_the_frame_sets_within_its_window():
     assert "average_frames" not in single.best_params_
     assert wide.result_.best == single.result_.best  # the same choice, averaged
     best = single.result_.best
-    stage1 = [s for s in single.result_.scores if s.stage == 1]
+    # The plain reference is scored in stage 1 but never averaged (its own settings).
+    assert any(s.candidate == replace(PLAIN, n_components=8) for s in single.result_.scores)
+    stage1 = [
+        s for s in single.result_.scores if s.stage == 1 and s.candidate.task_frames != ("pca",)
+    ]
     others = {(s.candidate.task_frames, s.candidate.scale) for s in stage1} - {
         (best.task_frames, best.scale)
     }
@@ -499,3 +506,67 @@ def test_selection_averages_the_frame_sets_within_its_window():
     assert wide.result_.table_lines()[-1].startswith("  * averaged with")
     model = ToolTissueModel(**wide.best_params_).fit(demos)
     assert len(model.members_) == len(others)
+
+
+def test_a_selection_that_cannot_score_falls_back_to_the_papers_model():
+    # Nine training frames: too few for the forward-chaining folds of one session (10). The
+    # run fits the paper's model (tissue frame, unscaled) with at most a component per 4 frames.
+    rng = np.random.default_rng(0)
+    demo = _mixture_demo(rng, "short", n_per=3)
+    with pytest.raises(SelectionError, match="needs 10 training frames"):
+        ModelSelection().fit([demo])
+    model = ToolTissueModel(n_components=8)
+    with pytest.warns(UserWarning, match="model selection failed .*paper's model"):
+        chosen = fit_model([demo], model, selection=ModelSelection())
+    assert isinstance(chosen, SelectionFailure)
+    assert model.n_components == 2 and model.task_frames_ == ("tissue",) and not model.scale
+    assert model.average_frames == ()
+    assert np.isfinite(model.predict(demo).xy).all()
+    block = chosen.to_dict()
+    assert "needs 10 training frames" in block["failed"]
+    assert block["fallback"]["frames"] == ["tissue"] and block["fallback"]["n_components"] == 2
+    # Every candidate failing in its folds (the tool seen in two frames only): the same.
+    longer = _mixture_demo(rng, "sparse", n_per=10)
+    seen = np.zeros(len(longer), bool)
+    seen[[3, 25]] = True
+    sparse = replace(longer, tool_visible=seen)
+    with pytest.warns(UserWarning, match="every candidate failed"):
+        chosen = fit_model([sparse], ToolTissueModel(), selection=ModelSelection())
+    assert chosen.fallback.n_components == 1
+
+
+def test_the_plain_reference_is_a_candidate_and_final_where_chosen():
+    # A tool fixed in the per-frame PCA frame of a layout that shears (its principal axis turns
+    # further than its rotation): the plain reference's frame predicts it, the tissue frame's
+    # does not; the selection picks it and keeps its own settings.
+    rng = np.random.default_rng(7)
+    base = np.array([[-120.0, -10.0], [-40.0, 30.0], [40.0, -30.0], [120.0, 10.0]])
+    demos = []
+    for i in range(3):
+        T = 60
+        t = np.linspace(0.0, 1.0, T)
+        A = np.tile(np.eye(2), (T, 1, 1))
+        A[:, 1, 0] = np.linspace(0.0, 0.35, T) * (1 + 0.3 * i)
+        means = np.einsum("tij,kj->tki", A, base) + np.array([320.0, 240.0])
+        means += rng.normal(scale=0.3, size=means.shape)
+        pca = pca_frames(means)
+        local = np.column_stack([60.0 * t - 30.0, 20.0 * np.sin(3 * t)])
+        xy = pca.origin + np.einsum("tij,tj->ti", pca.axes, local * tissue_scale(pca)[:, None])
+        angle = pca.angle + 0.4 + 0.2 * t
+        frames = tissue_frames(means)
+        demos.append(Demonstration(f"d{i}", np.arange(T), t, xy, angle, frames, region_means=means))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        sel = ModelSelection().fit(demos)
+    assert sel.result_.best == replace(PLAIN, n_components=8)
+    assert {s.stage for s in sel.result_.scores} == {1}
+    assert (
+        sel.best_params_["task_frames"] == ("pca",) and sel.best_params_["reg_type"] == "absolute"
+    )
+    assert sel.best_params_["average_frames"] == ()
+    # Without it the same demonstrations choose a tissue frame that errs by degrees.
+    tissue = ModelSelection(plain=False).fit(demos)
+    scores = {s.candidate: s for s in sel.result_.scores}
+    assert scores[sel.result_.best].heldout_deg < 0.3 * min(
+        s.heldout_deg for s in tissue.result_.scores if s.stage == 1
+    )

@@ -23,7 +23,7 @@ from scipy.stats import wilcoxon
 from sklearn.exceptions import ConvergenceWarning
 
 from tt_viz.evaluate import PoseModel, fit_and_score
-from tt_viz.interaction import Demonstration, ToolTissueModel
+from tt_viz.interaction import Demonstration, ToolTissueModel, _local_samples, task_parameters
 from tt_viz.io.tracks import Tracks
 from tt_viz.pipeline import SessionInput, Settings, run_pipeline
 from tt_viz.reference_model import PlainReferenceModel
@@ -141,6 +141,52 @@ def protocol_rows(
 ) -> list[Row]:
     """Every variant fitted and scored on every split; one :class:`Row` of means per variant."""
     return rows_from_cases(protocol_cases(splits, n_components, variants))
+
+
+def naive_online(
+    training: Sequence[Demonstration], demo: Demonstration, horizon: int, n_grid: int = 401
+) -> tuple[Array, Array]:
+    """The naive online rule, the reference of ``bench_accuracy.py --online``: tool pose per
+    frame of ``demo`` (xy (T, 2) px, angle (T,) rad) from what was seen up to ``horizon``
+    frames before it.
+
+    The training sessions' mean trajectory ``m`` of the tool pose ``[x, y, cos, sin]`` in the
+    similarity tissue frame (each session's seen frames interpolated onto ``n_grid`` normalised
+    times, then averaged); for frame ``f``, the last seen pose ``p`` at a frame ``i <= f -
+    horizon``, its nearest trajectory point ``j`` (position), and the prediction ``p + m(t_j +
+    (f - i) dt) - m(t_j)`` in the tissue frame at ``f`` (``dt`` one frame of ``demo``). Frames
+    with nothing seen before them get the mean trajectory at their own time.
+    """
+    grid = np.linspace(0.0, 1.0, n_grid)
+    curves = []
+    for d in training:
+        z = _local_samples(d, ("tissue",), True)[:, 0]
+        ok = d.tool_visible & np.isfinite(z).all(axis=1)
+        if ok.sum() >= 2:
+            curves.append(
+                np.column_stack([np.interp(grid, z[ok, 0], z[ok, c]) for c in range(1, 5)])
+            )
+    if not curves:
+        raise ValueError("naive_online: no training session has two seen poses")
+    m = np.mean(curves, axis=0)  # (G, 4)
+    z = _local_samples(demo, ("tissue",), True)[:, 0]
+    T = len(demo)
+    seen = demo.tool_visible & np.isfinite(z).all(axis=1)
+    k = np.arange(T)
+    last = np.maximum.accumulate(np.where(seen, k, -1))  # last seen frame at or before each
+    src = np.where(k - horizon >= 0, last[np.maximum(k - horizon, 0)], -1)
+    dist = np.linalg.norm(z[:, None, 1:3] - m[None, :, :2], axis=-1)  # (T, G)
+    j = np.argmin(np.where(np.isfinite(dist), dist, np.inf), axis=1)
+    step = (n_grid - 1) / max(T - 1, 1)  # grid points per frame
+    i = np.maximum(src, 0)
+    ahead = np.clip(np.rint(j[i] + (k - i) * step).astype(int), 0, n_grid - 1)
+    local = z[i, 1:5] + m[ahead] - m[j[i]]
+    own = m[np.clip(np.rint(demo.t * (n_grid - 1)).astype(int), 0, n_grid - 1)]
+    local = np.where((src >= 0)[:, None], local, own)
+    A, b = task_parameters(demo, ("tissue",), scale=True)
+    xy = np.einsum("tij,tj->ti", A[:, 0, 1:3, 1:3], local[:, :2]) + b[:, 0, 1:3]
+    direction = np.einsum("tij,tj->ti", A[:, 0, 3:5, 3:5], local[:, 2:4])
+    return xy, np.arctan2(direction[:, 1], direction[:, 0])
 
 
 @dataclass(frozen=True)

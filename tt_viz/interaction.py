@@ -12,6 +12,9 @@ affine map ``x = A_m z + b_m`` from its local coordinates to the image:
   region's mean, axes the tissue frame's (so it turns with the tissue as a whole, while its
   origin follows the region the tool works on, which may move differently from the far ones);
   with ``scale``, the tissue's scale as well. Needs ``Demonstration.region_means``.
+- ``"pca"``: the paper's per-frame PCA frame of the region means (:func:`tt_viz.tissue.pca_frames`,
+  computed from ``Demonstration.region_means``, not the demonstration's tissue frames), with
+  ``scale`` its spread: the frame of the plain reference model, a candidate of the selection;
 - ``"image"``: the identity.
 
 The rotation of a region frame is deliberately the tissue frame's, not the region's own: a
@@ -42,10 +45,10 @@ from sklearn.utils._param_validation import Interval, StrOptions
 from tt_viz.geometry import wrap_angle
 from tt_viz.model import TPGMM, angle_gaussian_from_direction, to_local
 from tt_viz.model.extrapolation import EXTRAPOLATION_RULES
-from tt_viz.tissue import TissueFrames
+from tt_viz.tissue import TissueFrames, pca_frames
 
 Array = NDArray[np.float64]
-FRAME_KINDS = ("tissue", "image")
+FRAME_KINDS = ("tissue", "image", "pca")
 REGION_PREFIX = "region:"
 
 
@@ -71,8 +74,8 @@ def region_index(kind: str) -> int | None:
 
 
 def check_task_frames(kinds: Sequence[str]) -> tuple[str, ...]:
-    """Validate a task-frame list: non-empty, distinct, each ``"tissue"``, ``"image"`` or
-    ``"region:j"``; returns it as a tuple."""
+    """Validate a task-frame list: non-empty, distinct, each ``"tissue"``, ``"image"``,
+    ``"pca"`` or ``"region:j"``; returns it as a tuple."""
     kinds = tuple(kinds)
     ok = bool(kinds) and len(set(kinds)) == len(kinds)
     for k in kinds:
@@ -277,10 +280,20 @@ def task_parameters(
         if kind == "image":
             continue
         j = region_index(kind)
-        if kind != "tissue" and j is None:
+        if kind not in ("tissue", "pca") and j is None:
             raise ValueError(
                 f"unknown task frame {kind!r}; expected one of {FRAME_KINDS} or 'region:<index>'"
             )
+        if kind == "pca":
+            if demo.region_means is None:
+                raise ValueError("task frame 'pca' needs the demonstration's region_means")
+            pca = pca_frames(demo.region_means)
+            R = pca.axes
+            sp = tissue_scale(pca) if scale else np.ones(T)
+            A[:, m, 1:3, 1:3] = R * sp[:, None, None]
+            A[:, m, 3:5, 3:5] = R
+            b[:, m, 1:3] = pca.origin
+            continue
         if j is None:
             origin = demo.tissue_frames.origin
         else:

@@ -37,7 +37,13 @@ from tt_viz.records import (
     Tracker,
 )
 from tt_viz.run_metrics import run_metrics
-from tt_viz.selection import ModelSelection, SelectionResult
+from tt_viz.selection import (
+    ModelSelection,
+    SelectionError,
+    SelectionFailure,
+    SelectionResult,
+    paper_fallback,
+)
 from tt_viz.tissue import (
     RegionGaussians,
     Regions,
@@ -288,14 +294,25 @@ def fit_model(
     selection: ModelSelection | None = None,
     progress: ProgressFactory | None = None,
     mapper: Callable = map,
-) -> SelectionResult | None:
+) -> SelectionResult | SelectionFailure | None:
     """Fit ``model`` on the training demonstrations, after choosing its settings with
     ``selection`` when given (its fold fits and the averaged members' fits go through ``mapper``,
-    e.g. a Dask client's); returns the selection's table (None without one)."""
-    chosen: SelectionResult | None = None
+    e.g. a Dask client's); returns the selection's table (None without one).
+
+    Where the selection cannot score any candidate (too few training frames for its folds, or
+    every fold fit failing), the paper's model is fitted instead
+    (:func:`~tt_viz.selection.paper_fallback`), with a warning, and the returned
+    :class:`~tt_viz.selection.SelectionFailure` says so."""
+    chosen: SelectionResult | SelectionFailure | None = None
     if selection is not None:
-        chosen = selection.fit(training, mapper=mapper).result_
-        model.set_params(**selection.best_params_)
+        try:
+            chosen = selection.fit(training, mapper=mapper).result_
+            model.set_params(**selection.best_params_)
+        except SelectionError as err:
+            fallback = paper_fallback(training, int(getattr(model, "n_components", 8)))
+            model.set_params(**fallback.params(), average_frames=())
+            chosen = SelectionFailure(str(err), fallback)
+            warnings.warn(chosen.table_lines()[0], stacklevel=2)
     if progress is None:
         model.fit(training, mapper=mapper)
     else:

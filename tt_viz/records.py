@@ -18,7 +18,7 @@ from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel
 from tt_viz.io.landmarks import Annotation
 from tt_viz.io.tracks import Tracks
 from tt_viz.online import OnlinePrediction
-from tt_viz.selection import SelectionResult
+from tt_viz.selection import SelectionFailure, SelectionResult
 from tt_viz.session3d import Session3D
 from tt_viz.tissue import PROCESS_NOISE_PX2, RegionGaussians, Regions, TissueFrames
 
@@ -180,7 +180,7 @@ class RunResult:
     sessions: tuple[SessionResult, ...]
     model: ToolTissueModel
     metrics: dict[str, object]
-    selection: SelectionResult | None = None
+    selection: SelectionResult | SelectionFailure | None = None
 
 
 class Observer:

@@ -3,9 +3,9 @@
 The frame is the one a user writes first: per frame, the paper's PCA of the region means
 (origin their mean, first axis their principal direction, its sign towards the later regions at
 the first frame and kept from frame to frame) with its position block scaled by the spread of
-the means (:func:`pca_frames`), computed from the demonstration's region means alone — not
-tt-viz's tissue frames. The samples are ``[t, x, y, cos, sin]`` in that frame; one scikit-learn
-``GaussianMixture`` (full covariances, k-means initialisation, its default absolute
+the means (:func:`tt_viz.tissue.pca_frames`), computed from the demonstration's region means
+alone — not tt-viz's tissue frames. The samples are ``[t, x, y, cos, sin]`` in that frame; one
+scikit-learn ``GaussianMixture`` (full covariances, k-means initialisation, its default absolute
 ``reg_covar``) is fitted to them, and the pose at time ``t`` is the GMR of the last four
 coordinates on ``t`` (:func:`tt_viz.model.gmr`), mapped back into the image with the
 demonstration's own frames. No task-frame product, no selection, plain GMR beyond the training
@@ -23,42 +23,12 @@ from numpy.typing import NDArray
 from sklearn.base import BaseEstimator
 from sklearn.mixture import GaussianMixture
 
-from tt_viz.geometry import rotation_matrix
 from tt_viz.interaction import Demonstration, PosePrediction, _local_samples, task_parameters
 from tt_viz.model import angle_gaussian_from_direction, gmr, transform_gaussians
-from tt_viz.tissue import TissueFrames
+from tt_viz.tissue import pca_frames
 
 Array = NDArray[np.float64]
 _OUT = np.array([1, 2, 3, 4])
-
-
-def pca_frames(region_means: Array) -> TissueFrames:
-    """The paper's per-frame PCA frame of region means (T, K >= 2, 2), pixels.
-
-    Origin: the mean of the region means; first axis: their principal direction, pointing
-    towards the later regions at frame 0 and, after that, within 90° of the previous frame's;
-    spreads: the standard deviations of the means along the axes (those :func:`tissue_scale
-    <tt_viz.interaction.tissue_scale>` scales by).
-    """
-    mu = np.asarray(region_means, dtype=np.float64)
-    if mu.ndim != 3 or mu.shape[1] < 2 or not np.isfinite(mu).all():
-        raise ValueError(f"Expected finite region means of shape (T, K >= 2, 2), got {mu.shape}")
-    origin = mu.mean(axis=1)
-    d = mu - origin[:, None]
-    scatter = np.einsum("tki,tkj->tij", d, d) / mu.shape[1]
-    evals, evecs = np.linalg.eigh(scatter)
-    e1 = evecs[..., 1].copy()  # (T, 2), the major axis
-    K = mu.shape[1]
-    if np.sum((np.arange(K) - (K - 1) / 2) * (d[0] @ e1[0])) < 0:
-        e1[0] = -e1[0]
-    # sign continuity: a cumulative product of each step's sign
-    flips = np.concatenate([[1.0], np.sign(np.sum(e1[1:] * e1[:-1], axis=1))])
-    flips[flips == 0] = 1.0
-    e1 *= np.cumprod(flips)[:, None]
-    angle = np.arctan2(e1[:, 1], e1[:, 0])
-    axes = rotation_matrix(angle)
-    spread = np.sqrt(np.maximum(evals[:, ::-1], 0.0))
-    return TissueFrames(origin=origin, angle=angle, axes=axes, spread=spread)
 
 
 class PlainReferenceModel(BaseEstimator):

@@ -15,7 +15,7 @@ from tt_viz.interaction import ToolTissueModel
 from tt_viz.io.tracks import Tracks
 from tt_viz.online import OnlinePredictor
 from tt_viz.records import SessionResult, Settings
-from tt_viz.selection import SelectionResult
+from tt_viz.selection import SelectionFailure, SelectionResult
 from tt_viz.tissue import RegionGaussians, Regions, frame_conditioning_summary, frame_ranges
 
 __all__ = ["model_settings", "online_summary", "run_metrics", "tracking_summary"]
@@ -105,7 +105,7 @@ def run_metrics(
     settings: Settings,
     *,
     online: OnlinePredictor | None = None,
-    selection: SelectionResult | None = None,
+    selection: SelectionResult | SelectionFailure | None = None,
 ) -> dict[str, object]:
     """metrics.json of a run: the errors over ``results`` (in their order), per session, the
     model, the extrapolation, the settings, online errors and the selection's table."""

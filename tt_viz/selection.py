@@ -38,13 +38,21 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
 from sklearn.base import BaseEstimator
 from sklearn.exceptions import ConvergenceWarning
 
+from tt_viz.candidates import (  # noqa: F401  (the table's names, as selection's own)
+    CRITERION,
+    Candidate,
+    CandidateScore,
+    SelectionFailure,
+    SelectionResult,
+    frames_label,
+)
 from tt_viz.folds import (  # noqa: F401  (the folds' names, as selection's own)
     TIME_FOLDS,
     SelectionError,
@@ -56,178 +64,16 @@ from tt_viz.geometry import wrap_angle
 from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel, region_kind
 
 Array = NDArray[np.float64]
-CRITERION = (
-    "held-out GMR prediction error: mean position px / the best candidate's + mean angle deg / "
-    "the best candidate's (lower is better)"
-)
 _LOG_2PI = float(np.log(2.0 * np.pi))
-_D = 5
 
 
-def frames_label(task_frames: Sequence[str], scale: bool, init: str | None = None) -> str:
-    """A frame set as tables show it: ``"tissue+region:0 (scaled)"``, `` [kmeans]`` with an
-    init."""
-    return "+".join(task_frames) + (" (scaled)" if scale else "") + (f" [{init}]" if init else "")
-
-
-@dataclass(frozen=True)
-class Candidate:
-    """One point of the grid: the model settings that selection chooses between."""
-
-    n_components: int
-    reg_covar: float
-    task_frames: tuple[str, ...]
-    scale: bool
-    extrapolation: str = "velocity"
-    init: str | None = None
-
-    @property
-    def frames_label(self) -> str:
-        """``"tissue+region:0 (scaled)"`` (`` [kmeans]`` with an init): as shown in tables."""
-        return frames_label(self.task_frames, self.scale, self.init)
-
-    @property
-    def n_parameters(self) -> int:
-        """Free parameters of the TP-GMM: K - 1 weights, per component and frame a mean (5)
-        and a symmetric covariance (15)."""
-        P = len(self.task_frames)
-        return (self.n_components - 1) + self.n_components * P * (_D + _D * (_D + 1) // 2)
-
-    def to_json(self) -> dict[str, object]:
-        """As in metrics.json's ``model_selection.chosen``: :meth:`params` with the task frames
-        as a list under ``frames`` (the file's key)."""
-        p = self.params()
-        return {"frames": list(p.pop("task_frames")), **p}
-
-    def params(self) -> dict[str, object]:
-        """The :class:`ToolTissueModel` parameters it sets."""
-        return {
-            "n_components": self.n_components,
-            "reg_covar": self.reg_covar,
-            "task_frames": self.task_frames,
-            "scale": self.scale,
-            "extrapolation": self.extrapolation,
-            **({} if self.init is None else {"init": self.init}),
-        }
-
-
-@dataclass(frozen=True)
-class CandidateScore:
-    """A candidate's scores.
-
-    Attributes
-    ----------
-    candidate : the settings.
-    heldout_px : mean held-out position error of the GMR prediction (pixels; inf where a fold
-        failed), pooled over the folds' held-out frames.
-    heldout_deg : mean held-out angle error (degrees; inf where a fold failed).
-    heldout_ll : mean held-out log-likelihood per frame of the prediction (nats; -inf where a
-        fold failed): reported, not used to choose.
-    fold_ll : per fold, the mean log-likelihood over its held-out frames.
-    bic : BIC of the model fitted on all training frames (None where that fit failed).
-    stage : 1 (frame sets), 2 (components x regularisation), 3 (extrapolation rules) or 4
-        (initialisations).
-    error : why a fit failed, or None.
-    fold_px, fold_deg : per fold, the mean position (px) and angle (°) error over its held-out
-        frames (empty where a fold failed).
-    """
-
-    candidate: Candidate
-    heldout_px: float
-    heldout_deg: float
-    heldout_ll: float
-    fold_ll: tuple[float, ...]
-    bic: float | None
-    stage: int
-    error: str | None = None
-    criterion: float = np.inf
-    fold_px: tuple[float, ...] = ()
-    fold_deg: tuple[float, ...] = ()
-
-
-@dataclass(frozen=True)
-class SelectionResult:
-    """The table of scores and the choice (frozen; :meth:`to_dict` is ``model_selection``)."""
-
-    scores: tuple[CandidateScore, ...]
-    best: Candidate
-    scheme: str
-    folds: tuple[str, ...]
-    n_training_frames: int
-    tie_tolerance: float
-    overridden: tuple[str, ...] = field(default=())
-    tie_se: float | None = None
-    average: float | None = None
-    averaged: tuple[tuple[tuple[str, ...], bool], ...] = ()
-
-    def to_dict(self) -> dict[str, object]:
-        """JSON-ready: the scheme, folds, the choice and one row per candidate."""
-        return {
-            "criterion": CRITERION,
-            "scheme": self.scheme,
-            "folds": list(self.folds),
-            "training_frames": self.n_training_frames,
-            "tie_tolerance": self.tie_tolerance,
-            "tie_se": self.tie_se,
-            "overridden": list(self.overridden),
-            "chosen": self.best.to_json(),
-            "average": self.average,
-            "averaged_with": [{"frames": list(f), "scale": sc} for f, sc in self.averaged],
-            "candidates": [
-                {
-                    "n_components": s.candidate.n_components,
-                    "reg_covar": s.candidate.reg_covar,
-                    "frames": list(s.candidate.task_frames),
-                    "scale": s.candidate.scale,
-                    "extrapolation": s.candidate.extrapolation,
-                    "init": s.candidate.init,
-                    "n_parameters": s.candidate.n_parameters,
-                    "heldout_px": _finite_or_none(s.heldout_px),
-                    "heldout_deg": _finite_or_none(s.heldout_deg),
-                    "criterion": _finite_or_none(s.criterion),
-                    "heldout_ll": _finite_or_none(s.heldout_ll),
-                    "fold_ll": [_finite_or_none(v) for v in s.fold_ll],
-                    "fold_px": [_finite_or_none(v) for v in s.fold_px],
-                    "fold_deg": [_finite_or_none(v) for v in s.fold_deg],
-                    "bic": s.bic,
-                    "stage": s.stage,
-                    "chosen": s.candidate == self.best,
-                    "error": s.error,
-                }
-                for s in self.scores
-            ],
-        }
-
-    def table_lines(self) -> list[str]:
-        """A compact text table (the run summary's): one row per candidate, best marked."""
-        lines = [
-            f"model selection ({self.scheme}, {len(self.folds)} folds, "
-            f"{self.n_training_frames} training frames; score: held-out px / best + "
-            "held-out deg / best)",
-            f"  {'':2}{'frames':<30}{'K':>4}{'reg':>8}{'extrap.':>10}{'params':>8}{'px':>8}"
-            f"{'deg':>7}{'score':>7}{'held-out ll':>13}{'BIC':>11}",
-        ]
-        for s in self.scores:
-            c = s.candidate
-            mark = "*" if c == self.best else ""
-            ok = np.isfinite(s.heldout_px)
-            px = f"{s.heldout_px:.2f}" if ok else "failed"
-            deg = f"{s.heldout_deg:.2f}" if ok else "-"
-            crit = f"{s.criterion:.3f}" if np.isfinite(s.criterion) else "-"
-            ll = f"{s.heldout_ll:.3f}" if np.isfinite(s.heldout_ll) else "-"
-            bic = f"{s.bic:.0f}" if s.bic is not None else "-"
-            lines.append(
-                f"  {mark:<2}{c.frames_label:<30}{c.n_components:>4}{c.reg_covar:>8.0e}"
-                f"{c.extrapolation:>10}{c.n_parameters:>8}{px:>8}{deg:>7}{crit:>7}{ll:>13}{bic:>11}"
-            )
-        if self.averaged:
-            labels = ", ".join(frames_label(f, sc) for f, sc in self.averaged)
-            lines.append(f"  * averaged with (stage-1 score within {self.average:g}): {labels}")
-        return lines
-
-
-def _finite_or_none(v: float) -> float | None:
-    return float(v) if np.isfinite(v) else None
+def paper_fallback(demos: Sequence[Demonstration], n_components: int = 8) -> Candidate:
+    """The paper's model (the tissue frame, unscaled) with at most ``n_components`` components
+    and at least 4 seen training frames per component where there are that many (one at
+    least): what a run fits when model selection cannot score its candidates."""
+    seen = int(sum(int(d.tool_visible.sum()) for d in demos))
+    K = max(1, min(int(n_components), seen // 4))
+    return Candidate(K, PREFERRED.reg_covar, ("tissue",), False)
 
 
 def pose_log_likelihood(prediction: PosePrediction, demo: Demonstration) -> Array:
@@ -289,6 +135,13 @@ and protocol is above the plain reference's (README, accuracy section)."""
 PREFERRED = Candidate(8, 1e-3, ("tissue",), True)
 """The configuration preferred on near-ties: the similarity tissue frame, 8 components, relative
 regularisation 1e-3 (with the model's default velocity extrapolation)."""
+
+PLAIN = Candidate(8, 1e-6, ("pca",), True, "gmr", "kmeans", "absolute")
+"""The plain reference as a candidate (:class:`tt_viz.reference_model.PlainReferenceModel`'s
+settings in :class:`ToolTissueModel`): one GMM over the samples in the per-frame PCA similarity
+frame, k-means start, absolute regularisation 1e-6 (scikit-learn's default), plain GMR beyond
+the training times. Scored in stage 1 beside the frame sets; where it is chosen it is final (no
+grid over its settings, no averaging)."""
 
 
 def _fit_and_score(job: tuple[dict, Sequence[Demonstration], Sequence[Demonstration] | None]):
@@ -407,6 +260,10 @@ class ModelSelection(BaseEstimator):
         EM initialisations compared (:class:`ToolTissueModel`'s ``init``) in a last stage, for
         the candidate the stages before chose, whose own (``model_params``' or the model's
         default) wins ties; one value (the default): no such stage.
+    plain : bool, default=True
+        Whether the plain reference (:data:`PLAIN`, at stage 1's K) is a stage-1 candidate, where
+        the frame sets are the default ones (``frame_sets`` None; not with ``fixed_scale``
+        False) and the demonstrations have two regions or more.
     average : float or None, default=AVERAGE_WINDOW (0.3)
         With a window W, the chosen model is averaged with every other stage-1 frame set whose
         score is within W of the best stage-1 score (Occam's window; ``best_params_`` then sets
@@ -437,6 +294,7 @@ class ModelSelection(BaseEstimator):
         fixed_scale: bool | None = None,
         init: Sequence[str] = ("quantile",),
         average: float | None = AVERAGE_WINDOW,
+        plain: bool = True,
     ) -> None:
         self.n_components = n_components
         self.reg_covar = reg_covar
@@ -451,6 +309,7 @@ class ModelSelection(BaseEstimator):
         self.fixed_scale = fixed_scale
         self.init = init
         self.average = average
+        self.plain = plain
 
     def _score(self, cands: Sequence[Candidate], folds, demos, stage: int, mapper: Callable):
         """The candidates' scores: every fold fit and full fit (for the BIC) of every candidate
@@ -553,17 +412,29 @@ class ModelSelection(BaseEstimator):
         r0 = pref.reg_covar if pref is not None and pref.reg_covar in regs else regs[0]
         K0 = Ks[(len(Ks) - 1) // 2] if K0 is None else K0
         stage1: list[CandidateScore] = []
-        if len(sets) > 1:
-            stage1 = self._rank(
-                self._score(
-                    [Candidate(K0, r0, f, s, rule) for f, s in sets], folds, demos, 1, mapper
-                )
-            )
+        rm = demos[0].region_means
+        plain = (
+            replace(PLAIN, n_components=K0, extrapolation=str(fixed_rule or PLAIN.extrapolation))
+            if self.plain
+            and self.frame_sets is None
+            and self.fixed_scale is not False
+            and rm is not None
+            and rm.shape[1] >= 2
+            else None
+        )
+        first = [Candidate(K0, r0, f, s, rule) for f, s in sets] + ([plain] if plain else [])
+        if len(first) > 1:
+            stage1 = self._rank(self._score(first, folds, demos, 1, mapper))
             p1 = None if pref is None else Candidate(K0, r0, pref.task_frames, pref.scale, rule)
             chosen = self._pick(stage1, p1)
             frames, scale = chosen.task_frames, chosen.scale
         else:
+            chosen = None
             frames, scale = sets[0]
+        if chosen is not None and chosen == plain:
+            return self._finish(
+                stage1, plain, scheme, folds, demos, Ks, regs, sets, fixed_rule, averaged=()
+            )
         # Stage 2: K x regularisation for that frame set (stage 1's scores reused).
         done = {s.candidate: s for s in stage1}
         grid2 = [Candidate(K, r, frames, scale, rule) for r in regs for K in Ks]
@@ -595,16 +466,44 @@ class ModelSelection(BaseEstimator):
                 (s.candidate.task_frames, s.candidate.scale)
                 for s in sorted(stage1, key=lambda s: s.criterion)
                 if s.criterion <= top + self.average
+                and s.candidate != plain
                 and (s.candidate.task_frames, s.candidate.scale) != (best.task_frames, best.scale)
             )
-        ordered = stage1 + stage2 + stage3 + stage4
+        return self._finish(
+            stage1 + stage2 + stage3 + stage4,
+            best,
+            scheme,
+            folds,
+            demos,
+            Ks,
+            regs,
+            sets,
+            fixed_rule,
+            averaged=averaged,
+        )
+
+    def _finish(
+        self,
+        ordered: list[CandidateScore],
+        best: Candidate,
+        scheme: str,
+        folds,
+        demos: Sequence[Demonstration],
+        Ks: Sequence[int],
+        regs: Sequence[float],
+        sets,
+        fixed_rule,
+        *,
+        averaged: tuple[tuple[tuple[str, ...], bool], ...],
+    ) -> ModelSelection:
+        """Set ``result_`` and ``best_params_`` from the scores and the choice."""
         overridden = tuple(
             name
             for name, grid in (
                 ("n_components", Ks),
                 ("reg_covar", regs),
                 ("frames", sets),
-                ("extrapolation", [rule] if fixed_rule is not None else self.extrapolation),
+                ("extrapolation", [fixed_rule] if fixed_rule is not None else self.extrapolation),
             )
             if len(grid) == 1
         )

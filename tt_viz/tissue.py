@@ -518,6 +518,35 @@ def _one_region_angle(
     return angle, r
 
 
+def pca_frames(region_means: Array) -> TissueFrames:
+    """The paper's per-frame PCA frame of region means (T, K >= 2, 2), pixels.
+
+    Origin: the mean of the region means; first axis: their principal direction, pointing
+    towards the later regions at frame 0 and, after that, within 90° of the previous frame's;
+    spreads: the standard deviations of the means along the axes (those :func:`tissue_scale
+    <tt_viz.interaction.tissue_scale>` scales by).
+    """
+    mu = np.asarray(region_means, dtype=np.float64)
+    if mu.ndim != 3 or mu.shape[1] < 2 or not np.isfinite(mu).all():
+        raise ValueError(f"Expected finite region means of shape (T, K >= 2, 2), got {mu.shape}")
+    origin = mu.mean(axis=1)
+    d = mu - origin[:, None]
+    scatter = np.einsum("tki,tkj->tij", d, d) / mu.shape[1]
+    evals, evecs = np.linalg.eigh(scatter)
+    e1 = evecs[..., 1].copy()  # (T, 2), the major axis
+    K = mu.shape[1]
+    if np.sum((np.arange(K) - (K - 1) / 2) * (d[0] @ e1[0])) < 0:
+        e1[0] = -e1[0]
+    # sign continuity: a cumulative product of each step's sign
+    flips = np.concatenate([[1.0], np.sign(np.sum(e1[1:] * e1[:-1], axis=1))])
+    flips[flips == 0] = 1.0
+    e1 *= np.cumprod(flips)[:, None]
+    angle = np.arctan2(e1[:, 1], e1[:, 0])
+    axes = rotation_matrix(angle)
+    spread = np.sqrt(np.maximum(evals[:, ::-1], 0.0))
+    return TissueFrames(origin=origin, angle=angle, axes=axes, spread=spread)
+
+
 def tool_pose(tip: Array, shaft: Array) -> tuple[Array, Array]:
     """SE(2) tool pose per frame from the tool landmarks.
 

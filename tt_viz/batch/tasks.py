@@ -44,7 +44,7 @@ from tt_viz.pipeline import (
 )
 from tt_viz.run_metrics import run_metrics
 from tt_viz.runner import model_and_selection, write_run_outputs
-from tt_viz.selection import SelectionResult
+from tt_viz.selection import SelectionFailure, SelectionResult
 from tt_viz.session3d import Session3D
 from tt_viz.tissue import Regions
 
@@ -80,7 +80,7 @@ class Fitted:
     shared by the sessions whose regions correspond (None: each session keeps its own)."""
 
     model: ToolTissueModel
-    selection: SelectionResult | None
+    selection: SelectionResult | SelectionFailure | None
     online: OnlinePredictor | None
     key: str
     training: tuple[tuple[str, str], ...]

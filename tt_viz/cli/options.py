@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import functools
 import sys
+import warnings
 from pathlib import Path
 
 import click
@@ -232,3 +233,9 @@ def fail_on_input(err: Exception | str) -> None:
 @click.version_option(package_name="tt-viz")
 def main() -> None:
     """tt-viz: visual debugger for learning tool-tissue interaction from surgical video."""
+    warnings.formatwarning = _one_line_warning
+
+
+def _one_line_warning(message, category, filename, lineno, line=None) -> str:
+    """Warnings as the command line shows them (on stderr): one line, ``warning: <message>``."""
+    return f"warning: {message}\n"

@@ -12,7 +12,7 @@ import rerun as rr
 
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.pipeline import RunResult, SessionInput, SessionResult
-from tt_viz.selection import SelectionResult
+from tt_viz.selection import SelectionFailure, SelectionResult
 from tt_viz.viz import paths
 from tt_viz.viz.log_video import log_h264
 from tt_viz.viz.sinks import open_recording
@@ -27,7 +27,7 @@ def record_session(
     result: SessionResult,
     model: ToolTissueModel,
     metrics: dict[str, object],
-    selection: SelectionResult | None = None,
+    selection: SelectionResult | SelectionFailure | None = None,
     video: bytes | None = None,
 ) -> None:
     """One session's recording at ``path``: its stages in the order ``tt-viz run`` logs them,
@@ -60,7 +60,7 @@ def record_summary(
     model: ToolTissueModel,
     metrics: dict[str, object],
     table_markdown: str,
-    selection: SelectionResult | None = None,
+    selection: SelectionResult | SelectionFailure | None = None,
 ) -> None:
     """``summary.rrd`` at ``path``: the model, each session's predictions and plots (no video),
     the run summary and metrics, and ``table_markdown`` at :data:`BATCH_SESSIONS`."""

@@ -14,7 +14,7 @@ import rerun as rr
 
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.model import gmr
-from tt_viz.selection import SelectionResult
+from tt_viz.selection import SelectionFailure, SelectionResult
 from tt_viz.viz import paths, shapes
 from tt_viz.viz.blueprint import Bounds
 from tt_viz.viz.style import (
@@ -131,7 +131,7 @@ def log_gmr_curve(out: Writer, kind: str, weights: Array, mu: Array, cov: Array)
     )
 
 
-def log_selection(out: Writer, selection: SelectionResult) -> None:
+def log_selection(out: Writer, selection: SelectionResult | SelectionFailure) -> None:
     """Held-out log-likelihood and BIC over the components, one series per regularisation
     level (the chosen frames) and per frame set compared (on the ``n_components`` timeline)."""
     groups: dict[str, list[tuple[int, float, float | None]]] = {}
