@@ -21,10 +21,13 @@ averaged with the frame sets scored within the selection's window), the chosen m
 2. The paper's single-session protocol (156 frames, the last 28 held out), beside the paper's
    figures (12.97 / 67.69 px, 1.93 / 5.48°): the held-out frames lie beyond the training times,
    so this measures the extrapolation rule. Target: no worse than the plain reference.
-3. With ``--online``: leave one session out, the offline prediction against the online one
-   (:mod:`tt_viz.online`) 5, 10 and 20 frames ahead and the plain baseline (phase of the nearest
-   point of the time model's mean curve, nominal rate). Target on the regional family: online
-   10 frames ahead at least 2x better than offline and <= 5 px.
+3. With ``--online``: leave one session out, the model ``tt-viz run --horizon K`` fits (its
+   settings selected on the training sessions), the offline prediction against the online one
+   (:mod:`tt_viz.online`) 5, 10 and 20 frames ahead, the nearest-template baseline (phase of the
+   nearest point of the time model's mean curve, nominal rate, no offset) and the naive rule
+   (:func:`tt_viz.benchmark.naive_online`: the last observed pose moved along the training
+   sessions' mean trajectory from its nearest point). Targets: online 10 frames ahead at least
+   2x better than offline, <= 4 px, and no worse than the naive rule.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ from tt_viz.evaluate import session_errors
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.online import OnlinePredictor
 from tt_viz.pipeline import SessionInput, Settings, run_pipeline
+from tt_viz.selection import ModelSelection
 from tt_viz.synthetic import (
     make_deforming_demonstrations,
     make_demonstrations,
@@ -114,9 +118,16 @@ def _test_px(result, xy, angle) -> float:
 
 
 def online_rows(
-    scenes, tracks: dict, n_components: int, horizons: tuple[int, ...] = HORIZONS
+    scenes,
+    tracks: dict,
+    n_components: int,
+    horizons: tuple[int, ...] = HORIZONS,
+    *,
+    select: bool = True,
 ) -> list[dict[str, float]]:
-    """Leave one session out: per held-out session, the mean test position error (px) offline,
+    """Leave one session out, the model as ``tt-viz run --horizon K`` fits it (settings chosen
+    by the selection on the training sessions; ``select=False``: ``n_components`` in the tissue
+    frame): per held-out session, the mean test position error (px) offline,
     online (``online_<K>``), of the nearest-template baseline (``nearest_<K>``) and of the
     naive rule (``naive_<K>``, :func:`tt_viz.benchmark.naive_online`) per horizon, over the
     frames where the tool was seen (fallback frames included, as in metrics.json)."""
@@ -124,7 +135,10 @@ def online_rows(
     baseline = OnlinePredictor("nearest", offset=False, n_align=0)
     for h in range(len(scenes)):
         model = ToolTissueModel(n_components=n_components)
-        run = run_pipeline(_inputs(scenes, h, tracks), model, Settings(horizons=horizons))
+        selection = ModelSelection() if select else None
+        run = run_pipeline(
+            _inputs(scenes, h, tracks), model, Settings(horizons=horizons), selection=selection
+        )
         r = run.sessions[h]
         d = r.demonstration
         training = [s.demonstration for i, s in enumerate(run.sessions) if i != h]

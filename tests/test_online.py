@@ -85,7 +85,7 @@ def test_too_few_observations_fall_back_to_the_offline_prediction(paced):
 def test_estimated_phase_tracks_a_slowed_down_training_demonstration():
     scenes = make_regional_demonstrations(4, n_frames=80, seed=2)
     run, train = _fit(scenes, None)
-    pred = OnlinePredictor().fit(run.model, train)
+    pred = OnlinePredictor(n_align=2).fit(run.model, train)
     ref = scenes[0]
     slow = make_regional_session(ref.seed, name="slow", config=ref.config, pace=0.85 * ref.pace)
     res = run_pipeline(
@@ -135,7 +135,9 @@ def test_pipeline_reports_online_errors_per_horizon(paced):
     online = run.metrics["online"]
     assert list(online["horizons"]) == ["5", "10"]
     h = online["horizons"]["10"]
-    assert h["test"]["frames"] == 80 and h["test"]["frames_fallback"] == 14
+    # The tool is seen from frame 0: frames 0..K + min_observations - 2 have too few poses.
+    fallback = 10 + OnlinePredictor().min_observations - 1
+    assert h["test"]["frames"] == 80 and h["test"]["frames_fallback"] == fallback == 11
     ratio = run.metrics["test"]["position_px"] / h["test"]["position_px"]
     assert h["offline_over_online"]["test"] == pytest.approx(ratio)
     assert online["settings"]["method"] == "dtw"
@@ -241,8 +243,33 @@ def test_benchmark_online_rows_on_a_small_case():
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     scenes = make_regional_demonstrations(3, n_frames=50, seed=5)
-    rows = bench.online_rows(scenes, {s.name: s.tracks for s in scenes}, 4, horizons=(5,))
+    tracks = {s.name: s.tracks for s in scenes}
+    rows = bench.online_rows(scenes, tracks, 4, horizons=(5,), select=False)
     assert [r["session"] for r in rows] == [s.name for s in scenes]
     for r in rows:
-        assert set(r) == {"session", "offline", "online_5", "nearest_5"}
-        assert all(np.isfinite(r[k]) for k in ("offline", "online_5", "nearest_5"))
+        assert set(r) == {"session", "offline", "online_5", "nearest_5", "naive_5"}
+        assert all(np.isfinite(r[k]) for k in ("offline", "online_5", "nearest_5", "naive_5"))
+
+
+@pytest.mark.slow
+def test_online_predictions_read_nothing_of_the_session_after_the_frame_predicted(paced):
+    # Through the pipeline, with the frames aligned to the training sessions' shared layout:
+    # the held-out session's landmarks (tissue and tool) changed after frame f leave every
+    # online prediction up to frame f as it was (the frame at g reads frame g's regions only,
+    # the poses read frames <= g - K).
+    scenes = paced[0]
+    inputs = [session_input(s, held_out=i == 3) for i, s in enumerate(scenes)]
+    base = run_pipeline(inputs, ToolTissueModel(n_components=6), Settings(horizons=(10,)))
+    assert base.sessions[3].tissue_frames.layout.n_sessions == 3
+    f = 45
+    tracks = inputs[3].tracks
+    xy = tracks.xy.copy()
+    xy[f + 1 :] += np.random.default_rng(1).normal(0.0, 6.0, xy[f + 1 :].shape)
+    moved = replace(inputs[3], tracks=replace(tracks, xy=xy))
+    again = run_pipeline(
+        [*inputs[:3], moved], ToolTissueModel(n_components=6), Settings(horizons=(10,))
+    )
+    a, b = base.sessions[3].online[10][0], again.sessions[3].online[10][0]
+    np.testing.assert_array_equal(a.pose.xy[: f + 1], b.pose.xy[: f + 1])
+    np.testing.assert_array_equal(a.pose.angle[: f + 1], b.pose.angle[: f + 1])
+    assert np.abs(a.pose.xy[f + 11 :] - b.pose.xy[f + 11 :]).max() > 0.5

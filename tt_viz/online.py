@@ -117,6 +117,18 @@ class OnlinePredictor(BaseEstimator):
     rate_bounds : (low, high) bounds of the phase rate relative to the nominal ``dt`` per frame.
     max_rate : the fastest phase advance the warping path may take, relative to nominal.
     prior_std : standard deviation of the prior of the phase about the normalised time.
+    offset : whether the last observation's residual from the template is carried into the
+        prediction (the prediction is then the last observed pose moved by the template's
+        displacement between the two phases).
+    offset_window : frames over which the residual offset is averaged (1: the last
+        observation's).
+    n_align : rounds of phase alignment of the training demonstrations (see :meth:`fit`).
+    direction_weight : weight of the direction block in an observation's cost against the
+        template, relative to the position block (0: position alone).
+    template : ``"mean"``: with training demonstrations, the template is their mean path over
+        phase (each demonstration's local samples interpolated onto the phase grid, then
+        averaged), and a prediction's mean follows it; ``"gmr"``: the phase model's GMR mean
+        curve (also what ``"mean"`` falls back to without demonstrations).
     """
 
     _parameter_constraints: ClassVar[dict[str, list[Any]]] = {
@@ -130,6 +142,8 @@ class OnlinePredictor(BaseEstimator):
         "offset": ["boolean"],
         "offset_window": [Interval(Integral, 1, None, closed="left")],
         "n_align": [Interval(Integral, 0, None, closed="left")],
+        "template": [StrOptions({"mean", "gmr"})],
+        "direction_weight": [Interval(Real, 0.0, None, closed="left")],
     }
 
     def __init__(
@@ -137,14 +151,16 @@ class OnlinePredictor(BaseEstimator):
         method: str = "dtw",
         *,
         n_grid: int = 401,
-        min_observations: int = 5,
+        min_observations: int = 2,
         window: int = 40,
         rate_bounds: tuple[float, float] = (1.0, 1.0),
         max_rate: float = 3.0,
         prior_std: float = 0.05,
         offset: bool = True,
         offset_window: int = 1,
-        n_align: int = 2,
+        n_align: int = 0,
+        template: str = "mean",
+        direction_weight: float = 0.0,
     ) -> None:
         self.method = method
         self.n_grid = n_grid
@@ -156,6 +172,8 @@ class OnlinePredictor(BaseEstimator):
         self.offset = offset
         self.offset_window = offset_window
         self.n_align = n_align
+        self.template = template
+        self.direction_weight = direction_weight
 
     def _check_params(self) -> None:
         """scikit-learn's checks of ``_parameter_constraints``, then the rate bounds."""
@@ -180,8 +198,10 @@ class OnlinePredictor(BaseEstimator):
         phase_model_ : the model the template comes from and online predictions are made with
             (``model_`` itself without ``demos`` or with ``n_align == 0``).
         grid_ : shape (G,), the template phases in [0, 1].
-        template_ : shape (G, P, 4), GMR mean ``[x, y, cos, sin]`` per phase and task frame
-            (local coordinates of each frame).
+        template_ : shape (G, P, 4), ``[x, y, cos, sin]`` per phase and task frame (local
+            coordinates of each frame): the demonstrations' mean path with ``template="mean"``
+            and demonstrations, else the phase model's GMR mean.
+        mean_template_ : whether ``template_`` is the demonstrations' mean path.
         inv_var_ : shape (P, 4), per task frame the inverse of the mean GMR variance of its
             position block (first two) and direction block (last two), floored.
         training_phase_ : tuple of arrays of shape (T_i,), each demonstration's phase estimate
@@ -199,7 +219,32 @@ class OnlinePredictor(BaseEstimator):
                 warped = [replace(d, t=ph) for d, ph in zip(demos, phases, strict=True)]
                 self._set_template(clone(model).fit(warped))
         self.training_phase_ = phases
+        self.mean_template_ = self.template == "mean" and bool(demos)
+        if self.mean_template_:
+            self.template_ = self._mean_path(demos, phases or tuple(d.t for d in demos))
         return self
+
+    def _mean_path(self, demos: Sequence[Demonstration], phases: Sequence[Array]) -> Array:
+        """The demonstrations' mean local path ``[x, y, cos, sin]`` per grid phase and task frame,
+        shape (G, P, 4): each one's seen samples interpolated onto the grid by its phase (held
+        at its ends), averaged over the demonstrations."""
+        paths = []
+        for d, phase in zip(demos, phases, strict=True):
+            Z = self.model_.local_samples(d)
+            ok = d.tool_visible & np.isfinite(Z).all(axis=(1, 2))
+            if ok.sum() < 2:
+                continue
+            x = np.maximum.accumulate(np.asarray(phase, dtype=np.float64)[ok])
+            x, first = np.unique(x, return_index=True)  # interpolation needs rising phases
+            z = Z[ok][first][..., 1:]  # (n, P, 4)
+            flat = z.reshape(z.shape[0], -1)
+            path = np.column_stack(
+                [np.interp(self.grid_, x, flat[:, c]) for c in range(flat.shape[1])]
+            )
+            paths.append(path.reshape(self.grid_.size, *z.shape[1:]))
+        if not paths:
+            return self.template_
+        return np.mean(paths, axis=0)
 
     def _set_template(self, model: ToolTissueModel) -> None:
         tp = model.tpgmm_
@@ -247,7 +292,8 @@ class OnlinePredictor(BaseEstimator):
     def _costs(self, Z: Array) -> Array:
         """Cost (n, G) of each observation's local samples (n, P, 5) at each template phase."""
         diff = Z[:, None, :, 1:] - self.template_[None]  # (n, G, P, 4)
-        return 0.5 * np.einsum("ngpd,pd->ng", diff**2, self.inv_var_)
+        w = self.inv_var_ * np.array([1.0, 1.0, self.direction_weight, self.direction_weight])
+        return 0.5 * np.einsum("ngpd,pd->ng", diff**2, w)
 
     def observed_phase(self, demo: Demonstration) -> tuple[NDArray[np.intp], Array]:
         """The phase estimate after each observation, from the observations up to it only.
@@ -386,6 +432,20 @@ class OnlinePredictor(BaseEstimator):
                 frame_xy_covariance=np.where(
                     fb[None, :, None, None], off.frame_xy_covariance, pose.frame_xy_covariance
                 ),
+            )
+        if self.mean_template_:
+            # The mean follows the mean path in the first task frame (the GMR's covariance stays).
+            g = np.clip(np.rint(plan["phase"] * (self.n_grid - 1)).astype(np.intp), 0, None)
+            local = self.template_[np.minimum(g, self.n_grid - 1), 0]  # (T, 4)
+            A, b = task_parameters(demo, self.model_.task_frames_, scale=self.model_.scale)
+            xy = np.einsum("tij,tj->ti", A[:, 0, 1:3, 1:3], local[:, :2]) + b[:, 0, 1:3]
+            d = np.einsum("tij,tj->ti", A[:, 0, 3:5, 3:5], local[:, 2:4])
+            keep = ~fb
+            pose = replace(
+                pose,
+                xy=np.where(keep[:, None], xy, pose.xy),
+                angle=np.where(keep, np.arctan2(d[:, 1], d[:, 0]), pose.angle),
+                frame_xy=pose.frame_xy + np.where(keep[:, None], xy - pose.xy, 0.0)[None],
             )
         if self.offset:
             A, _ = task_parameters(demo, self.model_.task_frames_, scale=self.model_.scale)
