@@ -9,27 +9,29 @@ deliberately without reading ``tt_viz.synthetic``, so that it does not share its
 
 - **Tissue coordinates** ``u`` (px, origin at the image centre at rest). The tissue is a
   procedural texture (multi-scale smoothed noise, blobs, vessel-like lines, colour) larger than
-  any view of it. Frame ``k`` shows the tissue through the forward map
-  ``x = S_k(u + B_k(u))``: ``B_k`` a sum of Gaussian-RBF displacement bumps in tissue
-  coordinates (a few px to ~10 px, radius 40-100 px; amplitudes and centres a per-session draw
-  plus a smooth random motion plus per-frame jitter; present at frame 0 too; gradient below
-  0.5, so the map is invertible), ``S_k(v) = s_k R(theta_k) v + c_k`` a similarity (rotation
-  within +-15 deg, scale 0.9-1.1, translation drifting by tens of px; smooth in time).
-  Frames are rendered by backward mapping: ``v = S_k^-1(x)``, then ``u = v - B_k(u)`` by
-  fixed-point iterations (on a 4 px grid, interpolated bilinearly), sampled with
+  any view of it. Frame ``k`` shows the tissue through the forward map ``x = S_k(u + B_k(u))``:
+  ``B_k`` a sum of 8 Gaussian-RBF displacement bumps in tissue coordinates (radius 40-100 px,
+  a few px to ~10 px: a small static part per session, a pulsation in whole cycles over the
+  session, per-frame jitter; centres drifting and jittering; present at frame 0 too; gradient
+  below 0.5, so the map is invertible), ``S_k(v) = s_k R(theta_k) v + c_k`` a similarity
+  (rotation within +-15 deg, scale 0.9-1.1, translation drifting by tens of px; smooth in
+  time). Frames are rendered by backward mapping: ``v = S_k^-1(x)``, then ``u = v - B_k(u)``
+  by fixed-point iterations (on a 4 px grid, interpolated bilinearly), sampled with
   ``cv2.remap``; mild sensor noise and brightness flicker on top.
 - **Landmarks**: 4 expert regions of 6 tissue points each, region centres at the corners of a
-  ~220 x 130 px quadrilateral (tilted, jittered per session): only moderately anisotropic, so
-  the per-frame PCA of the region means turns with the bumps by a few degrees. Their image
-  positions are the forward map of their tissue coordinates (exact).
+  ~220 x 130 px quadrilateral (tilted, jittered per session), each region's points centred on
+  its centre: only moderately anisotropic, so the per-frame PCA of the region means turns with
+  the bumps by a few degrees (more in a single frame than on a session's average, since the
+  bumps pulsate). Their image positions are the forward map of their tissue coordinates.
 - **Tool**: defined in tissue coordinates, without the bumps: a tip stroke (a cubic spline of
-  the phase, perturbed per session) and a shaft angle relative to the tissue; its image pose is
-  ``S_k`` applied to it (tip through ``S_k``, angle + ``theta_k``). The session's phase is
-  ``t (1 + d)`` for normalised time ``t``, ``d`` uniform in +-6 % (the task is defined on phase
-  [0, 1.06]). Rendered as an opaque metallic shaft (40 px wide) entering from the image border
-  with a tapered jaw at the tip; ``masks/`` hold 255 on it. Tool landmarks: ``tool_tip`` and
-  ``tool_shaft_0`` / ``tool_shaft_1`` on the shaft axis, 60 and 120 px behind the tip. Tissue
-  points the tool covers (within 2 px) are not visible; their xy is still the true position.
+  the phase, plus a slow per-session deviation of ~5 px) and a shaft angle relative to the
+  tissue (a spline, plus ~2 deg); its image pose is ``S_k`` applied to it (tip through
+  ``S_k``, angle + ``theta_k``). The session's phase is ``t (1 + d)`` for normalised time
+  ``t``, ``d`` uniform in +-6 % (the task is defined on phase [0, 1.06]). Rendered as an
+  opaque metallic shaft (40 px wide) entering from the image border with a tapered jaw at the
+  tip; ``masks/`` hold 255 on it. Tool landmarks: ``tool_tip`` and ``tool_shaft_0`` /
+  ``tool_shaft_1`` on the shaft axis, 60 and 120 px behind the tip. Tissue points the tool
+  covers (within 2 px) are not visible; their xy is still the true position.
 
 A session folder holds ``images/000000.png``..., ``masks/000000.png``..., ``landmarks.json``
 (frame 0), ``tracks.npz`` (ground truth: xy, visible, ids in landmarks.json order) and
@@ -81,7 +83,7 @@ LAYOUT = np.array([[-112.0, -60.0], [-102.0, 68.0], [106.0, -70.0], [118.0, 62.0
 LAYOUT_TILT_DEG = 8.0
 LAYOUT_SHIFT = np.array([-5.0, 10.0])
 LAYOUT_JITTER = 1.5  # px per corner and session
-TIP_JITTER, ANGLE_JITTER_DEG = 5.0, 2.0  # per-session perturbation of the task's controls
+TIP_JITTER, ANGLE_JITTER_DEG = 5.0, 2.0  # per-session deviation from the task (std)
 
 
 def rotation(theta: Array | float) -> Array:
@@ -376,13 +378,17 @@ def make_scene(seed: int, index: int, n_frames: int = N_FRAMES, name: str | None
         tissue_xy += list(np.array(pts) - np.mean(pts, axis=0) + c)
         clusters += [f"region_{r}"] * POINTS_PER_REGION
 
-    # Tool: the task on phase, perturbed per session; the pace.
+    # Tool: the task on phase; the pace.
     pace = float(rng.uniform(-MAX_PACE, MAX_PACE))
     phase = t * (1.0 + pace)
-    tip_ctrl = TASK_TIP + rng.normal(0, TIP_JITTER, TASK_TIP.shape)
-    ang_ctrl = (TASK_ANGLE_DEG + rng.normal(0, ANGLE_JITTER_DEG, TASK_ANGLE_DEG.shape)) * deg
-    tip = CubicSpline(TASK_PHASE, tip_ctrl, axis=0)(phase)
-    ang = CubicSpline(TASK_PHASE, ang_ctrl)(phase)
+    # The session's own way of doing it: a slow deviation from the task (as a function of the
+    # phase, half a cycle to 1.5 cycles over the task), so that the motion's local shape is
+    # the task's and sessions differ mostly by where they run.
+    span = phase / (1.0 + MAX_PACE)
+    tip = CubicSpline(TASK_PHASE, TASK_TIP, axis=0)(phase)
+    tip += TIP_JITTER * smooth(rng, span, (2,), modes=3)
+    ang = CubicSpline(TASK_PHASE, TASK_ANGLE_DEG * deg)(phase)
+    ang += ANGLE_JITTER_DEG * deg * smooth(rng, span, modes=3)
 
     flicker = 1.0 + 0.03 * smooth(rng, t) + rng.normal(0, 0.008, n_frames)
     return Scene(
