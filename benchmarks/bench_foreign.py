@@ -297,7 +297,7 @@ def offsets_line(label: str, offs: list[float]) -> str:
     deg = np.degrees(offs)
     centred = np.degrees(wrap(np.asarray(offs) - circ_mean(offs)))
     return (
-        f"  {label:38s}"
+        f"  {label:42s}"
         + "".join(f"{x:8.2f}" for x in deg)
         + f"   spread {np.ptp(centred):5.2f}°  std {centred.std():5.2f}°"
     )
@@ -313,11 +313,11 @@ def fmt(p: float, a: float) -> str:
 def table(title: str, names: list[str], rows: list[tuple[str, list, tuple | None]]) -> None:
     """rows: (label, per-session (px, deg), (train px, train deg) or None)."""
     print(f"\n{title}")
-    print(f"  {'':38s}" + "".join(f"{n:>15s}" for n in names) + f"{'mean':>15s}   test/train")
+    print(f"  {'':42s}" + "".join(f"{n:>15s}" for n in names) + f"{'mean':>15s}   test/train")
     for label, per, train in rows:
         mp, ma = np.mean([p for p, _ in per]), np.mean([a for _, a in per])
         ratio = f"{mp / train[0]:8.2f}" if train else ""
-        print(f"  {label:38s}" + "".join(f"{fmt(*x):>15s}" for x in per) + f"{fmt(mp, ma):>15s}"
+        print(f"  {label:42s}" + "".join(f"{fmt(*x):>15s}" for x in per) + f"{fmt(mp, ma):>15s}"
               + ratio)  # fmt: skip
 
 
@@ -358,6 +358,14 @@ def run(folders: list[Path], runs: Path, quick: bool) -> None:
             ],
             "--no-select": ["--use-tracks", "--no-select"],
         }  # fmt: skip
+    last = [time.perf_counter()]
+
+    def lap() -> str:
+        """Seconds since the last lap, as "(N s)"."""
+        now = time.perf_counter()
+        took, last[0] = now - last[0], now
+        return f"({took:.0f} s)"
+
     cli: dict[str, list[dict]] = {v: [] for v in variants}
     own: list[dict] = []
     for h in range(n):
@@ -378,8 +386,8 @@ def run(folders: list[Path], runs: Path, quick: bool) -> None:
     rows = [(v, per(ms), train_mean(ms)) for v, ms in cli.items()]
     plain_train = tuple(np.mean([p["train"] for p in plain], 0))
     rows.append(("plain (sklearn GMM 8 + GMR, PCA)", [p["test"] for p in plain], plain_train))
-    table("Leave one session out, ground-truth tracks: test px / deg per held-out session",
-          names, rows)  # fmt: skip
+    table("Leave one session out, ground-truth tracks: test px / deg per held-out session "
+          f"{lap()} (with the own-tracking runs)", names, rows)  # fmt: skip
     print(f"  (tt-viz default ran with --horizon {HORIZON}: the online table's run; the offline "
           "figures are its own)")  # fmt: skip
     table("Leave one session out, tt-viz's own tracking (no --use-tracks)", names,
@@ -394,7 +402,7 @@ def run(folders: list[Path], runs: Path, quick: bool) -> None:
     plain_p = [p["test"] for p in plain_paper_runs]
     plain_p_train = tuple(np.mean([p["train"] for p in plain_paper_runs], 0))
     table(f"Paper's protocol: each session alone, last {PAPER_TEST_FRAMES} frames held out "
-          "(ground-truth tracks)", names,
+          f"(ground-truth tracks) {lap()}", names,
           [("tt-viz default", per(paper), train_mean(paper)),
            ("plain (sklearn GMM 8 + GMR, PCA)", plain_p, plain_p_train)])  # fmt: skip
 
@@ -407,12 +415,12 @@ def run(folders: list[Path], runs: Path, quick: bool) -> None:
     for label, vals in (("tt-viz offline (same run)", off), (f"tt-viz --horizon {HORIZON}", on),
                         ("naive rule (nearest mean point)", naive)):  # fmt: skip
         print(
-            f"  {label:38s}" + "".join(f"{x:8.2f}" for x in vals) + f"   mean {np.mean(vals):.2f}"
+            f"  {label:42s}" + "".join(f"{x:8.2f}" for x in vals) + f"   mean {np.mean(vals):.2f}"
         )
     print(f"  offline / online: {np.mean(off) / np.mean(on):.2f}x")
 
     print("\nTissue frame orientation: per-session mean (frame angle - true tissue rotation), deg")
-    print(f"  {'':38s}" + "".join(f"{x:>8s}" for x in names))
+    print(f"  {'':42s}" + "".join(f"{x:>8s}" for x in names))
     pca_offs = [circ_mean(wrap(pca_frame(d)[1] - d.rotation)) for d in data]
     ttv_offs = [
         circ_mean(wrap(tt_viz_frame_angles(folders, h) - data[h].rotation)) for h in range(n)
@@ -426,6 +434,7 @@ def run(folders: list[Path], runs: Path, quick: bool) -> None:
     print(offsets_line("per-frame PCA of the region means", pca_offs))
     print(offsets_line("tt-viz's frame (ground-truth tracks)", ttv_offs))
     print(offsets_line("tt-viz's frame (its own tracks)", own_offs))
+    print(f"  {lap()}")
 
     d_pos, d_ang = np.mean(per(cli["tt-viz default"]), 0)
     p_pos, p_ang = np.mean([p["test"] for p in plain], 0)
