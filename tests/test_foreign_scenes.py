@@ -121,8 +121,10 @@ def test_rendering_is_deterministic_and_noisy(scene):
     clean, _ = scene.render(5, noise=False)
     d = a.astype(float) - clean
     assert 1.0 < d.std() < 8.0  # sensor noise and flicker, mild
-    other = fs.make_scene(3, 2, SHORT)
-    assert not np.array_equal(other.render(5)[0], a)
+    other = fs.make_scene(3, 2, SHORT)  # another session: another draw of everything
+    assert not np.allclose(other.rotation, scene.rotation)
+    assert not np.allclose(other.bump_amplitudes, scene.bump_amplitudes)
+    assert not np.allclose(other.tissue_xy, scene.tissue_xy)
 
 
 def test_paces_within_six_percent():
