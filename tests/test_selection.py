@@ -570,3 +570,21 @@ def test_the_plain_reference_is_a_candidate_and_final_where_chosen():
     assert scores[sel.result_.best].heldout_deg < 0.3 * min(
         s.heldout_deg for s in tissue.result_.scores if s.stage == 1
     )
+
+
+def test_the_extrapolation_stage_runs_only_when_rules_are_given():
+    # One session (forward-chaining folds): by default the velocity rule is kept without a
+    # stage of its own; given several rules, they are compared for the chosen candidate.
+    rng = np.random.default_rng(4)
+    demo = _mixture_demo(rng, "one", n_per=40)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        default = ModelSelection(n_components=(3,), reg_covar=(1e-3,)).fit([demo])
+        rules = ModelSelection(
+            n_components=(3,), reg_covar=(1e-3,), extrapolation=("velocity", "gmr")
+        ).fit([demo])
+    assert default.result_.scheme == "forward-chaining"
+    assert 3 not in {s.stage for s in default.result_.scores}
+    assert default.best_params_["extrapolation"] == "velocity"
+    third = [s.candidate.extrapolation for s in rules.result_.scores if s.stage == 3]
+    assert third == ["velocity", "gmr"]

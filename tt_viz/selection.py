@@ -1,8 +1,8 @@
-"""Model selection a user does not have to think about: components, regularisation, task frames
-and, for a single session, the extrapolation rule.
+"""Model selection a user does not have to think about: components, regularisation and task
+frames, with the plain reference among the candidates.
 
 Every candidate (number of components K, relative covariance regularisation, a set of task
-frames with or without the tissue's scale, an extrapolation rule) is scored on the *training*
+frames with or without the tissue's scale; the plain reference's settings) is scored on the *training*
 demonstrations only, by what the user looks at: the error of the model's prediction (GMR of the
 tool pose on time, fused over the task frames) on held-out frames.
 
@@ -23,9 +23,10 @@ tool pose on time, fused over the task frames) on held-out frames.
 Candidates within ``tie_tolerance`` of the best score count as ties: the preferred configuration
 (:data:`PREFERRED`: the scaled tissue frame, K = 8, regularisation 1e-3, velocity extrapolation)
 wins among them where it is one, else the fewest parameters. The grid is walked in stages: (1) the
-frame sets at the preferred K and regularisation; (2) K in 4..12 x regularisation for the chosen
-frame set; (3) with forward-chaining folds only, the extrapolation rules for the chosen
-candidate (velocity preferred on ties); (4) where more than one is given, the EM
+frame sets at the preferred K and regularisation, and the plain reference (:data:`PLAIN`, final
+where chosen); (2) K in 4..12 x regularisation for the chosen frame set; (3) where more than one
+is given (none by default), with forward-chaining folds only, the extrapolation rules for the
+chosen candidate (velocity preferred on ties); (4) where more than one is given, the EM
 initialisations for it (its own preferred on ties). The folds are :mod:`tt_viz.folds`'. The
 chosen model is then averaged with the other frame sets that stage 1 scored within
 ``average`` of its best (Occam's window, :data:`AVERAGE_WINDOW`; ``average=None``: not).
@@ -246,11 +247,13 @@ class ModelSelection(BaseEstimator):
         tolerance alone.
     preferred : Candidate or None, default=PREFERRED
         The candidate preferred on ties (where it is in the grid).
-    extrapolation : sequence of str, default=("velocity", "last", "clamp", "gmr")
+    extrapolation : sequence of str, default=("velocity",)
         Extrapolation rules compared, with forward-chaining folds only (there the scored times
         lie beyond the fitted ones, as the test's do), for the candidate stages 1-2 chose; its
         own rule (``model_params``' or ``"velocity"``) wins ties. Not compared where
-        ``model_params`` fixes the rule.
+        ``model_params`` fixes the rule. One rule (the default): no such stage — on the foreign
+        family's single sessions, the rule the folds chose (``clamp`` in two of five) did worse
+        on the held-out end than the velocity rule alone (``docs/benchmarks.md``).
     model_params : dict or None
         Other :class:`ToolTissueModel` settings (init, extrapolation, ...), shared by all.
     fixed_scale : bool or None, default=None
@@ -289,7 +292,7 @@ class ModelSelection(BaseEstimator):
         tie_tolerance: float = 0.15,
         tie_se: float | None = None,
         preferred: Candidate | None = PREFERRED,
-        extrapolation: Sequence[str] = ("velocity", "last", "clamp", "gmr"),
+        extrapolation: Sequence[str] = ("velocity",),
         model_params: dict[str, object] | None = None,
         fixed_scale: bool | None = None,
         init: Sequence[str] = ("quantile",),
