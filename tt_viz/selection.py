@@ -2,9 +2,9 @@
 frames, with the plain reference among the candidates.
 
 Every candidate (number of components K, relative covariance regularisation, a set of task
-frames with or without the tissue's scale; the plain reference's settings) is scored on the *training*
-demonstrations only, by what the user looks at: the error of the model's prediction (GMR of the
-tool pose on time, fused over the task frames) on held-out frames.
+frames with or without the tissue's scale; the plain reference's settings) is scored on the
+*training* demonstrations only, by what the user looks at: the error of the model's prediction
+(GMR of the tool pose on time, fused over the task frames) on held-out frames.
 
 - **Score** (:data:`CRITERION`, lower is better): the mean held-out position error in pixels over
   the best candidate's of the same stage, plus the mean held-out angle error in degrees over the
