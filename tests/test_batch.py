@@ -206,6 +206,27 @@ def test_a_bad_session_is_reported_and_the_others_finish(sessions, cluster, tmp_
     assert "Traceback" not in res.output
 
 
+def test_a_session_without_landmarks_fails_and_a_folder_of_neither_is_ignored(
+    sessions, cluster, tmp_path
+):
+    """A sub-folder with frames but no landmarks.json is that session's one-line error (the
+    others finish, exit 1), not a batch of one session fewer; a folder with neither frames, a
+    video nor landmarks.json is listed as ignored."""
+    root = shutil.copytree(sessions, tmp_path / "sessions")
+    names = sorted(p.name for p in root.iterdir())
+    (root / names[1] / "landmarks.json").unlink()
+    (root / "zz_notes").mkdir()  # last in name order: _batch holds out the fourth folder
+    out = tmp_path / "batch"
+    res = _batch(root, cluster, out)
+    assert res.exit_code == 1, res.output
+    missing = root / names[1] / "landmarks.json"
+    assert f"{names[1]:<12}  train  failed   Error: {missing}: file not found" in res.output
+    assert f"ignored (no images/, video or landmarks.json): {root / 'zz_notes'}" in res.output
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["batch"]["failed"] == [names[1]]
+    assert list(m["sessions"]) == [names[0], names[2], names[3]]
+
+
 def test_a_worker_killed_mid_run(sessions, cluster, run_out, tmp_path):
     """A worker process killed (SIGKILL, by its PID) while it records: its task runs again on
     another worker, and every output is there, whole and the same as ``tt-viz run``'s."""

@@ -12,6 +12,7 @@ from click.testing import CliRunner
 from tt_viz.batch import SessionSpec, read_manifest, resolve_sources
 from tt_viz.batch import keys as K
 from tt_viz.batch.outputs import commit_session, is_complete, sessions_table
+from tt_viz.batch.sources import scan_sources
 from tt_viz.cli import main
 from tt_viz.io.errors import InputError
 from tt_viz.io.session import load_session
@@ -99,6 +100,30 @@ def test_bad_sources(root, tmp_path):
         resolve_sources([root, tmp_path / "other" / name])
     with pytest.raises(InputError, match="--test names no session"):
         resolve_sources([root], [tmp_path / "unknown"])
+
+
+def test_a_session_folder_without_landmarks_is_a_session_that_fails(root, tmp_path):
+    """A sub-folder with frames (or a video) but no landmarks.json is a session of the batch,
+    whose preparation fails with one line naming the file (not passed over in silence); one
+    with neither is listed as ignored."""
+    from tt_viz.batch import BatchOptions
+    from tt_viz.batch.tasks import Failure, key_task
+
+    names = sorted(p.name for p in root.iterdir())
+    (root / names[1] / "landmarks.json").unlink()
+    (root / "notes").mkdir()
+    (root / "notes" / "todo.txt").write_text("annotate the second session")
+    (root / "clip").mkdir()
+    (root / "clip" / "case.mp4").write_bytes(b"")  # a video, no landmarks.json
+    found = scan_sources([root])
+    assert [s.name for s in found.specs] == ["clip", *names]
+    assert found.ignored == [root / "notes"]
+    failed = key_task(found.specs[2], BatchOptions())
+    assert failed == Failure(names[1], f"{root / names[1] / 'landmarks.json'}: file not found")
+    # one such folder given as the SOURCE itself, or as --test: a session too
+    assert [s.name for s in resolve_sources([root / names[1]])] == [names[1]]
+    one = resolve_sources([root / names[0]], [root / names[1]])
+    assert [(s.name, s.held_out) for s in one] == [(names[0], False), (names[1], True)]
 
 
 def test_input_key_follows_the_bytes_of_every_file(root):

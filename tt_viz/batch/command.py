@@ -4,11 +4,11 @@ the exit code (0 all done, 1 any session failed)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from tt_viz.batch.cluster import BatchError, BatchResult, run_batch
-from tt_viz.batch.sources import BatchOptions, resolve_sources
+from tt_viz.batch.sources import BatchOptions, scan_sources
 from tt_viz.io.errors import InputError
 
 __all__ = ["BatchError", "batch_command", "report_lines"]
@@ -51,7 +51,8 @@ def batch_command(
     from tt_viz.runner import averaging
 
     averaging(opts.average, opts.no_average, opts.select)  # InputError before any work
-    specs = resolve_sources(sources, tests)
+    found = scan_sources(sources, tests)
+    specs = found.specs
     if opts.test_frames is None and not any(s.held_out for s in specs):
         raise InputError(
             "nothing to test: give --test SESSION, --test-frames N or a manifest split 'test'"
@@ -73,13 +74,14 @@ def batch_command(
             raise
         echo(f"Error: {err}")
         return 1
-    for line in report_lines(result, out):
+    for line in report_lines(result, out, found.ignored):
         report(line)
     return 1 if result.failed else 0
 
 
-def report_lines(result: BatchResult, out: Path) -> list[str]:
-    """The batch's summary for the terminal: one line per session, the tasks run, the files."""
+def report_lines(result: BatchResult, out: Path, ignored: Sequence[Path] = ()) -> list[str]:
+    """The batch's summary for the terminal: one line per session, the folders passed over
+    (``ignored``: no frames, video or ``landmarks.json``), the tasks run, the files."""
     lines = [
         "",
         "tt-viz batch: done" if not result.failed else "tt-viz batch: some sessions failed",
@@ -94,6 +96,11 @@ def report_lines(result: BatchResult, out: Path) -> list[str]:
             deg = s.get("test_angle_deg") if s["split"] == "test" else s.get("train_angle_deg")
             detail = "" if px is None else f"{s['split']} {px:.2f} px / {deg:.2f} deg"
         lines.append(f"  {name:<{width}}  {s['split']:<5}  {s['status']:<7}  {detail}".rstrip())
+    if ignored:
+        lines += [
+            "",
+            f"  ignored (no images/, video or landmarks.json): {', '.join(map(str, ignored))}",
+        ]
     m = result.metrics or {}
     test = m.get("test") if isinstance(m.get("test"), dict) else None
     if test and test.get("position_px") is not None:

@@ -96,6 +96,29 @@ def is_session_folder(path: Path) -> bool:
     return (path / "landmarks.json").is_file()
 
 
+def looks_like_session(path: Path) -> bool:
+    """A folder with ``landmarks.json``, ``images/`` or a video file: a session, maybe a bad one
+    (one without ``landmarks.json`` is that session's error, not a folder to pass over)."""
+    from tt_viz.io.session import VIDEO_SUFFIXES
+
+    if is_session_folder(path) or (path / "images").is_dir():
+        return True
+    try:
+        return any(p.suffix.lower() in VIDEO_SUFFIXES and p.is_file() for p in path.iterdir())
+    except OSError:
+        return False
+
+
+@dataclass(frozen=True)
+class Sources:
+    """What the SOURCE arguments hold: the sessions (see :func:`resolve_sources`), and the
+    sub-folders of a folder of sessions that are no session (no frames, video or
+    ``landmarks.json``), passed over."""
+
+    specs: list[SessionSpec]
+    ignored: list[Path]
+
+
 def read_manifest(path: Path) -> list[SessionSpec]:
     """The sessions a CSV or JSON manifest lists (see :data:`MANIFEST_FIELDS`).
 
@@ -149,12 +172,20 @@ def read_manifest(path: Path) -> list[SessionSpec]:
 
 
 def resolve_sources(sources: list[Path], tests: list[Path] = ()) -> list[SessionSpec]:
-    """The batch's sessions: training sessions in the order given, then the held-out ones.
+    """The batch's sessions (:func:`scan_sources`' ``specs``)."""
+    return scan_sources(sources, tests).specs
 
-    A SOURCE is a session folder (it has ``landmarks.json``), a folder of session folders (each
-    sub-folder with ``landmarks.json``, in name order) or a manifest (``.csv`` / ``.json``). A
-    ``--test`` value names a session of the sources (by folder name or path) or is a session
-    folder of its own; either way it is held out.
+
+def scan_sources(sources: list[Path], tests: list[Path] = ()) -> Sources:
+    """The batch's sessions: training sessions in the order given, then the held-out ones;
+    and the sub-folders passed over.
+
+    A SOURCE is a session folder (it has ``landmarks.json``, ``images/`` or a video), a folder
+    of session folders (each sub-folder with ``landmarks.json``, ``images/`` or a video, in name
+    order; the others are ``ignored``) or a manifest (``.csv`` / ``.json``). A session folder
+    without ``landmarks.json`` is a session all the same, whose preparation fails with that
+    one-line error. A ``--test`` value names a session of the sources (by folder name or path)
+    or is a session folder of its own; either way it is held out.
 
     Raises
     ------
@@ -163,16 +194,24 @@ def resolve_sources(sources: list[Path], tests: list[Path] = ()) -> list[Session
         or two sessions of one name.
     """
     specs: list[SessionSpec] = []
+    ignored: list[Path] = []
     for src in sources:
         if src.is_file() and src.suffix.lower() in (".csv", ".json"):
             specs += read_manifest(src)
         elif src.is_dir() and is_session_folder(src):
             specs.append(SessionSpec(src.resolve().name, src))
         elif src.is_dir():
-            found = sorted(p for p in src.iterdir() if p.is_dir() and is_session_folder(p))
+            folders = sorted(p for p in src.iterdir() if p.is_dir())
+            found = [p for p in folders if looks_like_session(p)]
+            if not found and looks_like_session(src):  # a session folder without landmarks
+                specs.append(SessionSpec(src.resolve().name, src))
+                continue
             if not found:
-                raise InputError(f"{src}: no session folders (with landmarks.json) in it")
+                raise InputError(
+                    f"{src}: no session folders (with images/, a video or landmarks.json) in it"
+                )
             specs += [SessionSpec(p.resolve().name, p) for p in found]
+            ignored += [p for p in folders if p not in found and not p.name.startswith(".")]
         else:
             raise InputError(f"{src}: not a session folder, a folder of sessions or a manifest")
     for t in tests:
@@ -183,7 +222,7 @@ def resolve_sources(sources: list[Path], tests: list[Path] = ()) -> list[Session
         ]
         if hit:
             specs = [replace(s, held_out=True) if i in hit else s for i, s in enumerate(specs)]
-        elif t.is_dir() and is_session_folder(t):
+        elif t.is_dir() and looks_like_session(t):
             specs.append(SessionSpec(t.resolve().name, t, True))
         else:
             raise InputError(
@@ -193,4 +232,5 @@ def resolve_sources(sources: list[Path], tests: list[Path] = ()) -> list[Session
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
         raise InputError(f"two sessions of one name: {', '.join(twice)} (names must be distinct)")
-    return [s for s in specs if not s.held_out] + [s for s in specs if s.held_out]
+    ordered = [s for s in specs if not s.held_out] + [s for s in specs if s.held_out]
+    return Sources(ordered, ignored)
