@@ -258,12 +258,48 @@ def test_import_errors_name_the_file(tmp_path, truth):
         with pytest.raises(InputError, match=match):
             import_tracks(path, fmt, ann)
     (tmp_path / "junk.npz").write_text("not a zip")
-    with pytest.raises(InputError, match=r"junk\.npz: not a readable"):
+    with pytest.raises(InputError, match=r"junk\.npz: not locotrack output tt-viz can read"):
         import_tracks(tmp_path / "junk.npz", "locotrack", ann)
     with pytest.raises(InputError, match="session has 99"):
         import_tracks(_save(tmp_path, "g.npz", **good), "locotrack", ann, n_frames=99)
     with pytest.raises(InputError, match="no 'queries'"):
         import_tracks(_save(tmp_path, "h.npz", **good), "locotrack", ann, match="queries")
+
+
+def test_a_file_of_python_objects_says_what_tt_viz_reads(tmp_path, truth):
+    """An object-array .npz (or .npy, or a file that is no archive): one line naming the file
+    and the array, and what tt-viz reads instead; not numpy's advice to load it unsafely."""
+    tracks, visible = truth
+    ann = _annotation(tracks[0])
+    good = dict(tracks=tracks.transpose(1, 0, 2), occlusion=_logits(visible).T)
+    ragged = np.empty(2, dtype=object)
+    ragged[:] = [[1.0, 2.0], "x"]
+    cases = [
+        (_save(tmp_path, "obj.npz", tracks=ragged), "locotrack", "its array 'tracks' holds Python "
+         "objects, not numbers", "tracks (N, T, 2) and occlusion (N, T)"),
+        (_save(tmp_path, "q.npz", **good, queries=ragged), "tapir", "its array 'queries' holds",
+         "tracks (N, T, 2) and occlusion (N, T)"),
+        (_save(tmp_path, "ids.npz", **good, ids=np.array(["a", "b"], dtype=object)), "cotracker",
+         "its array 'ids' holds Python objects, not strings", "tracks (T, N, 2); optional "
+         "visibility (T, N)"),
+    ]  # fmt: skip
+    npy = tmp_path / "obj.npy"
+    np.save(npy, ragged, allow_pickle=True)
+    cases.append((npy, "locotrack", "it holds Python objects", "or an .npy of the tracks alone"))
+    junk = tmp_path / "junk.npz"
+    junk.write_text("not a zip")
+    cases.append((junk, "locotrack", "neither a zip archive of arrays nor an .npy array", ".npz"))
+    for path, fmt, problem, accepted in cases:
+        with pytest.raises(InputError) as err:
+            import_tracks(path, fmt, ann)
+        message = str(err.value)
+        assert message.startswith(f"{path}: not {fmt} output tt-viz can read ("), message
+        assert problem in message and accepted in message, message
+        assert "allow_pickle" not in message and "pickle" not in message, message
+    d = _session_dir(tmp_path, _session()[0])
+    res = _invoke(tmp_path / "obj.npz", "--format", "locotrack", "--session", d)
+    _one_line_error(res, "obj.npz: not locotrack output", "Python objects", "it reads an .npz")
+    assert "allow_pickle" not in res.output
 
 
 def test_every_matching_checks_the_annotated_positions(tmp_path, truth):

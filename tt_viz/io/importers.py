@@ -299,7 +299,24 @@ def _get(data: dict[str, NDArray], role: str) -> NDArray | None:
     return None
 
 
-def _read(path: Path) -> dict[str, NDArray]:
+ACCEPTED = {
+    "locotrack": "tracks (N, T, 2) and occlusion (N, T); optional expected_dist (N, T), "
+    "queries (N, 3)",
+    "cotracker": "tracks (T, N, 2); optional visibility (T, N), queries (N, 3)",
+}
+"""An imported file's arrays per format (tapir as locotrack), for the errors."""
+
+
+def _refused(source: str, format: str, problem: str) -> InputError:
+    """A file :func:`import_tracks` cannot read: the problem, then what it reads instead."""
+    arrays = ACCEPTED["cotracker" if format == "cotracker" else "locotrack"]
+    return InputError(
+        f"{source}: not {format} output tt-viz can read ({problem}); it reads an .npz of "
+        f"numeric arrays ({arrays}; ids (N,) as strings) or an .npy of the tracks alone"
+    )
+
+
+def _read(path: Path, format: str = "locotrack") -> dict[str, NDArray]:
     source = str(path)
     if not path.is_file():
         raise InputError(f"{source}: file not found")
@@ -309,11 +326,29 @@ def _read(path: Path) -> dict[str, NDArray]:
         with np.load(path, allow_pickle=False) as data:
             if not hasattr(data, "files"):
                 return {"tracks": np.asarray(data)}
-            return {k: np.asarray(data[k]) for k in data.files}
+            out = {}
+            for k in data.files:
+                try:
+                    out[k] = np.asarray(data[k])
+                except ValueError as err:
+                    if "Object arrays" not in str(err):
+                        raise
+                    kind = "strings" if k == "ids" else "numbers"
+                    raise _refused(
+                        source, format, f"its array {k!r} holds Python objects, not {kind}"
+                    ) from None
+            return out
     except InputError:
         raise
     except (ValueError, OSError, EOFError) as err:
-        raise InputError(f"{source}: not a readable .npz/.npy file ({err})") from None
+        message = str(err)
+        if "Object arrays" in message:
+            problem = "it holds Python objects, not numbers"
+        elif "allow_pickle" in message or "pickled" in message:
+            problem = "neither a zip archive of arrays nor an .npy array"
+        else:
+            problem = f"not a readable .npz/.npy file: {message}"
+        raise _refused(source, format, problem) from None
 
 
 def import_tracks(
@@ -373,7 +408,7 @@ def import_tracks(
         ).tracks
     if match not in MATCH:
         raise InputError(f"{source}: unknown match {match!r}; expected one of {list(MATCH)}")
-    data = _read(path)
+    data = _read(path, format)
     tr = _get(data, "tracks")
     if tr is None:
         raise InputError(
