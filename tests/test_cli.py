@@ -209,11 +209,16 @@ def test_demo_runs_end_to_end(tmp_path):
             str(out),
             "--save",
             str(save),
+            "--seed",
+            "7",
         ]
     )
     assert res.exit_code == 0, res.output
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["test"]["frames"] == 30 and metrics["train"]["frames"] == 60
+    # what the run was made from, for compare to tell runs of other inputs apart
+    assert metrics["settings"]["seed"] == 7
+    assert metrics["settings"]["sessions"] == [f"synthetic_{i:02d}" for i in range(3)]
     assert save.stat().st_size > 0 and (out / "recording.rrd").stat().st_size > 0
     assert "tt-viz replay" in res.output
 

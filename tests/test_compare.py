@@ -25,8 +25,10 @@ from tt_viz.comparison import (
     compare_metrics,
     flatten,
     format_comparison,
+    input_differences,
     is_test_error,
     percent_change,
+    shown_rows,
 )
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.pipeline import run_pipeline
@@ -113,6 +115,10 @@ def test_identical_metrics_have_zero_differences():
     text = format_comparison(c)
     assert "identical" in text
     assert "WORSE" not in text and "*" not in text
+    # no table of unchanged rows (--all lists them)
+    assert "  metric  " not in text and "test.position_px" not in text
+    assert f"({len(list(shown_rows(c, every=True)))} unchanged metrics not shown: --all" in text
+    assert "test.position_px" in format_comparison(c, every=True)
 
 
 @pytest.mark.parametrize(
@@ -170,10 +176,49 @@ def test_missing_and_none_are_listed_not_gated():
     assert "(absent)" in format_comparison(c)
 
 
+def test_the_table_lists_the_rows_that_differ_only():
+    base, new = _metrics(), _metrics()
+    new["test"]["position_px"] = 11.0
+    new["model"]["n_components"] = 3
+    text = format_comparison(compare_metrics(base, new))
+    table = [ln.split()[0] for ln in text.splitlines() if ln.endswith("*")]
+    assert table == ["test.position_px", "model.n_components"]
+    assert "train.position_px" not in text and "online.horizons" not in text
+    assert "unchanged metrics not shown: --all lists every one" in text
+    assert "inputs differ" not in text
+
+
+def test_the_runs_inputs_differ_by_seed_or_sessions():
+    base, new = _metrics(), _metrics()
+    base["settings"] = {"seed": 0, "sessions": ["s.0", "s.1"]}
+    new["settings"] = {"seed": 0, "sessions": ["s.0", "s.1"]}
+    assert input_differences(compare_metrics(base, new)) == []
+    new["settings"]["seed"] = 1
+    c = compare_metrics(base, new)
+    assert input_differences(c) == ["seed 0 vs 1"]
+    assert "the runs' inputs differ (seed 0 vs 1): their metrics are of other data" in (
+        format_comparison(c)
+    )
+    new["settings"] = {"seed": 0, "sessions": ["s.0", "s.2"]}
+    assert input_differences(compare_metrics(base, new)) == [
+        "sessions only in base: s.1",
+        "sessions only in new: s.2",
+    ]
+    new["settings"]["sessions"] = ["s.1", "s.0"]
+    assert input_differences(compare_metrics(base, new)) == ["the same sessions in another order"]
+    # runs recorded before the settings named their inputs: the sessions block's names
+    old, other = _metrics(), _metrics()
+    other["sessions"]["s.2"] = other["sessions"].pop("s.1")
+    assert input_differences(compare_metrics(old, other)) == [
+        "sessions only in base: s.1",
+        "sessions only in new: s.2",
+    ]
+
+
 def test_table_lists_every_number_and_only_differing_settings():
     base, new = _metrics(), _metrics()
     new["model"]["n_components"] = 3
-    text = format_comparison(compare_metrics(base, new))
+    text = format_comparison(compare_metrics(base, new), every=True)
     assert "1 of" in text
     for name in ("train.position_px", "test.position_px", "online.horizons.10.test.angle_deg"):
         assert name in text
@@ -264,8 +309,14 @@ def test_runs_from_the_same_seeds_are_identical(runs):
     assert code == 0, out
     assert "identical: no metric differs" in out
     assert "WORSE" not in out
+    assert len(out.splitlines()) < 10 and "test.position_px" not in out, out  # no rows of zeros
+    code, every = _cli(runs.base, runs.same, "--all")
+    assert code == 0 and "test.position_px" in every and len(every.splitlines()) > 50
     result = compare_recordings(runs.base, runs.same, fail_if_worse=0.0)
     assert result.comparison.differences == () and result.exit_code == 0
+    settings = read_metrics(runs.base)["settings"]
+    assert settings["sessions"] == [f"synthetic_{i:02d}" for i in range(N_SESSIONS)]
+    assert "seed" in settings
 
 
 @pytest.mark.slow

@@ -224,16 +224,54 @@ def _signed(v: float | None, unit: str = "") -> str:
     return f"{v:+.4g}{unit}"
 
 
-def shown_rows(comparison: Comparison) -> Iterator[MetricRow]:
-    """The rows of the table: every metric with a number on either side, and any other entry
-    (settings included) where the runs differ."""
+def shown_rows(comparison: Comparison, every: bool = False) -> Iterator[MetricRow]:
+    """The rows of the table: those where the runs differ; with ``every``, also every other
+    metric with a number on either side (settings only where they differ)."""
     for r in comparison.rows:
-        if r.differs or (not is_setting(r.key) and (is_number(r.base) or is_number(r.new))):
+        if r.differs or (
+            every and not is_setting(r.key) and (is_number(r.base) or is_number(r.new))
+        ):
             yield r
 
 
-def format_comparison(comparison: Comparison, labels: Sequence[str] = ("base", "new")) -> str:
-    """The comparison as text for people: a verdict line, the table, the gate's verdict.
+def _names(v: Any) -> list[str] | None:
+    return [str(n) for n in v] if isinstance(v, list) else None
+
+
+def input_differences(comparison: Comparison) -> list[str]:
+    """How the two runs' inputs differ, one phrase each (none when they are the same, or not
+    known): the seed their sessions were made from and the sessions' names (the ``settings``
+    block's ``seed`` and ``sessions``; for runs recorded without them, the names of the
+    ``sessions`` block)."""
+    rows = {r.key: r for r in comparison.rows}
+    out = []
+    seed = rows.get(("settings", "seed"))
+    if seed is not None and seed.differs and MISSING not in (seed.base, seed.new):
+        out.append(f"seed {_value(seed.base)} vs {_value(seed.new)}")
+    listed = rows.get(("settings", "sessions"))
+    base = _names(listed.base) if listed is not None else None
+    new = _names(listed.new) if listed is not None else None
+    if base is None or new is None:
+        sessions = [r for r in comparison.rows if r.key[0] == "sessions" and len(r.key) > 2]
+        base = list(dict.fromkeys(r.key[1] for r in sessions if r.base is not MISSING))
+        new = list(dict.fromkeys(r.key[1] for r in sessions if r.new is not MISSING))
+    only_base = [n for n in base if n not in new]
+    only_new = [n for n in new if n not in base]
+    if only_base:
+        out.append(f"sessions only in base: {', '.join(only_base)}")
+    if only_new:
+        out.append(f"sessions only in new: {', '.join(only_new)}")
+    if not (only_base or only_new) and base != new:
+        out.append("the same sessions in another order")
+    return out
+
+
+def format_comparison(
+    comparison: Comparison, labels: Sequence[str] = ("base", "new"), *, every: bool = False
+) -> str:
+    """The comparison as text for people: a verdict line, how the runs' inputs differ (if
+    they do), the table of the metrics that differ (``every``: of every metric, see
+    :func:`shown_rows`), the gate's verdict.
 
     Columns: metric, base, new, new - base, percent change; ``WORSE`` marks a test error over
     the threshold, ``*`` any other difference.
@@ -246,9 +284,14 @@ def format_comparison(comparison: Comparison, labels: Sequence[str] = ("base", "
         "identical: no metric differs"
         if c.identical
         else f"{n_diff} of {len(c.rows)} metrics differ",
-        "",
     ]
-    rows = list(shown_rows(c))
+    inputs = input_differences(c)
+    if inputs:
+        lines.append(
+            f"the runs' inputs differ ({'; '.join(inputs)}): their metrics are of other data"
+        )
+    lines.append("")
+    rows = list(shown_rows(c, every))
     if rows:
         width = max(len(r.name) for r in rows)
         lines.append(
@@ -261,7 +304,11 @@ def format_comparison(comparison: Comparison, labels: Sequence[str] = ("base", "
                 f"  {r.name:<{width}}  {_value(r.base):>12}  {_value(r.new):>12}  "
                 f"{_signed(r.delta):>11}  {_signed(r.percent, '%'):>8}  {mark}".rstrip()
             )
-    lines.append("")
+        lines.append("")
+    if not every:
+        hidden = sum(1 for r in shown_rows(c, every=True) if not r.differs)
+        if hidden:
+            lines += [f"({hidden} unchanged metrics not shown: --all lists every one)", ""]
     if c.fail_if_worse is None:
         lines.append("no gate (--fail-if-worse not given)")
     elif c.worse:

@@ -121,6 +121,8 @@ class Settings:
     horizons : frames ahead of the online predictions (:mod:`tt_viz.online`), none by default.
     online : settings of the :class:`~tt_viz.online.OnlinePredictor`.
     geometry : the 3D stage's (:mod:`tt_viz.depth_stage`), for sessions with depth.
+    seed : the seed the sessions were made from (``tt-viz demo``), for the metrics' record;
+        None for sessions read from disk.
     """
 
     test_frames: int | None = None
@@ -130,6 +132,7 @@ class Settings:
     horizons: tuple[int, ...] = ()
     online: dict[str, object] = field(default_factory=dict)
     geometry: GeometrySettings = field(default_factory=GeometrySettings)
+    seed: int | None = None
 
 
 @dataclass(frozen=True)

@@ -165,6 +165,8 @@ def run_metrics(
             "min_region_points": settings.min_region_points,
             "process_noise_px2": settings.process_noise_px2,
             "regions": list(results[0].regions.names),
+            "seed": settings.seed,
+            "sessions": [r.name for r in results],
         },
     }
     if online is not None:

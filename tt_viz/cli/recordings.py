@@ -89,13 +89,17 @@ def inspect(file: Path, as_json: bool) -> None:
     metavar="PCT",
     help="Exit 1 when a test error of NEW is more than PCT percent above BASE's.",
 )
-def compare(base: Path, new: Path, out: Path | None, fail_if_worse: float | None) -> None:
-    """Compare two recordings' metrics (exit 1: a test error got worse; 2: unreadable input)."""
+@click.option("--all", "every", is_flag=True, help="List every metric, not only those that differ.")
+def compare(
+    base: Path, new: Path, out: Path | None, fail_if_worse: float | None, every: bool
+) -> None:
+    """Compare two recordings' metrics: those that differ (--all: every one), and whether the
+    runs' inputs differ (exit 1: a test error got worse; 2: unreadable input)."""
     from tt_viz.viz import RecordingError
     from tt_viz.viz.compare import compare_recordings
 
     try:
-        result = compare_recordings(base, new, out=out, fail_if_worse=fail_if_worse)
+        result = compare_recordings(base, new, out=out, fail_if_worse=fail_if_worse, every=every)
     except RecordingError as err:
         fail_on_input(err)
     click.echo(result.text)

@@ -162,7 +162,7 @@ def demo(
             session = dataclasses.replace(session, iter_depth=d.iter_depth, camera=d.camera)
         sessions.append(session)
     model = ToolTissueModel(n_components=n_components)
-    settings = Settings(geometry=GeometrySettings(contact_threshold=contact_threshold))
+    settings = Settings(geometry=GeometrySettings(contact_threshold=contact_threshold), seed=seed)
     _execute(
         sessions, model, settings, out, save, spawn, connect, echo, not gt_tracks, None, tracking
     )

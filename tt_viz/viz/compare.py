@@ -99,6 +99,7 @@ def compare_recordings(
     *,
     out: str | Path | None = None,
     fail_if_worse: float | None = None,
+    every: bool = False,
 ) -> CompareResult:
     """Compare two recordings' metrics; with ``out``, also write the merged recording.
 
@@ -107,6 +108,7 @@ def compare_recordings(
     base, new : the two ``.rrd`` files.
     out : where to write the merged recording (atomically), or None.
     fail_if_worse : the gate's threshold in percent (see :mod:`tt_viz.comparison`).
+    every : the table lists every metric, not only those that differ.
 
     Raises
     ------
@@ -115,7 +117,7 @@ def compare_recordings(
     """
     mb, mn = metrics_of(base), metrics_of(new)
     comparison = compare_metrics(mb, mn, fail_if_worse=fail_if_worse)
-    text = format_comparison(comparison, (str(base), str(new)))
+    text = format_comparison(comparison, (str(base), str(new)), every=every)
     if out is None:
         return CompareResult(comparison, text)
     names = _session_names(mb, mn)
