@@ -149,8 +149,40 @@ def test_metrics_embedded(recorded, summary):
     expected = json.loads(json.dumps(recorded.result.metrics))
     assert summary["metrics"] == expected
     assert read_metrics(recorded.path) == expected
+    assert "sessions/synthetic_00/video" in format_summary(summary, entities=True)
+
+
+def test_inspect_leads_with_what_the_recording_is_and_its_metrics(recorded, summary, tmp_path):
+    """What the recording is, its metrics per split and per session, its model, and the file in
+    two lines: no entity table (it is behind --entities); a file that is not a recording is a
+    user error (exit 2, one line), as for replay and compare."""
+    from click.testing import CliRunner
+
+    from tt_viz.cli import main
+
     text = format_summary(summary)
-    assert "sessions/synthetic_00/video" in text and "metrics" in text
+    lines = text.splitlines()
+    names = [s.name for s in recorded.sessions]
+    held = names[-1]
+    assert lines[0] == f"{recorded.path}: a finished run of 3 sessions ({held} held out)"
+    assert lines[1] == "  model     5 components; task frames tissue, image"
+    assert lines[3] == "metrics" and lines[4].startswith("  train  frames")
+    m = recorded.result.metrics
+    assert f"  {held}  held out     {N_FRAMES} frames   test  " in text
+    assert f"{m['sessions'][held]['test_position_px']:.2f} px" in text
+    assert "/sessions/" not in text and len(lines) < 20, text
+    assert lines[-1] == "           (--entities lists the entities: rows, archetypes, time ranges)"
+    res = CliRunner().invoke(main, ["inspect", str(recorded.path)])
+    assert res.exit_code == 0 and res.output.rstrip("\n") == text
+    res = CliRunner().invoke(main, ["inspect", str(recorded.path), "--entities"])
+    assert res.exit_code == 0 and f"/sessions/{names[0]}/video " in res.output
+    assert len(res.output.splitlines()) > len(summary["entities"])
+    foreign = tmp_path / "notes.txt"
+    foreign.write_text("not a recording")
+    for bad in (foreign, tmp_path / "missing.rrd"):
+        res = CliRunner().invoke(main, ["inspect", str(bad)])
+        assert res.exit_code == 2, res.output
+        assert len(res.output.strip().splitlines()) == 1 and res.output.startswith("Error: ")
 
 
 def test_entities_archetypes_and_row_counts(recorded, summary):

@@ -360,6 +360,8 @@ def test_inspect_tells_a_tissue_only_recording_from_an_unfinished_run(small_rrd)
     summary = inspect_recording(small_rrd)  # one entity, /points: no tool, no model
     assert summary["kind"] == "tissue"
     text = format_summary(summary)
-    assert text.endswith("metrics\n  (none: a tissue-only recording, with no tool and no model)")
+    assert text.startswith(f"{small_rrd}: a tissue-only recording (no tool, no model)\n")
+    assert "metrics\n  (none: a tissue-only recording, with no tool and no model)\n" in text
     text = format_summary({**summary, "kind": "unfinished"})
-    assert text.endswith("metrics\n  (none: the run did not finish)")
+    assert text.startswith(f"{small_rrd}: an unfinished run (a tool or model but no metrics")
+    assert "metrics\n  (none: the run did not finish)\n" in text

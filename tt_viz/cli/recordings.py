@@ -56,21 +56,24 @@ def replay(file: Path, web: bool, web_port: int | None, grpc_port: int | None) -
 
 @main.command()
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
-def inspect(file: Path, as_json: bool) -> None:
-    """Headless summary of a recording: entities, row counts, timelines, metrics (or whether it
-    is a tissue-only recording or an unfinished run)."""
+@click.option("--json", "as_json", is_flag=True, help="Machine-readable output (every field).")
+@click.option(
+    "--entities", is_flag=True, help="Also list the entities: row counts, archetypes, times."
+)
+def inspect(file: Path, as_json: bool, entities: bool) -> None:
+    """Headless summary of a recording: what it is (a finished run, a tissue-only recording,
+    an unfinished run), its metrics and model, its timelines; --entities adds the entity
+    table. Exit 2 for a missing, truncated or non-rrd file."""
     from tt_viz.viz import RecordingError, format_summary, inspect_recording
 
     try:
         summary = inspect_recording(file)
     except RecordingError as err:
-        click.echo(f"Error: {err}", err=True)
-        sys.exit(1)
+        fail_on_input(err)
     if as_json:
         click.echo(json.dumps(json_safe(summary), indent=2))
     else:
-        click.echo(format_summary(summary))
+        click.echo(format_summary(summary, entities=entities))
 
 
 @main.command()

@@ -7,6 +7,7 @@ verify`` command of the binary shipped in the rerun-sdk wheel.
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import warnings
 from collections import defaultdict
@@ -296,26 +297,61 @@ def _fmt_range(rng: list[Any]) -> str:
     return f"{rng[0]}..{rng[1]}"
 
 
-def format_summary(summary: dict[str, Any]) -> str:
-    """The summary of :func:`inspect_recording` as text for people."""
+def _session_names(entities: dict[str, Any]) -> list[str]:
+    """The sessions a recording has entities of (``/sessions/<s>/...``), in path order."""
+    names: dict[str, None] = {}
+    prefix = f"/{paths.SESSIONS}/"
+    for ep in entities:
+        if ep.startswith(prefix):
+            m = re.match(r"((?:\\.|[^/\\])+)", ep[len(prefix) :])
+            if m:
+                names[re.sub(r"\\(.)", r"\1", m[1])] = None
+    return list(names)
+
+
+def _plural(n: int, what: str) -> str:
+    return f"{n} {what}{'' if n == 1 else 's'}"
+
+
+def _what_it_is(s: dict[str, Any]) -> str:
+    """One phrase: what the recording holds (a finished run of which sessions, ...)."""
+    m = s.get("metrics") or {}
+    sessions = m.get("sessions") if isinstance(m.get("sessions"), dict) else None
+    names = list(sessions) if sessions else _session_names(s["entities"])
+    of = f" of {_plural(len(names), 'session')}" if names else ""
+    if s.get("kind") == "run":
+        held = [n for n, v in (sessions or {}).items() if isinstance(v, dict) and v.get("held_out")]
+        settings = m.get("settings") if isinstance(m.get("settings"), dict) else {}
+        split = []
+        if held:
+            split.append(f"{', '.join(held)} held out")
+        if settings.get("test_frames"):
+            split.append(f"the last {settings['test_frames']} frames of each tested")
+        return f"a finished run{of}" + (f" ({'; '.join(split)})" if split else "")
+    if s.get("kind") == "unfinished":
+        return f"an unfinished run{of} (a tool or model but no metrics: it stopped before the end)"
+    return f"a tissue-only recording{of} (no tool, no model)"
+
+
+def _errors(pos: float | None, ang: float | None) -> str:
+    return f"{'-' if pos is None else f'{pos:.2f} px'} / {'-' if ang is None else f'{ang:.2f}°'}"
+
+
+def format_summary(summary: dict[str, Any], *, entities: bool = False) -> str:
+    """The summary of :func:`inspect_recording` as text for people: what the recording is, its
+    metrics (per split and per session) and model, then its size, timelines and identity; with
+    ``entities``, the entity table (paths, row counts, archetypes, time ranges) after them."""
     s = summary
-    lines = [
-        f"recording  {s['path']}  ({s['size_bytes'] / 1e6:.2f} MB, {s['chunks']} chunks)",
-        f"  application {s['application_id']}   recording id {s['recording_id']}   "
-        f"blueprints {s['blueprints']} ({len(s.get('views', []))} views)",
-        "",
-        "timelines",
-    ]
-    for name, t in s["timelines"].items():
-        lines.append(f"  {name:<8} {t['min']} .. {t['max']}   ({t['rows']} rows)")
-    lines += ["", f"entities ({len(s['entities'])})"]
-    width = max((len(ep) for ep in s["entities"]), default=10)
-    for ep, e in s["entities"].items():
-        rows = f"{e['rows']:>5} rows" if e["rows"] else " static   "
-        ranges = "  ".join(f"{k} {_fmt_range(v)}" for k, v in e["timelines"].items())
-        arch = ", ".join(e["archetypes"]) or ", ".join(e["components"])
-        lines.append(f"  {ep:<{width}}  {rows}  {arch}  {ranges}".rstrip())
     m = s.get("metrics")
+    lines = [f"{s['path']}: {_what_it_is(s)}"]
+    names = _session_names(s["entities"])
+    if names and not (m or {}).get("sessions"):  # a run's are listed with their metrics
+        lines.append(f"  sessions  {', '.join(names)}")
+    model = (m or {}).get("model")
+    if isinstance(model, dict) and model.get("n_components") is not None:
+        frames = ", ".join(model.get("frames") or []) or "?"
+        scale = ", scaled" if model.get("scale") else ""
+        lines.append(f"  model     {model['n_components']} components; task frames {frames}{scale}")
     lines += ["", "metrics"]
     if not m and s.get("kind") == "tissue":
         lines.append("  (none: a tissue-only recording, with no tool and no model)")
@@ -330,4 +366,38 @@ def format_summary(summary: dict[str, Any]) -> str:
                 f"{'-' if pos is None else f'{pos:.2f} px':>10}   angle "
                 f"{'-' if ang is None else f'{ang:.2f}°':>8}"
             )
+        per = m.get("sessions") if isinstance(m.get("sessions"), dict) else {}
+        rows = {n: v for n, v in per.items() if isinstance(v, dict)}
+        if rows:
+            width = max(len(n) for n in rows)
+            lines.append("")
+        for name, v in rows.items():
+            errors = [
+                f"{split:<5} {_errors(v.get(f'{split}_position_px'), v.get(f'{split}_angle_deg'))}"
+                for split in ("train", "test")
+                if v.get(f"{split}_position_px") is not None
+            ]
+            lines.append(
+                f"  {name:<{width}}  {'held out' if v.get('held_out') else 'train':<8}  "
+                f"{v.get('frames', '-'):>5} frames   {'   '.join(errors) or '-'}"
+            )
+    timelines = ", ".join(f"{name} {t['min']}..{t['max']}" for name, t in s["timelines"].items())
+    lines += [
+        "",
+        f"file       {s['size_bytes'] / 1e6:.2f} MB, {s['chunks']} chunks, "
+        f"{len(s['entities'])} entities; "
+        f"timelines {timelines or 'none'}",
+        f"           application {s['application_id']}, recording id {s['recording_id']}, "
+        f"{_plural(s['blueprints'], 'blueprint')} ({len(s.get('views', []))} views)",
+    ]
+    if not entities:
+        lines.append("           (--entities lists the entities: rows, archetypes, time ranges)")
+        return "\n".join(lines)
+    lines += ["", f"entities ({len(s['entities'])})"]
+    width = max((len(ep) for ep in s["entities"]), default=10)
+    for ep, e in s["entities"].items():
+        rows = f"{e['rows']:>5} rows" if e["rows"] else " static   "
+        ranges = "  ".join(f"{k} {_fmt_range(v)}" for k, v in e["timelines"].items())
+        arch = ", ".join(e["archetypes"]) or ", ".join(e["components"])
+        lines.append(f"  {ep:<{width}}  {rows}  {arch}  {ranges}".rstrip())
     return "\n".join(lines)
