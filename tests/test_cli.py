@@ -223,6 +223,30 @@ def test_demo_runs_end_to_end(tmp_path):
     assert "tt-viz replay" in res.output
 
 
+def test_demo_writes_its_sessions_as_folders_on_request(tmp_path):
+    """--write-sessions DIR: the demo's sessions as session folders (the held-out one with its
+    depth), and on stdout the command that runs them."""
+    from tt_viz.io.session import load_session
+
+    folder = tmp_path / "sessions"
+    args = ["demo", "--sessions", "2", "--n-frames", "12", "--components", "2", "--gt-tracks"]
+    res = CliRunner().invoke(
+        main, [*args, "--out", str(tmp_path / "demo"), "--write-sessions", str(folder), "-q"]
+    )
+    assert res.exit_code == 0, res.output
+    names = ["synthetic_00", "synthetic_01"]
+    assert sorted(p.name for p in folder.iterdir()) == names
+    for name in names:
+        s = load_session(folder / name, depth_scale=0.01)
+        assert s.n_frames == 12 and (folder / name / "tracks.npz").is_file()
+        assert s.has_depth == (name == names[-1])  # the held-out session has the demo's depth
+    a, b = (folder / n for n in names)
+    assert res.output.splitlines()[-2:] == [
+        f"session folders: {a}, {b}",
+        f"run them with: tt-viz run {a} --test {b} --depth-scale 0.01",
+    ]
+
+
 # --- bad input: one clear line naming the file and the problem, exit code 2 -------------------
 
 

@@ -80,18 +80,26 @@ def test_video_file(tmp_path):
 
 
 @pytest.mark.parametrize("n", [1, 2])
-def test_make_synthetic_sessions(tmp_path, capsys, n):
-    sys.path.insert(0, str(EXAMPLES))
-    try:
-        import make_synthetic_sessions
-    finally:
-        sys.path.remove(str(EXAMPLES))
-    written = make_synthetic_sessions.main(tmp_path / "s", n)
-    assert len(written) == n
-    assert all((p / "landmarks.json").is_file() and (p / "tracks.npz").is_file() for p in written)
-    assert [p.name for p in written] == [f"synthetic_{i:02d}" for i in range(n)]
-    assert sorted(p.name for p in (tmp_path / "s").iterdir()) == [p.name for p in written]
-    assert len(capsys.readouterr().out.splitlines()) == n  # one line per session
+def test_make_synthetic_sessions(tmp_path, n):
+    """It writes where --out says (nothing in the working folder), as many sessions as asked,
+    one line each, then the command that runs them."""
+    out = _run(
+        "make_synthetic_sessions.py",
+        *("--out", str(tmp_path / "s"), "--sessions", str(n), "--n-frames", "12"),
+        cwd=tmp_path,
+    )
+    written = [tmp_path / "s" / f"synthetic_{i:02d}" for i in range(n)]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s"]
+    assert sorted((tmp_path / "s").iterdir()) == written
+    for p in written:
+        assert (p / "landmarks.json").is_file() and (p / "tracks.npz").is_file()
+        assert len(list((p / "images").iterdir())) == 12
+    lines = out.splitlines()
+    assert len(lines) == n + 1  # one line per session, then what to run
+    if n == 1:
+        assert lines[-1] == f"try: tt-viz run {written[0]} --test-frames 2"
+    else:
+        assert lines[-1] == f"try: tt-viz run {written[0]} --test {written[1]}"
 
 
 def test_real_clip_recording(tmp_path):

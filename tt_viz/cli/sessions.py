@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import shlex
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -116,6 +117,15 @@ def _execute(
     help="Sessions given the scene's depth maps and camera (3D view, contact): the held-out "
     "one, all, or none.",
 )
+@click.option(
+    "--write-sessions",
+    "sessions_dir",
+    type=FOLDER,
+    default=None,
+    metavar="DIR",
+    help="Also write the synthetic sessions as session folders into DIR/<name>/ (frames, masks, "
+    "landmarks.json, tracks.npz; depth where the demo gives it) to try run, track or annotate on.",
+)
 @contact_option
 @click.option("--quiet", "-q", is_flag=True, help=QUIET_HELP)
 @recording_options
@@ -129,6 +139,7 @@ def demo(
     n_components: int,
     gt_tracks: bool,
     depth: str,
+    sessions_dir: Path | None,
     contact_threshold: float,
     quiet: bool,
     save: Path | None,
@@ -153,19 +164,47 @@ def demo(
     echo = Echo(quiet)
     echo(f"tt-viz demo: {n_sessions} synthetic sessions x {n_frames} frames (seed {seed})")
     scenes = make_demonstrations(n_sessions, n_frames=n_frames, seed=seed)
-    sessions = []
+    sessions, depths = [], []
     for i, s in enumerate(scenes):
         held_out = i == n_sessions - 1
         session = session_input(s, held_out=held_out, exact_tracks=gt_tracks)
+        d = None
         if depth == "all" or (depth == "held-out" and held_out):
             d = scene_depth(s)  # in millimetres: no depth scale
             session = dataclasses.replace(session, iter_depth=d.iter_depth, camera=d.camera)
         sessions.append(session)
+        depths.append(d)
+    folders = []
+    if sessions_dir is not None:
+        folders = _write_sessions(scenes, depths, sessions_dir, echo)
     model = ToolTissueModel(n_components=n_components)
     settings = Settings(geometry=GeometrySettings(contact_threshold=contact_threshold), seed=seed)
     _execute(
         sessions, model, settings, out, save, spawn, connect, echo, not gt_tracks, None, tracking
     )
+    if folders:
+        names = [shlex.quote(str(f)) for f in folders]
+        scale = " --depth-scale 0.01" if any(d is not None for d in depths) else ""
+        click.echo(
+            f"\nsession folders: {', '.join(names)}\n"
+            f"run them with: {command_name()} run {' '.join(names[:-1])} --test {names[-1]}{scale}"
+        )
+
+
+def _write_sessions(scenes, depths, folder: Path, echo: Echo) -> list[Path]:
+    """The demo's sessions as session folders under ``folder`` (depth where the demo gives
+    it, stored as tt-viz's synthetic sessions store it: 0.01 mm per value)."""
+    from tt_viz.synthetic import write_session
+
+    written = []
+    for s, d in zip(scenes, depths, strict=True):
+        echo(f"writing {folder / s.name}/ ({s.n_frames} frames{', depth' if d else ''})")
+        try:
+            written.append(write_session(s, folder / s.name, depth=d))
+        except OSError as err:
+            where = f"{err.filename}: " if err.filename else f"{folder / s.name}: "
+            fail_on_input(f"{where}cannot write the session ({err.strerror or err})")
+    return written
 
 
 @main.command()
