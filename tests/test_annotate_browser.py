@@ -271,3 +271,20 @@ def _pixel(page, p: tuple[float, float]) -> np.ndarray:
     _settle(page)
     rgb = png_to_rgb(page.screenshot()).astype(int)
     return rgb[int(p[1]), int(p[0])]
+
+
+def test_points_of_another_frame_are_warned_of_and_not_saved(tmp_path, open_page):
+    """Opened on frame 5 with landmarks annotated on frame 0: the page says so, the check
+    line says what to do, and Save writes nothing until the points are moved."""
+    session = texture_session(tmp_path / "s", n_frames=8)
+    before = (session / "landmarks.json").read_bytes()
+    with running(open_workspace(session), frame=5) as url:
+        page = open_page(url)
+        message = page.inner_text("#message")
+        assert "These landmarks were placed on frame 0, not on frame 5" in message
+        page.wait_for_function("() => document.getElementById('cursor').dataset.check")
+        assert "move them onto frame 5" in page.inner_text("#cursor")
+        message = save(page)
+        assert "not saved" in message and "6 of 6 landmarks" in message
+        assert page.errors == []
+    assert (session / "landmarks.json").read_bytes() == before

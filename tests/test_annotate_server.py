@@ -307,6 +307,8 @@ def test_save_writes_the_file_and_keeps_the_previous_one(served):
     client, session = served
     original = (session / "landmarks.json").read_bytes()
     first = valid_document() | {"frame": 2}
+    for lm in first["landmarks"]:  # each moved onto frame 2: the texture moved 2 px right
+        lm["xy"] = [lm["xy"][0] + 2 * SHIFT, lm["xy"][1]]
     first["landmarks"][0]["xy"] = [12.345, 67.891]
     status, _, body = client.post("/api/save", first)
     assert status == 200
@@ -332,6 +334,48 @@ def test_save_writes_the_file_and_keeps_the_previous_one(served):
     # Reopening shows what was saved.
     info = json.loads(client.request("GET", "/api/session")[2])
     assert info["annotation"] == second
+
+
+def test_points_of_another_frame_are_not_saved_as_this_frames(session, monkeypatch):
+    """Opened with --frame 5 on landmarks annotated on frame 0: the page warns that the points
+    shown over frame 5 were placed on frame 0, the check line says so, and Save refuses until
+    each is moved (or the page goes back to frame 0); the command warns on stderr too."""
+    original = (session / "landmarks.json").read_bytes()
+    with running(open_workspace(session), frame=5) as url:
+        client = Client(url)
+        info = json.loads(client.request("GET", "/api/session")[2])
+        assert info["frame"] == 5 and info["annotation"]["frame"] == 0
+        assert info["warning"].startswith(
+            "These landmarks were placed on frame 0, not on frame 5 shown under them: move each"
+        )
+        stale = valid_document() | {"frame": 5}
+        stale["landmarks"][0]["xy"] = [45.25, 50.5]  # one moved, five left where they were
+        expected = (
+            f"{session / 'landmarks.json'}: 5 of 6 landmarks (tissue_1, tissue_2, tissue_3, "
+            "tool_tip, tool_shaft_0) are where this file has them on frame 0: move them onto "
+            "frame 5 before saving, or go back to frame 0"
+        )
+        status, _, body = client.post("/api/validate", stale)
+        assert status == 200 and json.loads(body) == {"ok": False, "error": expected}
+        status, _, body = client.post("/api/save", stale)
+        assert status == 422 and json.loads(body)["error"] == expected
+        assert (session / "landmarks.json").read_bytes() == original  # nothing written
+        assert not (session / "landmarks.json.bak").exists()
+        # on the file's own frame the same points save; moved onto frame 5, they save too
+        assert json.loads(client.post("/api/validate", valid_document())[2]) == {"ok": True}
+        for lm in stale["landmarks"]:
+            lm["xy"] = [lm["xy"][0] + 5 * SHIFT, lm["xy"][1]]
+        assert client.post("/api/save", stale)[0] == 200
+        assert read_landmarks(session / "landmarks.json").frame == 5
+        info = json.loads(client.request("GET", "/api/session")[2])
+        assert info["warning"] is None  # the file is frame 5's now
+    with running(open_workspace(session)) as url:  # opened on the file's own frame
+        assert json.loads(Client(url).request("GET", "/api/session")[2])["warning"] is None
+    served = []
+    monkeypatch.setattr("tt_viz.annotate.serve", lambda ws, **kw: served.append(kw["frame"]))
+    res = CliRunner().invoke(main, ["annotate", str(session), "--frame", "2"])
+    assert res.exit_code == 0 and served == [2], res.output
+    assert res.stderr.startswith("warning: These landmarks were placed on frame 5, not on ")
 
 
 def test_a_first_save_has_no_backup(tmp_path):

@@ -29,9 +29,11 @@ from tt_viz.annotate.workspace import (
     MAX_PREVIEW_FRAMES,
     Workspace,
     check_document,
+    check_moved,
     frame_png,
     load_existing,
     mask_png,
+    other_frame_warning,
     preview_tracks,
     save_document,
 )
@@ -250,21 +252,23 @@ class AnnotationServer(ThreadingHTTPServer):
         frame = self.start_frame
         if frame is None:
             frame = existing.document["frame"] if existing.document is not None else 0
+        frame = min(int(frame), ws.n_frames - 1)
         return {
             "name": ws.path.name,
             "width": ws.size[0],
             "height": ws.size[1],
             "n_frames": ws.n_frames,
             "masks": ws.mask_paths is not None,
-            "frame": min(int(frame), ws.n_frames - 1),
+            "frame": frame,
             "annotation": existing.document,
             "error": existing.error,
+            "warning": other_frame_warning(ws, frame),
             "max_preview": MAX_PREVIEW_FRAMES,
         }
 
     def _validate(self, doc: dict) -> tuple[HTTPStatus, dict]:
         try:
-            check_document(self.workspace, doc)
+            check_moved(self.workspace, check_document(self.workspace, doc))
         except InputError as err:
             return HTTPStatus.OK, {"ok": False, "error": str(err)}
         return HTTPStatus.OK, {"ok": True}

@@ -184,6 +184,60 @@ def load_existing(ws: Workspace) -> Existing:
         return Existing(None, error)
 
 
+MOVED_PX = 1e-3
+"""A landmark closer than this (px) to where ``landmarks.json`` has it was not moved (the page
+rounds positions to a thousandth of a pixel)."""
+
+
+def unmoved(ws: Workspace, ann: Annotation) -> tuple[int, list[str]]:
+    """The annotated frame of the session's ``landmarks.json`` and the ids of ``ann``'s
+    landmarks still where that file has them, when ``ann`` is on another frame (else no ids):
+    points placed on one frame, not moved onto the frame they would be saved as."""
+    existing = load_existing(ws).document
+    if existing is None or existing["frame"] == ann.frame:
+        return ann.frame, []
+    placed = {lm["id"]: lm["xy"] for lm in existing["landmarks"]}
+    ids = [
+        lm.id
+        for lm in ann.landmarks
+        if lm.id in placed
+        and max(abs(lm.xy[0] - placed[lm.id][0]), abs(lm.xy[1] - placed[lm.id][1])) < MOVED_PX
+    ]
+    return int(existing["frame"]), ids
+
+
+def other_frame_warning(ws: Workspace, frame: int) -> str | None:
+    """What the page says when it opens on ``frame`` with landmarks placed on another one."""
+    existing = load_existing(ws).document
+    if existing is None or existing["frame"] == frame or not existing["landmarks"]:
+        return None
+    placed = existing["frame"]
+    return (
+        f"These landmarks were placed on frame {placed}, not on frame {frame} shown under them: "
+        f"move each onto frame {frame} before saving (Save refuses the points left where they "
+        f"were), or go back to frame {placed}."
+    )
+
+
+def check_moved(ws: Workspace, ann: Annotation) -> None:
+    """Refuse an annotation that would save another frame's points as this frame's (see
+    :func:`unmoved`).
+
+    Raises
+    ------
+    InputError
+        Naming the session's ``landmarks.json``, the frames and the landmarks not moved.
+    """
+    placed, ids = unmoved(ws, ann)
+    if ids:
+        shown = ", ".join(ids[:5]) + (", ..." if len(ids) > 5 else "")
+        raise InputError(
+            f"{ws.landmarks_path}: {len(ids)} of {len(ann.landmarks)} landmarks ({shown}) are "
+            f"where this file has them on frame {placed}: move them onto frame {ann.frame} "
+            f"before saving, or go back to frame {placed}"
+        )
+
+
 @dataclass(frozen=True)
 class Saved:
     """Where :func:`save_document` wrote: the file, and the previous file's copy (or None)."""
@@ -197,9 +251,11 @@ def save_document(ws: Workspace, doc: object) -> Saved:
 
     The previous file is first copied to ``landmarks.json.bak`` (one backup, replaced at each
     save); both writes are atomic (a temporary file, then a rename). Nothing is written when the
-    check fails.
+    check fails, or when the document is on another frame than the file and some of its
+    landmarks are still where the file has them (:func:`check_moved`).
     """
     ann = check_document(ws, doc)
+    check_moved(ws, ann)
     backup = None
     if ws.landmarks_path.is_file():
         atomic_copy(ws.landmarks_path, ws.backup_path)

@@ -31,6 +31,7 @@ def annotate(session: Path, frame: int | None, port: int) -> None:
     Saving writes SESSION/landmarks.json, checked as run checks it, and keeps the previous file
     as landmarks.json.bak."""
     from tt_viz.annotate import open_workspace, serve
+    from tt_viz.annotate.workspace import other_frame_warning
 
     try:
         ws = open_workspace(session)
@@ -38,6 +39,10 @@ def annotate(session: Path, frame: int | None, port: int) -> None:
             raise InputError(
                 f"{session}: --frame {frame} is past the last frame ({ws.n_frames - 1})"
             )
+        if frame is not None:
+            warning = other_frame_warning(ws, frame)
+            if warning is not None:
+                click.echo(f"warning: {warning}", err=True)
         serve(ws, port=port, frame=frame, echo=click.echo)
     except InputError as err:
         fail_on_input(err)

@@ -631,7 +631,10 @@ async function start() {
       id: lm.id, role: lm.role, cluster: lm.cluster || null, xy: [lm.xy[0], lm.xy[1]],
     }));
   }
-  if (info.error) say(`landmarks.json as it is: ${info.error}`, "error");
+  const notes = [];
+  if (info.error) notes.push(`landmarks.json as it is: ${info.error}`);
+  if (info.warning) notes.push(info.warning); // points of another frame over this one
+  if (notes.length) say(notes.join("\n"), "error");
   resize();
   fit();
   await loadFrame(info.frame);
