@@ -573,6 +573,39 @@ def test_summary_on_stdout_with_the_command_that_opens_the_recording(session_dir
     assert "tt-viz: done" not in loud.stderr
 
 
+def _stage_lines(stderr: str) -> list[str]:
+    """Each stage's last state on stderr: a bar's final redraw, a status line."""
+    last: dict[str, str] = {}
+    for part in stderr.replace("\r", "\n").splitlines():
+        if part.strip():
+            last[part.split(":")[0].strip()] = part.strip()
+    return list(last.values())
+
+
+def test_one_progress_line_per_stage(session_dirs, tmp_path):
+    """Every stage says it started on stderr, and each bar ends full: model selection counts
+    its fits, EM its iterations (converging early, it ends at the count it took, not at 0 %
+    of max_iter)."""
+    args = ["run", *map(str, session_dirs[:2]), "--test", str(session_dirs[2]), "--use-tracks"]
+    res = CliRunner().invoke(main, [*args, "--out", str(tmp_path / "out")])
+    assert res.exit_code == 0, res.output
+    stages = _stage_lines(res.stderr)
+    assert [s.split(":")[0].split(" (")[0] for s in stages] == [
+        "choosing the model",
+        "fitting TP-GMM",
+        "predicting 3 sessions",
+        "writing the recording and the outputs",
+    ], stages
+    for bar in stages[:2]:
+        done, total = bar.split("| ")[1].split()[0].split("/")
+        assert "100%" in bar and done == total and int(done) > 0, bar
+    # a session with depth: its 3D stage has a line (the demo's held-out session)
+    demo = ["demo", "--sessions", "2", "--n-frames", "12", "--components", "2", "--gt-tracks"]
+    res = CliRunner().invoke(main, [*demo, "--out", str(tmp_path / "demo")])
+    assert res.exit_code == 0, res.output
+    assert "lifting synthetic_01 to 3D (its depth maps and camera)" in _stage_lines(res.stderr)
+
+
 def test_the_command_to_paste_is_how_tt_viz_was_started(tmp_path, monkeypatch):
     from tt_viz.runner import command_to_paste as command_name
 

@@ -8,6 +8,7 @@ the context manager, neither the ports nor any process serving the file remain.
 from __future__ import annotations
 
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -160,21 +161,22 @@ def test_replay_web_stops_cleanly_on_signal(small_rrd, sig, start):
     )
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     proc = subprocess.Popen(
-        [sys.executable, "-c", code], stderr=subprocess.PIPE, text=True, env=env, preexec_fn=start
+        [sys.executable, "-c", code],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        preexec_fn=start,
     )
     try:
-        lines = []
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            line = proc.stderr.readline()
-            lines.append(line)
-            if "open http://127.0.0.1:" in line or not line:
-                break
-        assert any(web_url(web, grpc) in x for x in lines), lines
+        url = _first_line(proc.stdout)  # the URL alone, on stdout (the status lines: stderr)
+        assert url.strip() == web_url(web, grpc), url
         assert _listeners(web) == {"0100007F"} and _listeners(grpc) == {"0100007F"}
         proc.send_signal(sig)
         assert proc.wait(timeout=20) == 0
-        assert "stopping" in proc.stderr.read()
+        err = proc.stderr.read()
+        assert "only; open this URL in a browser (Ctrl-C stops it):" in err and "stopping" in err
+        assert "http" not in err, err
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -190,13 +192,13 @@ def test_replay_without_display_falls_back_to_web(small_rrd, monkeypatch):
     )
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     proc = subprocess.Popen(
-        [sys.executable, "-c", code], stderr=subprocess.PIPE, text=True, env=env
-    )
+        [sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env=env,
+    )  # fmt: skip
     try:
         first = proc.stderr.readline()
         assert "no display" in first
-        while "open http" not in (line := proc.stderr.readline()):
-            assert line, "replay ended early"
+        assert _first_line(proc.stdout).startswith("http://127.0.0.1:"), "no URL on stdout"
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=20) == 0
     finally:
@@ -279,20 +281,23 @@ def _start_cli_replay(path: Path, *args: str) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-c", code, "replay", str(path), "--web", *args],
         stderr=subprocess.PIPE,
-        stdout=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
         text=True,
         env=env,
     )
 
 
-def _served_url(proc: subprocess.Popen, timeout_s: float = 60.0) -> str:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        line = proc.stderr.readline()
-        assert line, f"replay ended early (exit {proc.poll()})"
-        if "open http://127.0.0.1:" in line:
-            return line.rsplit("open ", 1)[1].strip()
-    raise AssertionError("no URL printed")
+def _first_line(stream, timeout_s: float = 60.0) -> str:
+    """The first line of a child's pipe, or "" when none comes within ``timeout_s``."""
+    ready, _, _ = select.select([stream], [], [], timeout_s)
+    return stream.readline() if ready else ""
+
+
+def _served_url(proc: subprocess.Popen) -> str:
+    """The URL ``tt-viz replay --web`` prints, alone on its line, on stdout."""
+    line = _first_line(proc.stdout)
+    assert line.startswith("http://127.0.0.1:"), f"replay ended early (exit {proc.poll()})"
+    return line.strip()
 
 
 def test_two_replays_at_once_serve_on_free_ports(small_rrd):

@@ -33,7 +33,8 @@ from tt_viz.report import json_safe
 )
 def replay(file: Path, web: bool, web_port: int | None, grpc_port: int | None) -> None:
     """Open a saved recording in the rerun viewer (the web viewer on 127.0.0.1 with --web or
-    without a display; the URL is printed; Ctrl-C stops it). Several replays can run at once."""
+    without a display; its URL goes to stdout; Ctrl-C stops it). Several replays can run at
+    once."""
     from tt_viz.viz import RecordingError
     from tt_viz.viz import replay as replay_recording
     from tt_viz.viz.replay import PortInUseError
@@ -45,6 +46,7 @@ def replay(file: Path, web: bool, web_port: int | None, grpc_port: int | None) -
             web_port=web_port,
             grpc_port=grpc_port,
             echo=lambda m: click.echo(m, err=True),
+            show_url=click.echo,
         )
     except RecordingError as err:
         fail_on_input(err)

@@ -258,6 +258,10 @@ def _echo_stderr(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
+def _echo_stdout(message: str) -> None:
+    print(message, flush=True)
+
+
 def replay(
     path: str | Path,
     *,
@@ -266,11 +270,13 @@ def replay(
     grpc_port: int | None = None,
     open_browser: bool = False,
     echo: Callable[[str], None] = _echo_stderr,
+    show_url: Callable[[str], None] = _echo_stdout,
 ) -> int:
     """Open a saved recording: the native viewer if a display exists, else (or with ``web``) the
     web viewer on 127.0.0.1 (``web_port`` / ``grpc_port`` None: free ports), until the viewer
     exits or Ctrl-C / SIGTERM stops it. The native viewer is always a new one, its own server on
-    127.0.0.1 (port 9876, or a free one when that is taken).
+    127.0.0.1 (port 9876, or a free one when that is taken). Status lines go to ``echo``
+    (stderr), the web viewer's URL, alone on its line, to ``show_url`` (stdout).
 
     Returns the viewer's exit code (0 when stopped by Ctrl-C / SIGTERM).
 
@@ -308,8 +314,8 @@ def replay(
             server = WebServer(p, web_port=web_port, grpc_port=grpc_port)
             url = server.start()
             proc = server.proc
-            echo(f"serving {p} on {LOOPBACK} only; open {url}")
-            echo("press Ctrl-C to stop")
+            echo(f"serving {p} on {LOOPBACK} only; open this URL in a browser (Ctrl-C stops it):")
+            show_url(url)
             if open_browser:
                 webbrowser.open(url)
         assert proc is not None
