@@ -395,6 +395,32 @@ def test_bad_fewer_frames_than_test_frames(one_session, tmp_path):
 
 def test_bad_missing_session_folder(tmp_path):
     _expect_input_error(_run_args(tmp_path / "nowhere", tmp_path), "session folder not found")
+    # the missing folder is what is said first, before what the command line lacks
+    nope = tmp_path / "bad" / "nope"
+    _expect_input_error(["run", str(nope)], f"Error: {nope}: session folder not found")
+    _expect_input_error(
+        ["run", str(tmp_path), "--test", "nope"],
+        "nope: --test names no SESSION given and is no session folder",
+    )
+
+
+def test_test_names_one_of_the_sessions_given(session_dirs, tmp_path, monkeypatch):
+    """--test NAME (or its path) of one of the SESSIONs given holds it out, as in tt-viz batch:
+    the same run as naming it with --test alone."""
+    monkeypatch.chdir(tmp_path)  # where no folder has a session's name
+    fast = ["--use-tracks", "--no-select", "--components", "3", "-q"]
+    paths = [str(p) for p in session_dirs[:3]]
+    name = session_dirs[2].name
+    outs = []
+    for i, (given, test) in enumerate([(paths[:2], paths[2]), (paths, name), (paths, paths[2])]):
+        out = tmp_path / f"out{i}"
+        res = CliRunner().invoke(main, ["run", *given, "--test", test, "--out", str(out), *fast])
+        assert res.exit_code == 0, res.output
+        outs.append(out)
+    first = (outs[0] / "predictions.csv").read_bytes()
+    assert all((o / "predictions.csv").read_bytes() == first for o in outs[1:])
+    held = json.loads((outs[1] / "metrics.json").read_text())["sessions"]
+    assert [n for n, v in held.items() if v["held_out"]] == [name]
 
 
 def test_the_renamed_options_keep_their_old_names_for_one_release(session_dirs, tmp_path):

@@ -103,6 +103,40 @@ def model_and_selection(
     return model, ModelSelection(**grid)
 
 
+def split_sessions(sessions: Sequence[Path], tests: Sequence[Path]) -> list[tuple[Path, bool]]:
+    """``tt-viz run``'s sessions as ``(folder, held_out)``: the training sessions in the order
+    given, then the held-out ones. A ``--test`` value names one of ``sessions`` (by folder name
+    or path; it is then held out, as in ``tt-viz batch``) or is a session folder of its own.
+
+    Raises
+    ------
+    InputError
+        A session folder that does not exist, or a ``--test`` that is neither.
+    """
+    for path in sessions:
+        if not path.is_dir():
+            raise InputError(f"{path}: session folder not found")
+    held = [False] * len(sessions)
+    extra: list[Path] = []
+    for t in tests:
+        hit = [
+            i
+            for i, s in enumerate(sessions)
+            if s.resolve().name == t.name and (not t.exists() or s.resolve() == t.resolve())
+        ]
+        if hit:
+            for i in hit:
+                held[i] = True
+        elif t.is_dir():
+            extra.append(t)
+        else:
+            raise InputError(
+                f"{t}: --test names no SESSION given and is no session folder (not found)"
+            )
+    given = list(zip(sessions, held, strict=True))
+    return [g for g in given if not g[1]] + [g for g in given if g[1]] + [(t, True) for t in extra]
+
+
 def _shown(path: str) -> str:
     """``path`` relative to the working folder when it lies inside it, shell-quoted."""
     p = Path(path)

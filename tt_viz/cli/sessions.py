@@ -219,7 +219,7 @@ def _write_sessions(scenes, depths, folder: Path, echo: Echo) -> list[Path]:
     "test_sessions",
     multiple=True,
     type=click.Path(file_okay=False, path_type=Path),
-    help="A held-out session (repeatable).",
+    help="A held-out session: a folder, or the name of a SESSION given (repeatable).",
 )
 @click.option(
     "--test-frames",
@@ -285,9 +285,13 @@ def run(
     """
     from tt_viz.io.session import load_session, session_names
     from tt_viz.pipeline import SessionInput, Settings
-    from tt_viz.runner import model_and_selection
+    from tt_viz.runner import model_and_selection, split_sessions
 
     echo = Echo(quiet)
+    try:  # the folders first: a missing one is the first thing to say
+        given = split_sessions(sessions, test_sessions)
+    except InputError as err:
+        fail_on_input(err)
     task_frames = renamed(task_frames, task_frames_old, "--frames", "--task-frames")
     kinds = parse_task_frames(task_frames) if task_frames is not None else None
     try:
@@ -298,12 +302,11 @@ def run(
         raise click.UsageError(str(err)) from None
     if not test_sessions and test_frames is None:
         raise click.UsageError("nothing to test: give --test SESSION or --test-frames N")
-    if video is not None and len(sessions) + len(test_sessions) != 1:
+    if video is not None and len(given) != 1:
         raise click.UsageError("--video takes the frames of a single session")
     if use_tracks and tracking.tracker is not None:
         raise click.UsageError("--tracker tracks the landmarks; --use-tracks reads tracks.npz")
     inputs: list[SessionInput] = []
-    given = [(p, False) for p in sessions] + [(p, True) for p in test_sessions]
     try:
         names = session_names([p for p, _ in given])
         for (path, held_out), name in zip(given, names, strict=True):
