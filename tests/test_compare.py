@@ -398,6 +398,65 @@ def test_merged_recording_holds_both_trees_and_the_differences(runs, tmp_path):
     assert "test.position_px" in doc and "model.n_components" in doc
 
 
+def _blueprint_rows(path: Path) -> dict[str, dict[str, list]]:
+    """The merged recording's blueprint as stored: per entity, each component's values."""
+    reader = RrdReader(path)
+    rows: dict[str, dict[str, list]] = {}
+    for chunk in reader.stream(store=reader.blueprints()[-1]):
+        rb = chunk.to_record_batch()
+        got = rows.setdefault(chunk.entity_path, {})
+        for name in rb.schema.names:
+            if ":" in name:
+                got.setdefault(name, []).extend(rb.column(name).to_pylist())
+    return rows
+
+
+@pytest.mark.slow
+def test_merged_recording_opens_as_a_runs_does(runs, tmp_path):
+    """On the held-out session's tab, first and active, paused on the frame timeline with its
+    test frames selected (as the demo's recording opens); the differences drawn in the runs'
+    colours, train green and test orange-red."""
+    from tt_viz.viz.style import TEST_COLOR, TRAIN_COLOR
+
+    out = tmp_path / "merged.rrd"
+    assert _cli(runs.base, runs.other, "--out", out)[0] == 0
+    names = [f"synthetic_{i:02d}" for i in range(N_SESSIONS)]
+    held = names[-1]
+    stored = _blueprint_rows(out)
+    panel = stored["/time_panel"]
+    assert panel["TimePanelBlueprint:timeline"] == [["frame"]]
+    assert panel.get("TimePanelBlueprint:play_state") == [[1]]  # paused
+    assert panel["TimePanelBlueprint:time_selection"] == [[{"min": 0, "max": N_FRAMES - 1}]]
+    assert panel["TimePanelBlueprint:loop_mode"] == [[2]]  # the selection: opens on frame 0
+    titles = [r.get("ContainerBlueprint:display_name") for r in stored.values()]
+    assert [[f"{held} (held out)"]] in titles  # the held-out session's tab, under its title
+    packed = {c: (c[0] << 24) | (c[1] << 16) | (c[2] << 8) | 255 for c in (TRAIN_COLOR, TEST_COLOR)}
+    for name, split, color in [(names[0], "train", TRAIN_COLOR), (held, "test", TEST_COLOR)]:
+        for kind in ("position_px", "angle_deg"):
+            ep = diff_plot(name, kind, split)
+            style = read_columns(out, ep, static=True) if _has_static(out, ep) else {}
+            assert style.get("SeriesLines:colors", [None])[-1] == [packed[color]], ep
+    # the layout: the held-out session's tab first and active
+    from tt_viz.viz.compare import session_layouts
+
+    layouts = session_layouts(read_metrics(runs.base), read_metrics(runs.other))
+    assert [(s.name, s.held_out, s.test_range) for s in layouts] == [
+        *[(n, False, None) for n in names[:-1]],
+        (held, True, (0, N_FRAMES - 1)),
+    ]
+    tabs = compare_blueprint(layouts).root_container.contents[0]
+    assert tabs.active_tab == 0
+    assert [t.name for t in tabs.contents] == [f"{held} (held out)", *names[:-1]]
+
+
+def _has_static(path: Path, entity: str) -> bool:
+    try:
+        read_columns(path, entity, static=True)
+    except ValueError:
+        return False
+    return True
+
+
 @pytest.mark.slow
 def test_merging_a_run_with_itself(runs, tmp_path):
     out = tmp_path / "self.rrd"

@@ -28,8 +28,10 @@ import rerun.blueprint as rrb
 from tt_viz.comparison import Comparison, compare_metrics, format_comparison
 from tt_viz.io.atomic import atomic_destination
 from tt_viz.viz import paths
+from tt_viz.viz.blueprint import SessionLayout, opening_order, time_panel
 from tt_viz.viz.columns import FRAME, TIME
 from tt_viz.viz.inspect import RecordingError, read_columns, read_metrics, validate_recording
+from tt_viz.viz.style import ERROR_COLORS
 
 SIDES = ("base", "new")
 """The two runs' entity-path prefixes in the merged recording."""
@@ -120,17 +122,23 @@ def compare_recordings(
     text = format_comparison(comparison, (str(base), str(new)), every=every)
     if out is None:
         return CompareResult(comparison, text)
-    names = _session_names(mb, mn)
-    diffs = merge_recordings(base, new, out, session_names=names, summary=text)
+    layouts = session_layouts(mb, mn)
+    diffs = merge_recordings(base, new, out, session_names=layouts, summary=text)
     return CompareResult(comparison, text, Path(out), diffs)
 
 
-def _session_names(*metrics: dict[str, Any]) -> list[str]:
-    """Session names of either run, the base's first."""
-    names: list[str] = []
+def session_layouts(*metrics: dict[str, Any]) -> list[SessionLayout]:
+    """The sessions of either run (the base's first) with their split, as the metrics give
+    it: held out (every frame a test frame), or the last ``test_frames`` frames tested."""
+    layouts: dict[str, SessionLayout] = {}
     for m in metrics:
-        names += [n for n in m.get("sessions") or {} if n not in names]
-    return names
+        for name, s in (m.get("sessions") or {}).items():
+            if name in layouts or not isinstance(s, dict):
+                continue
+            frames, tested = int(s.get("frames") or 0), int(s.get("test_frames") or 0)
+            test = (frames - tested, frames - 1) if frames and tested else None
+            layouts[name] = SessionLayout(name, held_out=bool(s.get("held_out")), test_range=test)
+    return list(layouts.values())
 
 
 def merge_recordings(
@@ -138,11 +146,13 @@ def merge_recordings(
     new: str | Path,
     out: str | Path,
     *,
-    session_names: Sequence[str],
+    session_names: Sequence[str | SessionLayout],
     summary: str = "",
 ) -> tuple[str, ...]:
     """Write one recording holding both runs under ``base/`` and ``new/``, the error differences
-    and ``summary`` (text at ``run/comparison``), with the side-by-side blueprint.
+    (in the runs' colours: train green, test orange-red) and ``summary`` (text at
+    ``run/comparison``), with the side-by-side blueprint (:func:`compare_blueprint`; sessions
+    given as names, or with their splits to open on the held-out one).
 
     Returns
     -------
@@ -220,6 +230,21 @@ def _scalars(path: str | Path, entity: str) -> tuple[np.ndarray, np.ndarray, np.
     return np.asarray(f, np.int64), np.asarray(t, np.int64), np.asarray(v, np.float64)
 
 
+def _series_style(path: str | Path, entity: str) -> rr.SeriesLines | None:
+    """The static line style (colour, name, width) of a run's series, or None without one."""
+    try:
+        cols = read_columns(path, entity, static=True)
+    except RecordingError:
+        return None
+    colors, names, widths = (
+        (cols.get(f"SeriesLines:{k}") or [None])[-1] for k in ("colors", "names", "widths")
+    )
+    if not colors:
+        return None
+    rgba = [((int(c) >> 24) & 255, (int(c) >> 16) & 255, (int(c) >> 8) & 255) for c in colors]
+    return rr.SeriesLines(colors=rgba, names=names or None, widths=widths or None)
+
+
 def _send_differences(
     base: str | Path, new: str | Path, entities: dict[str, set[str]], rec: rr.RecordingStream
 ) -> tuple[str, ...]:
@@ -235,6 +260,13 @@ def _send_differences(
         if not len(common):
             continue
         target = f"{DIFF}/{m[1]}/{m[2]}/{m[3]}"
+        style = _series_style(base, ep) or (
+            rr.SeriesLines(colors=[ERROR_COLORS[m[2], m[3]]], names=[f"{m[2]} {m[3]}"])
+            if (m[2], m[3]) in ERROR_COLORS
+            else None
+        )
+        if style is not None:  # the run's colour (train green, test orange-red), not rerun's
+            rr.log(target, style, static=True, recording=rec)
         rr.send_columns(
             target,
             indexes=[
@@ -252,9 +284,10 @@ ERROR_KINDS = (("position_px", "position error (px)"), ("angle_deg", "angle erro
 """The per-frame error series compared, each on its own axis."""
 
 
-def session_view(name: str) -> rrb.Vertical:
+def session_view(name: str, title: str | None = None) -> rrb.Vertical:
     """One session of both runs: frame views side by side, then per error kind (position in px,
-    angle in degrees: never on one axis) both runs' plots and their difference."""
+    angle in degrees: never on one axis) both runs' plots and their difference; the tab named
+    ``title`` (default: the session's name)."""
     frames = rrb.Horizontal(
         *[rrb.Spatial2DView(origin=side(s, paths.video(name)), name=f"{s}: {name}") for s in SIDES]
     )
@@ -264,7 +297,7 @@ def session_view(name: str) -> rrb.Vertical:
             *[
                 rrb.TimeSeriesView(
                     origin=side(s, f"{paths.plots(name)}/error/{kind}"),
-                    name=f"{s}: {label}",
+                    name=f"{s}: {label}, train (green) / test (orange-red)",
                     plot_legend=legend,
                 )
                 for s in SIDES
@@ -277,23 +310,30 @@ def session_view(name: str) -> rrb.Vertical:
         )
         for kind, label in ERROR_KINDS
     ]
-    return rrb.Vertical(frames, *rows, row_shares=[3, 1, 1], name=name)
+    return rrb.Vertical(frames, *rows, row_shares=[3, 1, 1], name=title or name)
 
 
-def compare_blueprint(session_names: Sequence[str]) -> rrb.Blueprint:
+def compare_blueprint(sessions: Sequence[str | SessionLayout]) -> rrb.Blueprint:
     """The merged recording's layout: one tab per session (:func:`session_view`) above the
-    metric table."""
-    names = list(session_names)
-    if not names:
+    metric table, opened as a run's recording opens (:mod:`tt_viz.viz.blueprint`): on the
+    held-out session's tab (else the first with test frames), paused on the ``frame``
+    timeline with its test frames selected."""
+    layouts = [s if isinstance(s, SessionLayout) else SessionLayout(s) for s in sessions]
+    if not layouts:
         raise ValueError("compare_blueprint needs at least one session name")
+    ordered = opening_order(layouts)
     return rrb.Blueprint(
         rrb.Vertical(
-            rrb.Tabs(*[session_view(n) for n in names], name="sessions: base | new"),
+            rrb.Tabs(
+                *[session_view(s.name, s.title) for s in ordered],
+                active_tab=0,
+                name="sessions: base | new",
+            ),
             rrb.TextDocumentView(origin=COMPARISON, name="metrics: base vs new"),
             row_shares=[4, 1],
         ),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed", timeline=FRAME),
+        time_panel(ordered[0]),
         auto_views=False,
     )
