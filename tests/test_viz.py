@@ -700,10 +700,10 @@ def test_session_notes_and_legend_say_what_is_there(recorded):
     note = documents.session_markdown(
         SessionLayout("clip", has_tool=False, has_prediction=False, regions=("r0", "r1")), 10
     )
-    assert "no tool in this session" in note and "no prediction" in note
+    assert "no tool seen" in note and "no model applied" in note
     assert "r0 green, r1 violet" in note
     held = documents.session_markdown(SessionLayout("s", held_out=True, test_range=(0, 9)), 10)
-    assert "held out: every frame is a test frame (frames 0–9)" in held
+    assert held.startswith("**s**: held out, frames 0–9 all test frames")
     legend = documents.legend_markdown()
     for rgb in (OBSERVED_COLOR, PREDICTED_COLOR, TOOL_SHAFT_COLOR, E1_COLOR, E2_COLOR):
         assert style.color_name(rgb) in legend
@@ -711,11 +711,17 @@ def test_session_notes_and_legend_say_what_is_there(recorded):
     for rgb in (style.NORMAL_COLOR, style.CONTACT_COLOR, style.CAMERA_COLOR):
         assert style.color_name(rgb) in legend.split("**Camera space**")[1]
     deep = SessionLayout("d", space_eye=((0.0, 0.0, 0.0), (0.0, 0.0, 50.0)))
-    assert "depth and camera: camera space in 3D" in documents.session_markdown(deep, 10)
+    assert "depth: 3D camera space" in documents.session_markdown(deep, 10)
     assert "depth" not in note and "camera space" not in held
-    # The recording holds the legend and one note per session, read back.
-    text = read_columns(recorded.path, paths.LEGEND, static=True)["TextDocument:text"][0][0]
-    assert text == legend
+    # The recording holds the legend of what it has (no session with depth: no camera space)
+    # and one note per session, read back.
+    layouts = [
+        SessionLayout(r.name, held_out=r.held_out, regions=tuple(r.regions.names))
+        for r in recorded.result.sessions
+    ]
+    text = read_columns(recorded.path, paths.LEGEND, static=True)["TextDocument:text"][-1][0]
+    assert text == documents.legend_markdown(layouts) and "**Camera space**" not in text
+    assert text == legend.split("\n\n**Camera space**")[0] + "\n"
     for r in recorded.result.sessions:
         rows = read_columns(recorded.path, paths.session_note(r.name), static=True)
         expected = SessionLayout(
@@ -725,6 +731,57 @@ def test_session_notes_and_legend_say_what_is_there(recorded):
             regions=tuple(r.regions.names),
         )
         assert rows["TextDocument:text"][0][0] == documents.session_markdown(expected, N_FRAMES)
+
+
+def test_a_tissue_only_legend_lists_only_what_it_has():
+    """No tool pose, no model, no depth: the legend has no tool, GMR, 3D or camera-space
+    items (tool landmarks' trails only where there are tool landmarks)."""
+    tissue = [SessionLayout("clip", has_tool=False, has_prediction=False)]
+    legend = documents.legend_markdown(tissue, tool_landmarks=False)
+    for absent in ("tool", "GMR", "predicted", "**Plots**", "**3D**", "**Camera space**"):
+        assert absent not in legend, absent
+    assert "thin lines: 8-frame trails, region colour" in legend and "PCA reference" in legend
+    marked = documents.legend_markdown(tissue, tool_landmarks=True)
+    assert "yellow tool tip, cyan shaft" in marked and "GMR" not in marked
+    deep = [SessionLayout("d", has_tool=False, has_prediction=False, space_eye=((0.0,) * 3,) * 2)]
+    camera = documents.legend_markdown(deep, tool_landmarks=False).split("**Camera space**")[1]
+    assert "surface points" in camera and "tool" not in camera and "predicted" not in camera
+
+
+def test_the_session_note_fits_its_pane_at_the_reference_viewport():
+    """At 1600 x 1000 (the browser tests' viewport) the note beside the frame view holds all
+    its lines: the blueprint sizes its pane to the note, longer for a tissue-only session's."""
+    from tt_viz.viz.blueprint import (
+        COLUMN_PX,
+        LEGEND_SHARE,
+        NOTE_FRAME_PX,
+        NOTE_ROW_PX,
+        note_lines,
+    )
+
+    regions = tuple(f"region_{j}" for j in range(4))
+    eye = ((0.0, 0.0, 0.0), (0.0, 0.0, 50.0))
+    cases = [
+        SessionLayout("synthetic_04", True, (0, 155), regions=regions, space_eye=eye),
+        SessionLayout("synthetic_00", test_range=(128, 155), regions=regions),
+        SessionLayout("surgt_in_vivo", has_tool=False, has_prediction=False, regions=regions[:3]),
+    ]
+    for layout in cases:
+        tab = make_blueprint([layout], frame_kinds=()).root_container.contents[0]
+        column = tab.contents[0].contents[0].contents[1]  # beside the frame view
+        assert [v.origin for v in column.contents] == [
+            paths.session_note(layout.name),
+            paths.LEGEND,
+        ]
+        share, legend = column.row_shares
+        assert legend == LEGEND_SHARE
+        pane = COLUMN_PX * share / (share + legend)
+        n = layout.test_range[1] + 1 if layout.held_out else None
+        lines = note_lines(documents.session_markdown(layout, n))
+        assert pane >= NOTE_FRAME_PX + NOTE_ROW_PX * lines, (layout.name, lines, pane)
+        assert lines <= 9, documents.session_markdown(layout, n)  # short phrases
+    # 40 characters a line, a list item's bullet taken off; bold counted wider
+    assert note_lines("**a**\n- " + "x" * 37 + "\n- " + "x" * 38) == 2 + 1 + 2
 
 
 def test_error_colours_one_per_split():

@@ -142,6 +142,40 @@ def text_view(origin: str, name: str) -> rrb.TextDocumentView:
     return rrb.TextDocumentView(origin=origin, name=name)
 
 
+NOTE_CHARS = 40
+"""Characters in a line of the session's note in its pane at the reference viewport (1600 x
+1000, the browser tests'), a list item's bullet and indent included."""
+NOTE_ROW_PX, NOTE_FRAME_PX, COLUMN_PX = 15.5, 50.0, 538.0
+"""At the reference viewport: a line of the note, the note pane's title bar and padding, and
+the column of the note and the legend beside the frame view (CSS pixels)."""
+LEGEND_SHARE = 2.4
+"""The legend's share of that column; the note's is :func:`note_share`."""
+
+
+def note_lines(text: str, chars: int = NOTE_CHARS) -> int:
+    """The lines a markdown note takes, wrapped at ``chars`` (less a list item's indent; bold
+    text counted a tenth wider), with the blank line under its first paragraph."""
+    rows = 0
+    for i, line in enumerate(text.strip().splitlines()):
+        item = line.startswith("- ")
+        parts = line.removeprefix("- ").split("**")  # bold between the odd parts
+        length = len("".join(parts)) + len("".join(parts[1::2])) // 10
+        rows += max(1, -(-length // (chars - 3 if item else chars))) + (1 if i == 0 else 0)
+    return rows
+
+
+def note_share(session: SessionLayout) -> float:
+    """The share of the session's note pane beside the legend's :data:`LEGEND_SHARE`, so that
+    the note's lines (:func:`note_lines`, and half a line to spare) fit at the reference
+    viewport; the legend keeps two fifths of the column at least."""
+    from tt_viz.viz.documents import session_markdown
+
+    held = session.held_out and session.test_range is not None
+    text = session_markdown(session, session.test_range[1] + 1 if held else None)
+    px = min(NOTE_FRAME_PX + NOTE_ROW_PX * (note_lines(text) + 0.5), 0.6 * COLUMN_PX)
+    return max(1.0, LEGEND_SHARE * px / (COLUMN_PX - px))
+
+
 def series_views(session: SessionLayout) -> rrb.Grid:
     """The session's time series that have data: x, y, angle (observed, GMR mean ±2σ), the
     position (px) and angle (°) errors, and each region's visible points and reliability with
@@ -207,7 +241,7 @@ def session_tab(
         rrb.Vertical(
             text_view(paths.session_note(name), f"{name}: about this session"),
             text_view(paths.LEGEND, "legend"),
-            row_shares=[1, 2.4],
+            row_shares=[note_share(session), LEGEND_SHARE],
         ),
         column_shares=[3, 1.3],
     )

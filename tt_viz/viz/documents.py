@@ -5,6 +5,8 @@ metrics as JSON (``run/metrics``).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import rerun as rr
 
 from tt_viz.pipeline import RunResult
@@ -81,66 +83,106 @@ PCA tissue reference frame. Every stage of the pipeline is logged here.
 """
 
 
-def legend_markdown() -> str:
+def legend_markdown(
+    sessions: Sequence[SessionLayout] | None = None, tool_landmarks: bool | None = None
+) -> str:
     """What each colour and mark of the views means, the colours named as in
-    :mod:`~tt_viz.viz.style` (one legend for every view)."""
+    :mod:`~tt_viz.viz.style` (one legend for every view). With ``sessions`` (what the recording
+    holds), only the items it has: the tool pose's where a session has one, GMR and the 3D
+    views where one was predicted, the camera space where one has depth, the tool landmarks'
+    trails where there are tool landmarks (``tool_landmarks``; None: where a pose was seen);
+    ``sessions`` None: every item."""
     c = color_name
-    return f"""**Frame view**
-- dots: landmarks by tracker confidence, red 0, yellow 0.5, green 1
-- red rings: hidden (occluded) landmarks
-- thin lines: {TRAIL_FRAMES}-frame trails, {c(TOOL_TIP_COLOR)} tool tip, \
-{c(TOOL_SHAFT_COLOR)} shaft, region colour
-- ellipses 1σ, 2σ and large dot: region Gaussians ({c(CARRIED_COLOR)}: carried)
-- {c(E1_COLOR)} e1, {c(E2_COLOR)} e2: PCA reference frame; {c(LAYOUT_COLOR)} polygon: the \
-regions' layout mapped onto the frame (its axes come from the layout)
-- {c(OBSERVED_COLOR)}: tool observed (arrow, tip, path)
-- {c(PREDICTED_COLOR)}: tool predicted by GMR, 1σ and 2σ ellipses
-- small dots: {c(FRAME_KIND_COLORS["tissue"])} tissue, {c(FRAME_KIND_COLORS["image"])} \
-image frame's own prediction
-
-**Plots**: {c(OBSERVED_COLOR)} observed, {c(PREDICTED_COLOR)} GMR ±2σ; errors \
-{c(TRAIN_COLOR)} train, {c(TEST_COLOR)} test frames
-
-**3D**: tool {c(OBSERVED_COLOR)} observed, {c(PREDICTED_COLOR)} predicted; model \
-components in region colours, {c(PREDICTED_COLOR)} GMR mean
-
-**Camera space** (sessions with depth): surface points in the video's colours; landmarks and \
-ellipsoids in region colours; tissue frame {c(E1_COLOR)} e1, {c(E2_COLOR)} e2, \
-{c(NORMAL_COLOR)} normal; tool {c(TOOL_SHAFT_COLOR)} shaft, {c(OBSERVED_COLOR)} tip; \
-{c(PREDICTED_COLOR)} predicted contact point; {c(CAMERA_COLOR)} camera. Distance plot: \
-{c(OBSERVED_COLOR)} distance, {c(CARRIED_COLOR)} threshold, {c(CONTACT_COLOR)} frames in contact
-"""
+    tool = sessions is None or any(s.has_tool for s in sessions)
+    predicted = sessions is None or any(s.has_prediction for s in sessions)
+    depth = sessions is None or any(s.has_depth for s in sessions)
+    marked = tool if tool_landmarks is None else tool_landmarks or tool
+    tool_trails = f"{c(TOOL_TIP_COLOR)} tool tip, {c(TOOL_SHAFT_COLOR)} shaft, " if marked else ""
+    frame = [
+        "**Frame view**",
+        "- dots: landmarks by tracker confidence, red 0, yellow 0.5, green 1",
+        "- red rings: hidden (occluded) landmarks",
+        f"- thin lines: {TRAIL_FRAMES}-frame trails, {tool_trails}region colour",
+        f"- ellipses 1σ, 2σ and large dot: region Gaussians ({c(CARRIED_COLOR)}: carried)",
+        f"- {c(E1_COLOR)} e1, {c(E2_COLOR)} e2: PCA reference frame; {c(LAYOUT_COLOR)} polygon: "
+        "the regions' layout mapped onto the frame (its axes come from the layout)",
+    ]
+    if tool:
+        frame.append(f"- {c(OBSERVED_COLOR)}: tool observed (arrow, tip, path)")
+    if predicted:
+        frame += [
+            f"- {c(PREDICTED_COLOR)}: tool predicted by GMR, 1σ and 2σ ellipses",
+            f"- small dots: {c(FRAME_KIND_COLORS['tissue'])} tissue, "
+            f"{c(FRAME_KIND_COLORS['image'])} image frame's own prediction",
+        ]
+    parts = ["\n".join(frame)]
+    plots = [f"{c(OBSERVED_COLOR)} observed"] if tool else []
+    if predicted:
+        plots.append(f"{c(PREDICTED_COLOR)} GMR ±2σ")
+    if tool and predicted:
+        plots[-1] += f"; errors {c(TRAIN_COLOR)} train, {c(TEST_COLOR)} test frames"
+    if plots:
+        parts.append(f"**Plots**: {', '.join(plots)}")
+    if predicted:
+        observed = f"{c(OBSERVED_COLOR)} observed, " if tool else ""
+        parts.append(
+            f"**3D**: tool {observed}{c(PREDICTED_COLOR)} predicted; model components in region "
+            f"colours, {c(PREDICTED_COLOR)} GMR mean"
+        )
+    if depth:
+        shaft = f"tool {c(TOOL_SHAFT_COLOR)} shaft, {c(OBSERVED_COLOR)} tip; " if marked else ""
+        contact = f"{c(PREDICTED_COLOR)} predicted contact point; " if predicted else ""
+        distance = (
+            f" Distance plot: {c(OBSERVED_COLOR)} distance, {c(CARRIED_COLOR)} threshold, "
+            f"{c(CONTACT_COLOR)} frames in contact"
+            if tool
+            else ""
+        )
+        parts.append(
+            "**Camera space** (sessions with depth): surface points in the video's colours; "
+            f"landmarks and ellipsoids in region colours; tissue frame {c(E1_COLOR)} e1, "
+            f"{c(E2_COLOR)} e2, {c(NORMAL_COLOR)} normal; {shaft}{contact}{c(CAMERA_COLOR)} "
+            f"camera.{distance}"
+        )
+    return "\n\n".join(parts) + "\n"
 
 
 def session_markdown(layout: SessionLayout, n_frames: int | None = None) -> str:
-    """The session's note: its split, its regions' colours, and what it does not have."""
-    lines = [f"**{layout.name}**"]
+    """The session's note: its split, its regions' colours, and what it does not have; short
+    phrases, so that it fits its pane beside the frame view (the blueprint sizes the pane to
+    it: :func:`~tt_viz.viz.blueprint.note_share`)."""
     frames = f"frames 0–{n_frames - 1}" if n_frames else "all frames"
     if layout.held_out:
-        lines.append(f"- held out: every frame is a test frame ({frames})")
+        split = f": held out, {frames} all test frames"
     elif layout.test_range is not None:
         first, last = layout.test_range
-        lines.append(f"- training session; test frames {first}–{last}")
+        split = f": training, test frames {first}–{last}"
     elif layout.has_prediction:
-        lines.append(f"- training session ({frames})")
+        split = f": training, {frames}"
+    else:
+        split = ""
+    lines = [f"**{layout.name}**{split}"]
     if layout.regions:
         named = ", ".join(f"{r} {region_color_name(i)}" for i, r in enumerate(layout.regions))
         lines.append(f"- regions: {named}")
     if layout.has_depth:
-        lines.append("- depth and camera: camera space in 3D, tip-to-tissue distance plot")
+        lines.append("- depth: 3D camera space, tip-to-tissue distance plot")
     if not layout.has_tool:
-        lines.append("- no tool in this session: no observed pose, no pose plots, no errors")
+        lines.append("- no tool seen: no pose plots, no errors")
     if not layout.has_prediction:
-        lines.append(
-            "- no prediction: no model was fitted or applied here, so no GMR, no 3D tissue "
-            "frame and no model views"
-        )
+        lines.append("- no model applied: no GMR, 3D tissue frame or model views")
     return "\n".join(lines) + "\n"
 
 
-def log_legend(out: Writer) -> None:
-    """The legend (:func:`legend_markdown`), static."""
-    out.static(paths.LEGEND, rr.TextDocument(legend_markdown(), media_type="text/markdown"))
+def log_legend(
+    out: Writer,
+    sessions: Sequence[SessionLayout] | None = None,
+    tool_landmarks: bool | None = None,
+) -> str:
+    """The legend (:func:`legend_markdown`, of what ``sessions`` have), static; returns it."""
+    text = legend_markdown(sessions, tool_landmarks)
+    out.static(paths.LEGEND, rr.TextDocument(text, media_type="text/markdown"))
+    return text
 
 
 def log_session_note(out: Writer, layout: SessionLayout, n_frames: int | None = None) -> None:

@@ -101,7 +101,7 @@ class RecordingObserver(Observer):
         self._video_pool: ThreadPoolExecutor | None = None
         self._video_jobs: list[Future[None]] = []
         documents.log_readme(self.out)
-        documents.log_legend(self.out)
+        self._legend = documents.log_legend(self.out)  # every item, until the run says more
 
     # -- plumbing ---------------------------------------------------------------------------
 
@@ -170,6 +170,10 @@ class RecordingObserver(Observer):
         for layout in layouts:
             if layout.name in self._layouts:
                 documents.log_session_note(self.out, layout, self._n_frames.get(layout.name))
+        observed = [layout for layout in layouts if layout.name in self._layouts]
+        marked = any(r != "tissue" for roles in self._roles.values() for r in roles)
+        if observed and documents.legend_markdown(observed, marked) != self._legend:
+            self._legend = documents.log_legend(self.out, observed, marked)  # what is there
         if spec != self._sent_blueprint:
             blueprint = make_blueprint(
                 layouts, frame_kinds=kinds, model_bounds=dict(bounds), summary=summary
