@@ -748,7 +748,7 @@ def test_a_tissue_only_legend_lists_only_what_it_has():
     assert "surface points" in camera and "tool" not in camera and "predicted" not in camera
 
 
-def test_the_session_note_fits_its_pane_at_the_reference_viewport():
+def test_the_session_note_fits_its_pane_at_the_reference_viewport(recorded):
     """At 1600 x 1000 (the browser tests' viewport) the note beside the frame view holds all
     its lines: the blueprint sizes its pane to the note, longer for a tissue-only session's."""
     from tt_viz.viz.blueprint import (
@@ -767,7 +767,10 @@ def test_the_session_note_fits_its_pane_at_the_reference_viewport():
         SessionLayout("surgt_in_vivo", has_tool=False, has_prediction=False, regions=regions[:3]),
     ]
     for layout in cases:
-        tab = make_blueprint([layout], frame_kinds=()).root_container.contents[0]
+        n = layout.test_range[1] + 1 if layout.held_out else None
+        note = documents.session_markdown(layout, n)
+        bp = make_blueprint([layout], frame_kinds=(), notes={layout.name: note})
+        tab = bp.root_container.contents[0]
         column = tab.contents[0].contents[0].contents[1]  # beside the frame view
         assert [v.origin for v in column.contents] == [
             paths.session_note(layout.name),
@@ -776,10 +779,29 @@ def test_the_session_note_fits_its_pane_at_the_reference_viewport():
         share, legend = column.row_shares
         assert legend == LEGEND_SHARE
         pane = COLUMN_PX * share / (share + legend)
-        n = layout.test_range[1] + 1 if layout.held_out else None
-        lines = note_lines(documents.session_markdown(layout, n))
+        lines = note_lines(note)
         assert pane >= NOTE_FRAME_PX + NOTE_ROW_PX * lines, (layout.name, lines, pane)
-        assert lines <= 9, documents.session_markdown(layout, n)  # short phrases
+        assert lines <= 9, note  # short phrases
+    # the recording's own blueprint, read back: each tab's note pane sized to its note
+    from rerun.chunk import RrdReader
+
+    from tt_viz.viz.blueprint import note_share
+
+    reader = RrdReader(recorded.path)
+    stored = [
+        row[0]
+        for chunk in reader.stream(store=reader.blueprints()[-1])
+        if "ContainerBlueprint:row_shares" in chunk.to_record_batch().schema.names
+        for row in [chunk.to_record_batch().column("ContainerBlueprint:row_shares").to_pylist()]
+        if row[0] and len(row[0]) == 2 and row[0][1] == pytest.approx(LEGEND_SHARE)
+    ]
+    notes = [
+        read_columns(recorded.path, paths.session_note(r.name), static=True)["TextDocument:text"]
+        for r in recorded.result.sessions
+    ]
+    assert sorted(round(x[0], 4) for x in stored) == sorted(
+        round(note_share(n[-1][0]), 4) for n in notes
+    )
     # 40 characters a line, a list item's bullet taken off; bold counted wider
     assert note_lines("**a**\n- " + "x" * 37 + "\n- " + "x" * 38) == 2 + 1 + 2
 

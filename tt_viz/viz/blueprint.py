@@ -164,15 +164,13 @@ def note_lines(text: str, chars: int = NOTE_CHARS) -> int:
     return rows
 
 
-def note_share(session: SessionLayout) -> float:
+def note_share(note: str | None) -> float:
     """The share of the session's note pane beside the legend's :data:`LEGEND_SHARE`, so that
     the note's lines (:func:`note_lines`, and half a line to spare) fit at the reference
-    viewport; the legend keeps two fifths of the column at least."""
-    from tt_viz.viz.documents import session_markdown
-
-    held = session.held_out and session.test_range is not None
-    text = session_markdown(session, session.test_range[1] + 1 if held else None)
-    px = min(NOTE_FRAME_PX + NOTE_ROW_PX * (note_lines(text) + 0.5), 0.6 * COLUMN_PX)
+    viewport; the legend keeps two fifths of the column at least (no note: a share of 1)."""
+    if not note:
+        return 1.0
+    px = min(NOTE_FRAME_PX + NOTE_ROW_PX * (note_lines(note) + 0.5), 0.6 * COLUMN_PX)
     return max(1.0, LEGEND_SHARE * px / (COLUMN_PX - px))
 
 
@@ -233,15 +231,17 @@ def session_tab(
     frame_kinds: Sequence[str],
     model_bounds: Mapping[str, Bounds],
     summary: bool = True,
+    note: str | None = None,
 ) -> rrb.Horizontal:
-    """Everything about one session, in one container (one tab)."""
+    """Everything about one session, in one container (one tab); the pane of its note sized
+    to ``note`` (its text, :func:`note_share`)."""
     name = session.name
     top = rrb.Horizontal(
         frame_view(name),
         rrb.Vertical(
             text_view(paths.session_note(name), f"{name}: about this session"),
             text_view(paths.LEGEND, "legend"),
-            row_shares=[note_share(session), LEGEND_SHARE],
+            row_shares=[note_share(note), LEGEND_SHARE],
         ),
         column_shares=[3, 1.3],
     )
@@ -297,16 +297,19 @@ def make_blueprint(
     frame_kinds: Sequence[str] = ("tissue", "image"),
     model_bounds: Mapping[str, Bounds] | None = None,
     summary: bool = True,
+    notes: Mapping[str, str] | None = None,
 ) -> rrb.Blueprint:
     """The layout for a recording of ``sessions`` (names, or what each has) with a model over
     ``frame_kinds`` (none: no model views), its views framed on ``model_bounds`` per kind;
-    ``summary`` False leaves the run summary out (a recording of no finished run)."""
+    ``summary`` False leaves the run summary out (a recording of no finished run); ``notes``:
+    each session's note, which its pane is sized to."""
     layouts = [s if isinstance(s, SessionLayout) else SessionLayout(s) for s in sessions]
     if not layouts:
         raise ValueError("make_blueprint needs at least one session name")
     ordered = opening_order(layouts)
     bounds = dict(model_bounds or {})
-    tabs = [session_tab(s, tuple(frame_kinds), bounds, summary) for s in ordered]
+    notes = dict(notes or {})
+    tabs = [session_tab(s, tuple(frame_kinds), bounds, summary, notes.get(s.name)) for s in ordered]
     return rrb.Blueprint(
         rrb.Tabs(*tabs, active_tab=0, name="sessions"),
         rrb.BlueprintPanel(state="collapsed"),

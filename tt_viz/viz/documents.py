@@ -149,8 +149,8 @@ def legend_markdown(
 
 def session_markdown(layout: SessionLayout, n_frames: int | None = None) -> str:
     """The session's note: its split, its regions' colours, and what it does not have; short
-    phrases, so that it fits its pane beside the frame view (the blueprint sizes the pane to
-    it: :func:`~tt_viz.viz.blueprint.note_share`)."""
+    phrases, so that it fits its pane beside the frame view (which the blueprint sizes to it:
+    :func:`~tt_viz.viz.blueprint.note_share`)."""
     frames = f"frames 0–{n_frames - 1}" if n_frames else "all frames"
     if layout.held_out:
         split = f": held out, {frames} all test frames"
@@ -185,12 +185,11 @@ def log_legend(
     return text
 
 
-def log_session_note(out: Writer, layout: SessionLayout, n_frames: int | None = None) -> None:
-    """The session's note (:func:`session_markdown`), static."""
-    out.static(
-        paths.session_note(layout.name),
-        rr.TextDocument(session_markdown(layout, n_frames), media_type="text/markdown"),
-    )
+def log_session_note(out: Writer, layout: SessionLayout, n_frames: int | None = None) -> str:
+    """The session's note (:func:`session_markdown`), static; returns it."""
+    text = session_markdown(layout, n_frames)
+    out.static(paths.session_note(layout.name), rr.TextDocument(text, media_type="text/markdown"))
+    return text
 
 
 def log_readme(out: Writer) -> None:

@@ -167,16 +167,20 @@ class RecordingObserver(Observer):
         layouts, kinds, bounds, summary = spec
         if not layouts or spec == self._published:
             return
-        for layout in layouts:
-            if layout.name in self._layouts:
-                documents.log_session_note(self.out, layout, self._n_frames.get(layout.name))
+        notes = {
+            layout.name: documents.log_session_note(
+                self.out, layout, self._n_frames.get(layout.name)
+            )
+            for layout in layouts
+            if layout.name in self._layouts
+        }
         observed = [layout for layout in layouts if layout.name in self._layouts]
         marked = any(r != "tissue" for roles in self._roles.values() for r in roles)
         if observed and documents.legend_markdown(observed, marked) != self._legend:
             self._legend = documents.log_legend(self.out, observed, marked)  # what is there
         if spec != self._sent_blueprint:
             blueprint = make_blueprint(
-                layouts, frame_kinds=kinds, model_bounds=dict(bounds), summary=summary
+                layouts, frame_kinds=kinds, model_bounds=dict(bounds), summary=summary, notes=notes
             )
             self.rec.send_blueprint(blueprint, make_active=True, make_default=True)
             self._sent_blueprint = spec
