@@ -209,13 +209,42 @@ def test_demo_runs_end_to_end(tmp_path):
             str(out),
             "--save",
             str(save),
+            "--seed",
+            "7",
         ]
     )
     assert res.exit_code == 0, res.output
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["test"]["frames"] == 30 and metrics["train"]["frames"] == 60
+    # what the run was made from, for compare to tell runs of other inputs apart
+    assert metrics["settings"]["seed"] == 7
+    assert metrics["settings"]["sessions"] == [f"synthetic_{i:02d}" for i in range(3)]
     assert save.stat().st_size > 0 and (out / "recording.rrd").stat().st_size > 0
     assert "tt-viz replay" in res.output
+
+
+def test_demo_writes_its_sessions_as_folders_on_request(tmp_path):
+    """--write-sessions DIR: the demo's sessions as session folders (the held-out one with its
+    depth), and on stdout the command that runs them."""
+    from tt_viz.io.session import load_session
+
+    folder = tmp_path / "sessions"
+    args = ["demo", "--sessions", "2", "--n-frames", "12", "--components", "2", "--gt-tracks"]
+    res = CliRunner().invoke(
+        main, [*args, "--out", str(tmp_path / "demo"), "--write-sessions", str(folder), "-q"]
+    )
+    assert res.exit_code == 0, res.output
+    names = ["synthetic_00", "synthetic_01"]
+    assert sorted(p.name for p in folder.iterdir()) == names
+    for name in names:
+        s = load_session(folder / name, depth_scale=0.01)
+        assert s.n_frames == 12 and (folder / name / "tracks.npz").is_file()
+        assert s.has_depth == (name == names[-1])  # the held-out session has the demo's depth
+    a, b = (folder / n for n in names)
+    assert res.output.splitlines()[-2:] == [
+        f"session folders: {a}, {b}",
+        f"run them with: tt-viz run {a} --test {b} --depth-scale 0.01",
+    ]
 
 
 # --- bad input: one clear line naming the file and the problem, exit code 2 -------------------
@@ -366,6 +395,32 @@ def test_bad_fewer_frames_than_test_frames(one_session, tmp_path):
 
 def test_bad_missing_session_folder(tmp_path):
     _expect_input_error(_run_args(tmp_path / "nowhere", tmp_path), "session folder not found")
+    # the missing folder is what is said first, before what the command line lacks
+    nope = tmp_path / "bad" / "nope"
+    _expect_input_error(["run", str(nope)], f"Error: {nope}: session folder not found")
+    _expect_input_error(
+        ["run", str(tmp_path), "--test", "nope"],
+        "nope: --test names no SESSION given and is no session folder",
+    )
+
+
+def test_test_names_one_of_the_sessions_given(session_dirs, tmp_path, monkeypatch):
+    """--test NAME (or its path) of one of the SESSIONs given holds it out, as in tt-viz batch:
+    the same run as naming it with --test alone."""
+    monkeypatch.chdir(tmp_path)  # where no folder has a session's name
+    fast = ["--use-tracks", "--no-select", "--components", "3", "-q"]
+    paths = [str(p) for p in session_dirs[:3]]
+    name = session_dirs[2].name
+    outs = []
+    for i, (given, test) in enumerate([(paths[:2], paths[2]), (paths, name), (paths, paths[2])]):
+        out = tmp_path / f"out{i}"
+        res = CliRunner().invoke(main, ["run", *given, "--test", test, "--out", str(out), *fast])
+        assert res.exit_code == 0, res.output
+        outs.append(out)
+    first = (outs[0] / "predictions.csv").read_bytes()
+    assert all((o / "predictions.csv").read_bytes() == first for o in outs[1:])
+    held = json.loads((outs[1] / "metrics.json").read_text())["sessions"]
+    assert [n for n, v in held.items() if v["held_out"]] == [name]
 
 
 def test_the_renamed_options_keep_their_old_names_for_one_release(session_dirs, tmp_path):
@@ -542,6 +597,39 @@ def test_summary_on_stdout_with_the_command_that_opens_the_recording(session_dir
     loud = CliRunner().invoke(main, args)
     assert loud.exit_code == 0 and loud.stdout == res.stdout
     assert "tt-viz: done" not in loud.stderr
+
+
+def _stage_lines(stderr: str) -> list[str]:
+    """Each stage's last state on stderr: a bar's final redraw, a status line."""
+    last: dict[str, str] = {}
+    for part in stderr.replace("\r", "\n").splitlines():
+        if part.strip():
+            last[part.split(":")[0].strip()] = part.strip()
+    return list(last.values())
+
+
+def test_one_progress_line_per_stage(session_dirs, tmp_path):
+    """Every stage says it started on stderr, and each bar ends full: model selection counts
+    its fits, EM its iterations (converging early, it ends at the count it took, not at 0 %
+    of max_iter)."""
+    args = ["run", *map(str, session_dirs[:2]), "--test", str(session_dirs[2]), "--use-tracks"]
+    res = CliRunner().invoke(main, [*args, "--out", str(tmp_path / "out")])
+    assert res.exit_code == 0, res.output
+    stages = _stage_lines(res.stderr)
+    assert [s.split(":")[0].split(" (")[0] for s in stages] == [
+        "choosing the model",
+        "fitting TP-GMM",
+        "predicting 3 sessions",
+        "writing the recording and the outputs",
+    ], stages
+    for bar in stages[:2]:
+        done, total = bar.split("| ")[1].split()[0].split("/")
+        assert "100%" in bar and done == total and int(done) > 0, bar
+    # a session with depth: its 3D stage has a line (the demo's held-out session)
+    demo = ["demo", "--sessions", "2", "--n-frames", "12", "--components", "2", "--gt-tracks"]
+    res = CliRunner().invoke(main, [*demo, "--out", str(tmp_path / "demo")])
+    assert res.exit_code == 0, res.output
+    assert "lifting synthetic_01 to 3D (its depth maps and camera)" in _stage_lines(res.stderr)
 
 
 def test_the_command_to_paste_is_how_tt_viz_was_started(tmp_path, monkeypatch):

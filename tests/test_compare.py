@@ -25,8 +25,10 @@ from tt_viz.comparison import (
     compare_metrics,
     flatten,
     format_comparison,
+    input_differences,
     is_test_error,
     percent_change,
+    shown_rows,
 )
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.pipeline import run_pipeline
@@ -113,6 +115,10 @@ def test_identical_metrics_have_zero_differences():
     text = format_comparison(c)
     assert "identical" in text
     assert "WORSE" not in text and "*" not in text
+    # no table of unchanged rows (--all lists them)
+    assert "  metric  " not in text and "test.position_px" not in text
+    assert f"({len(list(shown_rows(c, every=True)))} unchanged metrics not shown: --all" in text
+    assert "test.position_px" in format_comparison(c, every=True)
 
 
 @pytest.mark.parametrize(
@@ -170,10 +176,49 @@ def test_missing_and_none_are_listed_not_gated():
     assert "(absent)" in format_comparison(c)
 
 
+def test_the_table_lists_the_rows_that_differ_only():
+    base, new = _metrics(), _metrics()
+    new["test"]["position_px"] = 11.0
+    new["model"]["n_components"] = 3
+    text = format_comparison(compare_metrics(base, new))
+    table = [ln.split()[0] for ln in text.splitlines() if ln.endswith("*")]
+    assert table == ["test.position_px", "model.n_components"]
+    assert "train.position_px" not in text and "online.horizons" not in text
+    assert "unchanged metrics not shown: --all lists every one" in text
+    assert "inputs differ" not in text
+
+
+def test_the_runs_inputs_differ_by_seed_or_sessions():
+    base, new = _metrics(), _metrics()
+    base["settings"] = {"seed": 0, "sessions": ["s.0", "s.1"]}
+    new["settings"] = {"seed": 0, "sessions": ["s.0", "s.1"]}
+    assert input_differences(compare_metrics(base, new)) == []
+    new["settings"]["seed"] = 1
+    c = compare_metrics(base, new)
+    assert input_differences(c) == ["seed 0 vs 1"]
+    assert "the runs' inputs differ (seed 0 vs 1): their metrics are of other data" in (
+        format_comparison(c)
+    )
+    new["settings"] = {"seed": 0, "sessions": ["s.0", "s.2"]}
+    assert input_differences(compare_metrics(base, new)) == [
+        "sessions only in base: s.1",
+        "sessions only in new: s.2",
+    ]
+    new["settings"]["sessions"] = ["s.1", "s.0"]
+    assert input_differences(compare_metrics(base, new)) == ["the same sessions in another order"]
+    # runs recorded before the settings named their inputs: the sessions block's names
+    old, other = _metrics(), _metrics()
+    other["sessions"]["s.2"] = other["sessions"].pop("s.1")
+    assert input_differences(compare_metrics(old, other)) == [
+        "sessions only in base: s.1",
+        "sessions only in new: s.2",
+    ]
+
+
 def test_table_lists_every_number_and_only_differing_settings():
     base, new = _metrics(), _metrics()
     new["model"]["n_components"] = 3
-    text = format_comparison(compare_metrics(base, new))
+    text = format_comparison(compare_metrics(base, new), every=True)
     assert "1 of" in text
     for name in ("train.position_px", "test.position_px", "online.horizons.10.test.angle_deg"):
         assert name in text
@@ -264,8 +309,14 @@ def test_runs_from_the_same_seeds_are_identical(runs):
     assert code == 0, out
     assert "identical: no metric differs" in out
     assert "WORSE" not in out
+    assert len(out.splitlines()) < 10 and "test.position_px" not in out, out  # no rows of zeros
+    code, every = _cli(runs.base, runs.same, "--all")
+    assert code == 0 and "test.position_px" in every and len(every.splitlines()) > 50
     result = compare_recordings(runs.base, runs.same, fail_if_worse=0.0)
     assert result.comparison.differences == () and result.exit_code == 0
+    settings = read_metrics(runs.base)["settings"]
+    assert settings["sessions"] == [f"synthetic_{i:02d}" for i in range(N_SESSIONS)]
+    assert "seed" in settings
 
 
 @pytest.mark.slow
@@ -345,6 +396,65 @@ def test_merged_recording_holds_both_trees_and_the_differences(runs, tmp_path):
             assert np.abs(want).max() > 0  # the two runs do differ
     doc = read_columns(out, COMPARISON, static=True)["TextDocument:text"][-1][0]
     assert "test.position_px" in doc and "model.n_components" in doc
+
+
+def _blueprint_rows(path: Path) -> dict[str, dict[str, list]]:
+    """The merged recording's blueprint as stored: per entity, each component's values."""
+    reader = RrdReader(path)
+    rows: dict[str, dict[str, list]] = {}
+    for chunk in reader.stream(store=reader.blueprints()[-1]):
+        rb = chunk.to_record_batch()
+        got = rows.setdefault(chunk.entity_path, {})
+        for name in rb.schema.names:
+            if ":" in name:
+                got.setdefault(name, []).extend(rb.column(name).to_pylist())
+    return rows
+
+
+@pytest.mark.slow
+def test_merged_recording_opens_as_a_runs_does(runs, tmp_path):
+    """On the held-out session's tab, first and active, paused on the frame timeline with its
+    test frames selected (as the demo's recording opens); the differences drawn in the runs'
+    colours, train green and test orange-red."""
+    from tt_viz.viz.style import TEST_COLOR, TRAIN_COLOR
+
+    out = tmp_path / "merged.rrd"
+    assert _cli(runs.base, runs.other, "--out", out)[0] == 0
+    names = [f"synthetic_{i:02d}" for i in range(N_SESSIONS)]
+    held = names[-1]
+    stored = _blueprint_rows(out)
+    panel = stored["/time_panel"]
+    assert panel["TimePanelBlueprint:timeline"] == [["frame"]]
+    assert panel.get("TimePanelBlueprint:play_state") == [[1]]  # paused
+    assert panel["TimePanelBlueprint:time_selection"] == [[{"min": 0, "max": N_FRAMES - 1}]]
+    assert panel["TimePanelBlueprint:loop_mode"] == [[2]]  # the selection: opens on frame 0
+    titles = [r.get("ContainerBlueprint:display_name") for r in stored.values()]
+    assert [[f"{held} (held out)"]] in titles  # the held-out session's tab, under its title
+    packed = {c: (c[0] << 24) | (c[1] << 16) | (c[2] << 8) | 255 for c in (TRAIN_COLOR, TEST_COLOR)}
+    for name, split, color in [(names[0], "train", TRAIN_COLOR), (held, "test", TEST_COLOR)]:
+        for kind in ("position_px", "angle_deg"):
+            ep = diff_plot(name, kind, split)
+            style = read_columns(out, ep, static=True) if _has_static(out, ep) else {}
+            assert style.get("SeriesLines:colors", [None])[-1] == [packed[color]], ep
+    # the layout: the held-out session's tab first and active
+    from tt_viz.viz.compare import session_layouts
+
+    layouts = session_layouts(read_metrics(runs.base), read_metrics(runs.other))
+    assert [(s.name, s.held_out, s.test_range) for s in layouts] == [
+        *[(n, False, None) for n in names[:-1]],
+        (held, True, (0, N_FRAMES - 1)),
+    ]
+    tabs = compare_blueprint(layouts).root_container.contents[0]
+    assert tabs.active_tab == 0
+    assert [t.name for t in tabs.contents] == [f"{held} (held out)", *names[:-1]]
+
+
+def _has_static(path: Path, entity: str) -> bool:
+    try:
+        read_columns(path, entity, static=True)
+    except ValueError:
+        return False
+    return True
 
 
 @pytest.mark.slow

@@ -149,8 +149,40 @@ def test_metrics_embedded(recorded, summary):
     expected = json.loads(json.dumps(recorded.result.metrics))
     assert summary["metrics"] == expected
     assert read_metrics(recorded.path) == expected
+    assert "sessions/synthetic_00/video" in format_summary(summary, entities=True)
+
+
+def test_inspect_leads_with_what_the_recording_is_and_its_metrics(recorded, summary, tmp_path):
+    """What the recording is, its metrics per split and per session, its model, and the file in
+    two lines: no entity table (it is behind --entities); a file that is not a recording is a
+    user error (exit 2, one line), as for replay and compare."""
+    from click.testing import CliRunner
+
+    from tt_viz.cli import main
+
     text = format_summary(summary)
-    assert "sessions/synthetic_00/video" in text and "metrics" in text
+    lines = text.splitlines()
+    names = [s.name for s in recorded.sessions]
+    held = names[-1]
+    assert lines[0] == f"{recorded.path}: a finished run of 3 sessions ({held} held out)"
+    assert lines[1] == "  model     5 components; task frames tissue, image"
+    assert lines[3] == "metrics" and lines[4].startswith("  train  frames")
+    m = recorded.result.metrics
+    assert f"  {held}  held out     {N_FRAMES} frames   test  " in text
+    assert f"{m['sessions'][held]['test_position_px']:.2f} px" in text
+    assert "/sessions/" not in text and len(lines) < 20, text
+    assert lines[-1] == "           (--entities lists the entities: rows, archetypes, time ranges)"
+    res = CliRunner().invoke(main, ["inspect", str(recorded.path)])
+    assert res.exit_code == 0 and res.output.rstrip("\n") == text
+    res = CliRunner().invoke(main, ["inspect", str(recorded.path), "--entities"])
+    assert res.exit_code == 0 and f"/sessions/{names[0]}/video " in res.output
+    assert len(res.output.splitlines()) > len(summary["entities"])
+    foreign = tmp_path / "notes.txt"
+    foreign.write_text("not a recording")
+    for bad in (foreign, tmp_path / "missing.rrd"):
+        res = CliRunner().invoke(main, ["inspect", str(bad)])
+        assert res.exit_code == 2, res.output
+        assert len(res.output.strip().splitlines()) == 1 and res.output.startswith("Error: ")
 
 
 def test_entities_archetypes_and_row_counts(recorded, summary):
@@ -668,10 +700,10 @@ def test_session_notes_and_legend_say_what_is_there(recorded):
     note = documents.session_markdown(
         SessionLayout("clip", has_tool=False, has_prediction=False, regions=("r0", "r1")), 10
     )
-    assert "no tool in this session" in note and "no prediction" in note
+    assert "no tool seen" in note and "no model applied" in note
     assert "r0 green, r1 violet" in note
     held = documents.session_markdown(SessionLayout("s", held_out=True, test_range=(0, 9)), 10)
-    assert "held out: every frame is a test frame (frames 0–9)" in held
+    assert held.startswith("**s**: held out, frames 0–9 all test frames")
     legend = documents.legend_markdown()
     for rgb in (OBSERVED_COLOR, PREDICTED_COLOR, TOOL_SHAFT_COLOR, E1_COLOR, E2_COLOR):
         assert style.color_name(rgb) in legend
@@ -679,11 +711,17 @@ def test_session_notes_and_legend_say_what_is_there(recorded):
     for rgb in (style.NORMAL_COLOR, style.CONTACT_COLOR, style.CAMERA_COLOR):
         assert style.color_name(rgb) in legend.split("**Camera space**")[1]
     deep = SessionLayout("d", space_eye=((0.0, 0.0, 0.0), (0.0, 0.0, 50.0)))
-    assert "depth and camera: camera space in 3D" in documents.session_markdown(deep, 10)
+    assert "depth: 3D camera space" in documents.session_markdown(deep, 10)
     assert "depth" not in note and "camera space" not in held
-    # The recording holds the legend and one note per session, read back.
-    text = read_columns(recorded.path, paths.LEGEND, static=True)["TextDocument:text"][0][0]
-    assert text == legend
+    # The recording holds the legend of what it has (no session with depth: no camera space)
+    # and one note per session, read back.
+    layouts = [
+        SessionLayout(r.name, held_out=r.held_out, regions=tuple(r.regions.names))
+        for r in recorded.result.sessions
+    ]
+    text = read_columns(recorded.path, paths.LEGEND, static=True)["TextDocument:text"][-1][0]
+    assert text == documents.legend_markdown(layouts) and "**Camera space**" not in text
+    assert text == legend.split("\n\n**Camera space**")[0] + "\n"
     for r in recorded.result.sessions:
         rows = read_columns(recorded.path, paths.session_note(r.name), static=True)
         expected = SessionLayout(
@@ -693,6 +731,79 @@ def test_session_notes_and_legend_say_what_is_there(recorded):
             regions=tuple(r.regions.names),
         )
         assert rows["TextDocument:text"][0][0] == documents.session_markdown(expected, N_FRAMES)
+
+
+def test_a_tissue_only_legend_lists_only_what_it_has():
+    """No tool pose, no model, no depth: the legend has no tool, GMR, 3D or camera-space
+    items (tool landmarks' trails only where there are tool landmarks)."""
+    tissue = [SessionLayout("clip", has_tool=False, has_prediction=False)]
+    legend = documents.legend_markdown(tissue, tool_landmarks=False)
+    for absent in ("tool", "GMR", "predicted", "**Plots**", "**3D**", "**Camera space**"):
+        assert absent not in legend, absent
+    assert "thin lines: 8-frame trails, region colour" in legend and "PCA reference" in legend
+    marked = documents.legend_markdown(tissue, tool_landmarks=True)
+    assert "yellow tool tip, cyan shaft" in marked and "GMR" not in marked
+    deep = [SessionLayout("d", has_tool=False, has_prediction=False, space_eye=((0.0,) * 3,) * 2)]
+    camera = documents.legend_markdown(deep, tool_landmarks=False).split("**Camera space**")[1]
+    assert "surface points" in camera and "tool" not in camera and "predicted" not in camera
+
+
+def test_the_session_note_fits_its_pane_at_the_reference_viewport(recorded):
+    """At 1600 x 1000 (the browser tests' viewport) the note beside the frame view holds all
+    its lines: the blueprint sizes its pane to the note, longer for a tissue-only session's."""
+    from tt_viz.viz.blueprint import (
+        COLUMN_PX,
+        LEGEND_SHARE,
+        NOTE_FRAME_PX,
+        NOTE_ROW_PX,
+        note_lines,
+    )
+
+    regions = tuple(f"region_{j}" for j in range(4))
+    eye = ((0.0, 0.0, 0.0), (0.0, 0.0, 50.0))
+    cases = [
+        SessionLayout("synthetic_04", True, (0, 155), regions=regions, space_eye=eye),
+        SessionLayout("synthetic_00", test_range=(128, 155), regions=regions),
+        SessionLayout("surgt_in_vivo", has_tool=False, has_prediction=False, regions=regions[:3]),
+    ]
+    for layout in cases:
+        n = layout.test_range[1] + 1 if layout.held_out else None
+        note = documents.session_markdown(layout, n)
+        bp = make_blueprint([layout], frame_kinds=(), notes={layout.name: note})
+        tab = bp.root_container.contents[0]
+        column = tab.contents[0].contents[0].contents[1]  # beside the frame view
+        assert [v.origin for v in column.contents] == [
+            paths.session_note(layout.name),
+            paths.LEGEND,
+        ]
+        share, legend = column.row_shares
+        assert legend == LEGEND_SHARE
+        pane = COLUMN_PX * share / (share + legend)
+        lines = note_lines(note)
+        assert pane >= NOTE_FRAME_PX + NOTE_ROW_PX * lines, (layout.name, lines, pane)
+        assert lines <= 9, note  # short phrases
+    # the recording's own blueprint, read back: each tab's note pane sized to its note
+    from rerun.chunk import RrdReader
+
+    from tt_viz.viz.blueprint import note_share
+
+    reader = RrdReader(recorded.path)
+    stored = [
+        row[0]
+        for chunk in reader.stream(store=reader.blueprints()[-1])
+        if "ContainerBlueprint:row_shares" in chunk.to_record_batch().schema.names
+        for row in [chunk.to_record_batch().column("ContainerBlueprint:row_shares").to_pylist()]
+        if row[0] and len(row[0]) == 2 and row[0][1] == pytest.approx(LEGEND_SHARE)
+    ]
+    notes = [
+        read_columns(recorded.path, paths.session_note(r.name), static=True)["TextDocument:text"]
+        for r in recorded.result.sessions
+    ]
+    assert sorted(round(x[0], 4) for x in stored) == sorted(
+        round(note_share(n[-1][0]), 4) for n in notes
+    )
+    # 40 characters a line, a list item's bullet taken off; bold counted wider
+    assert note_lines("**a**\n- " + "x" * 37 + "\n- " + "x" * 38) == 2 + 1 + 2
 
 
 def test_error_colours_one_per_split():

@@ -33,7 +33,8 @@ from tt_viz.report import json_safe
 )
 def replay(file: Path, web: bool, web_port: int | None, grpc_port: int | None) -> None:
     """Open a saved recording in the rerun viewer (the web viewer on 127.0.0.1 with --web or
-    without a display; the URL is printed; Ctrl-C stops it). Several replays can run at once."""
+    without a display; its URL goes to stdout; Ctrl-C stops it). Several replays can run at
+    once."""
     from tt_viz.viz import RecordingError
     from tt_viz.viz import replay as replay_recording
     from tt_viz.viz.replay import PortInUseError
@@ -45,6 +46,7 @@ def replay(file: Path, web: bool, web_port: int | None, grpc_port: int | None) -
             web_port=web_port,
             grpc_port=grpc_port,
             echo=lambda m: click.echo(m, err=True),
+            show_url=click.echo,
         )
     except RecordingError as err:
         fail_on_input(err)
@@ -56,21 +58,24 @@ def replay(file: Path, web: bool, web_port: int | None, grpc_port: int | None) -
 
 @main.command()
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
-def inspect(file: Path, as_json: bool) -> None:
-    """Headless summary of a recording: entities, row counts, timelines, metrics (or whether it
-    is a tissue-only recording or an unfinished run)."""
+@click.option("--json", "as_json", is_flag=True, help="Machine-readable output (every field).")
+@click.option(
+    "--entities", is_flag=True, help="Also list the entities: row counts, archetypes, times."
+)
+def inspect(file: Path, as_json: bool, entities: bool) -> None:
+    """Headless summary of a recording: what it is (a finished run, a tissue-only recording,
+    an unfinished run), its metrics and model, its timelines; --entities adds the entity
+    table. Exit 2 for a missing, truncated or non-rrd file."""
     from tt_viz.viz import RecordingError, format_summary, inspect_recording
 
     try:
         summary = inspect_recording(file)
     except RecordingError as err:
-        click.echo(f"Error: {err}", err=True)
-        sys.exit(1)
+        fail_on_input(err)
     if as_json:
         click.echo(json.dumps(json_safe(summary), indent=2))
     else:
-        click.echo(format_summary(summary))
+        click.echo(format_summary(summary, entities=entities))
 
 
 @main.command()
@@ -89,13 +94,17 @@ def inspect(file: Path, as_json: bool) -> None:
     metavar="PCT",
     help="Exit 1 when a test error of NEW is more than PCT percent above BASE's.",
 )
-def compare(base: Path, new: Path, out: Path | None, fail_if_worse: float | None) -> None:
-    """Compare two recordings' metrics (exit 1: a test error got worse; 2: unreadable input)."""
+@click.option("--all", "every", is_flag=True, help="List every metric, not only those that differ.")
+def compare(
+    base: Path, new: Path, out: Path | None, fail_if_worse: float | None, every: bool
+) -> None:
+    """Compare two recordings' metrics: those that differ (--all: every one), and whether the
+    runs' inputs differ (exit 1: a test error got worse; 2: unreadable input)."""
     from tt_viz.viz import RecordingError
     from tt_viz.viz.compare import compare_recordings
 
     try:
-        result = compare_recordings(base, new, out=out, fail_if_worse=fail_if_worse)
+        result = compare_recordings(base, new, out=out, fail_if_worse=fail_if_worse, every=every)
     except RecordingError as err:
         fail_on_input(err)
     click.echo(result.text)

@@ -142,6 +142,38 @@ def text_view(origin: str, name: str) -> rrb.TextDocumentView:
     return rrb.TextDocumentView(origin=origin, name=name)
 
 
+NOTE_CHARS = 40
+"""Characters in a line of the session's note in its pane at the reference viewport (1600 x
+1000, the browser tests'), a list item's bullet and indent included."""
+NOTE_ROW_PX, NOTE_FRAME_PX, COLUMN_PX = 15.5, 50.0, 538.0
+"""At the reference viewport: a line of the note, the note pane's title bar and padding, and
+the column of the note and the legend beside the frame view (CSS pixels)."""
+LEGEND_SHARE = 2.4
+"""The legend's share of that column; the note's is :func:`note_share`."""
+
+
+def note_lines(text: str, chars: int = NOTE_CHARS) -> int:
+    """The lines a markdown note takes, wrapped at ``chars`` (less a list item's indent; bold
+    text counted a tenth wider), with the blank line under its first paragraph."""
+    rows = 0
+    for i, line in enumerate(text.strip().splitlines()):
+        item = line.startswith("- ")
+        parts = line.removeprefix("- ").split("**")  # bold between the odd parts
+        length = len("".join(parts)) + len("".join(parts[1::2])) // 10
+        rows += max(1, -(-length // (chars - 3 if item else chars))) + (1 if i == 0 else 0)
+    return rows
+
+
+def note_share(note: str | None) -> float:
+    """The share of the session's note pane beside the legend's :data:`LEGEND_SHARE`, so that
+    the note's lines (:func:`note_lines`, and half a line to spare) fit at the reference
+    viewport; the legend keeps two fifths of the column at least (no note: a share of 1)."""
+    if not note:
+        return 1.0
+    px = min(NOTE_FRAME_PX + NOTE_ROW_PX * (note_lines(note) + 0.5), 0.6 * COLUMN_PX)
+    return max(1.0, LEGEND_SHARE * px / (COLUMN_PX - px))
+
+
 def series_views(session: SessionLayout) -> rrb.Grid:
     """The session's time series that have data: x, y, angle (observed, GMR mean ±2σ), the
     position (px) and angle (°) errors, and each region's visible points and reliability with
@@ -199,15 +231,17 @@ def session_tab(
     frame_kinds: Sequence[str],
     model_bounds: Mapping[str, Bounds],
     summary: bool = True,
+    note: str | None = None,
 ) -> rrb.Horizontal:
-    """Everything about one session, in one container (one tab)."""
+    """Everything about one session, in one container (one tab); the pane of its note sized
+    to ``note`` (its text, :func:`note_share`)."""
     name = session.name
     top = rrb.Horizontal(
         frame_view(name),
         rrb.Vertical(
             text_view(paths.session_note(name), f"{name}: about this session"),
             text_view(paths.LEGEND, "legend"),
-            row_shares=[1, 2.4],
+            row_shares=[note_share(note), LEGEND_SHARE],
         ),
         column_shares=[3, 1.3],
     )
@@ -263,16 +297,19 @@ def make_blueprint(
     frame_kinds: Sequence[str] = ("tissue", "image"),
     model_bounds: Mapping[str, Bounds] | None = None,
     summary: bool = True,
+    notes: Mapping[str, str] | None = None,
 ) -> rrb.Blueprint:
     """The layout for a recording of ``sessions`` (names, or what each has) with a model over
     ``frame_kinds`` (none: no model views), its views framed on ``model_bounds`` per kind;
-    ``summary`` False leaves the run summary out (a recording of no finished run)."""
+    ``summary`` False leaves the run summary out (a recording of no finished run); ``notes``:
+    each session's note, which its pane is sized to."""
     layouts = [s if isinstance(s, SessionLayout) else SessionLayout(s) for s in sessions]
     if not layouts:
         raise ValueError("make_blueprint needs at least one session name")
     ordered = opening_order(layouts)
     bounds = dict(model_bounds or {})
-    tabs = [session_tab(s, tuple(frame_kinds), bounds, summary) for s in ordered]
+    notes = dict(notes or {})
+    tabs = [session_tab(s, tuple(frame_kinds), bounds, summary, notes.get(s.name)) for s in ordered]
     return rrb.Blueprint(
         rrb.Tabs(*tabs, active_tab=0, name="sessions"),
         rrb.BlueprintPanel(state="collapsed"),
