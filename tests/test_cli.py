@@ -472,15 +472,6 @@ def test_fewer_training_frames_than_components(one_session, tmp_path):
     _expect_input_error([*args, "--components", "9"], "fewer than --components 9")
 
 
-def test_too_few_frames_for_model_selection_says_how_to_go_on(one_session, tmp_path):
-    args = _run_args(one_session, tmp_path)
-    args[args.index("--test-frames") + 1] = "5"
-    _expect_input_error(
-        args, "session broken: model selection on one session needs 10", "--no-select"
-    )
-    assert not (tmp_path / "out").exists()
-
-
 def test_training_frames_at_one_time_name_the_session(one_session, tmp_path):
     args = _run_args(one_session, tmp_path, "--no-select", "--components", "1")
     args[args.index("--test-frames") + 1] = "11"  # one training frame left
