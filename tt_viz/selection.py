@@ -500,16 +500,17 @@ class ModelSelection(BaseEstimator):
         averaged: tuple[tuple[tuple[str, ...], bool], ...],
     ) -> ModelSelection:
         """Set ``result_`` and ``best_params_`` from the scores and the choice."""
+        # What the user fixed (a grid of one); the extrapolation rule only where it was given
+        # (comparing rules is off by default, which fixes nothing).
         overridden = tuple(
             name
             for name, grid in (
                 ("n_components", Ks),
                 ("reg_covar", regs),
                 ("frames", sets),
-                ("extrapolation", [fixed_rule] if fixed_rule is not None else self.extrapolation),
             )
             if len(grid) == 1
-        )
+        ) + (("extrapolation",) if fixed_rule is not None else ())
         self.result_ = SelectionResult(
             scores=tuple(ordered),
             best=best,
