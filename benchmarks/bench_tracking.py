@@ -44,8 +44,12 @@ import numpy as np
 from tt_viz.geometry import wrap_angle
 from tt_viz.io.frames import ImageFolder, numbered_images, read_mask
 from tt_viz.synthetic import (
+    BODY_POINTS,
+    TOOL_LANDMARKS,
     SceneConfig,
+    WarpedSequence,
     default_bases,
+    instrument_suite,
     make_demonstrations,
     real_texture_suite,
     write_session,
@@ -140,15 +144,17 @@ def _fmt(v: float, spec: str, width: int) -> str:
 
 
 HEADER = (
-    f"{'':<22}{'median px':>10}{'p95 px':>9}{'delta_avg':>10}{'vis rec':>9}{'occ rec':>9}{'fps':>8}"
+    f"{'':<22}{'median px':>10}{'p95 px':>9}{'delta_avg':>10}{'AJ':>7}{'OA':>7}{'vis rec':>9}"
+    f"{'occ rec':>9}{'fps':>8}"
 )
 
 
-def _row(name: str, sc: TrackingScores, fps: float) -> str:
+def _row(name: str, sc: TrackingScores, fps: float | None = None) -> str:
     return (
         f"{name:<22}{_fmt(sc.median_px, '.3f', 10)}{_fmt(sc.p95_px, '.2f', 9)}"
-        f"{_fmt(sc.delta_avg, '.3f', 10)}{_fmt(sc.visible_recall, '.3f', 9)}"
-        f"{_fmt(sc.occlusion_recall, '.3f', 9)}{fps:8.0f}"
+        f"{_fmt(sc.delta_avg, '.3f', 10)}{_fmt(sc.average_jaccard, '.3f', 7)}"
+        f"{_fmt(sc.occlusion_accuracy, '.3f', 7)}{_fmt(sc.visible_recall, '.3f', 9)}"
+        f"{_fmt(sc.occlusion_recall, '.3f', 9)}" + (f"{fps:8.0f}" if fps is not None else "")
     )
 
 
@@ -174,8 +180,8 @@ def bench_set(
 def per_sequence(results: dict[str, list[tuple[Clip, np.ndarray, np.ndarray]]]) -> None:
     print("\nreal texture, one sequence at a time (tt-viz LK with masks / plain LK)")
     print(
-        f"{'sequence':<14}{'median px':>16}{'delta_avg':>16}{'vis rec':>16}{'occ rec':>10}"
-        f"{'hidden':>8}"
+        f"{'sequence':<14}{'median px':>16}{'delta_avg':>16}{'AJ':>16}{'vis rec':>16}"
+        f"{'occ rec':>10}{'hidden':>8}"
     )
     ours = results["tt-viz LK + masks"]
     plain = results["plain LK"]
@@ -185,9 +191,120 @@ def per_sequence(results: dict[str, list[tuple[Clip, np.ndarray, np.ndarray]]]) 
         print(
             f"{clip.name:<14}{a.median_px:8.3f} /{b.median_px:6.3f}"
             f"{a.delta_avg:8.3f} /{b.delta_avg:6.3f}"
+            f"{a.average_jaccard:8.3f} /{b.average_jaccard:6.3f}"
             f"{a.visible_recall:8.3f} /{b.visible_recall:6.3f}"
             f"{_fmt(a.occlusion_recall, '.3f', 10)}{(~clip.visible[1:]).mean():8.1%}"
         )
+
+
+def reacquired_after(visible: np.ndarray, truth_visible: np.ndarray) -> np.ndarray:
+    """Each time a point comes out from under the tool (hidden in the truth on one frame, seen
+    on the next): the frames until the tracker marks it visible again, within that stretch of
+    truth-visible frames (0: at once; inf: not within it)."""
+    waits = []
+    for i in range(truth_visible.shape[1]):
+        g, v = truth_visible[:, i], visible[:, i]
+        starts = np.flatnonzero(g[1:] & ~g[:-1]) + 1
+        for t in starts:
+            end = t + int(np.argmin(g[t:])) if not g[t:].all() else len(g)
+            seen = np.flatnonzero(v[t:end])
+            waits.append(float(seen[0]) if seen.size else np.inf)
+    return np.array(waits)
+
+
+def _track_seq(tracker, seq: WarpedSequence, q, *, masks: bool = False, groups=None):
+    m = (lambda: iter(seq.masks)) if masks else None
+    return tracker.track(lambda: iter(seq.frames), seq.n_frames, q, 0, m, groups=groups)
+
+
+IHEADER = f"{'':<30}{'median px':>10}{'p95 px':>9}{'delta_avg':>10}{'AJ':>7}{'OA':>7}{'vis rec':>9}"
+
+
+def _irow(name: str, sc: TrackingScores) -> str:
+    return (
+        f"{name:<30}{_fmt(sc.median_px, '.3f', 10)}{_fmt(sc.p95_px, '.2f', 9)}"
+        f"{_fmt(sc.delta_avg, '.3f', 10)}{_fmt(sc.average_jaccard, '.3f', 7)}"
+        f"{_fmt(sc.occlusion_accuracy, '.3f', 7)}{_fmt(sc.visible_recall, '.3f', 9)}"
+    )
+
+
+def wrong_role(seq: WarpedSequence) -> None:
+    """Points on both instruments labelled tissue, tracked beside the tissue points."""
+    on = [seq.on_instrument(i, BODY_POINTS) for i in range(len(seq.instruments))]
+    pts = np.concatenate([seq.points] + [p for p, _ in on], axis=1)
+    vis = np.concatenate([seq.visible] + [v for _, v in on], axis=1)
+    n_t = seq.points.shape[1]
+    print(
+        f"\nwrong role ({seq.name}): {pts.shape[1] - n_t} points on {len(on)} instruments "
+        f"labelled tissue, beside {n_t} tissue points"
+    )
+    print(IHEADER)
+    runs = [
+        ("tt-viz LK + masks", LKTracker(), True),
+        ("tt-viz LK, no masks", LKTracker(), False),
+        ("plain LK", PlainLKTracker(), False),
+    ]
+    for name, tracker, masks in runs:
+        res = _track_seq(tracker, seq, pts[0], masks=masks)
+        for part, sl in (("instrument pts", slice(n_t, None)), ("tissue pts", slice(0, n_t))):
+            sc = score_tracks(res.xy[:, sl], res.visible[:, sl], pts[:, sl], vis[:, sl],
+                              exclude_frame=0)  # fmt: skip
+            print(_irow(f"{name}: {part}", sc), flush=True)
+
+
+def tool_without_masks(seqs: list[WarpedSequence]) -> None:
+    """The tool's tip and shaft landmarks as a group of their own beside the tissue, no masks."""
+    print("\ntool tip and shaft without masks (3 landmarks as a user places them, own group)")
+    print(IHEADER)
+    pooled: dict[str, list] = {"tt-viz LK": [], "plain LK": []}
+    for seq in seqs:
+        lm, lv = seq.on_instrument(0, TOOL_LANDMARKS)
+        n_t = seq.points.shape[1]
+        q = np.concatenate([seq.query_xy, lm[0]])
+        groups = np.r_[np.zeros(n_t, np.intp), np.ones(len(TOOL_LANDMARKS), np.intp)]
+        speed = np.linalg.norm(np.diff(lm, axis=0), axis=-1)
+        for name, tracker in (("tt-viz LK", LKTracker()), ("plain LK", PlainLKTracker())):
+            res = _track_seq(tracker, seq, q, groups=groups)
+            xy, v = res.xy[:, n_t:], res.visible[:, n_t:]
+            pooled[name].append((xy, v, lm, lv))
+            sc = score_tracks(xy, v, lm, lv, exclude_frame=0)
+            label = f"{seq.name} ({np.median(speed):.0f}/{speed.max():.0f} px/f): {name}"
+            print(_irow(label, sc), flush=True)
+    for name, runs in pooled.items():
+        cat = [np.concatenate([r[j] for r in runs], axis=1) for j in range(4)]
+        print(_irow(f"all three: {name}", score_tracks(*cat, exclude_frame=0)))
+
+
+def sweep(seq: WarpedSequence) -> None:
+    """A wide tool crosses the tissue and leaves: are the points it covered found again?"""
+    hidden = ~seq.visible
+    print(
+        f"\nsweep ({seq.name}, {seq.n_frames} frames, with masks): {int(hidden.any(0).sum())} "
+        f"of {seq.points.shape[1]} points covered, {hidden.mean():.1%} of the pairs hidden"
+    )
+    print(f"{IHEADER}{'occ rec':>9}  reacquired after (median / <=3 frames / worst)")
+    for name, tracker, masks in (
+        ("tt-viz LK + masks", LKTracker(), True),
+        ("plain LK", PlainLKTracker(), False),
+    ):
+        res = _track_seq(tracker, seq, seq.query_xy, masks=masks)
+        sc = score_tracks(res.xy, res.visible, seq.points, seq.visible, exclude_frame=0)
+        wait = reacquired_after(res.visible, seq.visible)
+        print(
+            f"{_irow(name, sc)}{_fmt(sc.occlusion_recall, '.3f', 9)}  "
+            f"{np.median(wait):.0f} / {(wait <= 3).mean():.0%} / {wait.max():.0f} "
+            f"({wait.size} uncoverings)",
+            flush=True,
+        )
+
+
+def instruments(n_frames: int, seed: int) -> None:
+    seqs = {s.name: s for s in instrument_suite(n_frames=n_frames, seed=seed)}
+    tool = real_texture_suite(n_frames=n_frames, seed=seed, names=["tool"])[0]
+    print(f"\ninstrument sequences: {', '.join(seqs)} x {n_frames} frames (sweep 1.5x)")
+    wrong_role(seqs["two_tools"])
+    tool_without_masks([tool, seqs["fast_tool"], seqs["two_tools"]])
+    sweep(seqs["sweep"])
 
 
 def tool_from_masks(n_frames: int, seed: int) -> None:
@@ -230,6 +347,11 @@ def main() -> None:
     ap.add_argument("--texture-frames", type=int, default=60)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--fast", action="store_true", help="leave out RLOF and CSRT (slow)")
+    ap.add_argument(
+        "--only",
+        choices=["synthetic", "texture", "instruments"],
+        help="run one part only (default: all)",
+    )
     args = ap.parse_args()
     cands = candidates(args.fast)
     n_bases = len(default_bases())
@@ -237,20 +359,25 @@ def main() -> None:
         f"{os.cpu_count()} CPU cores; {args.points} points a sequence; frames in memory; "
         f"real-texture bases: {n_bases} real frame(s)"
     )
-    bench_set(
-        f"synthetic: {args.sessions} sessions x {args.frames} frames (own generator)",
-        synthetic_clips(args.sessions, args.frames, args.points, args.seed),
-        cands,
-    )
-    clips = texture_clips(args.texture_frames, args.seed)
-    results = bench_set(
-        f"real texture: {len(clips)} sequences x {args.texture_frames} frames "
-        f"({', '.join(c.name for c in clips)})",
-        clips,
-        cands,
-    )
-    per_sequence(results)
-    tool_from_masks(args.frames, args.seed)
+    if args.only in (None, "synthetic"):
+        bench_set(
+            f"synthetic: {args.sessions} sessions x {args.frames} frames (own generator)",
+            synthetic_clips(args.sessions, args.frames, args.points, args.seed),
+            cands,
+        )
+    if args.only in (None, "texture"):
+        clips = texture_clips(args.texture_frames, args.seed)
+        results = bench_set(
+            f"real texture: {len(clips)} sequences x {args.texture_frames} frames "
+            f"({', '.join(c.name for c in clips)})",
+            clips,
+            cands,
+        )
+        per_sequence(results)
+    if args.only in (None, "instruments"):
+        instruments(args.texture_frames, args.seed)
+    if args.only is None:
+        tool_from_masks(args.frames, args.seed)
 
 
 if __name__ == "__main__":

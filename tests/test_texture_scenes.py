@@ -10,11 +10,15 @@ import numpy as np
 import pytest
 
 from tt_viz.synthetic import (
+    BODY_POINTS,
     BUNDLED_FRAME,
     SHARED_CLIP,
+    TOOL_LANDMARKS,
     WarpConfig,
     WarpedSequence,
     bundled_frame,
+    instrument_configs,
+    instrument_suite,
     load_real_frames,
     make_sequence,
     real_texture_suite,
@@ -393,7 +397,73 @@ def test_deterministic_per_seed(base):
     assert not np.array_equal(a.frames, c.frames)
 
 
+# ---------------------------------------------------------------------- instruments
+@pytest.fixture(scope="module")
+def instruments(base) -> dict[str, WarpedSequence]:
+    return {s.name: s for s in instrument_suite([base], n_frames=T, seed=1)}
+
+
+def test_points_on_an_instrument_are_on_its_mask(instruments):
+    """Points fixed on an instrument (its tool landmarks and body points) lie on the tool's
+    mask in every frame where they are inside the image, and move with it rigidly."""
+    seq = instruments["two_tools"]
+    assert len(seq.instruments) == 2
+    offsets = TOOL_LANDMARKS + BODY_POINTS
+    for i, inst in enumerate(seq.instruments):
+        pts, vis = seq.on_instrument(i, offsets)
+        assert pts.shape == (T, len(offsets), 2) and vis.shape == (T, len(offsets))
+        ij = np.clip(np.floor(pts).astype(int), 0, [639, 511])
+        # The tip sits at the jaws' end (within 3 px of the outline); the others well inside.
+        own = np.stack([inst.alpha(k, seq.size) for k in range(T)]) >= 128
+        on = own[np.arange(T)[:, None], ij[..., 1], ij[..., 0]]
+        assert on[:, 1:][vis[:, 1:]].all()
+        assert seq.masks[np.arange(T)[:, None], ij[..., 1], ij[..., 0]][vis].all()
+        # Rigid: the distances between the points do not change.
+        d = np.linalg.norm(pts[:, :, None] - pts[:, None], axis=-1)
+        np.testing.assert_allclose(d, np.broadcast_to(d[0], d.shape), atol=1e-9)
+    # The tool's own track is instrument 0's tip; the second instrument is narrower.
+    np.testing.assert_allclose(seq.on_instrument(0, [(0.0, 0.0)])[0][:, 0], seq.tool_xy)
+    assert seq.instruments[1].width < seq.instruments[0].width
+    # Where the first instrument crosses in front of the second, the second's points are hidden.
+    pts, vis = seq.on_instrument(1, offsets)
+    ij = np.clip(np.floor(pts).astype(int), 0, [639, 511])
+    front = np.stack([seq.instruments[0].alpha(k, seq.size) for k in range(T)]) >= 128
+    inside = (pts >= 0).all(-1) & (pts[..., 0] < 640) & (pts[..., 1] < 512)
+    np.testing.assert_array_equal(
+        vis, inside & ~front[np.arange(T)[:, None], ij[..., 1], ij[..., 0]]
+    )
+
+
+def test_instrument_sequences(instruments, suite):
+    assert list(instruments) == ["fast_tool", "two_tools", "sweep"]
+    for seq in instruments.values():
+        assert seq.config == instrument_configs(T)[seq.name]
+    # fast_tool's instrument moves about twice as fast as the suite's tool.
+    speed = {
+        name: np.median(np.linalg.norm(np.diff(seq.tool_xy, axis=0), axis=-1))
+        for name, seq in (("tool", suite["tool"]), ("fast", instruments["fast_tool"]))
+    }
+    assert speed["fast"] > 1.6 * speed["tool"]
+    # sweep: the instrument is out of view at the start and for the last third of the frames,
+    # and covers tissue points in between, which come out from under it again.
+    sweep = instruments["sweep"]
+    assert sweep.n_frames == (3 * T) // 2
+    shown = sweep.masks.any(axis=(1, 2))
+    assert not shown[0] and shown[sweep.n_frames // 3] and not shown[-sweep.n_frames // 4 :].any()
+    hidden = ~sweep.visible
+    assert hidden.any(axis=0).sum() >= 2 and sweep.visible[-1].all()
+    assert np.isfinite(sweep.tool_xy).all()
+    # The instruments' configs keep the suite's sequences as they were (no second tool there).
+    assert all(len(s.instruments) == (1 if s.config.tool else 0) for s in suite.values())
+
+
 def test_bad_input(base):
+    with pytest.raises(ValueError, match="tool_path"):
+        WarpConfig(tool_path="zigzag")
+    with pytest.raises(ValueError, match="tool_speed"):
+        WarpConfig(tool_speed=0.0)
+    with pytest.raises(ValueError, match="Unknown"):
+        instrument_suite([base], names=["nope"])
     with pytest.raises(ValueError, match="haze"):
         WarpConfig(haze=1.0)
     with pytest.raises(ValueError, match="uint8"):

@@ -25,8 +25,19 @@ from tt_viz.synthetic.real_frames import (
     default_bases,
     load_real_frames,
 )
-from tt_viz.synthetic.real_suite import real_texture_suite, suite_configs
-from tt_viz.synthetic.real_texture import WarpedSequence, make_sequence
+from tt_viz.synthetic.real_suite import (
+    instrument_configs,
+    instrument_suite,
+    real_texture_suite,
+    suite_configs,
+)
+from tt_viz.synthetic.real_texture import (
+    BODY_POINTS,
+    TOOL_LANDMARKS,
+    Instrument,
+    WarpedSequence,
+    make_sequence,
+)
 from tt_viz.synthetic.real_warp import TissueWarp
 from tt_viz.synthetic.regional import (
     RegionalSession,
@@ -41,11 +52,14 @@ from tt_viz.synthetic.session import SyntheticSession, make_demonstrations, make
 from tt_viz.synthetic.writer import write_session
 
 __all__ = [
+    "BODY_POINTS",
     "BUNDLED_FRAME",
     "DEFORMING_CONFIG",
     "REGIONAL_VARIATION",
     "SHARED_CLIP",
+    "TOOL_LANDMARKS",
     "DepthConfig",
+    "Instrument",
     "RegionalConfig",
     "RegionalSession",
     "SceneConfig",
@@ -57,6 +71,8 @@ __all__ = [
     "WarpedSequence",
     "bundled_frame",
     "default_bases",
+    "instrument_configs",
+    "instrument_suite",
     "load_real_frames",
     "make_deforming_demonstrations",
     "make_demonstrations",

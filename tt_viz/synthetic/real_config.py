@@ -8,7 +8,10 @@ from dataclasses import dataclass
 __all__ = ["WarpConfig"]
 
 # Independent random streams per effect.
-MOTION, DEFORM, LIGHT, HIGHLIGHTS, BLUR, HAZE, TOOL, NOISE = range(1, 9)
+MOTION, DEFORM, LIGHT, HIGHLIGHTS, BLUR, HAZE, TOOL, NOISE, SECOND_TOOL = range(1, 10)
+
+#: The tool's paths (``WarpConfig.tool_path``).
+TOOL_PATHS = ("sweep", "pass")
 
 
 @dataclass(frozen=True)
@@ -46,6 +49,15 @@ class WarpConfig:
     noise_sigma : sensor noise standard deviation, grey levels.
     tool : composite an instrument that sweeps across the tissue (its mask is exact).
     tool_width : the instrument's shaft diameter, px.
+    tool_path : how the instrument moves: ``"sweep"`` (it enters from a lower corner, sweeps
+        across the tissue and back, ``tool_speed`` times over the sequence) or ``"pass"`` (it
+        enters from below, crosses one part of the tissue, stays there a while and leaves the
+        image again: the part it covered comes out from under it for the last third of the
+        sequence).
+    tool_speed : how fast the instrument sweeps: in-and-out cycles over the sequence (1: one,
+        peaks about 20 px a frame over 60 frames; 2: twice as fast).
+    second_tool : composite a second instrument with a motion of its own (entering from above,
+        behind the first one where they cross); the mask covers both.
     """
 
     n_frames: int = 60
@@ -68,6 +80,9 @@ class WarpConfig:
     noise_sigma: float = 0.0
     tool: bool = False
     tool_width: float = 44.0
+    tool_path: str = "sweep"
+    tool_speed: float = 1.0
+    second_tool: bool = False
 
     def __post_init__(self) -> None:
         gx, gy = self.deform_grid
@@ -92,6 +107,8 @@ class WarpConfig:
             (0.0 <= self.haze < 1.0, "0 <= haze < 1"),
             (self.noise_sigma >= 0.0, "noise_sigma >= 0"),
             (16.0 <= self.tool_width <= 96.0, "16 <= tool_width <= 96"),
+            (self.tool_path in TOOL_PATHS, f"tool_path in {TOOL_PATHS}"),
+            (0.0 < self.tool_speed <= 4.0, "0 < tool_speed <= 4"),
         ]
         for ok, what in checks:
             if not ok:

@@ -11,7 +11,7 @@ from tt_viz.synthetic.real_config import WarpConfig
 from tt_viz.synthetic.real_frames import default_bases
 from tt_viz.synthetic.real_texture import WarpedSequence, make_sequence
 
-__all__ = ["real_texture_suite", "suite_configs"]
+__all__ = ["instrument_configs", "instrument_suite", "real_texture_suite", "suite_configs"]
 
 
 def suite_configs(n_frames: int = 60) -> dict[str, WarpConfig]:
@@ -90,6 +90,76 @@ def real_texture_suite(
         raise ValueError(f"Unknown sequence names {unknown}; expected some of {list(configs)}")
     return [
         make_sequence(bases[i % len(bases)], cfg, seed=seed + i, name=name)
+        for i, (name, cfg) in enumerate(configs.items())
+        if names is None or name in names
+    ]
+
+
+def instrument_configs(n_frames: int = 60) -> dict[str, WarpConfig]:
+    """The instrument sequences' settings by name (see :func:`instrument_suite`)."""
+    motion = WarpConfig(n_frames=n_frames)
+    return {
+        "fast_tool": replace(motion, tool=True, tool_speed=2.0),
+        "two_tools": replace(motion, tool=True, second_tool=True, light=0.3),
+        "sweep": replace(
+            motion,
+            n_frames=(3 * n_frames) // 2,
+            tool=True,
+            tool_path="pass",
+            tool_width=80.0,
+            deform_px=20.0,
+            deform_grid=(4, 3),
+        ),
+    }
+
+
+def instrument_suite(
+    bases: list[NDArray[np.uint8]] | None = None,
+    *,
+    n_frames: int = 60,
+    seed: int = 0,
+    names: list[str] | None = None,
+    n_points: int = 30,
+) -> list[WarpedSequence]:
+    """Sequences where instruments carry points of their own, on real texture.
+
+    ==========  ============================================================================
+    name        what it adds to the motion
+    ==========  ============================================================================
+    fast_tool   an instrument sweeping across twice as fast as ``tool``'s (peaks about 40 px
+                a frame), for its tip and shaft tracked without masks
+    two_tools   that instrument at ``tool``'s pace and a second one entering from above with a
+                motion of its own: points on either labelled tissue (wrong role)
+    sweep       a wide instrument (80 px) entering from below, crossing the middle of the
+                tissue, staying there a while and leaving the image for the last third of the
+                sequence (1.5x ``n_frames`` frames), over 20 px of local deformation: the
+                points it covered must be found again once it has passed
+    ==========  ============================================================================
+
+    Each sequence's :attr:`~tt_viz.synthetic.real_texture.WarpedSequence.instruments` give the
+    exact tracks of points on the instruments
+    (:meth:`~tt_viz.synthetic.real_texture.WarpedSequence.on_instrument`, with
+    :data:`~tt_viz.synthetic.real_texture.TOOL_LANDMARKS` and
+    :data:`~tt_viz.synthetic.real_texture.BODY_POINTS`).
+
+    Parameters
+    ----------
+    bases : real frames (H, W, 3) uint8; sequence i uses ``bases[i % len(bases)]`` (default
+        :func:`default_bases`).
+    n_frames : frames per sequence (``sweep``: 1.5 times as many).
+    seed : sequence i's seed is ``seed + 100 + i`` (apart from :func:`real_texture_suite`'s).
+    names : make only these (in this order), each the same as in the whole set.
+    n_points : tissue points per sequence.
+    """
+    bases = default_bases() if bases is None else list(bases)
+    if not bases:
+        raise ValueError("Expected at least one base frame")
+    configs = instrument_configs(n_frames)
+    unknown = sorted(set(names or ()) - set(configs))
+    if unknown:
+        raise ValueError(f"Unknown sequence names {unknown}; expected some of {list(configs)}")
+    return [
+        make_sequence(bases[i % len(bases)], cfg, n_points=n_points, seed=seed + 100 + i, name=name)
         for i, (name, cfg) in enumerate(configs.items())
         if names is None or name in names
     ]

@@ -49,23 +49,72 @@ from tt_viz.synthetic.real_appearance import (
     make_appearance,
     motion_kernel,
 )
-from tt_viz.synthetic.real_config import NOISE, TOOL, WarpConfig
+from tt_viz.synthetic.real_config import NOISE, SECOND_TOOL, TOOL, WarpConfig
 from tt_viz.synthetic.real_warp import TissueWarp, affine_points, make_warp
 from tt_viz.synthetic.tool import tool_layers
 
 Array = NDArray[np.float64]
 
-__all__ = ["WarpedSequence", "make_sequence"]
+__all__ = ["BODY_POINTS", "TOOL_LANDMARKS", "Instrument", "WarpedSequence", "make_sequence"]
 
 
-@dataclass(frozen=True)
-class _ToolPath:
-    tip: Array  # (T, 2) image px
-    angle: Array  # (T,) radians, direction from the shaft to the tip
+@dataclass(frozen=True, eq=False)
+class Instrument:
+    """An instrument's rigid motion in the image, and where points fixed on it are.
+
+    Attributes
+    ----------
+    tip : shape (T, 2), the tip in the image, px.
+    angle : shape (T,), the direction from the shaft to the tip, ``atan2(dy, dx)``, radians.
+    width : the shaft's diameter, px.
+
+    The instrument's own frame has ``a`` along the axis (tip at 0, the shaft at ``a < 0``) and
+    ``b`` across it (:mod:`tt_viz.synthetic.tool`): a point at ``(a, b)`` is at
+    ``tip + R(angle) (a, b)`` in the image.
+    """
+
+    tip: Array
+    angle: Array
+    width: float
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.tip.shape[0])
+
+    def points(self, offsets: ArrayLike) -> Array:
+        """Image positions (T, M, 2) of points fixed on the instrument at ``offsets`` (M, 2),
+        ``(a, b)`` in its own frame, px."""
+        o = np.asarray(offsets, np.float64).reshape(-1, 2)
+        c, s = np.cos(self.angle)[:, None], np.sin(self.angle)[:, None]
+        x = self.tip[:, None, 0] + c * o[:, 0] - s * o[:, 1]
+        y = self.tip[:, None, 1] + s * o[:, 0] + c * o[:, 1]
+        return np.stack([x, y], axis=-1)
+
+    def alpha(self, k: int, size: tuple[int, int]) -> NDArray[np.uint8]:
+        """Its coverage (H, W) uint8 in frame ``k`` (the mask is ``alpha >= 128``)."""
+        return tool_layers(self.width, _length(size), size, self.tip[k], float(self.angle[k]),
+                           colour=False)[0]  # fmt: skip
 
 
-def _make_tool(cfg: WarpConfig, size: tuple[int, int], seed: int) -> _ToolPath:
-    """A tool entering from a lower corner (its trocar below the image), sweeping across."""
+#: Where a user places the tool landmarks on an instrument 44 px wide (scaled with the width),
+#: ``(a, b)`` in its frame: the tip, and two points on the shaft axis 60 and 120 px behind it
+#: (as the synthetic sessions' ``tool_tip`` and ``tool_shaft`` landmarks).
+TOOL_LANDMARKS = ((0.0, 0.0), (-60.0, 0.0), (-120.0, 0.0))
+#: Points on an instrument's body a user might label as tissue (wrong role), for a 44 px wide
+#: instrument: on a jaw, the clevis pin, the plain shaft (an edge across, little along) and a
+#: dark ring.
+BODY_POINTS = ((-20.0, 5.0), (-45.0, 0.0), (-90.0, 10.0), (-111.0, 0.0))
+
+
+def _length(size: tuple[int, int]) -> float:
+    """The sprite's length behind the tip: long enough to leave any image of ``size``."""
+    return float(np.hypot(*size) + 40.0)
+
+
+def _make_tool(cfg: WarpConfig, size: tuple[int, int], seed: int) -> Instrument:
+    """The instrument: entering from a lower corner (its trocar below the image), sweeping
+    across (``tool_path`` ``"sweep"``), or crossing one part of the tissue and leaving
+    (``"pass"``)."""
     width, height = size
     T = cfg.n_frames
     rng = random_stream(seed, TOOL)
@@ -74,12 +123,44 @@ def _make_tool(cfg: WarpConfig, size: tuple[int, int], seed: int) -> _ToolPath:
     start = np.array([width / 2.0 + side * 0.3 * width, 0.75 * height]) + rng.uniform(-15, 15, 2)
     end = np.array([width / 2.0 - side * 0.28 * width, 0.32 * height]) + rng.uniform(-20, 20, 2)
     t = np.arange(T) / max(T - 1, 1)
-    s = 0.5 - 0.5 * np.cos(2.0 * np.pi * t)  # in and out again
+    if cfg.tool_path == "pass":
+        # In along the trocar's line to a point near the middle, a while there, out again.
+        end = np.array([width / 2.0 - side * 0.05 * width, 0.4 * height]) + rng.uniform(-20, 20, 2)
+        f = (height + 40.0 - end[1]) / (port[1] - end[1])
+        start = end + f * (port - end)  # the tip below the image: the tool out of view
+        s = _smoothstep((t - 0.05) / 0.2) * (1.0 - _smoothstep((t - 0.45) / 0.17))
+    else:
+        s = 0.5 - 0.5 * np.cos(2.0 * np.pi * cfg.tool_speed * t)  # in and out again
     tip = start + s[:, None] * (end - start)
-    tip += 8.0 * frame_curves(rng, T, 2, cfg.pace)
+    tip += 8.0 * frame_curves(rng, T, 2, cfg.pace * cfg.tool_speed)
     d = tip - port
-    angle = np.arctan2(d[:, 1], d[:, 0]) + np.deg2rad(4.0) * frame_curves(rng, T, 1, cfg.pace)[:, 0]
-    return _ToolPath(tip=tip, angle=angle)
+    wobble = np.deg2rad(4.0) * frame_curves(rng, T, 1, cfg.pace * cfg.tool_speed)[:, 0]
+    return Instrument(tip=tip, angle=np.arctan2(d[:, 1], d[:, 0]) + wobble, width=cfg.tool_width)
+
+
+def _make_second_tool(cfg: WarpConfig, size: tuple[int, int], seed: int) -> Instrument:
+    """A second instrument with a motion of its own: entering from above (its trocar above the
+    image), its tip sweeping over the upper half at a pace of its own."""
+    width, height = size
+    T = cfg.n_frames
+    rng = random_stream(seed, SECOND_TOOL)
+    side = rng.choice([-1.0, 1.0])
+    port = np.array([width / 2.0 + side * (0.35 * width), -80.0])
+    start = np.array([width / 2.0 + side * 0.1 * width, 0.3 * height]) + rng.uniform(-15, 15, 2)
+    end = np.array([width / 2.0 - side * 0.25 * width, 0.45 * height]) + rng.uniform(-15, 15, 2)
+    t = np.arange(T) / max(T - 1, 1)
+    cycles = cfg.tool_speed * rng.uniform(0.7, 0.9)
+    s = 0.5 - 0.5 * np.cos(2.0 * np.pi * cycles * t)
+    tip = start + s[:, None] * (end - start) + 8.0 * frame_curves(rng, T, 2, cfg.pace)
+    d = tip - port
+    wobble = np.deg2rad(6.0) * frame_curves(rng, T, 1, cfg.pace)[:, 0]
+    width2 = float(np.clip(0.8 * cfg.tool_width, 16.0, 96.0))
+    return Instrument(tip=tip, angle=np.arctan2(d[:, 1], d[:, 0]) + wobble, width=width2)
+
+
+def _smoothstep(x: Array) -> Array:
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
 
 
 # ---------------------------------------------------------------------- points
@@ -167,6 +248,8 @@ class WarpedSequence:
     tool_angle : shape (T,), the tool's angle (shaft -> tip, ``atan2(dy, dx)``), radians (NaN
         without a tool).
     highlight_xy : shape (T, K, 2), centres of the specular highlights, px.
+    instruments : the instruments drawn (none, the tool, or the tool and a second one), the first
+        in front; :meth:`on_instrument` gives the exact tracks of points fixed on one.
     """
 
     name: str
@@ -183,10 +266,46 @@ class WarpedSequence:
     tool_xy: Array = field(repr=False)
     tool_angle: Array = field(repr=False)
     highlight_xy: Array = field(repr=False)
+    instruments: tuple[Instrument, ...] = field(default=(), repr=False)
 
     @property
     def n_frames(self) -> int:
         return int(self.frames.shape[0])
+
+    def on_instrument(
+        self, which: int, offsets: ArrayLike, *, scaled: bool = True
+    ) -> tuple[Array, NDArray[np.bool_]]:
+        """Exact tracks of points fixed on instrument ``which`` (0: the tool, 1: the second one).
+
+        Parameters
+        ----------
+        which : the instrument's index in :attr:`instruments`.
+        offsets : shape (M, 2), the points ``(a, b)`` in the instrument's frame, px, for an
+            instrument 44 px wide (e.g. :data:`TOOL_LANDMARKS`, :data:`BODY_POINTS`).
+        scaled : scale ``offsets`` with the instrument's width (``width / 44``).
+
+        Returns
+        -------
+        points : shape (T, M, 2), px.
+        visible : shape (T, M), inside the image and not behind an instrument drawn in front
+            of this one (at the point's pixel, as the tissue points' visibility).
+        """
+        inst = self.instruments[which]
+        o = np.asarray(offsets, np.float64).reshape(-1, 2)
+        if scaled:
+            o = o * (inst.width / 44.0)
+        pts = inst.points(o)
+        width, height = self.size
+        px = np.floor(pts).astype(np.intp)
+        inside = (px[..., 0] >= 0) & (px[..., 0] < width) & (px[..., 1] >= 0)
+        inside &= px[..., 1] < height
+        pxc = np.clip(px, 0, [width - 1, height - 1])
+        visible = inside.copy()
+        for front in self.instruments[:which]:
+            for k in range(self.n_frames):
+                a = front.alpha(k, self.size)
+                visible[k] &= a[pxc[k, :, 1], pxc[k, :, 0]] < 128
+        return pts, visible
 
     @property
     def size(self) -> tuple[int, int]:
@@ -199,7 +318,7 @@ def _render(
     cfg: WarpConfig,
     warp: TissueWarp,
     app: Appearance,
-    tool: _ToolPath | None,
+    tools: tuple[Instrument, ...],
     k: int,
     seed: int,
 ) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
@@ -212,7 +331,7 @@ def _render(
     )
     mask = np.zeros((height, width), bool)
     lit = cfg.gain_pct > 0 or cfg.bias > 0 or cfg.light > 0 or cfg.vignette > 0
-    effects = lit or cfg.highlights or tool is not None or cfg.haze > 0
+    effects = lit or cfg.highlights or bool(tools) or cfg.haze > 0
     effects = effects or cfg.blur_sigma > 0 or cfg.motion_blur > 0 or cfg.noise_sigma > 0
     if not effects:
         return tissue, mask
@@ -224,10 +343,9 @@ def _render(
     if cfg.highlights:
         add_highlights(img, app, k)
         np.minimum(img, 255.0, out=img)
-    if tool is not None:
-        length = float(np.hypot(*size) + 40.0)
-        alpha, rgb = tool_layers(cfg.tool_width, length, size, tool.tip[k], float(tool.angle[k]))
-        mask = alpha >= 128
+    for tool in reversed(tools):  # the first instrument last: in front
+        alpha, rgb = tool_layers(tool.width, _length(size), size, tool.tip[k], float(tool.angle[k]))
+        mask |= alpha >= 128
         a = alpha.astype(np.float32) * np.float32(1.0 / 255.0)
         t = rgb.astype(np.float32)
         if light is not None:
@@ -301,12 +419,17 @@ def make_sequence(
     size = (base.shape[1], base.shape[0])
     warp = make_warp(cfg, size, seed)
     app = make_appearance(cfg, size, seed)
-    tool = _make_tool(cfg, size, seed) if cfg.tool else None
+    tools: tuple[Instrument, ...] = ()
+    if cfg.tool:
+        tools = (_make_tool(cfg, size, seed),)
+    if cfg.second_tool:
+        tools = (*tools, _make_second_tool(cfg, size, seed))
+    tool = tools[0] if cfg.tool else None
 
     frames = np.empty((T, base.shape[0], base.shape[1], 3), np.uint8)
     masks = np.empty((T, base.shape[0], base.shape[1]), bool)
     for k in range(T):
-        frames[k], masks[k] = _render(base, cfg, warp, app, tool, k, seed)
+        frames[k], masks[k] = _render(base, cfg, warp, app, tools, k, seed)
 
     base_xy = _pick_points(base, warp, masks[0], n_points)
     points = warp.forward(None, base_xy)
@@ -337,4 +460,5 @@ def make_sequence(
         tool_xy=tool.tip if tool is not None else np.stack([nan, nan], -1),
         tool_angle=tool.angle if tool is not None else nan,
         highlight_xy=app.highlight_xy,
+        instruments=tools,
     )
