@@ -7,7 +7,12 @@ import cv2
 import numpy as np
 import pytest
 
-from tt_viz.synthetic import WarpConfig, bundled_frame, make_sequence, real_texture_suite
+from tt_viz.synthetic import (
+    TOOL_LANDMARKS,
+    bundled_frame,
+    instrument_suite,
+    real_texture_suite,
+)
 from tt_viz.tracking import LKTracker, PointTracker
 from tt_viz.tracking.baselines import CSRTTracker, DenseFlowTracker, PlainLKTracker, RLOFTracker
 from tt_viz.tracking.metrics import score_tracks
@@ -82,29 +87,44 @@ def test_tool_occlusion_is_caught_with_masks(suite):
     assert ((res.confidence >= 0) & (res.confidence <= 1)).all()
 
 
+@pytest.fixture(scope="module")
+def instruments():
+    """The instrument sequences on the bundled frame (``sweep``: 1.5x the frames)."""
+    return {s.name: s for s in instrument_suite([bundled_frame()], n_frames=N_FRAMES, seed=0)}
+
+
+def _with_tool_landmarks(s):
+    """The tissue points and the tool's tip and shaft landmarks (a group of their own)."""
+    lm, lv = s.on_instrument(0, TOOL_LANDMARKS)
+    q = np.concatenate([s.query_xy, lm[0]])
+    groups = np.r_[np.zeros(len(s.query_xy), np.intp), np.ones(len(lm[0]), np.intp)]
+    return q, groups, lm, lv
+
+
 @pytest.mark.slow
-def test_tool_landmarks_without_masks_get_plain_lk():
-    """Tool landmarks tracked without masks, as their own small group beside the tissue, are
-    too few to check one another: they get exactly plain LK's answer (never worse than it), and
-    follow an instrument moving up to 20 px a frame that a point left where it was clicked does
-    not."""
-    s = make_sequence(bundled_frame(), WarpConfig(n_frames=60, tool=True), seed=2, name="tool")
-    direction = np.stack([np.cos(s.tool_angle), np.sin(s.tool_angle)], axis=-1)
-    tool = np.stack([s.tool_xy - o * direction for o in (5.0, 15.0)], axis=1)  # (T, 2, 2)
-    q = np.concatenate([s.query_xy, tool[0]])
-    groups = np.r_[np.zeros(len(s.query_xy), np.intp), 1, 1]
+@pytest.mark.parametrize("name", ["tool", "two_tools"])
+def test_tool_landmarks_without_masks_move_as_one_rigid_body(suite, instruments, name):
+    """Tip and shaft landmarks tracked without masks, as their own small group beside the
+    tissue, are one rigid instrument: tracked by its appearance between them, they are followed
+    to a fraction of a pixel at 33 px a frame (peaks 48), where plain LK (the tracker's answer
+    before: its windows hold more tissue than metal) loses them."""
+    s = suite.get(name) or instruments[name]
+    q, groups, lm, lv = _with_tool_landmarks(s)
     res = LKTracker().track(lambda: iter(s.frames), s.n_frames, q, 0, None, groups=groups)
-    plain = PlainLKTracker().track(lambda: iter(s.frames), s.n_frames, tool[0])
-    np.testing.assert_allclose(res.xy[:, -2:], plain.xy, atol=1e-4)
-    err = np.median(np.linalg.norm(res.xy[:, -2:] - tool, axis=-1), axis=0)
-    still = np.median(np.linalg.norm(tool - tool[0], axis=-1), axis=0)
-    assert (still > 150.0).all()
-    assert (err < [20.0, 10.0]).all()  # measured 13.8 and 3.4 px
+    plain = PlainLKTracker().track(lambda: iter(s.frames), s.n_frames, lm[0])
+    n = len(s.query_xy)
+    ours = score_tracks(res.xy[:, n:], res.visible[:, n:], lm, lv, exclude_frame=0)
+    base = score_tracks(plain.xy, plain.visible, lm, lv, exclude_frame=0)
+    assert np.median(np.linalg.norm(np.diff(lm[:, 0], axis=0), axis=-1)) > 30.0
+    assert base.median_px > 50.0  # measured 101 and 81 px
+    assert ours.median_px < 0.3  # measured 0.03 and 0.09 px
+    assert ours.delta_avg >= 0.99 and ours.visible_recall >= 0.95  # measured 1.000, 1.000
+    assert ours.average_jaccard > base.average_jaccard + 0.5
+    assert ((res.confidence >= 0) & (res.confidence <= 1)).all()
+    assert (res.confidence[:, n:][res.visible[:, n:]] > 0.5).all()
     # The tissue beside it is tracked as without the tool points.
     alone = LKTracker().track(lambda: iter(s.frames), s.n_frames, s.query_xy)
-    sc = score_tracks(res.xy[:, :-2], res.visible[:, :-2], s.points, s.visible, exclude_frame=0)
-    sc0 = score_tracks(alone.xy, alone.visible, s.points, s.visible, exclude_frame=0)
-    assert sc.median_px == pytest.approx(sc0.median_px, abs=0.001)  # measured equal
+    np.testing.assert_array_equal(res.xy[:, :n], alone.xy)
 
 
 @pytest.mark.slow

@@ -85,9 +85,23 @@ class LKSettings:
         amplified into noise (see :func:`~tt_viz.tracking.preprocess.normalise_contrast`).
     min_group : int
         A group of fewer points than this (with ``groups``, e.g. the tool landmarks tracked
-        without masks beside the tissue) has too few points to check one another: its points
-        are tracked by plain pyramidal LK on the plain grey frames (kept where LK loses them,
-        hidden where it fails the forward–backward check or leaves the image).
+        without masks beside the tissue) has too few points to check one another: two or more
+        are one rigid instrument, tracked together by its appearance between them
+        (:mod:`~tt_viz.tracking.rigid`); a point alone is tracked by plain pyramidal LK on the
+        plain grey frames (kept where LK loses it, hidden where it fails the forward–backward
+        check or leaves the image).
+    group_half : float
+        Half width of the strip around a rigid group's polyline (tip to shaft) that its
+        instrument is matched by, pixels (> 0): inside the instrument's outline.
+    group_levels : int
+        Pyramid levels of a rigid group's match (>= 0); its exhaustive re-detection runs one
+        level coarser.
+    group_ncc : float
+        A rigid group is found where its match correlates at least this well with the annotated
+        strip; hidden elsewhere.
+    group_search_px : float
+        Radius of a rigid group's re-detection around its last pose, pixels, plus twice its last
+        frame-to-frame speed, plus this much more for every frame it has been lost.
     glare_value : int
         Specular highlights are pixels at least this bright (HSV value, 0–255) ...
     glare_saturation : int
@@ -130,6 +144,10 @@ class LKSettings:
     normalise_sigma: float = 24.0
     normalise_floor: float = 10.0
     min_group: int = 4
+    group_half: float = 8.0
+    group_levels: int = 2
+    group_ncc: float = 0.6
+    group_search_px: float = 24.0
     glare_value: int = 235
     glare_saturation: int = 60
     match_iterations: int = 10
@@ -158,6 +176,8 @@ class LKSettings:
                 f"Expected -1 <= jump_ncc < update_ncc <= 1, got {self.jump_ncc} and "
                 f"{self.update_ncc}"
             )
+        if self.group_half <= 0 or self.group_levels < 0 or self.group_search_px < 0:
+            raise ValueError("group_half must be positive, group_levels and group_search_px >= 0")
         if self.normalise_sigma < 0:
             raise ValueError(f"Expected normalise_sigma >= 0, got {self.normalise_sigma}")
 

@@ -26,6 +26,7 @@ from tt_viz.tracking.base import Array
 from tt_viz.tracking.lk_settings import LKSettings
 from tt_viz.tracking.neighbours import neighbour_displacement
 from tt_viz.tracking.preprocess import TrackerFrame, grow_mask, union
+from tt_viz.tracking.rigid import RigidGroup, pyramid
 
 __all__ = ["Step", "TrackState", "disc_offsets", "touches"]
 
@@ -110,9 +111,31 @@ class TrackState:
         )
         self.exclude: NDArray[np.float32] | None = None
         self.linear = np.broadcast_to(np.eye(2), (n, 2, 2)).copy()
-        # Groups too small to check one another (tool landmarks tracked without masks): plain LK.
+        # Groups too small to check one another (tool landmarks tracked without masks): two or
+        # more points move as one rigid body (RigidGroup); a point alone gets plain LK.
         sizes = np.bincount(groups, minlength=int(groups.max()) + 1 if n else 1)
         self.small = (sizes[groups] < settings.min_group) & (sizes.size > 1)
+        self.rigid: list[tuple[NDArray[np.intp], RigidGroup]] = []
+        rigid_levels = settings.group_levels + 1
+        first_pyramid = None
+        for g in np.unique(groups[self.small]):
+            members = np.flatnonzero(groups == g)
+            if members.size < 2:
+                continue
+            if first_pyramid is None:
+                first_pyramid = pyramid(first.plain, rigid_levels)
+            group = RigidGroup(
+                first_pyramid,
+                query_xy[members],
+                half=settings.group_half,
+                levels=settings.group_levels,
+                min_ncc=settings.group_ncc,
+                search_px=settings.group_search_px,
+            )
+            self.rigid.append((members, group))
+        self.plain_lk = self.small.copy()
+        for members, _ in self.rigid:
+            self.plain_lk[members] = False
 
     def _inside(self, xy: Array, margin: float = 0.0) -> NDArray[np.bool_]:
         w, h = self.size
@@ -456,11 +479,30 @@ class TrackState:
         flow_conf = np.exp(-np.minimum(fb, 1e3) / settings.fb_threshold)
         conf = np.where(anchored, 1.0, np.where(flow_ok, flow_conf, 0.5)) * quality
         conf = np.where(visible, conf, 0.0)
-        if self.small.any():
+        if self.plain_lk.any():
             new_xy, visible, conf = self._plain(frame, new_xy, visible, conf, covered)
+        if self.rigid:
+            new_xy, visible, conf = self._rigid(frame, new_xy, visible, conf)
         self.prev = frame
         self.prev_xy = new_xy
         return Step(new_xy.copy(), visible, conf)
+
+    def _rigid(
+        self, frame: TrackerFrame, new_xy: Array, visible: NDArray[np.bool_], conf: Array
+    ) -> tuple[Array, NDArray[np.bool_], Array]:
+        """Points of rigid groups (see :mod:`~tt_viz.tracking.rigid`): each group's similarity
+        from its instrument's appearance; visible where the group was found and inside the image,
+        with the match's correlation as confidence."""
+        stacks = pyramid(frame.plain, self.settings.group_levels + 1)
+        new_xy, visible, conf = new_xy.copy(), visible.copy(), conf.copy()
+        for members, group in self.rigid:
+            pose = group.step(stacks)
+            new_xy[members] = pose.xy
+            seen = pose.found & self._inside(pose.xy)
+            visible[members] = seen
+            self.occluded[members] = ~seen
+            conf[members] = np.where(seen, float(np.clip(pose.ncc, 0.0, 1.0)), 0.0)
+        return new_xy, visible, conf
 
     def _plain(
         self,
@@ -475,7 +517,7 @@ class TrackState:
         gives it); visible where LK found them with a
         forward–backward error below ``fb_lost``, inside the image and off the tool mask."""
         settings = self.settings
-        idx = np.flatnonzero(self.small)
+        idx = np.flatnonzero(self.plain_lk)
         # OpenCV's pixel centres are at whole coordinates (ours at +0.5).
         p0 = (self.prev_xy[idx] - 0.5).astype(np.float32).reshape(-1, 1, 2)
         lk = self.lk
