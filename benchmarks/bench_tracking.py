@@ -275,25 +275,35 @@ def tool_without_masks(seqs: list[WarpedSequence]) -> None:
         print(_irow(f"all three: {name}", score_tracks(*cat, exclude_frame=0)))
 
 
-def sweep(seq: WarpedSequence) -> None:
+def sweep(seqs: list[WarpedSequence]) -> None:
     """A wide tool crosses the tissue and leaves: are the points it covered found again?"""
-    hidden = ~seq.visible
+    hidden = np.concatenate([~s.visible for s in seqs], axis=1)
     print(
-        f"\nsweep ({seq.name}, {seq.n_frames} frames, with masks): {int(hidden.any(0).sum())} "
-        f"of {seq.points.shape[1]} points covered, {hidden.mean():.1%} of the pairs hidden"
+        f"\nsweep ({len(seqs)} seeds x {seqs[0].n_frames} frames, with masks): "
+        f"{int(hidden.any(0).sum())} of {hidden.shape[1]} points covered, "
+        f"{hidden.mean():.1%} of the pairs hidden"
     )
-    print(f"{IHEADER}{'occ rec':>9}  reacquired after (median / <=3 frames / worst)")
+    print(
+        f"{IHEADER}{'occ rec':>9}  reacquired after (median / <=3 frames / worst); visible "
+        "recall after uncovering"
+    )
     for name, tracker, masks in (
         ("tt-viz LK + masks", LKTracker(), True),
         ("plain LK", PlainLKTracker(), False),
     ):
-        res = _track_seq(tracker, seq, seq.query_xy, masks=masks)
-        sc = score_tracks(res.xy, res.visible, seq.points, seq.visible, exclude_frame=0)
-        wait = reacquired_after(res.visible, seq.visible)
+        runs = [_track_seq(tracker, s, s.query_xy, masks=masks) for s in seqs]
+        xy = np.concatenate([r.xy for r in runs], axis=1)
+        vis = np.concatenate([r.visible for r in runs], axis=1)
+        gt = np.concatenate([s.points for s in seqs], axis=1)
+        gv = np.concatenate([s.visible for s in seqs], axis=1)
+        sc = score_tracks(xy, vis, gt, gv, exclude_frame=0)
+        wait = reacquired_after(vis, gv)
+        # Visible pairs of the covered points after their first uncovering.
+        after = gv & (np.cumsum(~gv, axis=0) > 0)
         print(
             f"{_irow(name, sc)}{_fmt(sc.occlusion_recall, '.3f', 9)}  "
             f"{np.median(wait):.0f} / {(wait <= 3).mean():.0%} / {wait.max():.0f} "
-            f"({wait.size} uncoverings)",
+            f"({wait.size} uncoverings); {vis[after].mean():.3f}",
             flush=True,
         )
 
@@ -304,7 +314,10 @@ def instruments(n_frames: int, seed: int) -> None:
     print(f"\ninstrument sequences: {', '.join(seqs)} x {n_frames} frames (sweep 1.5x)")
     wrong_role(seqs["two_tools"])
     tool_without_masks([tool, seqs["fast_tool"], seqs["two_tools"]])
-    sweep(seqs["sweep"])
+    sweeps = [seqs["sweep"]] + [
+        instrument_suite(n_frames=n_frames, seed=seed + 10 * j, names=["sweep"])[0] for j in (1, 2)
+    ]
+    sweep(sweeps)
 
 
 def tool_from_masks(n_frames: int, seed: int) -> None:

@@ -208,6 +208,31 @@ def test_tracks_bad_confidence_names_the_file(tmp_path, confidence, message):
     assert str(path) in str(info.value)
 
 
+def test_tracks_own_motion_round_trip_select_and_default(tmp_path):
+    """The optional per-point flag of points followed on their own evidence: written only when
+    present, read back as it was, reordered by select; old files have none."""
+    tr = _tracks()
+    own = np.zeros(tr.visible.shape, bool)
+    own[2:, 1] = True
+    flagged = Tracks(xy=tr.xy, visible=tr.visible, ids=tr.ids, own_motion=own)
+    write_tracks(tmp_path / "o.npz", flagged)
+    back = read_tracks(tmp_path / "o.npz")
+    assert back.own_motion is not None and back.own_motion.dtype == np.bool_
+    np.testing.assert_array_equal(back.own_motion, own)
+    np.testing.assert_array_equal(back.select(["p1", "p0"]).own_motion, own[:, [1, 0]])
+    write_tracks(tmp_path / "old.npz", tr)
+    with np.load(tmp_path / "old.npz") as data:
+        assert "own_motion" not in data
+    assert read_tracks(tmp_path / "old.npz").own_motion is None
+    path = tmp_path / "bad.npz"
+    np.savez(path, xy=tr.xy, visible=tr.visible, ids=tr.ids, own_motion=np.zeros((4, 2), bool))
+    with pytest.raises(InputError, match=r"'own_motion' must have shape \(4, 3\)"):
+        read_tracks(path)
+    np.savez(path, xy=tr.xy, visible=tr.visible, ids=tr.ids, own_motion=np.full((4, 3), 0.5))
+    with pytest.raises(InputError, match="'own_motion' must be boolean"):
+        read_tracks(path)
+
+
 def test_frame_numbers():
     from pathlib import Path
 

@@ -1,5 +1,5 @@
 """``tracks.npz``: point tracks made here or elsewhere (xy, visible, ids and, optionally,
-confidence arrays)."""
+confidence and own_motion arrays)."""
 
 from __future__ import annotations
 
@@ -59,6 +59,10 @@ class Tracks:
         The tool pose where the tracker measured it directly (from the masks), handed to the
         model as it is instead of being rebuilt from the tool landmarks; not stored in
         ``tracks.npz`` (None there: the pose then comes from the tool landmarks).
+    own_motion : ndarray of bool, shape (T, N), optional
+        Where the tracker followed a point on its own evidence: its motion disagreed with its
+        region's for long enough (a tissue label on an instrument, tissue moving unlike its
+        region), so it was not pulled to its region; None when the source says nothing.
     """
 
     xy: NDArray[np.float64]
@@ -66,6 +70,7 @@ class Tracks:
     ids: NDArray[np.str_]
     confidence: NDArray[np.float64] | None = None
     tool_pose: ToolPose | None = None
+    own_motion: NDArray[np.bool_] | None = None
 
     @property
     def n_frames(self) -> int:
@@ -102,6 +107,15 @@ class Tracks:
             raise InputError(f"{source}: 'ids' has duplicates")
         if self.confidence is not None:
             check_confidence(self.confidence, xy.shape[:2], source)
+        if self.own_motion is not None:
+            own = np.asarray(self.own_motion)
+            if own.shape != xy.shape[:2]:
+                raise InputError(
+                    f"{source}: 'own_motion' must have shape {xy.shape[:2]} to match 'xy', got "
+                    f"{own.shape}"
+                )
+            if own.dtype != np.bool_:
+                raise InputError(f"{source}: 'own_motion' must be boolean, got dtype {own.dtype}")
         if self.tool_pose is not None and self.tool_pose.n_frames != xy.shape[0]:
             raise InputError(
                 f"{source}: the tool pose has {self.tool_pose.n_frames} frames, the tracks "
@@ -120,12 +134,14 @@ class Tracks:
             )
         order = np.array([index[lid] for lid in ids], dtype=np.intp)
         conf = None if self.confidence is None else self.confidence[:, order]
+        own = None if self.own_motion is None else self.own_motion[:, order]
         return Tracks(
             xy=self.xy[:, order],
             visible=self.visible[:, order],
             ids=self.ids[order],
             confidence=conf,
             tool_pose=self.tool_pose,
+            own_motion=own,
         )
 
 
@@ -174,6 +190,7 @@ def read_tracks(path: str | Path) -> Tracks:
             visible = np.asarray(data["visible"])
             ids = np.asarray(data["ids"])
             confidence = np.asarray(data["confidence"]) if "confidence" in data else None
+            own = np.asarray(data["own_motion"]) if "own_motion" in data else None
     except FileNotFoundError:
         raise InputError(f"{source}: file not found") from None
     except (zipfile.BadZipFile, ValueError, OSError) as err:
@@ -193,18 +210,24 @@ def read_tracks(path: str | Path) -> Tracks:
                 f"{source}: 'confidence' must be numeric, got dtype {confidence.dtype}"
             )
         confidence = confidence.astype(np.float64)  # shape and range: checked by validate
+    if own is not None:
+        if own.dtype != np.bool_:
+            if not np.issubdtype(own.dtype, np.number) or not np.isin(own, (0, 1)).all():
+                raise InputError(f"{source}: 'own_motion' must be boolean (or 0/1)")
+            own = own.astype(bool)
     tracks = Tracks(
         xy=xy.astype(np.float64),
         visible=visible.astype(bool),
         ids=ids.astype(str),
         confidence=confidence,
+        own_motion=own,
     )
     return tracks.validate(source)
 
 
 def write_tracks(path: str | Path, tracks: Tracks) -> None:
-    """Write ``tracks.npz`` atomically (temporary file, then rename); ``confidence`` only when the
-    tracks have one."""
+    """Write ``tracks.npz`` atomically (temporary file, then rename); ``confidence`` and
+    ``own_motion`` only when the tracks have them."""
     tracks.validate(str(path))
     arrays = {
         "xy": np.asarray(tracks.xy, dtype=np.float64),
@@ -213,5 +236,7 @@ def write_tracks(path: str | Path, tracks: Tracks) -> None:
     }
     if tracks.confidence is not None:
         arrays["confidence"] = np.asarray(tracks.confidence, dtype=np.float64)
+    if tracks.own_motion is not None:
+        arrays["own_motion"] = np.asarray(tracks.own_motion, dtype=bool)
     with atomic_destination(path, suffix=".npz") as tmp:
         np.savez_compressed(tmp, **arrays)

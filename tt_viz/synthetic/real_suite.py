@@ -107,8 +107,8 @@ def instrument_configs(n_frames: int = 60) -> dict[str, WarpConfig]:
             tool=True,
             tool_path="pass",
             tool_width=80.0,
-            deform_px=20.0,
-            deform_grid=(4, 3),
+            deform_px=25.0,
+            deform_grid=(5, 4),
         ),
     }
 
@@ -119,7 +119,7 @@ def instrument_suite(
     n_frames: int = 60,
     seed: int = 0,
     names: list[str] | None = None,
-    n_points: int = 30,
+    n_points: int | None = None,
 ) -> list[WarpedSequence]:
     """Sequences where instruments carry points of their own, on real texture.
 
@@ -132,8 +132,9 @@ def instrument_suite(
                 motion of its own: points on either labelled tissue (wrong role)
     sweep       a wide instrument (80 px) entering from below, crossing the middle of the
                 tissue, staying there a while and leaving the image for the last third of the
-                sequence (1.5x ``n_frames`` frames), over 20 px of local deformation: the
-                points it covered must be found again once it has passed
+                sequence (1.5x ``n_frames`` frames), over 25 px of local deformation on a
+                fine grid (the covered part moves unlike the rest): the points it covered must
+                be found again once it has passed; 60 points, so that it covers a dozen
     ==========  ============================================================================
 
     Each sequence's :attr:`~tt_viz.synthetic.real_texture.WarpedSequence.instruments` give the
@@ -149,7 +150,7 @@ def instrument_suite(
     n_frames : frames per sequence (``sweep``: 1.5 times as many).
     seed : sequence i's seed is ``seed + 100 + i`` (apart from :func:`real_texture_suite`'s).
     names : make only these (in this order), each the same as in the whole set.
-    n_points : tissue points per sequence.
+    n_points : tissue points per sequence (default 30; ``sweep`` 60).
     """
     bases = default_bases() if bases is None else list(bases)
     if not bases:
@@ -159,7 +160,13 @@ def instrument_suite(
     if unknown:
         raise ValueError(f"Unknown sequence names {unknown}; expected some of {list(configs)}")
     return [
-        make_sequence(bases[i % len(bases)], cfg, n_points=n_points, seed=seed + 100 + i, name=name)
+        make_sequence(
+            bases[i % len(bases)],
+            cfg,
+            n_points=n_points or (60 if name == "sweep" else 30),
+            seed=seed + 100 + i,
+            name=name,
+        )
         for i, (name, cfg) in enumerate(configs.items())
         if names is None or name in names
     ]

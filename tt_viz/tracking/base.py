@@ -35,11 +35,16 @@ class TrackResult:
         Whether each point is seen (inside the image, not occluded) in each frame.
     confidence : ndarray, shape (T, N), optional
         A score in [0, 1] per point and frame (tracker specific), or None.
+    own_motion : ndarray of bool, shape (T, N), optional
+        Where each point was followed on its own evidence (its motion disagreed with its
+        group's for long enough: its own flow and templates, not its neighbours), or None
+        (trackers that track every point on its own).
     """
 
     xy: Array
     visible: NDArray[np.bool_]
     confidence: Array | None = None
+    own_motion: NDArray[np.bool_] | None = None
 
     def __post_init__(self) -> None:
         if self.xy.ndim != 3 or self.xy.shape[-1] != 2:
@@ -51,6 +56,10 @@ class TrackResult:
         if self.confidence is not None and self.confidence.shape != self.xy.shape[:2]:
             raise ValueError(
                 f"Expected confidence of shape {self.xy.shape[:2]}, got {self.confidence.shape}"
+            )
+        if self.own_motion is not None and self.own_motion.shape != self.xy.shape[:2]:
+            raise ValueError(
+                f"Expected own_motion of shape {self.xy.shape[:2]}, got {self.own_motion.shape}"
             )
 
     @property

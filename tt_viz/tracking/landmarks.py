@@ -98,7 +98,9 @@ def track_landmarks(
         ``confidence`` (T, N): the point tracker's (clipped to [0, 1]; 1 where visible, 0 where
         not for a tracker that gives none) and, for tool landmarks placed from the masks, 1 where
         the frame's mask gave a pose and 0 where the pose was carried from another frame. Without
-        masks and a tracker that gives no confidence, ``confidence`` is None. With masks,
+        masks and a tracker that gives no confidence, ``confidence`` is None. ``own_motion``
+        (T, N): where the tracker followed a point on its own evidence (False for the tool
+        landmarks placed from the masks; None for a tracker that does not say). With masks,
         ``tool_pose`` is the pose measured from them (seen only where a mask, or nothing else,
         gave it; never filled), for the model to take as it is.
     """
@@ -113,7 +115,9 @@ def track_landmarks(
             frames, n_frames, all_xy, annotation.frame, None, progress, groups=groups
         )
         conf = None if res.confidence is None else _confidence(res)
-        return Tracks(xy=res.xy, visible=res.visible, ids=ids, confidence=conf).validate("tracking")
+        return Tracks(
+            xy=res.xy, visible=res.visible, ids=ids, confidence=conf, own_motion=res.own_motion
+        ).validate("tracking")
 
     tissue = annotation.indices("tissue")
     recorder = _PoseRecorder(masks, n_frames)
@@ -130,8 +134,12 @@ def track_landmarks(
     xy[:, tool.index] = tool.xy
     visible[:, tool.index] = tool.visible
     confidence[:, tool.index] = tool.from_mask[:, None]
+    own = None
+    if res.own_motion is not None:
+        own = np.zeros((n_frames, n), bool)
+        own[:, tissue] = res.own_motion
     return Tracks(
-        xy=xy, visible=visible, ids=ids, confidence=confidence, tool_pose=tool.pose
+        xy=xy, visible=visible, ids=ids, confidence=confidence, tool_pose=tool.pose, own_motion=own
     ).validate("tracking")
 
 

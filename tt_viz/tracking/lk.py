@@ -125,9 +125,10 @@ class LKTracker:
         xy = np.zeros((T, N, 2))
         vis = np.zeros((T, N), bool)
         conf = np.zeros((T, N))
+        own = np.zeros((T, N), bool)
         if N == 0:
             report.advance(T)
-            return TrackResult(xy=xy, visible=vis, confidence=conf)
+            return TrackResult(xy=xy, visible=vis, confidence=conf, own_motion=own)
 
         state: TrackState | None = None
         ref_mean: float | None = None
@@ -154,7 +155,7 @@ class LKTracker:
             else:
                 assert state is not None
                 est = state.step(prepare_frame(rgb, mask, ref_mean, settings))
-            xy[k], vis[k], conf[k] = est.xy, est.visible, est.confidence
+            xy[k], vis[k], conf[k], own[k] = est.xy, est.visible, est.confidence, est.own
             report.advance()
         if k + 1 < T:
             raise ValueError(f"the frame source gave {k + 1} frames, expected {T}")
@@ -169,6 +170,6 @@ class LKTracker:
 
             for k, (rgb, mask) in reversed_before(source, query_frame, chunk, cached=before):
                 est = state.step(prepare_frame(rgb, mask, ref_mean, settings))
-                xy[k], vis[k], conf[k] = est.xy, est.visible, est.confidence
+                xy[k], vis[k], conf[k], own[k] = est.xy, est.visible, est.confidence, est.own
                 report.advance()
-        return TrackResult(xy=xy, visible=vis, confidence=conf)
+        return TrackResult(xy=xy, visible=vis, confidence=conf, own_motion=own)

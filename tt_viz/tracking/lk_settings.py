@@ -56,6 +56,32 @@ class LKSettings:
         median difference of its group; None = no coherence check.
     coherence_factor : float
         See ``coherence_tol``, dimensionless.
+    own_after : int
+        A point whose flow disagrees with its group's (the coherence check) but whose own
+        appearance follows it (the patch at the flow correlates at least ``update_ncc`` with the
+        point's recent appearance, and by ``own_margin`` better than at its group's estimate)
+        for this many frames in a row is followed on its own evidence from then on: its own
+        flow, forward–backward check and templates, not pulled to its group, nor used to move
+        or check the group's other points (0: never). A tissue label on an instrument, tissue
+        moving unlike its region.
+    own_margin : float
+        See ``own_after``.
+    own_rejoin : int
+        A point followed on its own evidence whose flow agrees with its group's (within
+        ``coherence_tol``) for this many frames in a row rejoins its group.
+    own_confidence : float
+        Factor on the confidence of a point followed on its own evidence (in (0, 1]).
+    search_px : float
+        A lost point (hidden, or its flow lost) whose estimate nothing covers is looked for
+        afresh by an exhaustive search of its templates within this radius of the estimate,
+        pixels ...
+    search_growth : float
+        ... plus this many pixels for every frame it has been hidden ...
+    search_max : float
+        ... up to this radius, pixels (0: no search).
+    search_margin : float
+        A search's best place counts only where it correlates by this much better than the best
+        place three grid steps or more away (a repeated texture is not a re-acquisition).
     min_ncc : float
         Least normalised cross-correlation of an accepted template match (anchor or re-find).
     sure_ncc : float
@@ -133,6 +159,14 @@ class LKSettings:
     neighbour_ridge: float = 0.1
     coherence_tol: float | None = 1.5
     coherence_factor: float = 4.0
+    own_after: int = 3
+    own_margin: float = 0.1
+    own_rejoin: int = 5
+    own_confidence: float = 0.8
+    search_px: float = 10.0
+    search_growth: float = 1.0
+    search_max: float = 40.0
+    search_margin: float = 0.05
     min_ncc: float = 0.8
     sure_ncc: float = 0.9
     jump_ncc: float = 0.5
@@ -146,7 +180,7 @@ class LKSettings:
     min_group: int = 4
     group_half: float = 8.0
     group_levels: int = 2
-    group_ncc: float = 0.6
+    group_ncc: float = 0.7
     group_search_px: float = 24.0
     glare_value: int = 235
     glare_saturation: int = 60
@@ -178,6 +212,10 @@ class LKSettings:
             )
         if self.group_half <= 0 or self.group_levels < 0 or self.group_search_px < 0:
             raise ValueError("group_half must be positive, group_levels and group_search_px >= 0")
+        if self.own_after < 0 or self.own_rejoin < 1 or not 0 < self.own_confidence <= 1:
+            raise ValueError("Expected own_after >= 0, own_rejoin >= 1, 0 < own_confidence <= 1")
+        if min(self.search_px, self.search_growth, self.search_max, self.search_margin) < 0:
+            raise ValueError("search_px, search_growth, search_max and search_margin must be >= 0")
         if self.normalise_sigma < 0:
             raise ValueError(f"Expected normalise_sigma >= 0, got {self.normalise_sigma}")
 

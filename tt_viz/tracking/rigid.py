@@ -22,8 +22,9 @@ tracked as one body, by the appearance of the instrument between them:
   afresh around its last position: an exhaustive normalised cross-correlation of the strip, at
   a few rotations, on a coarse level (``cv2.matchTemplate``), over a radius that grows with the
   instrument's speed; then the match again from the best place.
-- *Visibility.* The points are visible while the match correlates and they are inside the image;
-  a group that is not found keeps its last pose, hidden, until it is.
+- *Visibility.* The points are visible while the match correlates (``min_ncc``, and not much
+  less than it has recently: tissue correlates with a strip of metal up to about 0.67) and they
+  are inside the image; a group that is not found keeps its last pose, hidden, until it is.
 
 The points' positions are the similarity applied to their annotated positions in the group's
 frame, so they stay rigid with one another.
@@ -136,6 +137,9 @@ class RigidGroup:
         (``group_ncc``, ``group_search_px``), and the Gauss–Newton steps per level.
     sure_ncc : a match from the prediction that correlates at least this well is kept as it
         is; a weaker one is also tried from the re-detection's best place.
+    drop : the group is found where its match correlates at least ``min_ncc`` and no more than
+        this below its recent level (the mean of its last matches, halved towards each new
+        one; it sinks towards ``min_ncc`` while the group is lost).
     """
 
     def __init__(
@@ -146,8 +150,9 @@ class RigidGroup:
         half: float = 8.0,
         levels: int = 2,
         support: NDArray[np.bool_] | None = None,
-        min_ncc: float = 0.6,
+        min_ncc: float = 0.7,
         sure_ncc: float = 0.85,
+        drop: float = 0.2,
         search_px: float = 24.0,
         iterations: int = 12,
     ) -> None:
@@ -185,6 +190,8 @@ class RigidGroup:
         self.velocity = np.zeros(4)
         self.found = True
         self.lost = 0
+        self.level = 1.0  # the recent correlation of its matches
+        self.drop = drop
 
     @property
     def n_samples(self) -> int:
@@ -325,11 +332,15 @@ class RigidGroup:
             pose2, ncc2 = self._match(stacks, around, self.levels)
             if ncc2 > ncc:
                 pose, ncc = pose2, ncc2
-        self.found = ncc >= self.min_ncc
+        # Found where it correlates about as well as it has been (a drop of more than
+        # ``drop`` from its recent level is something else: the instrument has gone).
+        self.found = ncc >= max(self.min_ncc, self.level - self.drop)
         if self.found:
             self.velocity = pose - self.pose
             self.pose = pose
             self.lost = 0
+            self.level = 0.5 * (self.level + ncc)
         else:
             self.lost += 1
+            self.level = max(self.min_ncc, self.level - 0.5 * self.drop)
         return GroupPose(xy=self.positions(), found=self.found, ncc=ncc)

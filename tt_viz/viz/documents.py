@@ -100,7 +100,9 @@ def legend_markdown(
     tool_trails = f"{c(TOOL_TIP_COLOR)} tool tip, {c(TOOL_SHAFT_COLOR)} shaft, " if marked else ""
     frame = [
         "**Frame view**",
-        "- dots: landmarks by tracker confidence, red 0, yellow 0.5, green 1",
+        "- dots: landmarks by tracker confidence, red 0, yellow 0.5, green 1; larger dots: "
+        "followed on their own evidence (moving unlike their region, e.g. a tissue label on an "
+        "instrument)",
         "- red rings: hidden (occluded) landmarks",
         f"- thin lines: {TRAIL_FRAMES}-frame trails, {tool_trails}region colour",
         f"- ellipses 1σ, 2σ and large dot: region Gaussians ({c(CARRIED_COLOR)}: carried)",

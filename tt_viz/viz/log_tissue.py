@@ -29,6 +29,9 @@ from tt_viz.viz.style import (
 )
 from tt_viz.viz.writer import Array, Writer
 
+#: How much larger a landmark followed on its own evidence is drawn.
+OWN_MOTION_SCALE = 1.6
+
 
 def log_tracks(out: Writer, name: str, tracks: Tracks) -> None:
     """What the tracks give before any region exists: each landmark's label (static) and its
@@ -56,14 +59,18 @@ def log_tracks(out: Writer, name: str, tracks: Tracks) -> None:
 def log_landmarks(out: Writer, name: str, tracks: Tracks, classes: NDArray[np.uint16]) -> None:
     """Landmarks per frame coloured by confidence, with their classes ``classes`` (N,) (tool
     part or region, dimmed where hidden); a hidden one's dot has radius 0 (not drawn) and it is
-    a hollow circle at its estimate instead; the trails' classes (static)."""
+    a hollow circle at its estimate instead; a point the tracker followed on its own evidence
+    (``tracks.own_motion``) is drawn larger; the trails' classes (static)."""
     T, N = tracks.visible.shape
     k = np.arange(T)
     vis = tracks.visible
     conf = tracks.effective_confidence
     cls = np.where(vis, classes[None, :], classes[None, :] + HIDDEN)
     colors = shapes.confidence_colors(conf)
-    radii = np.where(vis, LANDMARK_RADIUS, 0.0)  # a transparent dot is drawn black: none at all
+    dot = np.full((T, N), LANDMARK_RADIUS)
+    if tracks.own_motion is not None:
+        dot = np.where(tracks.own_motion, OWN_MOTION_SCALE * LANDMARK_RADIUS, dot)
+    radii = np.where(vis, dot, 0.0)  # a transparent dot is drawn black: none at all
     out.send(
         Columns.of(
             paths.landmarks(name),
