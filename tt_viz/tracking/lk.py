@@ -34,11 +34,34 @@ stage 0 is in :mod:`~tt_viz.tracking.preprocess`, stages 1-5 in
    trusted neighbours (a weighted local affine fit of their displacements, ridge-regularised
    towards the global affine motion) and are looked for there, against the query-frame and the
    adaptive templates (within ``refind_radius``): an occluded point found again is visible again.
+   A lost point (hidden, or its flow lost) whose estimate nothing covers any more is looked for at
+   once further than a match reaches: an exhaustive correlation of its templates over a disc that
+   grows with the frames it has been hidden (``search_px``, ``search_growth``, ``search_max``),
+   away from the tool, its best places verified by the affine match
+   (:mod:`~tt_viz.tracking.search`).
 5. *Occlusion, on evidence only.* A point is occluded where the tool mask (grown by
    ``mask_margin``) covers it, where its appearance jumped, or where its flow failed outright
    (LK lost it, or forward–backward error above ``fb_lost``) and it was not re-found; it stays
    occluded until it is re-found. Anything else — slow drift, a failed anchor, an incoherent flow,
    a highlight — lowers its confidence, not its visibility. Hidden points keep a finite estimate.
+
+*Any point, any role.* A point need not move with its group:
+
+- A flow that fails the coherence check but that the point's own appearance follows (its patch
+  there correlates with its recent appearance, and clearly better than at the group's estimate)
+  starts a hypothesis of its own, followed by its own flow beside the point's usual tracking;
+  held for ``own_after`` frames, with the annotated patch found there, it takes over: the point is
+  *followed on its own evidence* (its own flow, forward–backward check and templates), not pulled
+  to its group nor used to move or check the group's other points, and its confidence is scaled
+  by ``own_confidence``. It rejoins its group when it is found again at the group's estimate, or
+  moves with it for ``own_rejoin`` frames. ``TrackResult.own_motion`` says where.
+- A point given on the tool mask (a tissue label on an instrument) is followed on the instrument
+  from the start: its patch leaves the tissue out instead of the tool, and it is visible while on
+  the mask. Two or more on one piece of the mask are one rigid instrument (below).
+- *Rigid groups.* Points on one instrument — the tool's tip and shaft landmarks tracked without
+  masks (a group smaller than ``min_group``), the tissue labels on one piece of the mask, points
+  followed on their own evidence that have moved as one body — are tracked together by the
+  instrument's appearance between them: one similarity per frame (:mod:`~tt_viz.tracking.rigid`).
 
 With a query frame after frame 0 the tracker runs forward from the query frame, then backward to
 frame 0 from the same start, reading the earlier frames in bounded chunks (``memory_mb``); memory
@@ -113,7 +136,9 @@ class LKTracker:
             ``xy`` (T, N, 2) pixels, ``visible`` (T, N), ``confidence`` (T, N) in [0, 1]: 1 for
             an anchor match, ``exp(-fb_error / fb_threshold)`` for a trusted flow, 0.5 for a
             visible point placed by its neighbours, each times how well the patch still matches
-            the point's recent appearance; 0 where not visible.
+            the point's recent appearance and, for a point followed on its own evidence, times
+            ``own_confidence``; for a rigid group, its match's correlation; 0 where not
+            visible. ``own_motion`` (T, N): where a point was followed on its own evidence.
         """
         settings = self.settings
         q = check_queries(query_xy, query_frame, n_frames)
