@@ -4,6 +4,7 @@ Run by hand::
 
     .venv/bin/python benchmarks/bench_tracking.py [--sessions 2] [--frames 156] [--points 30]
                                                   [--texture-frames 60] [--fast]
+                                                  [--only synthetic|texture|instruments]
 
 Two sets, each with exact ground truth:
 
@@ -21,13 +22,18 @@ RLOF and CSRT, which run at about 1 frame/s). Only tt-viz's tracker uses masks o
 occlusion.
 
 Per candidate and set: median and 95th percentile end-point error over the (frame, point) pairs
-the ground truth shows, STIR's delta_avg (mean share within 4, 8, 16, 32, 64 px), visible recall
-(visible pairs marked visible), occlusion recall (hidden pairs marked hidden), frames per second
-(wall clock, frames in memory, decode excluded). The query frame is left out of the scores.
-Below: the real-texture sequences one by one for tt-viz against plain LK (issue 7's targets:
-delta_avg at least plain LK's and median no larger; visible recall >= 0.95 where illumination and
-highlights change and nothing occludes; occlusion recall >= 0.9 under the tool), the tool pose
-from masks, and decoding speed.
+the ground truth shows, STIR's delta_avg (mean share within 4, 8, 16, 32, 64 px), TAP-Vid's
+average Jaccard (AJ) and occlusion accuracy (OA), visible recall (visible pairs marked visible),
+occlusion recall (hidden pairs marked hidden), frames per second (wall clock, frames in memory,
+decode excluded). The query frame is left out of the scores. Below: the real-texture sequences
+one by one for tt-viz against plain LK (issue 7's targets: delta_avg at least plain LK's and
+median no larger; visible recall >= 0.95 where illumination and highlights change and nothing
+occludes; occlusion recall >= 0.9 under the tool); then the instrument sequences
+(``tt_viz.synthetic.instrument_suite``, issue 22): points on two instruments labelled tissue
+(wrong role), the tool's tip and shaft landmarks without masks at two speeds, and a wide tool
+passing over the tissue (visible recall after the points come out from under it, frames until
+they are marked visible again); the tool pose from masks, and decoding speed. ``--only`` runs
+one part.
 """
 
 from __future__ import annotations
