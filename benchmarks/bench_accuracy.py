@@ -42,7 +42,8 @@ from tt_viz.benchmark import Row, loso_splits, naive_online, paper_split, protoc
 from tt_viz.evaluate import session_errors
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.online import OnlinePredictor
-from tt_viz.pipeline import SessionInput, Settings, run_pipeline
+from tt_viz.pipeline import run_pipeline
+from tt_viz.records import SessionInput, Settings
 from tt_viz.selection import ModelSelection
 from tt_viz.synthetic import (
     make_deforming_demonstrations,

@@ -275,7 +275,8 @@ def tt_viz_frame_angles(folders: list[Path], h: int, tracks_dir: Path | None = N
     from tt_viz.interaction import ToolTissueModel
     from tt_viz.io.session import load_session
     from tt_viz.io.tracks import read_tracks
-    from tt_viz.pipeline import SessionInput, Settings, run_pipeline
+    from tt_viz.pipeline import run_pipeline
+    from tt_viz.records import SessionInput, Settings
 
     inputs = []
     for i, f in enumerate(folders):

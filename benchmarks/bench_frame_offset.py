@@ -34,14 +34,15 @@ import numpy as np
 
 from tt_viz.geometry import wrap_angle
 from tt_viz.interaction import tissue_scale
-from tt_viz.pipeline import Settings, prepare_session, run_pipeline
+from tt_viz.pipeline import prepare_session, run_pipeline
+from tt_viz.records import Settings
 from tt_viz.synthetic import (
     make_deforming_demonstrations,
     make_demonstrations,
     make_regional_demonstrations,
     session_input,
 )
-from tt_viz.tissue import tissue_frames
+from tt_viz.tissue.frames import tissue_frames
 
 FAMILIES = {
     "deforming": make_deforming_demonstrations,

@@ -22,7 +22,7 @@ from collections.abc import Callable
 import numpy as np
 
 from tt_viz.geometry import rotation_matrix, wrap_angle
-from tt_viz.tissue import TissueFrames, tissue_frames
+from tt_viz.tissue.frames import TissueFrames, tissue_frames
 
 Array = np.ndarray
 

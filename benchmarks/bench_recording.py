@@ -42,7 +42,8 @@ from typing import Any
 import rerun as rr
 
 from tt_viz.interaction import ToolTissueModel
-from tt_viz.pipeline import Observer, SessionInput, run_pipeline
+from tt_viz.pipeline import run_pipeline
+from tt_viz.records import Observer, SessionInput
 from tt_viz.synthetic import make_demonstrations, session_input
 from tt_viz.viz import RecordingObserver, inspect_recording
 from tt_viz.viz.columns import Columns, log_rows, send
@@ -50,7 +51,7 @@ from tt_viz.viz.video import CRF, KEYFRAME_S, TUNE, encode_h264, seek_cost
 from tt_viz.viz.writer import Writer
 
 HOOKS = tuple(name for name in vars(Observer) if not name.startswith("_"))
-"""The pipeline's stages, as :class:`~tt_viz.pipeline.Observer` names them."""
+"""The pipeline's stages, as :class:`~tt_viz.records.Observer` names them."""
 
 
 class Tape:
@@ -204,10 +205,10 @@ def bench_space3d(n_frames: int, repeat: int) -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     from scene3d import exact_session3d
 
-    from tt_viz.surface import point_cloud
     from tt_viz.synthetic import make_session
     from tt_viz.synthetic.scene import SceneConfig
-    from tt_viz.tissue import assign_regions
+    from tt_viz.tissue.regions import assign_regions
+    from tt_viz.tissue.surface import point_cloud
     from tt_viz.viz import log_space3d
     from tt_viz.viz.columns import time_indexes
     from tt_viz.viz.style import landmark_classes

@@ -48,7 +48,7 @@ from tt_viz.benchmark import (
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.io.landmarks import Annotation, Landmark
 from tt_viz.io.tracks import Tracks
-from tt_viz.pipeline import SessionInput, Settings
+from tt_viz.records import SessionInput, Settings
 from tt_viz.reference_model import PlainReferenceModel
 from tt_viz.selection import ModelSelection, SelectedModel
 from tt_viz.synthetic import (

@@ -14,7 +14,8 @@ import numpy as np
 from tt_viz.evaluate import angle_errors_deg, position_errors
 from tt_viz.geometry import apply_transform, transform_from_pose
 from tt_viz.interaction import Demonstration, ToolTissueModel
-from tt_viz.tissue import region_gaussians, tissue_frames, tool_pose
+from tt_viz.tissue.frames import tissue_frames, tool_pose
+from tt_viz.tissue.regions import region_gaussians
 
 T = 120
 rng = np.random.default_rng(0)

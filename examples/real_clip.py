@@ -19,7 +19,8 @@ import numpy as np
 
 from tt_viz.io.frames import VideoFile
 from tt_viz.io.landmarks import Annotation, Landmark
-from tt_viz.pipeline import SessionInput, Settings, tissue_stage
+from tt_viz.pipeline import tissue_stage
+from tt_viz.records import SessionInput, Settings
 from tt_viz.tracking import track_landmarks
 from tt_viz.viz import open_recording
 

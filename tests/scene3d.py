@@ -1,4 +1,4 @@
-"""A :class:`~tt_viz.session3d.Session3D` made from a synthetic scene's exact 3D truth.
+"""A :class:`~tt_viz.tissue.session3d.Session3D` made from a synthetic scene's exact 3D truth.
 
 Shared by the 3D recording tests, ``benchmarks/bench_recording.py`` and
 ``scripts/screenshot_3d.py`` (the pipeline's own 3D stage computes one from the depth maps;
@@ -13,13 +13,13 @@ import numpy as np
 import rerun as rr
 
 from tt_viz.interaction import Demonstration
-from tt_viz.pipeline import SessionInput, SessionResult
-from tt_viz.session3d import Session3D
-from tt_viz.surface import point_cloud
+from tt_viz.records import SessionInput, SessionResult
 from tt_viz.synthetic import SyntheticSession, scene_depth
 from tt_viz.synthetic.depth import SceneDepth
-from tt_viz.tissue import Regions, assign_regions
-from tt_viz.tissue3d import region_means_3d, tissue_frames_3d
+from tt_viz.tissue.frame3d import region_means_3d, tissue_frames_3d
+from tt_viz.tissue.regions import Regions, assign_regions
+from tt_viz.tissue.session3d import Session3D
+from tt_viz.tissue.surface import point_cloud
 from tt_viz.viz import RecordingObserver
 
 CONTACT_MM = 1.0

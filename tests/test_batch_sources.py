@@ -242,7 +242,7 @@ def test_selection_is_the_same_through_another_map(scenes):
 
 
 def _settings():
-    from tt_viz.pipeline import Settings
+    from tt_viz.records import Settings
 
     return Settings()
 

@@ -8,7 +8,10 @@ import pytest
 
 from tt_viz.geometry.camera import Pinhole
 from tt_viz.io.session import load_session
-from tt_viz.surface import (
+from tt_viz.synthetic import DepthConfig, SceneConfig, make_session, scene_depth, write_session
+from tt_viz.tissue.frame3d import region_means_3d, tissue_frames_3d
+from tt_viz.tissue.regions import assign_regions
+from tt_viz.tissue.surface import (
     contact_frames,
     lift_points,
     lift_tracks,
@@ -20,9 +23,6 @@ from tt_viz.surface import (
     tool_surface_distance,
     tool_tip_depth,
 )
-from tt_viz.synthetic import DepthConfig, SceneConfig, make_session, scene_depth, write_session
-from tt_viz.tissue import assign_regions
-from tt_viz.tissue3d import region_means_3d, tissue_frames_3d
 
 CFG = SceneConfig(n_frames=30)
 

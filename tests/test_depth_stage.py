@@ -10,20 +10,20 @@ import weakref
 import numpy as np
 import pytest
 
-from tt_viz.depth_stage import (
+from tt_viz.interaction import ToolTissueModel
+from tt_viz.pipeline import prepare_session, run_pipeline, session_geometry
+from tt_viz.records import Observer, Settings
+from tt_viz.report import contact_lines
+from tt_viz.run_metrics import contact_summary
+from tt_viz.synthetic import SceneConfig, make_demonstrations, scene_depth, session_input
+from tt_viz.tissue.lift import (
     CLOUD_POINTS,
     CLOUD_STRIDE,
     GeometrySettings,
     contact_error,
-    contact_summary,
     region_covariances,
-    session_geometry,
 )
-from tt_viz.interaction import ToolTissueModel
-from tt_viz.pipeline import Observer, Settings, prepare_session, run_pipeline
-from tt_viz.report import contact_lines
-from tt_viz.synthetic import SceneConfig, make_demonstrations, scene_depth, session_input
-from tt_viz.tissue import Regions
+from tt_viz.tissue.regions import Regions
 
 CFG = SceneConfig(width=320, height=256, n_frames=30)
 

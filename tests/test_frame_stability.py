@@ -15,9 +15,10 @@ from hypothesis import strategies as st
 from tt_viz.geometry import rotation_matrix, wrap_angle
 from tt_viz.io.landmarks import Annotation, Landmark
 from tt_viz.io.tracks import Tracks
-from tt_viz.pipeline import Settings, tissue_stage
+from tt_viz.pipeline import tissue_stage
+from tt_viz.records import Settings
 from tt_viz.report import isotropic_lines
-from tt_viz.tissue import CONDITIONING_THRESHOLD, frame_conditioning_summary, tissue_frames
+from tt_viz.tissue.frames import CONDITIONING_THRESHOLD, frame_conditioning_summary, tissue_frames
 
 DEG = np.pi / 180.0
 

@@ -11,16 +11,17 @@ from hypothesis import strategies as st
 
 from tt_viz.geometry import rotation_matrix, wrap_angle
 from tt_viz.interaction import ToolTissueModel
-from tt_viz.layout import (
+from tt_viz.pipeline import prepare_session, run_pipeline
+from tt_viz.records import Settings
+from tt_viz.synthetic import make_deforming_demonstrations, session_input
+from tt_viz.tissue.frames import tissue_frames
+from tt_viz.tissue.layout import (
     DegenerateLayoutError,
     align_to_layout,
     fit_layout,
     mapped_layout,
     region_weights,
 )
-from tt_viz.pipeline import Settings, prepare_session, run_pipeline
-from tt_viz.synthetic import make_deforming_demonstrations, session_input
-from tt_viz.tissue import tissue_frames
 
 
 def _similar(shape, angle, scale, shift):

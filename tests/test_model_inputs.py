@@ -12,9 +12,10 @@ import pytest
 from tt_viz.interaction import Demonstration, ToolTissueModel, tissue_scale
 from tt_viz.io.landmarks import Annotation, Landmark
 from tt_viz.io.tracks import Tracks
-from tt_viz.pipeline import RunResult, SessionInput, Settings, run_pipeline
+from tt_viz.pipeline import run_pipeline
+from tt_viz.records import RunResult, SessionInput, Settings
 from tt_viz.synthetic import SceneConfig, make_demonstrations, make_session
-from tt_viz.tissue import tissue_frames
+from tt_viz.tissue.frames import tissue_frames
 from tt_viz.tracking import MaskPoses, fuse_tool_landmarks
 
 N_FRAMES, N_TEST = 40, 10

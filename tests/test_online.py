@@ -16,7 +16,8 @@ from tt_viz.cli import main
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.io.outputs import ONLINE_PREDICTION_COLUMNS
 from tt_viz.online import OnlinePredictor
-from tt_viz.pipeline import Settings, run_pipeline
+from tt_viz.pipeline import run_pipeline
+from tt_viz.records import Settings
 from tt_viz.synthetic import (
     make_demonstrations,
     make_regional_demonstrations,

@@ -22,7 +22,8 @@ from tt_viz.benchmark import (
 )
 from tt_viz.interaction import Demonstration, ToolTissueModel, tissue_scale
 from tt_viz.model import TPGMM, gmr
-from tt_viz.pipeline import Settings, fit_model, run_pipeline
+from tt_viz.pipeline import fit_model, run_pipeline
+from tt_viz.records import Settings
 from tt_viz.reference_model import PlainReferenceModel
 from tt_viz.selection import (
     AVERAGE_WINDOW,
@@ -37,7 +38,7 @@ from tt_viz.selection import (
     training_folds,
 )
 from tt_viz.synthetic import make_demonstrations, session_input
-from tt_viz.tissue import TissueFrames, pca_frames, tissue_frames
+from tt_viz.tissue.frames import TissueFrames, pca_frames, tissue_frames
 
 
 def _identity_frames(T: int) -> TissueFrames:

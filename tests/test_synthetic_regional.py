@@ -18,7 +18,8 @@ from tt_viz.cli import main
 from tt_viz.geometry.se2 import apply_transform, invert, wrap_angle
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.io.session import load_session
-from tt_viz.pipeline import Settings, run_pipeline, tissue_stage, tool_stage
+from tt_viz.pipeline import run_pipeline, tissue_stage, tool_stage
+from tt_viz.records import Settings
 from tt_viz.synthetic import (
     RegionalConfig,
     RegionalSession,
@@ -30,7 +31,7 @@ from tt_viz.synthetic import (
     write_regional_session,
     write_session,
 )
-from tt_viz.tissue import relative_pose
+from tt_viz.tissue.frames import relative_pose
 
 SHORT = RegionalConfig(n_frames=30)
 CLEAN = RegionalConfig(n_frames=30, noise_sigma=0.0, flicker=0.0, vignette=0.0)

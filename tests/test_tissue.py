@@ -5,15 +5,8 @@ from hypothesis import strategies as st
 
 from tt_viz.geometry import apply_transform, rotation_matrix, transform_from_pose, wrap_angle
 from tt_viz.io.landmarks import Annotation, Landmark
-from tt_viz.tissue import (
-    absolute_pose,
-    assign_regions,
-    frame_ranges,
-    region_gaussians,
-    relative_pose,
-    tissue_frames,
-    tool_pose,
-)
+from tt_viz.tissue.frames import absolute_pose, relative_pose, tissue_frames, tool_pose
+from tt_viz.tissue.regions import assign_regions, frame_ranges, region_gaussians
 
 
 def _annotation(points, clusters):

@@ -21,7 +21,8 @@ from scipy.spatial.transform import Rotation
 
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.model import gmr
-from tt_viz.pipeline import NullObserver, RunResult, SessionInput, run_pipeline
+from tt_viz.pipeline import run_pipeline
+from tt_viz.records import NullObserver, RunResult, SessionInput
 from tt_viz.synthetic import make_demonstrations, session_input
 from tt_viz.viz import (
     RecordingError,

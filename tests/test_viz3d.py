@@ -19,10 +19,11 @@ from scene3d import CONTACT_MM, GeometryObserver, exact_session3d, tool_points
 from scipy.spatial.transform import Rotation
 
 from tt_viz.interaction import ToolTissueModel
-from tt_viz.pipeline import RunResult, run_pipeline
-from tt_viz.session3d import Session3D
+from tt_viz.pipeline import run_pipeline
+from tt_viz.records import RunResult
 from tt_viz.synthetic import SyntheticSession, make_demonstrations, session_input
 from tt_viz.synthetic.depth import SceneDepth
+from tt_viz.tissue.session3d import Session3D
 from tt_viz.viz import inspect_recording, make_blueprint, paths
 from tt_viz.viz.blueprint import SessionLayout
 from tt_viz.viz.inspect import read_columns

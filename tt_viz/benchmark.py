@@ -25,7 +25,8 @@ from sklearn.exceptions import ConvergenceWarning
 from tt_viz.evaluate import PoseModel, fit_and_score
 from tt_viz.interaction import Demonstration, ToolTissueModel, _local_samples, task_parameters
 from tt_viz.io.tracks import Tracks
-from tt_viz.pipeline import SessionInput, Settings, run_pipeline
+from tt_viz.pipeline import run_pipeline
+from tt_viz.records import SessionInput, Settings
 from tt_viz.reference_model import PlainReferenceModel
 from tt_viz.selection import ModelSelection, SelectedModel
 from tt_viz.synthetic import session_input

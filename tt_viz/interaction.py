@@ -12,15 +12,16 @@ affine map ``x = A_m z + b_m`` from its local coordinates to the image:
   region's mean, axes the tissue frame's (so it turns with the tissue as a whole, while its
   origin follows the region the tool works on, which may move differently from the far ones);
   with ``scale``, the tissue's scale as well. Needs ``Demonstration.region_means``.
-- ``"pca"``: the paper's per-frame PCA frame of the region means (:func:`tt_viz.tissue.pca_frames`,
-  computed from ``Demonstration.region_means``, not the demonstration's tissue frames), with
-  ``scale`` its spread: the frame of the plain reference model, a candidate of the selection;
+- ``"pca"``: the paper's per-frame PCA frame of the region means
+  (:func:`tt_viz.tissue.frames.pca_frames`, computed from ``Demonstration.region_means``, not the
+  demonstration's tissue frames), with ``scale`` its spread: the frame of the plain reference model,
+  a candidate of the selection;
 - ``"image"``: the identity.
 
 The rotation of a region frame is deliberately the tissue frame's, not the region's own: a
 region's own orientation (its landmarks' PCA, or a Kabsch fit of them) is ill-conditioned for
 the small, near-isotropic groups of landmarks a region holds, while the tissue frame's is
-estimated from all region means (see :func:`tt_viz.tissue.tissue_frames`).
+estimated from all region means (see :func:`tt_viz.tissue.frames.tissue_frames`).
 
 Reproduction for a new demonstration runs GMR on ``t`` in each frame, maps each result into the
 image with that demonstration's frames and fuses them by a product of Gaussians. The predicted
@@ -45,7 +46,7 @@ from sklearn.utils._param_validation import Interval, StrOptions
 from tt_viz.geometry import wrap_angle
 from tt_viz.model import TPGMM, angle_gaussian_from_direction, to_local
 from tt_viz.model.extrapolation import EXTRAPOLATION_RULES
-from tt_viz.tissue import TissueFrames, pca_frames
+from tt_viz.tissue.frames import TissueFrames, pca_frames
 
 Array = NDArray[np.float64]
 FRAME_KINDS = ("tissue", "image", "pca")
@@ -132,7 +133,7 @@ class Demonstration:
     region_means : shape (T, R, 2), pixels: each tissue region's mean (the origins of the
         ``"region:j"`` task frames), or None where not known.
     region_valid : shape (T, R), where each region's mean was measured (not carried; the
-        weights of the layout's fit and alignment, :mod:`tt_viz.layout`), or None (all).
+        weights of the layout's fit and alignment, :mod:`tt_viz.tissue.layout`), or None (all).
     """
 
     name: str

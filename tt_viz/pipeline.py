@@ -1,34 +1,35 @@
 """The stages wired together: tracks -> regions -> Gaussians -> reference frames -> tool poses ->
-TP-GMM -> GMR prediction -> errors.
+TP-GMM -> GMR prediction -> errors, and for a session with depth the 3D stage (the session lifted
+to camera space after its tool stage, the predicted contact point after its prediction).
 
-The pipeline hands each stage's result to an :class:`Observer` (the rerun logger, or
-:class:`NullObserver` to log nothing); it never imports the logging layer itself.
+Each stage is a function of its own (:func:`tissue_stage`, :func:`tool_stage`, the cross-session
+alignment :func:`shared_layout` / :func:`anchor_session`, :func:`fit_model`,
+:func:`predict_session`, :func:`session_geometry` / :func:`predict_contact`), which ``tt-viz
+batch`` runs as tasks; :func:`run_pipeline` runs them in order. The pipeline hands each stage's
+result to an :class:`Observer` (the rerun logger, or :class:`NullObserver` to log nothing); it never
+imports the logging layer itself.
 """
 
 from __future__ import annotations
 
 import itertools
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
 
-from tt_viz.alignment import corresponding_names, shared_layout
-from tt_viz.depth_stage import predict_contact, session_geometry
 from tt_viz.evaluate import Errors, holdout_last, session_errors
 from tt_viz.geometry import angle_from_direction
 from tt_viz.interaction import Demonstration, ToolTissueModel, normalised_time
 from tt_viz.io.landmarks import Annotation
 from tt_viz.io.tracks import ToolPose, Tracks
-from tt_viz.layout import RegionLayout
 from tt_viz.online import OnlinePrediction, OnlinePredictor
 from tt_viz.records import (
     NullObserver,
     Observer,
     PreparedSession,
-    ProgressBar,
     ProgressFactory,
     RunResult,
     SessionInput,
@@ -44,34 +45,29 @@ from tt_viz.selection import (
     SelectionResult,
     paper_fallback,
 )
-from tt_viz.tissue import (
-    RegionGaussians,
-    Regions,
+from tt_viz.tissue.frames import (
     TissueFrames,
-    assign_regions,
     frame_conditioning_summary,
     isotropy_message,
-    region_gaussians,
     tissue_frames,
 )
+from tt_viz.tissue.layout import RegionLayout, fit_layout
+from tt_viz.tissue.lift import GeometrySettings, lift_session, surface_points
+from tt_viz.tissue.regions import RegionGaussians, Regions, assign_regions, region_gaussians
+from tt_viz.tissue.session3d import Session3D
 
 __all__ = [
-    "NullObserver",
-    "Observer",
-    "PreparedSession",
-    "ProgressBar",
-    "ProgressFactory",
-    "RunResult",
-    "SessionInput",
-    "SessionResult",
-    "Settings",
-    "Tracker",
+    "anchor_demonstration",
     "anchor_session",
+    "corresponding_names",
     "fit_model",
     "observe_prepared",
+    "predict_contact",
     "predict_session",
     "prepare_session",
     "run_pipeline",
+    "session_geometry",
+    "shared_layout",
     "split_of",
     "tissue_stage",
     "tool_pose_from_tracks",
@@ -100,15 +96,15 @@ def tissue_stage(
     """Regions, per-region Gaussians and the PCA reference frame of one session's tracks.
 
     Never raises because points are hidden: regions with too few visible points keep their last
-    Gaussian (see :func:`tt_viz.tissue.region_gaussians`) and do not turn the reference frame
-    (their ``valid`` flags weight the rotation estimate). ``session`` names the session in the
+    Gaussian (see :func:`tt_viz.tissue.regions.region_gaussians`) and do not turn the reference
+    frame (their ``valid`` flags weight the rotation estimate). ``session`` names the session in the
     warnings about a region never valid and about a layout too isotropic for a PCA frame (see
-    :func:`frame_conditioning_summary`). With ``segments`` (T,) (e.g. 0 for training frames, 1
-    for held-out ones), the Gaussians are made separately in each run of equal labels, so a
-    carried Gaussian never crosses a train/test boundary, and the reference frame's axes are
-    those of the session's own layout over the first run's frames (:mod:`tt_viz.layout`), so
-    no earlier frame depends on a later run (:func:`anchor_session` later aligns sessions whose
-    regions correspond to one layout shared by them)."""
+    :func:`frame_conditioning_summary`). With ``segments`` (T,) (e.g. 0 for training frames, 1 for
+    held-out ones), the Gaussians are made separately in each run of equal labels, so a carried
+    Gaussian never crosses a train/test boundary, and the reference frame's axes are those of the
+    session's own layout over the first run's frames (:mod:`tt_viz.tissue.layout`), so no earlier
+    frame depends on a later run (:func:`anchor_session` later aligns sessions whose regions
+    correspond to one layout shared by them)."""
     regions = assign_regions(annotation, settings.n_clusters)
     idx = regions.landmark_index
     runs = [slice(0, tracks.n_frames)] if segments is None else _runs(segments)
@@ -275,6 +271,55 @@ def anchor_session(p: PreparedSession, layout: RegionLayout | None) -> PreparedS
     return replace(p, tissue_frames=frames, demonstration=demo)
 
 
+# The cross-session stage. The tissue frame's axes come from a layout of the regions
+# (tt_viz.tissue.layout). A session's own layout (the Procrustes mean of its frames) makes the
+# frame independent of any one frame, but two sessions' own layouts can differ (their tissue
+# deforms differently), and then so does the tissue direction their frames' first axes point
+# along. Where the regions are the expert's, with the same names in every session, region j is the
+# same tissue everywhere: one layout fitted over every training frame of every training session,
+# and every session's frames aligned to it, give one tissue direction across sessions (a held-out
+# session's frames too, each frame on its own, so causally).
+
+
+def corresponding_names(regions: Sequence[Regions]) -> tuple[str, ...] | None:
+    """The region names when every session's regions are the expert's, with the same names
+    (so region j is the same tissue in each), else None."""
+    if not regions:
+        return None
+    names = {tuple(r.names) for r in regions}
+    if len(names) != 1 or not all(bool(r.expert.all()) for r in regions):
+        return None
+    return next(iter(names))
+
+
+def shared_layout(
+    training: Sequence[Demonstration], names: tuple[str, ...] | None
+) -> RegionLayout | None:
+    """The layout of the training demonstrations' regions, fitted over all their frames
+    (:func:`tt_viz.tissue.layout.fit_layout`), when their regions correspond (``names``, from
+    :func:`corresponding_names`) and number two or more; else None (each session keeps its own).
+    """
+    if names is None or len(names) < 2 or not training:
+        return None
+    if any(d.region_means is None for d in training):
+        return None
+    return fit_layout(
+        [d.region_means for d in training], [d.region_valid for d in training], names=names
+    )
+
+
+def anchor_demonstration(d: Demonstration, layout: RegionLayout | None) -> Demonstration:
+    """The demonstration with its tissue frames aligned to ``layout`` (from its region means
+    and where they were measured; the frames' origins and spreads are unchanged); unchanged
+    when ``layout`` is None. The regions must be the layout's, in its order."""
+    if layout is None:
+        return d
+    if d.region_means is None:
+        raise ValueError(f"demonstration {d.name!r}: aligning to a layout needs region_means")
+    f = tissue_frames(d.region_means, weights=d.region_valid, layout=layout)
+    return replace(d, tissue_frames=f)
+
+
 def training_demonstrations(prepared: Sequence[PreparedSession]) -> list[Demonstration]:
     """The training frames of each session that has any, in order; ValueError when none has or
     the sessions disagree on the number of tissue regions."""
@@ -322,6 +367,60 @@ def fit_model(
         finally:
             bar.close()
     return chosen
+
+
+def _masks(session: SessionInput) -> Iterable[NDArray[np.bool_] | None]:
+    return session.iter_masks() if session.iter_masks is not None else itertools.repeat(None)
+
+
+def session_geometry(
+    session: SessionInput,
+    prepared: PreparedSession,
+    settings: GeometrySettings = GeometrySettings(),  # noqa: B008 (frozen)
+    ready: Callable[[SessionInput, Session3D], object] | None = None,
+) -> Session3D | None:
+    """The 3D stage of one session after its tool stage: :func:`~tt_viz.tissue.lift.lift_session`
+    on its depth (handed to ``ready(session, geometry)``, the observer's ``geometry_ready``, when
+    made), or None for a session without depth (and, with a warning, one whose regions give no
+    3D frame: fewer than three, or never three with depth)."""
+    if session.iter_depth is None or session.camera is None:
+        return None
+    frames = session.iter_frames() if session.iter_frames is not None else itertools.repeat(None)
+    try:
+        geometry = lift_session(
+            session.camera,
+            session.iter_depth(),
+            _masks(session),
+            frames,
+            prepared.tracks,
+            session.annotation,
+            prepared.regions,
+            prepared.demonstration.tool_xy,
+            prepared.gaussians.valid,
+            settings,
+        )
+    except ValueError as err:
+        warnings.warn(f"session {session.name!r}: no 3D view ({err})", stacklevel=2)
+        return None
+    if ready is not None:
+        ready(session, geometry)
+    return geometry
+
+
+def predict_contact(
+    session: SessionInput, result: SessionResult, geometry: Session3D | None
+) -> SessionResult:
+    """``result`` with ``geometry`` (the session's :func:`session_geometry`) and in it
+    ``predicted_tip`` (the predicted tip pixel put on the tissue surface: the predicted contact
+    point) and ``tip_surface`` (the observed tip pixel put there the same way), from one more
+    pass over the depth maps and masks; ``result`` itself for a session without geometry."""
+    g = geometry
+    if g is None or session.iter_depth is None:
+        return result
+    xy = np.stack([result.prediction.xy, result.demonstration.tool_xy], axis=1)
+    both = surface_points(g.camera, session.iter_depth(), _masks(session), xy)
+    g = replace(g, predicted_tip=both[:, 0], tip_surface=both[:, 1])
+    return replace(result, geometry=g)
 
 
 def predict_session(

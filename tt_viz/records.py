@@ -12,15 +12,16 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from tt_viz.depth_stage import GeometrySettings
 from tt_viz.evaluate import Errors
 from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel
 from tt_viz.io.landmarks import Annotation
 from tt_viz.io.tracks import Tracks
 from tt_viz.online import OnlinePrediction
 from tt_viz.selection import SelectionFailure, SelectionResult
-from tt_viz.session3d import Session3D
-from tt_viz.tissue import PROCESS_NOISE_PX2, RegionGaussians, Regions, TissueFrames
+from tt_viz.tissue.frames import TissueFrames
+from tt_viz.tissue.lift import GeometrySettings
+from tt_viz.tissue.regions import PROCESS_NOISE_PX2, RegionGaussians, Regions
+from tt_viz.tissue.session3d import Session3D
 
 if TYPE_CHECKING:
     from tt_viz.geometry.camera import Pinhole
@@ -120,7 +121,7 @@ class Settings:
     process_noise_px2 : growth of a carried region Gaussian's covariance, px^2 per frame.
     horizons : frames ahead of the online predictions (:mod:`tt_viz.online`), none by default.
     online : settings of the :class:`~tt_viz.online.OnlinePredictor`.
-    geometry : the 3D stage's (:mod:`tt_viz.depth_stage`), for sessions with depth.
+    geometry : the 3D stage's (:mod:`tt_viz.tissue.lift`), for sessions with depth.
     seed : the seed the sessions were made from (``tt-viz demo``), for the metrics' record;
         None for sessions read from disk.
     """
@@ -160,7 +161,7 @@ class SessionResult(PreparedSession):
     model's ``scale``; NaN where the tool was not seen), ``tissue_scale`` (T,) that frame's
     scale, and ``predicted_relative_xy`` / ``predicted_relative_angle`` the prediction in the
     same frame. ``online`` maps each horizon of ``Settings.horizons`` to the online prediction
-    and its errors. ``geometry`` is the session in 3D (:class:`~tt_viz.session3d.Session3D`,
+    and its errors. ``geometry`` is the session in 3D (:class:`~tt_viz.tissue.session3d.Session3D`,
     with the predicted contact point) for sessions with depth, else None.
     """
 

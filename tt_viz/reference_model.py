@@ -3,7 +3,7 @@
 The frame is the one a user writes first: per frame, the paper's PCA of the region means
 (origin their mean, first axis their principal direction, its sign towards the later regions at
 the first frame and kept from frame to frame) with its position block scaled by the spread of
-the means (:func:`tt_viz.tissue.pca_frames`), computed from the demonstration's region means
+the means (:func:`tt_viz.tissue.frames.pca_frames`), computed from the demonstration's region means
 alone — not tt-viz's tissue frames. The samples are ``[t, x, y, cos, sin]`` in that frame; one
 scikit-learn ``GaussianMixture`` (full covariances, k-means initialisation, its default absolute
 ``reg_covar``) is fitted to them, and the pose at time ``t`` is the GMR of the last four
@@ -25,7 +25,7 @@ from sklearn.mixture import GaussianMixture
 
 from tt_viz.interaction import Demonstration, PosePrediction, _local_samples, task_parameters
 from tt_viz.model import angle_gaussian_from_direction, gmr, transform_gaussians
-from tt_viz.tissue import pca_frames
+from tt_viz.tissue.frames import pca_frames
 
 Array = NDArray[np.float64]
 _OUT = np.array([1, 2, 3, 4])

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from tt_viz.pipeline import RunResult
+    from tt_viz.records import RunResult
 
 MISSING = "–"
 """How :func:`fmt` writes a missing value (None) by default (markdown)."""

@@ -9,16 +9,23 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from tt_viz.depth_stage import contact_summary
 from tt_viz.evaluate import summarise
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.io.tracks import Tracks
 from tt_viz.online import OnlinePredictor
 from tt_viz.records import SessionResult, Settings
 from tt_viz.selection import SelectionFailure, SelectionResult
-from tt_viz.tissue import RegionGaussians, Regions, frame_conditioning_summary, frame_ranges
+from tt_viz.tissue.frames import frame_conditioning_summary
+from tt_viz.tissue.lift import UNIT, contact_error
+from tt_viz.tissue.regions import RegionGaussians, Regions, frame_ranges
 
-__all__ = ["model_settings", "online_summary", "run_metrics", "tracking_summary"]
+__all__ = [
+    "contact_summary",
+    "model_settings",
+    "online_summary",
+    "run_metrics",
+    "tracking_summary",
+]
 
 
 def tracking_summary(
@@ -97,6 +104,50 @@ def _extrapolated(r: SessionResult) -> list[list[int]]:
     """Inclusive ``[start, end]`` frame ranges where the prediction extrapolated in time."""
     ext = r.prediction.extrapolated
     return [] if ext is None else frame_ranges(ext).tolist()
+
+
+def _stats(v: NDArray[np.float64]) -> dict[str, float | None]:
+    f = v[np.isfinite(v)]
+    if not f.size:
+        return {"min": None, "median": None, "max": None}
+    return {"min": float(f.min()), "median": float(np.median(f)), "max": float(f.max())}
+
+
+def contact_summary(result: SessionResult) -> dict[str, object]:
+    """``metrics.json``'s ``sessions/<s>/contact`` block, as ``{"contact": {...}}`` (``{}``
+    for a session without geometry): unit, threshold, the frames with a distance and its
+    min / median / max, the contact frames (count and inclusive ranges), the share of visible
+    tissue landmarks lifted, and the predicted contact's error (mean and median, mm, over the
+    train / test frames scored where both points are known)."""
+    g = result.geometry
+    if g is None:
+        return {}
+    contact = g.contact
+    err = contact_error(g)
+    scored = result.errors.scored & np.isfinite(err)
+    prediction: dict[str, object] = {}
+    for split, mask in (("train", scored & ~result.test), ("test", scored & result.test)):
+        e = err[mask]
+        prediction[split] = {
+            "mean": float(e.mean()) if e.size else None,
+            "median": float(np.median(e)) if e.size else None,
+            "frames": int(e.size),
+        }
+    idx = result.regions.landmark_index
+    visible = result.tracks.visible[:, idx]
+    lifted = np.isfinite(g.landmarks[:, idx]).all(axis=-1)[visible]
+    return {
+        "contact": {
+            "unit": UNIT,
+            "threshold": g.contact_threshold,
+            "frames_measured": int(np.isfinite(g.distance).sum()),
+            "distance": _stats(g.distance),
+            "contact_frames": int(contact.sum()),
+            "contact_ranges": frame_ranges(contact).tolist(),
+            "landmarks_lifted": float(lifted.mean()) if lifted.size else None,
+            "predicted_contact_error": prediction,
+        }
+    }
 
 
 def run_metrics(

@@ -20,7 +20,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from tt_viz.depth_stage import contact_error
 from tt_viz.interaction import ToolTissueModel
 from tt_viz.io.atomic import atomic_copy
 from tt_viz.io.errors import InputError
@@ -34,9 +33,11 @@ from tt_viz.io.outputs import (
     write_predictions,
 )
 from tt_viz.io.tracks import Tracks, write_tracks
-from tt_viz.pipeline import Observer, RunResult, SessionInput, Settings, run_pipeline
+from tt_viz.pipeline import run_pipeline
+from tt_viz.records import Observer, RunResult, SessionInput, Settings
 from tt_viz.report import summary_lines
 from tt_viz.selection import ModelSelection
+from tt_viz.tissue.lift import contact_error
 from tt_viz.tracking.base import PointTracker
 
 if TYPE_CHECKING:

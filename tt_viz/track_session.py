@@ -30,11 +30,13 @@ from tt_viz.io.errors import InputError
 from tt_viz.io.frames import Crop, CroppedFrames
 from tt_viz.io.session import load_session
 from tt_viz.io.tracks import Tracks, write_tracks
-from tt_viz.pipeline import Observer, SessionInput, Settings, tissue_stage
+from tt_viz.pipeline import tissue_stage
+from tt_viz.records import Observer, SessionInput, Settings
 from tt_viz.report import isotropic_lines, metrics_json, settings_lists, unreliable_lines
 from tt_viz.run_metrics import tracking_summary
 from tt_viz.runner import Echo, landmark_tracker, outputs_tail, recorded_run
-from tt_viz.tissue import RegionGaussians, Regions, TissueFrames, frame_conditioning_summary
+from tt_viz.tissue.frames import TissueFrames, frame_conditioning_summary
+from tt_viz.tissue.regions import RegionGaussians, Regions
 from tt_viz.tracking.base import PointTracker
 from tt_viz.tracking.choice import Tracking
 

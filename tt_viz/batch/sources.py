@@ -9,11 +9,11 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from tt_viz.depth_stage import CONTACT_THRESHOLD_MM, GeometrySettings
 from tt_viz.io.errors import InputError
+from tt_viz.tissue.lift import CONTACT_THRESHOLD_MM, GeometrySettings
 
 if TYPE_CHECKING:
-    from tt_viz.pipeline import Settings
+    from tt_viz.records import Settings
 
 MANIFEST_FIELDS = ("session", "split", "video", "crop")
 """A manifest's columns (CSV header, JSON keys): the session folder (relative to the manifest's
@@ -54,7 +54,7 @@ class BatchOptions:
     contact_threshold: float = CONTACT_THRESHOLD_MM
 
     def settings(self) -> Settings:
-        from tt_viz.pipeline import Settings
+        from tt_viz.records import Settings
 
         return Settings(
             test_frames=self.test_frames,

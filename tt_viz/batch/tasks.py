@@ -13,7 +13,6 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from tt_viz.alignment import anchor_demonstration, corresponding_names, shared_layout
 from tt_viz.batch import keys
 from tt_viz.batch.outputs import (
     commit_session,
@@ -24,29 +23,30 @@ from tt_viz.batch.outputs import (
 )
 from tt_viz.batch.sources import BatchOptions, SessionSpec
 from tt_viz.batch.video import FramesTee
-from tt_viz.depth_stage import predict_contact, session_geometry
 from tt_viz.interaction import Demonstration, ToolTissueModel
 from tt_viz.io.errors import InputError
 from tt_viz.io.session import Session, load_session
 from tt_viz.io.tracks import write_tracks
-from tt_viz.layout import RegionLayout
 from tt_viz.online import OnlinePredictor
 from tt_viz.pipeline import (
-    PreparedSession,
-    RunResult,
-    SessionInput,
-    SessionResult,
+    anchor_demonstration,
     anchor_session,
+    corresponding_names,
     fit_model,
+    predict_contact,
     predict_session,
     prepare_session,
+    session_geometry,
+    shared_layout,
     training_demonstrations,
 )
+from tt_viz.records import PreparedSession, RunResult, SessionInput, SessionResult
 from tt_viz.run_metrics import run_metrics
 from tt_viz.runner import model_and_selection, write_run_outputs
 from tt_viz.selection import SelectionFailure, SelectionResult
-from tt_viz.session3d import Session3D
-from tt_viz.tissue import Regions
+from tt_viz.tissue.layout import RegionLayout
+from tt_viz.tissue.regions import Regions
+from tt_viz.tissue.session3d import Session3D
 
 BAD_INPUT = (InputError, ValueError)
 

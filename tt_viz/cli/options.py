@@ -13,8 +13,8 @@ from pathlib import Path
 import click
 import numpy as np
 
-from tt_viz.depth_stage import CONTACT_THRESHOLD_MM
 from tt_viz.io.errors import InputError
+from tt_viz.tissue.lift import CONTACT_THRESHOLD_MM
 
 QUIET_HELP = "No progress or status lines on stderr (the summary still goes to stdout)."
 

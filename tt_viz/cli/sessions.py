@@ -26,12 +26,12 @@ from tt_viz.cli.options import (
     renamed,
     tracker_options,
 )
-from tt_viz.depth_stage import GeometrySettings
 from tt_viz.io.errors import InputError
+from tt_viz.tissue.lift import GeometrySettings
 
 if TYPE_CHECKING:
     from tt_viz.interaction import ToolTissueModel
-    from tt_viz.pipeline import SessionInput, Settings
+    from tt_viz.records import SessionInput, Settings
     from tt_viz.selection import ModelSelection
     from tt_viz.tracking.choice import Tracking
 
@@ -155,7 +155,7 @@ def demo(
     otherwise.
     """
     from tt_viz.interaction import ToolTissueModel
-    from tt_viz.pipeline import Settings
+    from tt_viz.records import Settings
     from tt_viz.synthetic import make_demonstrations, scene_depth, session_input
 
     n_frames = renamed(n_frames, n_frames_old, "--frames", "--n-frames") or 156
@@ -284,7 +284,7 @@ def run(
     the summary, with the command that opens the recording, to stdout.
     """
     from tt_viz.io.session import load_session, session_names
-    from tt_viz.pipeline import SessionInput, Settings
+    from tt_viz.records import SessionInput, Settings
     from tt_viz.runner import model_and_selection, split_sessions
 
     echo = Echo(quiet)
@@ -371,7 +371,7 @@ def track(
     """Tissue only, no tool needed: track SESSION's landmarks, group the tissue ones in regions,
     build the tissue reference frame; write OUT/tracks/SESSION.npz, OUT/tissue.json (visible
     fractions, regions, frames carried, frame conditioning) and OUT/recording.rrd."""
-    from tt_viz.pipeline import Settings
+    from tt_viz.records import Settings
     from tt_viz.track_session import execute_track, load_tissue_session
     from tt_viz.viz import ViewerError
 

@@ -1,8 +1,8 @@
-"""A synthetic scene handed to the pipeline as a :class:`~tt_viz.pipeline.SessionInput`."""
+"""A synthetic scene handed to the pipeline as a :class:`~tt_viz.records.SessionInput`."""
 
 from __future__ import annotations
 
-from tt_viz.pipeline import SessionInput
+from tt_viz.records import SessionInput
 from tt_viz.synthetic.session import SyntheticSession
 
 __all__ = ["session_input"]

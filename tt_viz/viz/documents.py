@@ -9,7 +9,7 @@ from collections.abc import Sequence
 
 import rerun as rr
 
-from tt_viz.pipeline import RunResult
+from tt_viz.records import RunResult
 from tt_viz.report import metrics_json, summary_markdown
 from tt_viz.viz import paths
 from tt_viz.viz.blueprint import SessionLayout

@@ -11,7 +11,7 @@ from pathlib import Path
 import rerun as rr
 
 from tt_viz.interaction import ToolTissueModel
-from tt_viz.pipeline import RunResult, SessionInput, SessionResult
+from tt_viz.records import RunResult, SessionInput, SessionResult
 from tt_viz.selection import SelectionFailure, SelectionResult
 from tt_viz.viz import paths
 from tt_viz.viz.log_video import log_h264

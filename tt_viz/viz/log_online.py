@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import rerun as rr
 
-from tt_viz.pipeline import SessionResult
+from tt_viz.records import SessionResult
 from tt_viz.viz import paths, shapes
 from tt_viz.viz.columns import Columns
 from tt_viz.viz.style import ONLINE_COLORS, PREDICTED_COLOR, SIGMAS, TOOL_ARROW_PX

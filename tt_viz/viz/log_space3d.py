@@ -2,7 +2,7 @@
 the regions' 3D Gaussians, the 3D tissue frame, the tool, the predicted contact and the tool's
 distance from the tissue.
 
-Pure functions of a :class:`~tt_viz.session3d.Session3D`, written through a
+Pure functions of a :class:`~tt_viz.tissue.session3d.Session3D`, written through a
 :class:`~tt_viz.viz.writer.Writer`; only sessions with depth get them. Camera space is the
 session's root space (``sessions/<s>``, OpenCV axes: x right, y down, z forward, scene units).
 The camera is a ``Pinhole`` logged at the video's entity, so the video (and its 2D overlays)
@@ -18,7 +18,7 @@ import numpy as np
 import rerun as rr
 from numpy.typing import NDArray
 
-from tt_viz.session3d import Session3D
+from tt_viz.tissue.session3d import Session3D
 from tt_viz.viz import paths, shapes
 from tt_viz.viz.blueprint import Eye
 from tt_viz.viz.columns import Columns

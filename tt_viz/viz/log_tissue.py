@@ -11,8 +11,9 @@ import rerun as rr
 from numpy.typing import NDArray
 
 from tt_viz.io.tracks import Tracks
-from tt_viz.layout import align_to_layout, mapped_layout
-from tt_viz.tissue import RegionGaussians, Regions, TissueFrames
+from tt_viz.tissue.frames import TissueFrames
+from tt_viz.tissue.layout import align_to_layout, mapped_layout
+from tt_viz.tissue.regions import RegionGaussians, Regions
 from tt_viz.viz import paths, shapes
 from tt_viz.viz.columns import Columns
 from tt_viz.viz.style import (

@@ -15,8 +15,8 @@ import rerun as rr
 from numpy.typing import NDArray
 
 from tt_viz.interaction import Demonstration
-from tt_viz.pipeline import SessionResult
-from tt_viz.tissue import frame_ranges
+from tt_viz.records import SessionResult
+from tt_viz.tissue.regions import frame_ranges
 from tt_viz.viz import paths, shapes
 from tt_viz.viz.columns import Columns
 from tt_viz.viz.style import (

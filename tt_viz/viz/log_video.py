@@ -12,7 +12,7 @@ from typing import TypeVar
 import numpy as np
 import rerun as rr
 
-from tt_viz.pipeline import SessionInput
+from tt_viz.records import SessionInput
 from tt_viz.viz import paths
 from tt_viz.viz.columns import FRAME, t_permille, time_indexes
 from tt_viz.viz.video import EncodingError, VideoSample, h264_samples, jpeg_frames, mp4_samples

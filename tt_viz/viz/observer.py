@@ -1,6 +1,6 @@
 """The rerun observer: each pipeline stage's result written to a recording as its event arrives.
 
-:class:`RecordingObserver` subclasses :class:`tt_viz.pipeline.Observer` and dispatches each stage
+:class:`RecordingObserver` subclasses :class:`tt_viz.records.Observer` and dispatches each stage
 to the pure logging functions of :mod:`~tt_viz.viz.log_tissue`, :mod:`~tt_viz.viz.log_tool`,
 :mod:`~tt_viz.viz.log_online`, :mod:`~tt_viz.viz.log_model`, :mod:`~tt_viz.viz.log_video`,
 :mod:`~tt_viz.viz.log_space3d` (sessions with depth) and :mod:`~tt_viz.viz.documents`. It
@@ -25,9 +25,10 @@ from numpy.typing import NDArray
 
 from tt_viz.interaction import Demonstration, ToolTissueModel
 from tt_viz.io.tracks import Tracks
-from tt_viz.pipeline import Observer, RunResult, SessionInput, SessionResult
-from tt_viz.session3d import Session3D
-from tt_viz.tissue import RegionGaussians, Regions, TissueFrames
+from tt_viz.records import Observer, RunResult, SessionInput, SessionResult
+from tt_viz.tissue.frames import TissueFrames
+from tt_viz.tissue.regions import RegionGaussians, Regions
+from tt_viz.tissue.session3d import Session3D
 from tt_viz.viz import (
     documents,
     log_model,

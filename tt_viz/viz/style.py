@@ -11,7 +11,7 @@ import numpy as np
 import rerun as rr
 from numpy.typing import NDArray
 
-from tt_viz.tissue import Regions
+from tt_viz.tissue.regions import Regions
 
 TIME_SCALE_PX = 400.0
 """Pixels per unit of normalised time in the model views: t in [0, 1] is drawn over 400 px."""

@@ -10,7 +10,8 @@ from __future__ import annotations
 import rerun as rr
 import rerun.blueprint as rrb
 
-from tt_viz.tissue import RegionGaussians, Regions, TissueFrames
+from tt_viz.tissue.frames import TissueFrames
+from tt_viz.tissue.regions import RegionGaussians, Regions
 from tt_viz.viz import log_tissue, paths
 from tt_viz.viz.columns import FRAME
 from tt_viz.viz.observer import RecordingObserver

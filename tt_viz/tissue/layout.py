@@ -112,7 +112,7 @@ class Alignment:
 def region_weights(region_means: Array, weights: Array | None = None) -> Array:
     """Per frame and region the weight of a region mean in a fit, shape (T, K).
 
-    ``weights`` (T, K) >= 0 (e.g. :attr:`tt_viz.tissue.RegionGaussians.valid`, so that a
+    ``weights`` (T, K) >= 0 (e.g. :attr:`tt_viz.tissue.regions.RegionGaussians.valid`, so that a
     carried region does not turn the frame), default 1; 0 where a mean is not finite. A frame
     with fewer than two weighted regions falls back to weight 1 on each finite mean.
 

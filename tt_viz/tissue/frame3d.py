@@ -2,8 +2,8 @@
 
 Region means come from the lifted landmarks (:func:`region_means_3d`); everything is in camera
 space (OpenCV axes, scene units; see :mod:`tt_viz.geometry.camera`). The stability rules are the
-2D frame's (:func:`tt_viz.tissue.tissue_frames`): axes from PCA at a well-conditioned reference
-frame, carried to every frame by the rotation that best maps the reference layout onto the
+2D frame's (:func:`tt_viz.tissue.frames.tissue_frames`): axes from PCA at a well-conditioned
+reference frame, carried to every frame by the rotation that best maps the reference layout onto the
 frame's (a weighted Kabsch fit, from the reference directly, so no drift and no flip where the
 spreads cross), the rotation of the last frame where it was estimated where it cannot be.
 """
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tt_viz.tissue import CONDITIONING_THRESHOLD
+from tt_viz.tissue.frames import CONDITIONING_THRESHOLD
 
 Array = NDArray[np.float64]
 
@@ -84,7 +84,7 @@ def region_means_3d(
     Parameters
     ----------
     points : shape (T, M, 3), lifted tissue landmarks (NaN where their depth is unknown).
-    labels : shape (M,), region index of each point (:attr:`tt_viz.tissue.Regions.labels`).
+    labels : shape (M,), region index of each point (:attr:`tt_viz.tissue.regions.Regions.labels`).
     n_regions : K.
     valid : shape (T, M) bool, the points to use (e.g. visible ones); default all finite.
     """

@@ -13,8 +13,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tt_viz.geometry.camera import Pinhole
-from tt_viz.surface import contact_frames
-from tt_viz.tissue3d import TissueFrames3D
+from tt_viz.tissue.frame3d import TissueFrames3D
+from tt_viz.tissue.surface import contact_frames
 
 Array = NDArray[np.float64]
 

@@ -1,6 +1,7 @@
-"""The 3D stage: a session with depth lifted to camera space (a :class:`Session3D`), then its
-predicted contact point, its contact figures for ``metrics.json`` and its rows of
-``contact.csv``.
+"""A session with depth lifted to 3D camera space in one pass (a :class:`Session3D`): its
+tissue landmarks, regions and 3D tissue frame, the tool and the tip's distance from the tissue
+surface, colour clouds; pixels put on the surface (the predicted contact point); the 3D stage's
+settings. :func:`tt_viz.pipeline.session_geometry` runs this on a session's records.
 
 Memory is one frame: the depth maps, masks and frames are read through their iterators frame by
 frame, and nothing is kept of a frame but the few points computed from it (each cloud's points
@@ -14,12 +15,8 @@ depth value (EndoNeRF: 1).
 
 from __future__ import annotations
 
-import dataclasses
-import itertools
-import warnings
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,8 +24,10 @@ from numpy.typing import NDArray
 from tt_viz.geometry.camera import Pinhole
 from tt_viz.io.landmarks import Annotation
 from tt_viz.io.tracks import Tracks
-from tt_viz.session3d import Session3D
-from tt_viz.surface import (
+from tt_viz.tissue.frame3d import region_means_3d, tissue_frames_3d
+from tt_viz.tissue.regions import Regions
+from tt_viz.tissue.session3d import Session3D
+from tt_viz.tissue.surface import (
     SAMPLE_RADIUS,
     lift_points,
     point_cloud,
@@ -37,8 +36,6 @@ from tt_viz.surface import (
     tool_surface_distance,
     tool_tip_depth,
 )
-from tt_viz.tissue import Regions, frame_ranges
-from tt_viz.tissue3d import region_means_3d, tissue_frames_3d
 
 Array = NDArray[np.float64]
 
@@ -50,16 +47,18 @@ about 0.25 MB of the recording (``benchmarks/bench_recording.py --space3d``)."""
 CONTACT_THRESHOLD_MM = 1.0
 """Default distance (mm) of the tool tip from the tissue surface below which it touches."""
 UNIT = "mm"
+"""The unit of the 3D lengths (``metrics.json``'s contact block says it)."""
 
 __all__ = [
     "CLOUD_POINTS",
     "CLOUD_STRIDE",
     "CONTACT_THRESHOLD_MM",
+    "UNIT",
     "GeometrySettings",
-    "contact_summary",
+    "contact_error",
     "lift_session",
-    "predict_contact",
-    "session_geometry",
+    "region_covariances",
+    "surface_points",
 ]
 
 
@@ -86,64 +85,6 @@ class GeometrySettings:
                 f"expected cloud_points >= 1 and cloud_stride >= 1, got {self.cloud_points}, "
                 f"{self.cloud_stride}"
             )
-
-
-class _Input(Protocol):
-    """What the stage reads of a :class:`~tt_viz.pipeline.SessionInput`."""
-
-    name: str
-    annotation: Annotation
-    iter_frames: Callable[[], Iterator[NDArray[np.uint8]]] | None
-    iter_masks: Callable[[], Iterator[NDArray[np.bool_]]] | None
-    iter_depth: Callable[[], Iterator[NDArray[np.float32]]] | None
-    camera: Pinhole | None
-
-
-class _Gaussians(Protocol):
-    valid: NDArray[np.bool_]
-
-
-class _Demonstration(Protocol):
-    tool_xy: Array
-    tool_visible: NDArray[np.bool_]
-
-
-class _Prepared(Protocol):
-    """What the stage reads of a :class:`~tt_viz.pipeline.PreparedSession`."""
-
-    tracks: Tracks
-    regions: Regions
-    gaussians: _Gaussians
-    demonstration: _Demonstration
-
-
-class _Prediction(Protocol):
-    xy: Array
-
-
-class _Errors(Protocol):
-    scored: NDArray[np.bool_]
-
-
-class _Result(Protocol):
-    """What the stage reads of a :class:`~tt_viz.pipeline.SessionResult`."""
-
-    name: str
-    tracks: Tracks
-    regions: Regions
-    demonstration: _Demonstration
-    prediction: _Prediction
-    errors: _Errors
-    test: NDArray[np.bool_]
-    geometry: Session3D | None
-
-
-R = TypeVar("R", bound=_Result)
-S = TypeVar("S", bound=_Input)
-
-
-def _masks(session: _Input) -> Iterable[NDArray[np.bool_] | None]:
-    return session.iter_masks() if session.iter_masks is not None else itertools.repeat(None)
 
 
 def region_covariances(points: Array, labels: NDArray[np.intp], n_regions: int) -> Array:
@@ -190,18 +131,18 @@ def lift_session(
         None) and (H, W, 3) uint8 frame (or None: grey clouds) per frame, read one at a time.
     tracks : the landmark tracks (T, N); a landmark not visible in a frame is NaN there.
     annotation : the landmarks' roles (tissue lifted with tissue depth, the tool's with the
-        tool's own depth pixels: the tip by :func:`~tt_viz.surface.tool_tip_depth`, the shaft by
-        the median of the tool pixels near it).
+        tool's own depth pixels: the tip by :func:`~tt_viz.tissue.surface.tool_tip_depth`, the shaft
+        by the median of the tool pixels near it).
     regions : the tissue regions (means and covariances of their lifted landmarks).
     tip_xy : shape (T, 2), the tool tip the model sees (NaN where unseen): its 3D point and
-        signed distance from the surface (:func:`~tt_viz.surface.tool_surface_distance`).
+        signed distance from the surface (:func:`~tt_viz.tissue.surface.tool_surface_distance`).
     region_valid : shape (T, K), the 2D Gaussians' valid flags, the 3D frame's weights.
     settings : the contact threshold and the clouds' budget and stride.
 
     Raises
     ------
     ValueError
-        From :func:`~tt_viz.tissue3d.tissue_frames_3d`: fewer than three regions, or no frame
+        From :func:`~tt_viz.tissue.frame3d.tissue_frames_3d`: fewer than three regions, or no frame
         with three regions lifted.
     """
     T, N = tracks.visible.shape
@@ -250,40 +191,6 @@ def lift_session(
     )
 
 
-def session_geometry(
-    session: S,
-    prepared: _Prepared,
-    settings: GeometrySettings = GeometrySettings(),
-    ready: Callable[[S, Session3D], object] | None = None,
-) -> Session3D | None:
-    """The 3D stage of one session after its tool stage: :func:`lift_session` on its depth
-    (handed to ``ready(session, geometry)``, the observer's ``geometry_ready``, when made), or
-    None for a session without depth (and, with a warning, one whose regions give no 3D frame:
-    fewer than three, or never three with depth)."""
-    if session.iter_depth is None or session.camera is None:
-        return None
-    frames = session.iter_frames() if session.iter_frames is not None else itertools.repeat(None)
-    try:
-        geometry = lift_session(
-            session.camera,
-            session.iter_depth(),
-            _masks(session),
-            frames,
-            prepared.tracks,
-            session.annotation,
-            prepared.regions,
-            prepared.demonstration.tool_xy,
-            prepared.gaussians.valid,
-            settings,
-        )
-    except ValueError as err:
-        warnings.warn(f"session {session.name!r}: no 3D view ({err})", stacklevel=2)
-        return None
-    if ready is not None:
-        ready(session, geometry)
-    return geometry
-
-
 def surface_points(
     camera: Pinhole,
     depths: Iterable[NDArray],
@@ -291,8 +198,8 @@ def surface_points(
     xy: Array,
 ) -> Array:
     """Pixels ``xy`` (T, P, 2) put on the tissue surface frame by frame
-    (:func:`~tt_viz.surface.surface_point`), (T, P, 3); NaN where a pixel is NaN or the surface
-    around it has too little depth."""
+    (:func:`~tt_viz.tissue.surface.surface_point`), (T, P, 3); NaN where a pixel is NaN or the
+    surface around it has too little depth."""
     out = np.full((*xy.shape[:-1], 3), np.nan)
     for k, depth, mask in zip(range(xy.shape[0]), depths, masks, strict=False):
         for i, p in enumerate(xy[k]):
@@ -301,67 +208,9 @@ def surface_points(
     return out
 
 
-def predict_contact(session: _Input, result: R, geometry: Session3D | None) -> R:
-    """``result`` with ``geometry`` (the session's :func:`session_geometry`) and in it
-    ``predicted_tip`` (the predicted tip pixel put on the tissue surface: the predicted contact
-    point) and ``tip_surface`` (the observed tip pixel put there the same way), from one more
-    pass over the depth maps and masks; ``result`` itself for a session without geometry."""
-    g = geometry
-    if g is None or session.iter_depth is None:
-        return result
-    xy = np.stack([result.prediction.xy, result.demonstration.tool_xy], axis=1)
-    both = surface_points(g.camera, session.iter_depth(), _masks(session), xy)
-    g = dataclasses.replace(g, predicted_tip=both[:, 0], tip_surface=both[:, 1])
-    return dataclasses.replace(result, geometry=g)
-
-
 def contact_error(g: Session3D) -> Array:
     """Distance (T,), mm, of the predicted contact point from the observed tip's surface point;
     NaN where either is unknown (or before prediction)."""
     if g.predicted_tip is None or g.tip_surface is None:
         return np.full(g.n_frames, np.nan)
     return np.linalg.norm(g.predicted_tip - g.tip_surface, axis=-1)
-
-
-def _stats(v: Array) -> dict[str, float | None]:
-    f = v[np.isfinite(v)]
-    if not f.size:
-        return {"min": None, "median": None, "max": None}
-    return {"min": float(f.min()), "median": float(np.median(f)), "max": float(f.max())}
-
-
-def contact_summary(result: _Result) -> dict[str, object]:
-    """``metrics.json``'s ``sessions/<s>/contact`` block, as ``{"contact": {...}}`` (``{}``
-    for a session without geometry): unit, threshold, the frames with a distance and its
-    min / median / max, the contact frames (count and inclusive ranges), the share of visible
-    tissue landmarks lifted, and the predicted contact's error (mean and median, mm, over the
-    train / test frames scored where both points are known)."""
-    g = result.geometry
-    if g is None:
-        return {}
-    contact = g.contact
-    err = contact_error(g)
-    scored = result.errors.scored & np.isfinite(err)
-    prediction: dict[str, object] = {}
-    for split, mask in (("train", scored & ~result.test), ("test", scored & result.test)):
-        e = err[mask]
-        prediction[split] = {
-            "mean": float(e.mean()) if e.size else None,
-            "median": float(np.median(e)) if e.size else None,
-            "frames": int(e.size),
-        }
-    idx = result.regions.landmark_index
-    visible = result.tracks.visible[:, idx]
-    lifted = np.isfinite(g.landmarks[:, idx]).all(axis=-1)[visible]
-    return {
-        "contact": {
-            "unit": UNIT,
-            "threshold": g.contact_threshold,
-            "frames_measured": int(np.isfinite(g.distance).sum()),
-            "distance": _stats(g.distance),
-            "contact_frames": int(contact.sum()),
-            "contact_ranges": frame_ranges(contact).tolist(),
-            "landmarks_lifted": float(lifted.mean()) if lifted.size else None,
-            "predicted_contact_error": prediction,
-        }
-    }
