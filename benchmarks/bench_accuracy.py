@@ -8,7 +8,7 @@ match the model's; ``--family regional`` with :mod:`tt_viz.synthetic.regional`, 
 (region-local motion, the tool defined in the working region's frame, paces within +-10 %, a
 camera zoom).
 
-Both tables come from :func:`tt_viz.benchmark.protocol_rows` (which the tests run on a small
+Both tables come from :func:`accuracy_tables.protocol_rows` (which the tests run on a small
 case): the plain reference (scikit-learn GaussianMixture + GMR in the similarity tissue frame),
 tt-viz's default (components, regularisation, task frames and, for one session, the
 extrapolation rule chosen by held-out prediction error on the training data; the chosen model
@@ -23,11 +23,11 @@ averaged with the frame sets scored within the selection's window), the chosen m
    so this measures the extrapolation rule. Target: no worse than the plain reference.
 3. With ``--online``: leave one session out, the model ``tt-viz run --horizon K`` fits (its
    settings selected on the training sessions), the offline prediction against the online one
-   (:mod:`tt_viz.online`) 5, 10 and 20 frames ahead, the nearest-template baseline (phase of the
-   nearest point of the time model's mean curve, nominal rate, no offset) and the naive rule
-   (:func:`tt_viz.benchmark.naive_online`: the last observed pose moved along the training
-   sessions' mean trajectory from its nearest point). Targets: online 10 frames ahead at least
-   2x better than offline, <= 4 px, and no worse than the naive rule.
+   (:mod:`tt_viz.learn.online`) 5, 10 and 20 frames ahead, the nearest-template baseline (phase of
+   the nearest point of the time model's mean curve, nominal rate, no offset) and the naive rule
+   (:func:`accuracy_tables.naive_online`: the last observed pose moved along the training sessions'
+   mean trajectory from its nearest point). Targets: online 10 frames ahead at least 2x better than
+   offline, <= 4 px, and no worse than the naive rule.
 """
 
 from __future__ import annotations
@@ -37,14 +37,14 @@ import time
 from dataclasses import replace
 
 import numpy as np
+from accuracy_tables import Row, loso_splits, naive_online, paper_split, protocol_rows
 
-from tt_viz.benchmark import Row, loso_splits, naive_online, paper_split, protocol_rows
-from tt_viz.evaluate import session_errors
-from tt_viz.interaction import ToolTissueModel
-from tt_viz.online import OnlinePredictor
+from tt_viz.learn.estimator import ToolTissueModel
+from tt_viz.learn.evaluate import session_errors
+from tt_viz.learn.online import OnlinePredictor
+from tt_viz.learn.selection import ModelSelection
 from tt_viz.pipeline import run_pipeline
 from tt_viz.records import SessionInput, Settings
-from tt_viz.selection import ModelSelection
 from tt_viz.synthetic import (
     make_deforming_demonstrations,
     make_demonstrations,
@@ -130,7 +130,7 @@ def online_rows(
     by the selection on the training sessions; ``select=False``: ``n_components`` in the tissue
     frame): per held-out session, the mean test position error (px) offline,
     online (``online_<K>``), of the nearest-template baseline (``nearest_<K>``) and of the
-    naive rule (``naive_<K>``, :func:`tt_viz.benchmark.naive_online`) per horizon, over the
+    naive rule (``naive_<K>``, :func:`accuracy_tables.naive_online`) per horizon, over the
     frames where the tool was seen (fallback frames included, as in metrics.json)."""
     rows = []
     baseline = OnlinePredictor("nearest", offset=False, n_align=0)

@@ -272,9 +272,9 @@ def figure(m: dict, split: str, key: str) -> float:
 def tt_viz_frame_angles(folders: list[Path], h: int, tracks_dir: Path | None = None):
     """tt-viz's tissue frame angle (T,) of session h, held out, the others training, as
     ``tt-viz run`` builds it; tracks from the folders' tracks.npz, or ``tracks_dir/NAME.npz``."""
-    from tt_viz.interaction import ToolTissueModel
     from tt_viz.io.session import load_session
     from tt_viz.io.tracks import read_tracks
+    from tt_viz.learn.estimator import ToolTissueModel
     from tt_viz.pipeline import run_pipeline
     from tt_viz.records import SessionInput, Settings
 

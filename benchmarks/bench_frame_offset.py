@@ -33,7 +33,7 @@ from dataclasses import replace
 import numpy as np
 
 from tt_viz.geometry import wrap_angle
-from tt_viz.interaction import tissue_scale
+from tt_viz.learn.task_frames import tissue_scale
 from tt_viz.pipeline import prepare_session, run_pipeline
 from tt_viz.records import Settings
 from tt_viz.synthetic import (
@@ -126,7 +126,7 @@ def measure(family: str, n_sessions: int, seed: int) -> dict[str, list[tuple[flo
 
 
 def _one_component():
-    from tt_viz.interaction import ToolTissueModel
+    from tt_viz.learn.estimator import ToolTissueModel
 
     return ToolTissueModel(1)
 

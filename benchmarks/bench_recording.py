@@ -41,7 +41,7 @@ from typing import Any
 
 import rerun as rr
 
-from tt_viz.interaction import ToolTissueModel
+from tt_viz.learn.estimator import ToolTissueModel
 from tt_viz.pipeline import run_pipeline
 from tt_viz.records import Observer, SessionInput
 from tt_viz.synthetic import make_demonstrations, session_input

@@ -18,7 +18,7 @@ fares against the reference beyond the one seed ``bench_accuracy.py`` reports.
 
 At the end, per setting and protocol, the held-out cases of every seed (each held-out session
 of leave one out, each session of the paper's protocol) are paired with the reference's
-(:func:`tt_viz.benchmark.paired_comparison`): the mean difference (setting - reference; negative
+(:func:`accuracy_tables.paired_comparison`): the mean difference (setting - reference; negative
 is better) with its 95 % bootstrap interval, the cases won and lost, and the Wilcoxon signed-rank
 p-value, for the test position and the test angle. One seed's mean says little where the two
 models are close; the paired differences over 25 cases say how close.
@@ -36,8 +36,8 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-
-from tt_viz.benchmark import (
+from accuracy_tables import (
+    SelectedModel,
     _demonstrations,
     loso_splits,
     paired_comparison,
@@ -45,12 +45,13 @@ from tt_viz.benchmark import (
     protocol_cases,
     rows_from_cases,
 )
-from tt_viz.interaction import ToolTissueModel
+
 from tt_viz.io.landmarks import Annotation, Landmark
 from tt_viz.io.tracks import Tracks
+from tt_viz.learn.estimator import ToolTissueModel
+from tt_viz.learn.reference import PlainReferenceModel
+from tt_viz.learn.selection import ModelSelection
 from tt_viz.records import SessionInput, Settings
-from tt_viz.reference_model import PlainReferenceModel
-from tt_viz.selection import ModelSelection, SelectedModel
 from tt_viz.synthetic import (
     make_deforming_demonstrations,
     make_demonstrations,

@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 import rerun as rr
 
-from tt_viz.interaction import Demonstration
+from tt_viz.learn.estimator import Demonstration
 from tt_viz.records import SessionInput, SessionResult
 from tt_viz.synthetic import SyntheticSession, scene_depth
 from tt_viz.synthetic.depth import SceneDepth

@@ -16,7 +16,7 @@ from tt_viz.batch.sources import scan_sources
 from tt_viz.cli import main
 from tt_viz.io.errors import InputError
 from tt_viz.io.session import load_session
-from tt_viz.selection import ModelSelection
+from tt_viz.learn.selection import ModelSelection
 from tt_viz.synthetic import make_demonstrations, session_input, write_session
 
 
@@ -215,7 +215,7 @@ def test_sessions_table():
 
 def test_selection_is_the_same_through_another_map(scenes):
     """The fold fits as jobs of any map (here in reverse order): the same table and choice."""
-    from tt_viz.interaction import ToolTissueModel
+    from tt_viz.learn.estimator import ToolTissueModel
     from tt_viz.pipeline import prepare_session, training_demonstrations
 
     demos = training_demonstrations(

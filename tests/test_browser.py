@@ -38,7 +38,7 @@ from browser import (
     wait_until,
 )
 
-from tt_viz.interaction import ToolTissueModel
+from tt_viz.learn.estimator import ToolTissueModel
 from tt_viz.pipeline import run_pipeline
 from tt_viz.synthetic import make_demonstrations, session_input
 from tt_viz.viz import open_recording, serve_web

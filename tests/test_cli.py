@@ -11,9 +11,9 @@ import pytest
 from click.testing import CliRunner
 
 from tt_viz.cli import main
-from tt_viz.evaluate import angle_errors_deg, position_errors
 from tt_viz.io import read_tracks
 from tt_viz.io.outputs import PREDICTION_COLUMNS
+from tt_viz.learn.evaluate import angle_errors_deg, position_errors
 from tt_viz.synthetic import SceneConfig, make_demonstrations, make_session, write_session
 
 N_FRAMES = 40

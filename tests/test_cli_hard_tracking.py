@@ -130,7 +130,7 @@ def test_run_with_every_region_lost_for_a_while(session, tmp_path):
 def test_region_never_seen_falls_back_and_is_reported():
     from dataclasses import replace
 
-    from tt_viz.interaction import ToolTissueModel
+    from tt_viz.learn.estimator import ToolTissueModel
     from tt_viz.pipeline import run_pipeline
     from tt_viz.report import unreliable_lines
 

@@ -30,7 +30,7 @@ from tt_viz.comparison import (
     percent_change,
     shown_rows,
 )
-from tt_viz.interaction import ToolTissueModel
+from tt_viz.learn.estimator import ToolTissueModel
 from tt_viz.pipeline import run_pipeline
 from tt_viz.synthetic import make_demonstrations, session_input
 from tt_viz.viz import inspect_recording, open_recording, paths, read_metrics, verify_recording

@@ -10,7 +10,7 @@ import weakref
 import numpy as np
 import pytest
 
-from tt_viz.interaction import ToolTissueModel
+from tt_viz.learn.estimator import ToolTissueModel
 from tt_viz.pipeline import prepare_session, run_pipeline, session_geometry
 from tt_viz.records import Observer, Settings
 from tt_viz.report import contact_lines

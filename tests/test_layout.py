@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tt_viz.geometry import rotation_matrix, wrap_angle
-from tt_viz.interaction import ToolTissueModel
+from tt_viz.learn.estimator import ToolTissueModel
 from tt_viz.pipeline import prepare_session, run_pipeline
 from tt_viz.records import Settings
 from tt_viz.synthetic import make_deforming_demonstrations, session_input

@@ -9,9 +9,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from tt_viz.interaction import Demonstration, ToolTissueModel, tissue_scale
 from tt_viz.io.landmarks import Annotation, Landmark
 from tt_viz.io.tracks import Tracks
+from tt_viz.learn.estimator import Demonstration, ToolTissueModel
+from tt_viz.learn.task_frames import tissue_scale
 from tt_viz.pipeline import run_pipeline
 from tt_viz.records import RunResult, SessionInput, Settings
 from tt_viz.synthetic import SceneConfig, make_demonstrations, make_session
@@ -385,7 +386,7 @@ def test_the_estimator_is_a_scikit_learn_estimator():
 def test_relative_poses_are_in_the_frame_of_the_model_selection_chose(scenes):
     # Bug: the relative poses and the tissue scale were computed with the model's settings
     # before selection chose its own (scale=True here), so they disagreed with the fitted model.
-    from tt_viz.selection import ModelSelection
+    from tt_viz.learn.selection import ModelSelection
 
     selection = ModelSelection(
         n_components=(4,), reg_covar=(1e-3,), frame_sets=[(("tissue",), True)]

@@ -1,4 +1,4 @@
-"""Online prediction (tt_viz.online): causality, phase tracking, accuracy against offline, and
+"""Online prediction (tt_viz.learn.online): causality, phase tracking, accuracy against offline, and
 the run's outputs (predictions_online.csv, metrics, summary, recording)."""
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ import pytest
 from click.testing import CliRunner
 
 from tt_viz.cli import main
-from tt_viz.interaction import ToolTissueModel
 from tt_viz.io.outputs import ONLINE_PREDICTION_COLUMNS
-from tt_viz.online import OnlinePredictor
+from tt_viz.learn.estimator import ToolTissueModel
+from tt_viz.learn.online import OnlinePredictor
 from tt_viz.pipeline import run_pipeline
 from tt_viz.records import Settings
 from tt_viz.synthetic import (
@@ -236,13 +236,9 @@ def test_recording_has_the_online_prediction(cli_run):
 
 @pytest.mark.slow
 def test_benchmark_online_rows_on_a_small_case():
-    import importlib.util
+    from benchmark_modules import load_benchmark
 
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_accuracy.py"
-    spec = importlib.util.spec_from_file_location("bench_accuracy", path)
-    assert spec is not None and spec.loader is not None
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_benchmark("bench_accuracy")  # its sibling accuracy_tables by name
     scenes = make_regional_demonstrations(3, n_frames=50, seed=5)
     tracks = {s.name: s.tracks for s in scenes}
     rows = bench.online_rows(scenes, tracks, 4, horizons=(5,), select=False)

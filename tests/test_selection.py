@@ -8,37 +8,30 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from benchmark_modules import load_benchmark
 from scipy.stats import wilcoxon
 from sklearn.exceptions import ConvergenceWarning
 
-from tt_viz.benchmark import (
-    VARIANTS,
-    loso_splits,
-    paired_comparison,
-    paper_split,
-    protocol_cases,
-    protocol_rows,
-    rows_from_cases,
-)
-from tt_viz.interaction import Demonstration, ToolTissueModel, tissue_scale
+from tt_viz.learn.candidates import Candidate, CandidateScore, SelectionError, SelectionFailure
+from tt_viz.learn.estimator import Demonstration, ToolTissueModel
+from tt_viz.learn.folds import blocked_folds, forward_folds, training_folds
+from tt_viz.learn.reference import PlainReferenceModel
+from tt_viz.learn.selection import AVERAGE_WINDOW, PLAIN, ModelSelection
+from tt_viz.learn.task_frames import tissue_scale
 from tt_viz.model import TPGMM, gmr
 from tt_viz.pipeline import fit_model, run_pipeline
 from tt_viz.records import Settings
-from tt_viz.reference_model import PlainReferenceModel
-from tt_viz.selection import (
-    AVERAGE_WINDOW,
-    PLAIN,
-    Candidate,
-    CandidateScore,
-    ModelSelection,
-    SelectionError,
-    SelectionFailure,
-    blocked_folds,
-    forward_folds,
-    training_folds,
-)
 from tt_viz.synthetic import make_demonstrations, session_input
 from tt_viz.tissue.frames import TissueFrames, pca_frames, tissue_frames
+
+tables = load_benchmark("accuracy_tables")
+VARIANTS, paired_comparison = tables.VARIANTS, tables.paired_comparison
+loso_splits, paper_split = tables.loso_splits, tables.paper_split
+protocol_cases, protocol_rows, rows_from_cases = (
+    tables.protocol_cases,
+    tables.protocol_rows,
+    tables.rows_from_cases,
+)
 
 
 def _identity_frames(T: int) -> TissueFrames:

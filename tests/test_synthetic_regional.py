@@ -16,8 +16,8 @@ from tool_outline import tool_outline
 
 from tt_viz.cli import main
 from tt_viz.geometry.se2 import apply_transform, invert, wrap_angle
-from tt_viz.interaction import ToolTissueModel
 from tt_viz.io.session import load_session
+from tt_viz.learn.estimator import ToolTissueModel
 from tt_viz.pipeline import run_pipeline, tissue_stage, tool_stage
 from tt_viz.records import Settings
 from tt_viz.synthetic import (

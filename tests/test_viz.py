@@ -19,7 +19,7 @@ from av.video.frame import PictureType
 from blueprint_views import views as _views
 from scipy.spatial.transform import Rotation
 
-from tt_viz.interaction import ToolTissueModel
+from tt_viz.learn.estimator import ToolTissueModel
 from tt_viz.model import gmr
 from tt_viz.pipeline import run_pipeline
 from tt_viz.records import NullObserver, RunResult, SessionInput

@@ -18,7 +18,7 @@ from blueprint_views import views as _views
 from scene3d import CONTACT_MM, GeometryObserver, exact_session3d, tool_points
 from scipy.spatial.transform import Rotation
 
-from tt_viz.interaction import ToolTissueModel
+from tt_viz.learn.estimator import ToolTissueModel
 from tt_viz.pipeline import run_pipeline
 from tt_viz.records import RunResult
 from tt_viz.synthetic import SyntheticSession, make_demonstrations, session_input

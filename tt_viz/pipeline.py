@@ -20,12 +20,14 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
-from tt_viz.evaluate import Errors, holdout_last, session_errors
 from tt_viz.geometry import angle_from_direction
-from tt_viz.interaction import Demonstration, ToolTissueModel, normalised_time
 from tt_viz.io.landmarks import Annotation
 from tt_viz.io.tracks import ToolPose, Tracks
-from tt_viz.online import OnlinePrediction, OnlinePredictor
+from tt_viz.learn.candidates import SelectionError, SelectionFailure, SelectionResult
+from tt_viz.learn.estimator import Demonstration, ToolTissueModel, normalised_time
+from tt_viz.learn.evaluate import Errors, holdout_last, session_errors
+from tt_viz.learn.online import OnlinePrediction, OnlinePredictor
+from tt_viz.learn.selection import ModelSelection, paper_fallback
 from tt_viz.records import (
     NullObserver,
     Observer,
@@ -38,13 +40,6 @@ from tt_viz.records import (
     Tracker,
 )
 from tt_viz.run_metrics import run_metrics
-from tt_viz.selection import (
-    ModelSelection,
-    SelectionError,
-    SelectionFailure,
-    SelectionResult,
-    paper_fallback,
-)
 from tt_viz.tissue.frames import (
     TissueFrames,
     frame_conditioning_summary,
@@ -346,8 +341,8 @@ def fit_model(
 
     Where the selection cannot score any candidate (too few training frames for its folds, or
     every fold fit failing), the paper's model is fitted instead
-    (:func:`~tt_viz.selection.paper_fallback`), with a warning, and the returned
-    :class:`~tt_viz.selection.SelectionFailure` says so."""
+    (:func:`~tt_viz.learn.selection.paper_fallback`), with a warning, and the returned
+    :class:`~tt_viz.learn.candidates.SelectionFailure` says so."""
     chosen: SelectionResult | SelectionFailure | None = None
     if selection is not None:
         try:
@@ -481,7 +476,7 @@ def run_pipeline(
     every frame of every session from that session's own tissue frames; errors are scored where
     the tool was seen (``frames_scored`` / ``frames_unseen`` in the metrics). With
     ``settings.horizons``, every frame is also predicted online from the session's tool poses
-    ``K`` frames back (:class:`~tt_viz.online.OnlinePredictor`, aligned on the training
+    ``K`` frames back (:class:`~tt_viz.learn.online.OnlinePredictor`, aligned on the training
     demonstrations), scored alike (metrics ``online``, see :func:`online_summary`).
     ``progress(description, total)``, if given, makes a progress bar for the EM iterations
     (trackers report their own). With ``selection``, the model's components, regularisation and

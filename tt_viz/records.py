@@ -12,12 +12,12 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from tt_viz.evaluate import Errors
-from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel
 from tt_viz.io.landmarks import Annotation
 from tt_viz.io.tracks import Tracks
-from tt_viz.online import OnlinePrediction
-from tt_viz.selection import SelectionFailure, SelectionResult
+from tt_viz.learn.candidates import SelectionFailure, SelectionResult
+from tt_viz.learn.estimator import Demonstration, PosePrediction, ToolTissueModel
+from tt_viz.learn.evaluate import Errors
+from tt_viz.learn.online import OnlinePrediction
 from tt_viz.tissue.frames import TissueFrames
 from tt_viz.tissue.lift import GeometrySettings
 from tt_viz.tissue.regions import PROCESS_NOISE_PX2, RegionGaussians, Regions
@@ -119,8 +119,8 @@ class Settings:
     min_region_points : fewest visible points for a region's Gaussian at a frame (lowered to the
         region's landmark count for smaller regions, never below 2).
     process_noise_px2 : growth of a carried region Gaussian's covariance, px^2 per frame.
-    horizons : frames ahead of the online predictions (:mod:`tt_viz.online`), none by default.
-    online : settings of the :class:`~tt_viz.online.OnlinePredictor`.
+    horizons : frames ahead of the online predictions (:mod:`tt_viz.learn.online`), none by default.
+    online : settings of the :class:`~tt_viz.learn.online.OnlinePredictor`.
     geometry : the 3D stage's (:mod:`tt_viz.tissue.lift`), for sessions with depth.
     seed : the seed the sessions were made from (``tt-viz demo``), for the metrics' record;
         None for sessions read from disk.
@@ -179,7 +179,7 @@ class SessionResult(PreparedSession):
 @dataclass(frozen=True)
 class RunResult:
     """The sessions' results, the fitted model, the metrics and (when the model was chosen by
-    :class:`tt_viz.selection.ModelSelection`) the selection's table."""
+    :class:`tt_viz.learn.selection.ModelSelection`) the selection's table."""
 
     sessions: tuple[SessionResult, ...]
     model: ToolTissueModel

@@ -9,12 +9,12 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from tt_viz.evaluate import summarise
-from tt_viz.interaction import ToolTissueModel
 from tt_viz.io.tracks import Tracks
-from tt_viz.online import OnlinePredictor
+from tt_viz.learn.candidates import SelectionFailure, SelectionResult
+from tt_viz.learn.estimator import ToolTissueModel
+from tt_viz.learn.evaluate import summarise
+from tt_viz.learn.online import OnlinePredictor
 from tt_viz.records import SessionResult, Settings
-from tt_viz.selection import SelectionFailure, SelectionResult
 from tt_viz.tissue.frames import frame_conditioning_summary
 from tt_viz.tissue.lift import UNIT, contact_error
 from tt_viz.tissue.regions import RegionGaussians, Regions, frame_ranges
@@ -75,9 +75,9 @@ def online_summary(
     predictor: OnlinePredictor,
 ) -> dict[str, object]:
     """Metrics ``online``: the predictor's settings and, per horizon (key ``str(K)``), the errors
-    per split as :func:`~tt_viz.evaluate.summarise` gives them plus ``frames_fallback`` (frames
-    predicted offline: too few poses seen), and ``offline_over_online``: the offline over the
-    online mean position error per split (None where either is missing)."""
+    per split as :func:`~tt_viz.learn.evaluate.summarise` gives them plus ``frames_fallback``
+    (frames predicted offline: too few poses seen), and ``offline_over_online``: the offline over
+    the online mean position error per split (None where either is missing)."""
     horizons = sorted({k for r in results for k in r.online})
     params = predictor.get_params()
     params["rate_bounds"] = list(params["rate_bounds"])

@@ -20,7 +20,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from tt_viz.interaction import ToolTissueModel
 from tt_viz.io.atomic import atomic_copy
 from tt_viz.io.errors import InputError
 from tt_viz.io.outputs import (
@@ -33,10 +32,11 @@ from tt_viz.io.outputs import (
     write_predictions,
 )
 from tt_viz.io.tracks import Tracks, write_tracks
+from tt_viz.learn.estimator import ToolTissueModel
+from tt_viz.learn.selection import ModelSelection
 from tt_viz.pipeline import run_pipeline
 from tt_viz.records import Observer, RunResult, SessionInput, Settings
 from tt_viz.report import summary_lines
-from tt_viz.selection import ModelSelection
 from tt_viz.tissue.lift import contact_error
 from tt_viz.tracking.base import PointTracker
 
@@ -45,63 +45,6 @@ if TYPE_CHECKING:
 
 Echo = Callable[[str], object]
 """Where a line of text goes (the CLI: the summary to stdout)."""
-
-
-def averaging(average: float | None, no_average: bool, select: bool) -> dict[str, object]:
-    """The :class:`ModelSelection` keyword for the user's ``--average W`` / ``--no-average``
-    (empty: the selection's default window).
-
-    Raises
-    ------
-    InputError
-        Both given, or ``--average`` without model selection.
-    """
-    if average is not None and no_average:
-        raise InputError("--average W and --no-average: give one")
-    if average is not None and not select:
-        raise InputError("--average needs model selection (drop --no-select)")
-    if no_average:
-        return {"average": None}
-    return {} if average is None else {"average": average}
-
-
-def model_and_selection(
-    n_components: int | None,
-    task_frames: tuple[str, ...] | None,
-    scale: bool | None,
-    select: bool,
-    average: float | None = None,
-    no_average: bool = False,
-) -> tuple[ToolTissueModel, ModelSelection | None]:
-    """The model, and the selection that sets what the user did not fix (None: no selection).
-
-    ``n_components``, ``task_frames`` and ``scale`` are the user's choices, None where left to
-    the selection (or, with ``select`` False, to the defaults: 8 components, the tissue frame,
-    no scale). ``average``: the selection's Occam's window (None: its default,
-    :data:`~tt_viz.selection.AVERAGE_WINDOW`); ``no_average``: the chosen model alone.
-
-    Raises
-    ------
-    InputError
-        ``average`` without ``select``, or with ``no_average``.
-    """
-    model = ToolTissueModel(
-        n_components=n_components if n_components is not None else 8,
-        task_frames=task_frames if task_frames is not None else ("tissue",),
-        scale=bool(scale),
-    )
-    grid: dict[str, object] = averaging(average, no_average, select)
-    if not select:
-        return model, None
-    if n_components is not None:
-        grid["n_components"] = (n_components,)
-    if task_frames is not None:
-        kinds = task_frames
-        both = [(kinds, False), (kinds, True)] if kinds != ("image",) else [(kinds, False)]
-        grid["frame_sets"] = [(kinds, scale)] if scale is not None else both
-    else:
-        grid["fixed_scale"] = scale
-    return model, ModelSelection(**grid)
 
 
 def split_sessions(sessions: Sequence[Path], tests: Sequence[Path]) -> list[tuple[Path, bool]]:

@@ -38,7 +38,7 @@ def batch_command(
         raise InputError("--workers starts a local cluster, --scheduler uses a running one")
     frames = options.pop("task_frames", None)
     if frames is not None:
-        from tt_viz.interaction import check_task_frames
+        from tt_viz.learn.task_frames import check_task_frames
 
         kinds = tuple(k.strip() for k in str(frames).split(",") if k.strip())
         try:
@@ -48,7 +48,7 @@ def batch_command(
                 f"--task-frames: expected distinct names of tissue, image, region:J; got {frames!r}"
             ) from None
     opts = BatchOptions(**options)  # type: ignore[arg-type]
-    from tt_viz.runner import averaging
+    from tt_viz.learn.choices import averaging
 
     averaging(opts.average, opts.no_average, opts.select)  # InputError before any work
     found = scan_sources(sources, tests)

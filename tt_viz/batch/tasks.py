@@ -23,11 +23,13 @@ from tt_viz.batch.outputs import (
 )
 from tt_viz.batch.sources import BatchOptions, SessionSpec
 from tt_viz.batch.video import FramesTee
-from tt_viz.interaction import Demonstration, ToolTissueModel
 from tt_viz.io.errors import InputError
 from tt_viz.io.session import Session, load_session
 from tt_viz.io.tracks import write_tracks
-from tt_viz.online import OnlinePredictor
+from tt_viz.learn.candidates import SelectionFailure, SelectionResult
+from tt_viz.learn.choices import model_and_selection
+from tt_viz.learn.estimator import Demonstration, ToolTissueModel
+from tt_viz.learn.online import OnlinePredictor
 from tt_viz.pipeline import (
     anchor_demonstration,
     anchor_session,
@@ -42,8 +44,7 @@ from tt_viz.pipeline import (
 )
 from tt_viz.records import PreparedSession, RunResult, SessionInput, SessionResult
 from tt_viz.run_metrics import run_metrics
-from tt_viz.runner import model_and_selection, write_run_outputs
-from tt_viz.selection import SelectionFailure, SelectionResult
+from tt_viz.runner import write_run_outputs
 from tt_viz.tissue.layout import RegionLayout
 from tt_viz.tissue.regions import Regions
 from tt_viz.tissue.session3d import Session3D

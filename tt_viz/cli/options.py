@@ -197,7 +197,7 @@ def renamed(new_value, old_value, old: str, new: str):
 
 
 def parse_task_frames(value: str) -> tuple[str, ...]:
-    from tt_viz.interaction import check_task_frames
+    from tt_viz.learn.task_frames import check_task_frames
 
     kinds = tuple(k.strip() for k in value.split(",") if k.strip())
     try:

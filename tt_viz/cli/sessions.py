@@ -30,9 +30,9 @@ from tt_viz.io.errors import InputError
 from tt_viz.tissue.lift import GeometrySettings
 
 if TYPE_CHECKING:
-    from tt_viz.interaction import ToolTissueModel
+    from tt_viz.learn.estimator import ToolTissueModel
+    from tt_viz.learn.selection import ModelSelection
     from tt_viz.records import SessionInput, Settings
-    from tt_viz.selection import ModelSelection
     from tt_viz.tracking.choice import Tracking
 
 
@@ -49,9 +49,9 @@ def _execute(
     selection: ModelSelection | None = None,
     tracking: Tracking | None = None,
 ) -> None:
-    from tt_viz.interaction import TooFewFramesError
+    from tt_viz.learn.candidates import SelectionError
+    from tt_viz.learn.estimator import TooFewFramesError
     from tt_viz.runner import execute
-    from tt_viz.selection import SelectionError
     from tt_viz.viz import ViewerError
 
     try:
@@ -154,7 +154,7 @@ def demo(
     and a camera (its 3D view and the tool's contact with the tissue) unless --depth says
     otherwise.
     """
-    from tt_viz.interaction import ToolTissueModel
+    from tt_viz.learn.estimator import ToolTissueModel
     from tt_viz.records import Settings
     from tt_viz.synthetic import make_demonstrations, scene_depth, session_input
 
@@ -284,8 +284,9 @@ def run(
     the summary, with the command that opens the recording, to stdout.
     """
     from tt_viz.io.session import load_session, session_names
+    from tt_viz.learn.choices import model_and_selection
     from tt_viz.records import SessionInput, Settings
-    from tt_viz.runner import model_and_selection, split_sessions
+    from tt_viz.runner import split_sessions
 
     echo = Echo(quiet)
     try:  # the folders first: a missing one is the first thing to say

@@ -314,7 +314,7 @@ def pca_frames(region_means: Array) -> TissueFrames:
     Origin: the mean of the region means; first axis: their principal direction, pointing
     towards the later regions at frame 0 and, after that, within 90° of the previous frame's;
     spreads: the standard deviations of the means along the axes (those :func:`tissue_scale
-    <tt_viz.interaction.tissue_scale>` scales by).
+    <tt_viz.learn.task_frames.tissue_scale>` scales by).
     """
     mu = np.asarray(region_means, dtype=np.float64)
     if mu.ndim != 3 or mu.shape[1] < 2 or not np.isfinite(mu).all():

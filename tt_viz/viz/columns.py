@@ -16,7 +16,7 @@ import numpy as np
 import rerun as rr
 from numpy.typing import NDArray
 
-from tt_viz.interaction import normalised_time
+from tt_viz.learn.estimator import normalised_time
 
 FRAME = "frame"
 """Sequence timeline: the frame number k (0-based)."""
@@ -26,7 +26,7 @@ TIME = "t"
 
 def t_permille(frames: NDArray[np.integer], n_frames: int) -> NDArray[np.int64]:
     """Normalised time of frame numbers in per-mille: ``round(1000 k / (T - 1))``, shape (R,)
-    (the model's time, :func:`tt_viz.interaction.normalised_time`)."""
+    (the model's time, :func:`tt_viz.learn.estimator.normalised_time`)."""
     return np.rint(1000.0 * normalised_time(frames, n_frames)).astype(np.int64)
 
 

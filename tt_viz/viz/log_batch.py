@@ -10,9 +10,9 @@ from pathlib import Path
 
 import rerun as rr
 
-from tt_viz.interaction import ToolTissueModel
+from tt_viz.learn.candidates import SelectionFailure, SelectionResult
+from tt_viz.learn.estimator import ToolTissueModel
 from tt_viz.records import RunResult, SessionInput, SessionResult
-from tt_viz.selection import SelectionFailure, SelectionResult
 from tt_viz.viz import paths
 from tt_viz.viz.log_video import log_h264
 from tt_viz.viz.sinks import open_recording

@@ -12,9 +12,9 @@ from collections.abc import Sequence
 import numpy as np
 import rerun as rr
 
-from tt_viz.interaction import ToolTissueModel
+from tt_viz.learn.candidates import SelectionFailure, SelectionResult
+from tt_viz.learn.estimator import ToolTissueModel
 from tt_viz.model import gmr
-from tt_viz.selection import SelectionFailure, SelectionResult
 from tt_viz.viz import paths, shapes
 from tt_viz.viz.blueprint import Bounds
 from tt_viz.viz.style import (

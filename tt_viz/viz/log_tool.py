@@ -14,7 +14,7 @@ import numpy as np
 import rerun as rr
 from numpy.typing import NDArray
 
-from tt_viz.interaction import Demonstration
+from tt_viz.learn.estimator import Demonstration
 from tt_viz.records import SessionResult
 from tt_viz.tissue.regions import frame_ranges
 from tt_viz.viz import paths, shapes

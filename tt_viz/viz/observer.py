@@ -23,8 +23,8 @@ import numpy as np
 import rerun as rr
 from numpy.typing import NDArray
 
-from tt_viz.interaction import Demonstration, ToolTissueModel
 from tt_viz.io.tracks import Tracks
+from tt_viz.learn.estimator import Demonstration, ToolTissueModel
 from tt_viz.records import Observer, RunResult, SessionInput, SessionResult
 from tt_viz.tissue.frames import TissueFrames
 from tt_viz.tissue.regions import RegionGaussians, Regions

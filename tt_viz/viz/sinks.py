@@ -11,7 +11,7 @@ from typing import Any
 
 import rerun as rr
 
-from tt_viz.interaction import ToolTissueModel
+from tt_viz.learn.estimator import ToolTissueModel
 from tt_viz.viz.binary import rerun_binary_or_none
 from tt_viz.viz.blueprint import make_blueprint
 from tt_viz.viz.observer import RecordingObserver

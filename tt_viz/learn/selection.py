@@ -27,7 +27,7 @@ frame sets at the preferred K and regularisation, and the plain reference (:data
 where chosen); (2) K in 4..12 x regularisation for the chosen frame set; (3) where more than one
 is given (none by default), with forward-chaining folds only, the extrapolation rules for the
 chosen candidate (velocity preferred on ties); (4) where more than one is given, the EM
-initialisations for it (its own preferred on ties). The folds are :mod:`tt_viz.folds`'. The
+initialisations for it (its own preferred on ties). The folds are :mod:`tt_viz.learn.folds`'. The
 chosen model is then averaged with the other frame sets that stage 1 scored within
 ``average`` of its best (Occam's window, :data:`AVERAGE_WINDOW`; ``average=None``: not).
 
@@ -46,23 +46,16 @@ from numpy.typing import NDArray
 from sklearn.base import BaseEstimator
 from sklearn.exceptions import ConvergenceWarning
 
-from tt_viz.candidates import (  # noqa: F401  (the table's names, as selection's own)
-    CRITERION,
+from tt_viz.geometry import wrap_angle
+from tt_viz.learn.candidates import (
     Candidate,
     CandidateScore,
-    SelectionFailure,
-    SelectionResult,
-    frames_label,
-)
-from tt_viz.folds import (  # noqa: F401  (the folds' names, as selection's own)
-    TIME_FOLDS,
     SelectionError,
-    blocked_folds,
-    forward_folds,
-    training_folds,
+    SelectionResult,
 )
-from tt_viz.geometry import wrap_angle
-from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel, region_kind
+from tt_viz.learn.estimator import Demonstration, PosePrediction, ToolTissueModel
+from tt_viz.learn.folds import training_folds
+from tt_viz.learn.task_frames import region_kind
 
 Array = NDArray[np.float64]
 _LOG_2PI = float(np.log(2.0 * np.pi))
@@ -138,7 +131,7 @@ PREFERRED = Candidate(8, 1e-3, ("tissue",), True)
 regularisation 1e-3 (with the model's default velocity extrapolation)."""
 
 PLAIN = Candidate(8, 1e-6, ("pca",), True, "gmr", "kmeans", "absolute")
-"""The plain reference as a candidate (:class:`tt_viz.reference_model.PlainReferenceModel`'s
+"""The plain reference as a candidate (:class:`tt_viz.learn.reference.PlainReferenceModel`'s
 settings in :class:`ToolTissueModel`): one GMM over the samples in the per-frame PCA similarity
 frame, k-means start, absolute regularisation 1e-6 (scikit-learn's default), plain GMR beyond
 the training times. Scored in stage 1 beside the frame sets; where it is chosen it is final (no
@@ -527,38 +520,3 @@ class ModelSelection(BaseEstimator):
         if self.average is not None:
             self.best_params_["average_frames"] = averaged
         return self
-
-
-class SelectedModel(BaseEstimator):
-    """A :class:`ToolTissueModel` whose settings :class:`ModelSelection` chooses at fit time.
-
-    ``fit(demos)`` runs the selection on ``demos`` (the training demonstrations) and fits the
-    chosen model on them; ``predict`` is the fitted model's.
-
-    Parameters
-    ----------
-    selection : ModelSelection or None
-        The search (default ``ModelSelection()``).
-
-    Attributes
-    ----------
-    model_ : ToolTissueModel
-        The chosen model, fitted.
-    result_ : SelectionResult
-        The selection's table.
-    """
-
-    def __init__(self, selection: ModelSelection | None = None) -> None:
-        self.selection = selection
-
-    def fit(self, demos: Sequence[Demonstration]) -> SelectedModel:
-        sel = (self.selection or ModelSelection()).fit(demos)
-        self.result_ = sel.result_
-        params = {**(sel.model_params or {}), **sel.best_params_}
-        self.model_ = ToolTissueModel(**params).fit(demos)
-        return self
-
-    def predict(self, demo: Demonstration) -> PosePrediction:
-        if not hasattr(self, "model_"):
-            raise RuntimeError("SelectedModel is not fitted yet; call fit first")
-        return self.model_.predict(demo)

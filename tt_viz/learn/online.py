@@ -1,12 +1,12 @@
 """Online prediction: follow a session done at its own pace.
 
-The offline prediction (:meth:`tt_viz.interaction.ToolTissueModel.predict`) conditions GMR on the
-session's normalised time ``t``. Demonstrations done at different paces are at different points of
-the task at one ``t``, and a time-only model cannot know how far along a new session is: its error
-has a floor set by the spread of paces. While a session plays, its tool poses up to the current
-frame are known; :class:`OnlinePredictor` uses them to estimate the session's *phase* (the model
-time ``tau`` whose GMR mean matches what was observed) and predicts ``horizon`` frames ahead at
-the extrapolated phase.
+The offline prediction (:meth:`tt_viz.learn.estimator.ToolTissueModel.predict`) conditions GMR on
+the session's normalised time ``t``. Demonstrations done at different paces are at different points
+of the task at one ``t``, and a time-only model cannot know how far along a new session is: its
+error has a floor set by the spread of paces. While a session plays, its tool poses up to the
+current frame are known; :class:`OnlinePredictor` uses them to estimate the session's *phase* (the
+model time ``tau`` whose GMR mean matches what was observed) and predicts ``horizon`` frames ahead
+at the extrapolated phase.
 
 Method (``method="dtw"``)
 -------------------------
@@ -17,7 +17,7 @@ Method (``method="dtw"``)
    below, a model with the same settings is refitted on phase instead of time, and its mean curve
    becomes the template (and the model the online prediction is made with).
 2. Cost of observation ``i`` (a frame where the tool was seen, its local samples
-   :meth:`~tt_viz.interaction.ToolTissueModel.local_samples`) at grid phase ``g``: half the
+   :meth:`~tt_viz.learn.estimator.ToolTissueModel.local_samples`) at grid phase ``g``: half the
    squared distance to the template, position and direction blocks each scaled by the model's
    mean GMR variance of that block, summed over task frames, plus a weak prior
    ``((tau_g - t_i) / prior_std)^2 / 2`` that the phase is near the time.
@@ -71,7 +71,7 @@ from numpy.typing import NDArray
 from sklearn.base import BaseEstimator, clone
 from sklearn.utils._param_validation import Interval, StrOptions
 
-from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel, task_parameters
+from tt_viz.learn.estimator import Demonstration, PosePrediction, ToolTissueModel, task_parameters
 from tt_viz.model import gmr
 
 Array = NDArray[np.float64]

@@ -3,15 +3,12 @@
 The pipeline supports two protocols, and what each needs from here: the paper's (the last
 ``n_test`` frames of a session held out: :func:`holdout_last`) and held-out sessions (whole
 sessions marked test: no mask to make, every frame of theirs is test). Either way a split is a
-test mask per session, and :func:`session_errors` / :func:`summarise` / :func:`fit_and_score`
-score it.
+test mask per session, and :func:`session_errors` / :func:`summarise` score it.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -117,39 +114,3 @@ def summarise(errors: dict[str, Errors]) -> dict[str, dict[str, float | int | No
     tr, te = out["train"]["position_px"], out["test"]["position_px"]
     out["test"]["position_ratio"] = (te / tr) if (tr and te is not None) else None
     return out
-
-
-class PoseModel(Protocol):
-    """What :func:`fit_and_score` needs of a model: ``fit(demos)`` and ``predict(demo)`` giving
-    an object with ``xy`` (T, 2) and ``angle`` (T,) (ToolTissueModel, PlainReferenceModel)."""
-
-    def fit(self, demos: Sequence[Any]) -> object: ...
-    def predict(self, demo: Any) -> Any: ...
-
-
-def fit_and_score(
-    model: PoseModel, demos: Sequence[Any], tests: Sequence[NDArray[np.bool_]]
-) -> dict[str, dict[str, float | int | None]]:
-    """Fit ``model`` on the training frames of ``demos`` and score every frame.
-
-    Parameters
-    ----------
-    model : a :class:`PoseModel` (fitted in place).
-    demos : the demonstrations (:class:`tt_viz.interaction.Demonstration`), all frames.
-    tests : per demonstration, its test mask (T,): True frames are held out of the fit.
-
-    Returns
-    -------
-    summary : :func:`summarise` of the per-session errors (``train`` / ``test`` means).
-    """
-    training = [d.subset(~t) for d, t in zip(demos, tests, strict=True) if (~t).any()]
-    if not training:
-        raise ValueError("no training frames: every session is held out")
-    model.fit(training)
-    errors = {}
-    for d, t in zip(demos, tests, strict=True):
-        p = model.predict(d)
-        errors[d.name] = session_errors(
-            p.xy, p.angle, d.tool_xy, d.tool_angle, t, seen=d.tool_visible
-        )
-    return summarise(errors)

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from sklearn.base import BaseEstimator
 from sklearn.mixture import GaussianMixture
 
-from tt_viz.interaction import Demonstration, PosePrediction, _local_samples, task_parameters
+from tt_viz.learn.estimator import Demonstration, PosePrediction, _local_samples, task_parameters
 from tt_viz.model import angle_gaussian_from_direction, gmr, transform_gaussians
 from tt_viz.tissue.frames import pca_frames
 

@@ -12,7 +12,8 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from tt_viz.interaction import Demonstration
+from tt_viz.learn.candidates import SelectionError
+from tt_viz.learn.estimator import Demonstration
 
 
 def blocked_folds(n_frames: int, n_blocks: int) -> list[NDArray[np.bool_]]:
@@ -60,10 +61,6 @@ def forward_folds(n_frames: int, n_folds: int) -> list[tuple[NDArray[np.bool_], 
 
 
 TIME_FOLDS = ("forward", "blocked")
-
-
-class SelectionError(ValueError):
-    """Model selection cannot score its candidates on these training frames."""
 
 
 def training_folds(

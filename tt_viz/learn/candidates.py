@@ -1,6 +1,6 @@
 """The points of model selection's grid, their scores, and the table a selection leaves
 (metrics.json's ``model_selection``, the run summary's table): plain records, no fitting here
-(:mod:`tt_viz.selection` fits and chooses)."""
+(:mod:`tt_viz.learn.selection` fits and chooses)."""
 
 from __future__ import annotations
 
@@ -23,6 +23,10 @@ CRITERION = (
     "the best candidate's (lower is better)"
 )
 _D = 5
+
+
+class SelectionError(ValueError):
+    """Model selection cannot score its candidates on these training frames."""
 
 
 def frames_label(task_frames: Sequence[str], scale: bool, init: str | None = None) -> str:

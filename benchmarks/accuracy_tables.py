@@ -1,14 +1,15 @@
-"""The accuracy tables of ``benchmarks/bench_accuracy.py``, as functions a test can run small.
+"""The accuracy tables of ``benchmarks/bench_accuracy.py``, as functions a test can run small
+(a sibling module of the benchmarks; the tests load it by its path).
 
 Two protocols on sessions with exact ground truth: leave one session out (train on the others,
 test on the unseen one, every choice of held-out session) and the paper's (one session, its last
-frames held out). Each row is one model, fitted and scored by :func:`tt_viz.evaluate.fit_and_score`
-on the same demonstrations: the plain reference (:class:`tt_viz.reference_model.
-PlainReferenceModel`), tt-viz's default (settings chosen by :class:`tt_viz.selection.ModelSelection`
-on the training data) and each task-frame option at fixed settings. :func:`protocol_cases` keeps
-each held-out case's figures, so that :func:`paired_comparison` can pair a model with the
-reference case by case (a mean difference with its bootstrap interval, wins and losses, a
-Wilcoxon signed-rank test).
+frames held out). Each row is one model, fitted and scored by :func:`fit_and_score`
+on the same demonstrations: the plain reference (:class:`tt_viz.learn.reference.
+PlainReferenceModel`), tt-viz's default (settings chosen by
+:class:`tt_viz.learn.selection.ModelSelection` on the training data) and each task-frame option at
+fixed settings. :func:`protocol_cases` keeps each held-out case's figures, so that
+:func:`paired_comparison` can pair a model with the reference case by case (a mean difference with
+its bootstrap interval, wins and losses, a Wilcoxon signed-rank test).
 """
 
 from __future__ import annotations
@@ -16,22 +17,102 @@ from __future__ import annotations
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.stats import wilcoxon
+from sklearn.base import BaseEstimator
 from sklearn.exceptions import ConvergenceWarning
 
-from tt_viz.evaluate import PoseModel, fit_and_score
-from tt_viz.interaction import Demonstration, ToolTissueModel, _local_samples, task_parameters
 from tt_viz.io.tracks import Tracks
+from tt_viz.learn.estimator import (
+    Demonstration,
+    PosePrediction,
+    ToolTissueModel,
+    _local_samples,
+    task_parameters,
+)
+from tt_viz.learn.evaluate import session_errors, summarise
+from tt_viz.learn.reference import PlainReferenceModel
+from tt_viz.learn.selection import ModelSelection
 from tt_viz.pipeline import run_pipeline
 from tt_viz.records import SessionInput, Settings
-from tt_viz.reference_model import PlainReferenceModel
-from tt_viz.selection import ModelSelection, SelectedModel
 from tt_viz.synthetic import session_input
 
 Array = NDArray[np.float64]
+
+
+class PoseModel(Protocol):
+    """What :func:`fit_and_score` needs of a model: ``fit(demos)`` and ``predict(demo)`` giving
+    an object with ``xy`` (T, 2) and ``angle`` (T,) (ToolTissueModel, PlainReferenceModel)."""
+
+    def fit(self, demos: Sequence[Any]) -> object: ...
+    def predict(self, demo: Any) -> Any: ...
+
+
+def fit_and_score(
+    model: PoseModel, demos: Sequence[Any], tests: Sequence[NDArray[np.bool_]]
+) -> dict[str, dict[str, float | int | None]]:
+    """Fit ``model`` on the training frames of ``demos`` and score every frame.
+
+    Parameters
+    ----------
+    model : a :class:`PoseModel` (fitted in place).
+    demos : the demonstrations (:class:`tt_viz.learn.estimator.Demonstration`), all frames.
+    tests : per demonstration, its test mask (T,): True frames are held out of the fit.
+
+    Returns
+    -------
+    summary : :func:`summarise` of the per-session errors (``train`` / ``test`` means).
+    """
+    training = [d.subset(~t) for d, t in zip(demos, tests, strict=True) if (~t).any()]
+    if not training:
+        raise ValueError("no training frames: every session is held out")
+    model.fit(training)
+    errors = {}
+    for d, t in zip(demos, tests, strict=True):
+        p = model.predict(d)
+        errors[d.name] = session_errors(
+            p.xy, p.angle, d.tool_xy, d.tool_angle, t, seen=d.tool_visible
+        )
+    return summarise(errors)
+
+
+class SelectedModel(BaseEstimator):
+    """A :class:`ToolTissueModel` whose settings :class:`ModelSelection` chooses at fit time.
+
+    ``fit(demos)`` runs the selection on ``demos`` (the training demonstrations) and fits the
+    chosen model on them; ``predict`` is the fitted model's.
+
+    Parameters
+    ----------
+    selection : ModelSelection or None
+        The search (default ``ModelSelection()``).
+
+    Attributes
+    ----------
+    model_ : ToolTissueModel
+        The chosen model, fitted.
+    result_ : SelectionResult
+        The selection's table.
+    """
+
+    def __init__(self, selection: ModelSelection | None = None) -> None:
+        self.selection = selection
+
+    def fit(self, demos: Sequence[Demonstration]) -> SelectedModel:
+        sel = (self.selection or ModelSelection()).fit(demos)
+        self.result_ = sel.result_
+        params = {**(sel.model_params or {}), **sel.best_params_}
+        self.model_ = ToolTissueModel(**params).fit(demos)
+        return self
+
+    def predict(self, demo: Demonstration) -> PosePrediction:
+        if not hasattr(self, "model_"):
+            raise RuntimeError("SelectedModel is not fitted yet; call fit first")
+        return self.model_.predict(demo)
+
 
 ModelFactory = Callable[[int], PoseModel]
 """Makes a fresh model given the benchmark's fixed number of components."""
