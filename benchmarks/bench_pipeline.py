@@ -101,7 +101,7 @@ def timed_run(dirs: list[Path], out: Path) -> tuple[float, dict[str, float]]:
     from click.testing import CliRunner
 
     import tt_viz.cli as cli
-    import tt_viz.runner as runner
+    import tt_viz.commands.run as runner
 
     timers: list[_Timer] = []
     original = runner._open_observer

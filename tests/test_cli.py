@@ -624,7 +624,7 @@ def test_one_progress_line_per_stage(session_dirs, tmp_path):
 
 
 def test_the_command_to_paste_is_how_tt_viz_was_started(tmp_path, monkeypatch):
-    from tt_viz.runner import command_to_paste as command_name
+    from tt_viz.report import command_to_paste as command_name
 
     script = tmp_path / "venv" / "bin" / "tt-viz"
     script.parent.mkdir(parents=True)

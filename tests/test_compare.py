@@ -20,9 +20,10 @@ from click.testing import CliRunner
 from rerun.chunk import RrdReader
 
 from tt_viz.cli import main
-from tt_viz.comparison import (
+from tt_viz.commands.compare import (
     MISSING,
     compare_metrics,
+    compare_recordings,
     flatten,
     format_comparison,
     input_differences,
@@ -34,14 +35,8 @@ from tt_viz.learn.estimator import ToolTissueModel
 from tt_viz.pipeline import run_pipeline
 from tt_viz.synthetic import make_demonstrations, session_input
 from tt_viz.viz import inspect_recording, open_recording, paths, read_metrics, verify_recording
-from tt_viz.viz.compare import (
-    COMPARISON,
-    SIDES,
-    compare_blueprint,
-    compare_recordings,
-    diff_plot,
-)
 from tt_viz.viz.inspect import read_columns
+from tt_viz.viz.merge import COMPARISON, SIDES, compare_blueprint, diff_plot
 
 N_SESSIONS, N_FRAMES = 3, 16
 
@@ -437,7 +432,7 @@ def test_merged_recording_opens_as_a_runs_does(runs, tmp_path):
             style = read_columns(out, ep, static=True) if _has_static(out, ep) else {}
             assert style.get("SeriesLines:colors", [None])[-1] == [packed[color]], ep
     # the layout: the held-out session's tab first and active
-    from tt_viz.viz.compare import session_layouts
+    from tt_viz.viz.merge import session_layouts
 
     layouts = session_layouts(read_metrics(runs.base), read_metrics(runs.other))
     assert [(s.name, s.held_out, s.test_range) for s in layouts] == [

@@ -1,34 +1,81 @@
-"""The run in words, for people and files: number formatting, JSON cleaning, the run summary.
+"""A run in words and files: the summaries of ``tt-viz run`` (:func:`summary_lines`) and ``tt-viz
+track`` (:func:`tissue_summary_lines`) for people, the end of a command's summary (where the
+outputs are, the one command that opens the recording), and a run's files
+(:func:`write_run_outputs`).
 
 Imports neither rerun nor click: the CLI prints :func:`summary_lines` as text and the recording
 stores the same renderer's markdown at ``run/summary``; ``metrics.json`` and ``run/metrics`` are
-both written by :func:`metrics_json`.
+both written by :func:`tt_viz.io.outputs.metrics_json`.
 """
 
 from __future__ import annotations
 
-import json
-import math
+import os
+import shlex
+import shutil
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from tt_viz.io.outputs import (
+    CONTACT_COLUMNS,
+    ONLINE_PREDICTION_COLUMNS,
+    contact_rows,
+    online_prediction_rows,
+    prediction_rows,
+    write_metrics,
+    write_predictions,
+)
+from tt_viz.io.tracks import write_tracks
+from tt_viz.tissue.lift import contact_error
+
 if TYPE_CHECKING:
     from tt_viz.records import RunResult
+
+__all__ = [
+    "ISOTROPIC_TITLE",
+    "MAX_RANGES_SHOWN",
+    "MISSING",
+    "TEXT_MISSING",
+    "TISSUE_SUMMARY_FILE",
+    "UNRELIABLE_TITLE",
+    "command_to_paste",
+    "compact_ranges",
+    "contact_lines",
+    "error_table",
+    "extrapolation_lines",
+    "fmt",
+    "headline_lines",
+    "isotropic_lines",
+    "online_lines",
+    "outputs_tail",
+    "session_table",
+    "settings_lists",
+    "summary_lines",
+    "summary_markdown",
+    "summary_text",
+    "tissue_summary_lines",
+    "tissue_summary_text",
+    "unreliable_lines",
+    "write_run_outputs",
+]
 
 MISSING = "–"
 """How :func:`fmt` writes a missing value (None) by default (markdown)."""
 TEXT_MISSING = "-"
 """A missing value in the terminal's text."""
+TISSUE_SUMMARY_FILE = "tissue.json"
+"""``tt-viz track``'s tissue summary, its name in the output folder."""
 MAX_RANGES_SHOWN = 8
 """Frame ranges listed per unreliable region in the run summary (the rest are counted)."""
 ISOTROPIC_TITLE = "Layouts too isotropic for a PCA frame"
 UNRELIABLE_TITLE = "unreliable regions (too few visible points; last Gaussian carried)"
 
 
-# -- numbers and JSON ------------------------------------------------------------------------
+# -- numbers ---------------------------------------------------------------------------------
 
 
 def fmt(v: object, unit: str = "", *, missing: str = MISSING) -> str:
@@ -38,30 +85,6 @@ def fmt(v: object, unit: str = "", *, missing: str = MISSING) -> str:
     if isinstance(v, float):
         return f"{v:.2f}{unit}"
     return f"{v}{unit}"
-
-
-def json_safe(obj: Any) -> Any:
-    """``obj`` as plain JSON values: numpy scalars and arrays to Python, NaN / infinity to None,
-    paths to text, tuples to lists, keys to text."""
-    if isinstance(obj, dict):
-        return {str(k): json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [json_safe(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return json_safe(obj.tolist())
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
-
-
-def metrics_json(metrics: dict[str, object], *, sort_keys: bool = True) -> str:
-    """The run's metrics as indented JSON text (``run/metrics`` sorted, ``metrics.json`` in the
-    pipeline's order)."""
-    return json.dumps(json_safe(metrics), indent=2, sort_keys=sort_keys, allow_nan=False)
 
 
 # -- sections of the run summary ---------------------------------------------------------------
@@ -311,3 +334,165 @@ def summary_lines(result: RunResult, *, markdown: bool) -> list[str]:
 def summary_markdown(result: RunResult) -> str:
     """The run summary as the markdown document stored at ``run/summary``."""
     return "\n".join(summary_lines(result, markdown=True)) + "\n"
+
+
+# -- the summary of tt-viz track --------------------------------------------------------------
+
+
+def tissue_summary_lines(name: str, s: dict[str, Any], *, markdown: bool) -> list[str]:
+    """What ``tt-viz track`` did on session ``name``, from its tissue summary ``s``
+    (``tissue.json``), for the terminal (``markdown=False``) and ``run/summary``: frames, points,
+    regions, how much was seen, how the frame moved, unreliable regions and layouts too isotropic
+    for a PCA frame."""
+    block = s["sessions"][name]
+    tr, fc, mo = block["tracking"], block["frame_conditioning"], block["reference_frame"]
+    tracker = s["tracker"]
+    w, h = block["image_size"]
+    crop = block["crop"]
+    where = f" (cut from the source frames at x={crop[0]}, y={crop[1]})" if crop else ""
+    regions = ", ".join(f"{n} ({k} points)" for n, k in block["regions"].items())
+    items = [
+        f"session {name}: {block['frames']} frames of {w}x{h}{where}",
+        f"{block['landmarks']['tissue']} tissue landmarks (annotated on frame "
+        f"{block['landmarks']['annotated_frame']}) in {len(block['regions'])} regions: {regions}",
+        f"tracked by {tracker['name']}: tissue visible in {tr['tissue_visible']:.0%} of "
+        f"point-frames, mean confidence {tr['tissue_confidence']:.2f}",
+        f"reference frame: moved {mo['moved_px']:.1f} px (path {mo['path_px']:.1f} px), "
+        f"turned {mo['turned_deg']:.2f}°; conditioning median {fc['median']:.2f} "
+        f"(threshold {fc['threshold']})",
+    ]
+    if block["landmarks"]["tool"]:
+        items.append(
+            f"{block['landmarks']['tool']} tool landmarks tracked (visible "
+            f"{tr['tool_visible']:.0%}); no model is fitted by track"
+        )
+    if markdown:
+        lines = ["# Tissue-only run", "", *(f"- {item}" for item in items)]
+    else:
+        lines = [f"  {item}" for item in items]
+    lines += unreliable_lines(s, markdown=markdown)
+    lines += isotropic_lines(s, markdown=markdown)
+    if markdown:
+        lines += settings_lists(s)
+        lines += ["", "Machine-readable: `run/tissue` (JSON)."]
+    return lines
+
+
+def tissue_summary_text(
+    name: str, s: dict[str, Any], out: Path, extra_rrd: Path | None, command: str = "tt-viz"
+) -> str:
+    """``tt-viz track``'s terminal summary (:func:`tissue_summary_lines`), then where the outputs
+    are and the command that opens the recording (:func:`outputs_tail`)."""
+    files = [("tracks", out / "tracks" / (name + ".npz")), ("summary", out / TISSUE_SUMMARY_FILE)]
+    lines = ["", "tt-viz track: done", "", *tissue_summary_lines(name, s, markdown=False)]
+    lines += outputs_tail(files, out / "recording.rrd", extra_rrd, command)
+    return "\n".join(lines)
+
+
+# -- the end of a command's summary, and a run's files ------------------------------
+
+
+def summary_text(
+    result: RunResult, out: Path, extra_rrd: Path | None, command: str = "tt-viz"
+) -> str:
+    """The run summary for the terminal, then where the outputs are and the one command (with
+    ``command``, the way tt-viz was started, and shell-quoted paths) that opens the recording."""
+    online = isinstance(result.metrics.get("online"), dict)
+    contact = any(r.geometry is not None for r in result.sessions)
+    files = [
+        ("predictions", out / "predictions.csv"),
+        *([("online", out / "predictions_online.csv")] if online else []),
+        *([("contact", out / "contact.csv")] if contact else []),
+        ("metrics", out / "metrics.json"),
+        ("tracks", f"{out / 'tracks'}/"),
+    ]
+    lines = ["tt-viz: done", "", *summary_lines(result, markdown=False)]
+    lines += outputs_tail(files, out / "recording.rrd", extra_rrd, command)
+    return "\n".join(lines)
+
+
+def outputs_tail(
+    files: Sequence[tuple[str, Path | str]], rrd: Path, extra_rrd: Path | None, command: str
+) -> list[str]:
+    """The end of a summary: ``files`` as ``(label, path)`` rows, the recording (and its copy
+    ``extra_rrd``), then the one command that opens it (``command``: how tt-viz was started;
+    paths shell-quoted)."""
+    lines = ["", *(f"  {label:<12} {path}" for label, path in files), f"  {'recording':<12} {rrd}"]
+    if extra_rrd is not None:
+        lines.append(f"  {'':<12} {extra_rrd}")
+    return [*lines, "", f"open it with: {command} replay {shlex.quote(str(rrd))}"]
+
+
+def _shown(path: str) -> str:
+    """``path`` relative to the working folder when it lies inside it, shell-quoted."""
+    p = Path(path)
+    try:
+        p = p.relative_to(Path.cwd())
+    except ValueError:
+        pass
+    return shlex.quote(str(p))
+
+
+def command_to_paste(argv0: str) -> str:
+    """The command that starts tt-viz the way ``argv0`` (a process's ``sys.argv[0]``) did:
+    ``tt-viz`` when that name on PATH is this program, the script's path as it was typed
+    otherwise (``.venv/bin/tt-viz``), ``PYTHON -m tt_viz`` when run as a module; shell-quoted."""
+    arg = argv0
+    prog = Path(arg)
+    if prog.parent.name == "tt_viz" and prog.name in ("__main__.py", "cli.py"):
+        return f"{_shown(sys.executable)} -m tt_viz"
+    if prog.name in ("tt-viz", "tt-viz.exe"):
+        found = shutil.which("tt-viz")
+        if found is not None and prog.exists() and os.path.samefile(found, prog):
+            return "tt-viz"
+        return shlex.quote(arg)
+    return "tt-viz"
+
+
+def write_run_outputs(folder: Path, result: RunResult, *, tracks: bool = True) -> None:
+    """``predictions.csv``, ``predictions_online.csv`` (with horizons), ``contact.csv`` (with
+    sessions with depth), ``metrics.json`` and (with ``tracks``) ``tracks/<session>.npz`` of a
+    run, into ``folder``."""
+    rows = []
+    for r in result.sessions:
+        d, p = r.demonstration, r.prediction
+        rows.extend(prediction_rows(r.name, d.frame, d.t, r.test, p.xy, p.angle, p.xy_std))
+        if tracks:
+            write_tracks(folder / "tracks" / f"{r.name}.npz", r.tracks)
+    write_predictions(folder / "predictions.csv", rows)
+    online = [
+        row
+        for r in result.sessions
+        for k, (o, _) in r.online.items()
+        for row in online_prediction_rows(
+            r.name,
+            r.demonstration.frame,
+            r.demonstration.t,
+            r.test,
+            k,
+            o.pose.xy,
+            o.pose.angle,
+            o.pose.xy_std,
+        )
+    ]
+    if any(r.online for r in result.sessions):
+        write_predictions(folder / "predictions_online.csv", online, ONLINE_PREDICTION_COLUMNS)
+    contact = [
+        row
+        for r in result.sessions
+        if (g := r.geometry) is not None
+        for row in contact_rows(
+            r.name,
+            r.demonstration.frame,
+            r.demonstration.t,
+            r.test,
+            g.distance,
+            g.contact,
+            g.tip,
+            g.predicted_tip if g.predicted_tip is not None else np.full((g.n_frames, 3), np.nan),
+            contact_error(g),
+        )
+    ]
+    if any(r.geometry is not None for r in result.sessions):
+        write_predictions(folder / "contact.csv", contact, CONTACT_COLUMNS)
+    write_metrics(folder / "metrics.json", result.metrics)

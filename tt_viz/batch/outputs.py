@@ -18,8 +18,7 @@ import shutil
 from collections.abc import Callable
 from pathlib import Path
 
-from tt_viz.io.atomic import atomic_destination, atomic_write_text
-from tt_viz.runner import RunFolder
+from tt_viz.io.atomic import RunFolder, atomic_destination, atomic_write_text
 
 KEY_FILE = "key.json"
 TMP_PREFIX = ".tt-viz-run."

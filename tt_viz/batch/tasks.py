@@ -43,8 +43,8 @@ from tt_viz.pipeline import (
     training_demonstrations,
 )
 from tt_viz.records import PreparedSession, RunResult, SessionInput, SessionResult
+from tt_viz.report import write_run_outputs
 from tt_viz.run_metrics import run_metrics
-from tt_viz.runner import write_run_outputs
 from tt_viz.tissue.layout import RegionLayout
 from tt_viz.tissue.regions import Regions
 from tt_viz.tissue.session3d import Session3D

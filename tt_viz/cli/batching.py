@@ -27,7 +27,7 @@ from tt_viz.io.errors import InputError
 @depth_options
 def batch(sources, tests, out, workers, scheduler, force, quiet, task_frames_old, **options):
     """Many sessions on Dask: SOURCE is a session folder, a folder of them or a manifest."""
-    from tt_viz.batch.command import batch_command
+    from tt_viz.commands.batch import batch_command
 
     try:  # exit 1: a session failed; 2: bad input or no scheduler
         args = (list(sources), list(tests), out, workers, scheduler, force, Echo(quiet))

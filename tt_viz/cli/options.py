@@ -20,8 +20,9 @@ QUIET_HELP = "No progress or status lines on stderr (the summary still goes to s
 
 
 def command_name() -> str:
-    """How this process was started, as a command to paste (:func:`runner.command_to_paste`)."""
-    from tt_viz.runner import command_to_paste
+    """How this process was started, as a command to paste
+    (:func:`tt_viz.report.command_to_paste`)."""
+    from tt_viz.report import command_to_paste
 
     return command_to_paste(sys.argv[0] if sys.argv else "")
 

@@ -12,7 +12,7 @@ from tt_viz.cli.options import (
     fail_on_input,
     main,
 )
-from tt_viz.report import json_safe
+from tt_viz.io.outputs import json_safe
 
 
 @main.command()
@@ -100,8 +100,8 @@ def compare(
 ) -> None:
     """Compare two recordings' metrics: those that differ (--all: every one), and whether the
     runs' inputs differ (exit 1: a test error got worse; 2: unreadable input)."""
+    from tt_viz.commands.compare import compare_recordings
     from tt_viz.viz import RecordingError
-    from tt_viz.viz.compare import compare_recordings
 
     try:
         result = compare_recordings(base, new, out=out, fail_if_worse=fail_if_worse, every=every)

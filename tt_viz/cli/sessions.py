@@ -49,9 +49,9 @@ def _execute(
     selection: ModelSelection | None = None,
     tracking: Tracking | None = None,
 ) -> None:
+    from tt_viz.commands.run import execute
     from tt_viz.learn.candidates import SelectionError
     from tt_viz.learn.estimator import TooFewFramesError
-    from tt_viz.runner import execute
     from tt_viz.viz import ViewerError
 
     try:
@@ -283,10 +283,10 @@ def run(
     their paths that tells them apart (day1/s1, day2/s1). Progress and status go to stderr;
     the summary, with the command that opens the recording, to stdout.
     """
+    from tt_viz.commands.run import split_sessions
     from tt_viz.io.session import load_session, session_names
     from tt_viz.learn.choices import model_and_selection
     from tt_viz.records import SessionInput, Settings
-    from tt_viz.runner import split_sessions
 
     echo = Echo(quiet)
     try:  # the folders first: a missing one is the first thing to say
@@ -372,8 +372,8 @@ def track(
     """Tissue only, no tool needed: track SESSION's landmarks, group the tissue ones in regions,
     build the tissue reference frame; write OUT/tracks/SESSION.npz, OUT/tissue.json (visible
     fractions, regions, frames carried, frame conditioning) and OUT/recording.rrd."""
+    from tt_viz.commands.track import execute_track, load_tissue_session
     from tt_viz.records import Settings
-    from tt_viz.track_session import execute_track, load_tissue_session
     from tt_viz.viz import ViewerError
 
     echo = Echo(quiet)

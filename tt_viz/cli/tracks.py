@@ -84,7 +84,7 @@ def import_tracks_command(
     """Bring LocoTrack / TAPIR / CoTracker output (or the cluster-CSV front end's) in as a
     session's tracks.npz."""
 
-    from tt_viz.io.session_import import import_into_session
+    from tt_viz.commands.import_tracks import import_into_session
 
     size = None
     if video_size is not None:
@@ -177,7 +177,7 @@ def score_tracks_command(
     as_json: bool,
 ) -> None:
     """Score TRACKS.npz against STIR or TAP-Vid labels (end-point error, STIR delta_avg, ...)."""
-    from tt_viz.tracking.scoring import score_against_labels, score_table
+    from tt_viz.commands.score_tracks import score_against_labels, score_table
 
     frame_size = parse_size(size, "--size") if size is not None else None
     if fmt == "stir" and frame_size is not None:

@@ -1,5 +1,6 @@
-"""Run outputs: ``predictions.csv``, ``predictions_online.csv``, ``metrics.json``,
-``tracks/SESSION.npz`` (see DESIGN.md), and ``contact.csv`` for sessions with depth.
+"""Run outputs: ``predictions.csv``, ``predictions_online.csv``, ``metrics.json`` (and the JSON
+of any metrics: :func:`json_safe`, :func:`metrics_json`), ``tracks/SESSION.npz`` (see DESIGN.md),
+and ``contact.csv`` for sessions with depth.
 
 Every file is written under a temporary name and renamed when complete, so an interrupted run
 leaves nothing that looks finished.
@@ -9,14 +10,16 @@ from __future__ import annotations
 
 import csv
 import io
+import json
+import math
 from collections.abc import Iterable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from tt_viz.io.atomic import atomic_write_text
-from tt_viz.report import metrics_json
 
 PREDICTION_COLUMNS = ("session", "frame", "t", "split", "x", "y", "theta_deg", "x_std", "y_std")
 ONLINE_PREDICTION_COLUMNS = (*PREDICTION_COLUMNS[:4], "horizon", *PREDICTION_COLUMNS[4:])
@@ -32,6 +35,30 @@ CONTACT_COLUMNS = (
     "predicted_z",
     "predicted_error",
 )
+
+
+def json_safe(obj: Any) -> Any:
+    """``obj`` as plain JSON values: numpy scalars and arrays to Python, NaN / infinity to None,
+    paths to text, tuples to lists, keys to text."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def metrics_json(metrics: dict[str, object], *, sort_keys: bool = True) -> str:
+    """The run's metrics as indented JSON text (``run/metrics`` sorted, ``metrics.json`` in the
+    pipeline's order)."""
+    return json.dumps(json_safe(metrics), indent=2, sort_keys=sort_keys, allow_nan=False)
 
 
 def _mm(v: float) -> str:

@@ -9,8 +9,9 @@ from collections.abc import Sequence
 
 import rerun as rr
 
+from tt_viz.io.outputs import metrics_json
 from tt_viz.records import RunResult
-from tt_viz.report import metrics_json, summary_markdown
+from tt_viz.report import summary_markdown
 from tt_viz.viz import paths
 from tt_viz.viz.blueprint import SessionLayout
 from tt_viz.viz.style import (

@@ -1,4 +1,5 @@
-"""Two recordings compared: their embedded metrics side by side, and a merged recording.
+"""Two recordings merged into one for ``tt-viz compare`` (:mod:`tt_viz.commands.compare` compares
+their metrics), and their embedded metrics read.
 
 rerun's viewer shows one recording at a time, so the merged recording holds both runs' entity
 trees under ``base/`` and ``new/`` (every chunk re-sent with the prefix, static data such as the
@@ -17,7 +18,6 @@ from __future__ import annotations
 import re
 import uuid
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +25,6 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from tt_viz.comparison import Comparison, compare_metrics, format_comparison
 from tt_viz.io.atomic import atomic_destination
 from tt_viz.viz import paths
 from tt_viz.viz.blueprint import SessionLayout, opening_order, time_panel
@@ -54,28 +53,6 @@ def diff_plot(name: str, kind: str, series: str) -> str:
     return f"{DIFF}/{paths.part(name)}/{kind}/{series}"
 
 
-@dataclass(frozen=True)
-class CompareResult:
-    """What :func:`compare_recordings` found.
-
-    Attributes
-    ----------
-    comparison : the metrics key by key, with the gate.
-    text : the table for people (:func:`~tt_viz.comparison.format_comparison`).
-    merged : the merged recording written, or None.
-    diff_series : entity paths of the error differences in it.
-    """
-
-    comparison: Comparison
-    text: str
-    merged: Path | None = None
-    diff_series: tuple[str, ...] = ()
-
-    @property
-    def exit_code(self) -> int:
-        return self.comparison.exit_code
-
-
 def metrics_of(path: str | Path) -> dict[str, Any]:
     """A recording's embedded metrics.
 
@@ -93,38 +70,6 @@ def metrics_of(path: str | Path) -> dict[str, Any]:
     if metrics is None:
         raise RecordingError(f"{path}: no metrics in the recording (did its run finish?)")
     return metrics
-
-
-def compare_recordings(
-    base: str | Path,
-    new: str | Path,
-    *,
-    out: str | Path | None = None,
-    fail_if_worse: float | None = None,
-    every: bool = False,
-) -> CompareResult:
-    """Compare two recordings' metrics; with ``out``, also write the merged recording.
-
-    Parameters
-    ----------
-    base, new : the two ``.rrd`` files.
-    out : where to write the merged recording (atomically), or None.
-    fail_if_worse : the gate's threshold in percent (see :mod:`tt_viz.comparison`).
-    every : the table lists every metric, not only those that differ.
-
-    Raises
-    ------
-    RecordingError
-        For a missing or unreadable file, or one without metrics.
-    """
-    mb, mn = metrics_of(base), metrics_of(new)
-    comparison = compare_metrics(mb, mn, fail_if_worse=fail_if_worse)
-    text = format_comparison(comparison, (str(base), str(new)), every=every)
-    if out is None:
-        return CompareResult(comparison, text)
-    layouts = session_layouts(mb, mn)
-    diffs = merge_recordings(base, new, out, session_names=layouts, summary=text)
-    return CompareResult(comparison, text, Path(out), diffs)
 
 
 def session_layouts(*metrics: dict[str, Any]) -> list[SessionLayout]:

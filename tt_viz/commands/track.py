@@ -10,7 +10,7 @@ and the tissue reference frame built from them; the output folder receives the t
 The tissue summary mirrors ``metrics.json``'s per-session block: ``tissue_only`` (True),
 ``sessions/<s>`` with ``frames``, ``image_size``, ``crop``, ``landmarks``, ``regions``,
 ``tracking`` (:func:`tt_viz.run_metrics.tracking_summary`), ``frame_conditioning``
-(:func:`tt_viz.pipeline.frame_conditioning_summary`) and ``reference_frame`` (how far the frame
+(:func:`tt_viz.tissue.frames.frame_conditioning_summary`) and ``reference_frame`` (how far the frame
 moved and turned), then ``tracker`` and ``settings``.
 """
 
@@ -25,23 +25,22 @@ from typing import Any
 
 import numpy as np
 
+from tt_viz.commands.progress import Echo, landmark_tracker
+from tt_viz.commands.run import recorded_run
 from tt_viz.io.atomic import atomic_write_text
 from tt_viz.io.errors import InputError
 from tt_viz.io.frames import Crop, CroppedFrames
+from tt_viz.io.outputs import metrics_json
 from tt_viz.io.session import load_session
 from tt_viz.io.tracks import Tracks, write_tracks
 from tt_viz.pipeline import tissue_stage
 from tt_viz.records import Observer, SessionInput, Settings
-from tt_viz.report import isotropic_lines, metrics_json, settings_lists, unreliable_lines
+from tt_viz.report import TISSUE_SUMMARY_FILE, tissue_summary_lines, tissue_summary_text
 from tt_viz.run_metrics import tracking_summary
-from tt_viz.runner import Echo, landmark_tracker, outputs_tail, recorded_run
 from tt_viz.tissue.frames import TissueFrames, frame_conditioning_summary
 from tt_viz.tissue.regions import RegionGaussians, Regions
 from tt_viz.tracking.base import PointTracker
 from tt_viz.tracking.choice import Tracking
-
-SUMMARY_FILE = "tissue.json"
-"""The tissue summary's name in the output folder."""
 
 
 @dataclass(frozen=True)
@@ -143,7 +142,8 @@ def tissue_summary(
 
 def _tissue_tracker(quiet: bool, point_tracker: PointTracker | None) -> Callable[..., Tracks]:
     """Tracks a session whose annotation has tissue landmarks only, its masks (if any) marking
-    the occluder; with tool landmarks, :func:`tt_viz.runner.landmark_tracker` places them."""
+    the occluder; with tool landmarks, :func:`tt_viz.commands.progress.landmark_tracker` places
+    them."""
     from tqdm import tqdm
 
     from tt_viz.tracking.lk import LKTracker
@@ -211,54 +211,6 @@ def track_tissue(
     return TissueRun(session.name, tracks, regions, gaussians, frames, summary)
 
 
-def summary_lines(run: TissueRun, *, markdown: bool) -> list[str]:
-    """What the run did, for the terminal (``markdown=False``) and ``run/summary``: frames,
-    points, regions, how much was seen, how the frame moved, unreliable regions and layouts
-    too isotropic for a PCA frame."""
-    s = run.summary
-    block = s["sessions"][run.name]
-    tr, fc, mo = block["tracking"], block["frame_conditioning"], block["reference_frame"]
-    tracker = s["tracker"]
-    w, h = block["image_size"]
-    crop = block["crop"]
-    where = f" (cut from the source frames at x={crop[0]}, y={crop[1]})" if crop else ""
-    regions = ", ".join(f"{n} ({k} points)" for n, k in block["regions"].items())
-    items = [
-        f"session {run.name}: {block['frames']} frames of {w}x{h}{where}",
-        f"{block['landmarks']['tissue']} tissue landmarks (annotated on frame "
-        f"{block['landmarks']['annotated_frame']}) in {len(block['regions'])} regions: {regions}",
-        f"tracked by {tracker['name']}: tissue visible in {tr['tissue_visible']:.0%} of "
-        f"point-frames, mean confidence {tr['tissue_confidence']:.2f}",
-        f"reference frame: moved {mo['moved_px']:.1f} px (path {mo['path_px']:.1f} px), "
-        f"turned {mo['turned_deg']:.2f}°; conditioning median {fc['median']:.2f} "
-        f"(threshold {fc['threshold']})",
-    ]
-    if block["landmarks"]["tool"]:
-        items.append(
-            f"{block['landmarks']['tool']} tool landmarks tracked (visible "
-            f"{tr['tool_visible']:.0%}); no model is fitted by track"
-        )
-    if markdown:
-        lines = ["# Tissue-only run", "", *(f"- {item}" for item in items)]
-    else:
-        lines = [f"  {item}" for item in items]
-    lines += unreliable_lines(s, markdown=markdown)
-    lines += isotropic_lines(s, markdown=markdown)
-    if markdown:
-        lines += settings_lists(s)
-        lines += ["", "Machine-readable: `run/tissue` (JSON)."]
-    return lines
-
-
-def summary_text(run: TissueRun, out: Path, extra_rrd: Path | None, command: str = "tt-viz") -> str:
-    """The terminal summary, then where the outputs are and the command that opens the
-    recording (:func:`tt_viz.runner.outputs_tail`)."""
-    files = [("tracks", out / "tracks" / (run.name + ".npz")), ("summary", out / SUMMARY_FILE)]
-    lines = ["", "tt-viz track: done", "", *summary_lines(run, markdown=False)]
-    lines += outputs_tail(files, out / "recording.rrd", extra_rrd, command)
-    return "\n".join(lines)
-
-
 def execute_track(
     session: SessionInput,
     settings: Settings,
@@ -311,9 +263,9 @@ def execute_track(
             run.gaussians,
             run.tissue_frames,
             metrics_json(run.summary),
-            "\n".join(summary_lines(run, markdown=True)) + "\n",
+            "\n".join(tissue_summary_lines(run.name, run.summary, markdown=True)) + "\n",
         )
         write_tracks(folder / "tracks" / f"{run.name}.npz", run.tracks)
-        atomic_write_text(folder / SUMMARY_FILE, metrics_json(run.summary, sort_keys=False))
-    report(summary_text(run, out, save, command))
+        atomic_write_text(folder / TISSUE_SUMMARY_FILE, metrics_json(run.summary, sort_keys=False))
+    report(tissue_summary_text(run.name, run.summary, out, save, command))
     return run

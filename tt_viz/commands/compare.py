@@ -1,4 +1,6 @@
-"""Two runs' metrics side by side, and the gate on their test errors (no rerun: plain dicts).
+"""What ``tt-viz compare`` does: two runs' metrics side by side and the gate on their test errors
+(plain dicts, no rerun), and with ``--out`` the merged recording (:func:`compare_recordings`,
+through :mod:`tt_viz.viz.merge`, the only part that reads and writes recordings).
 
 A metrics dict (``metrics.json``, or the JSON a recording embeds at ``run/metrics``) is flattened
 to one row per leaf, keyed by its path (shown dotted: ``test.position_px``,
@@ -13,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 Key = tuple[str, ...]
@@ -317,3 +320,59 @@ def format_comparison(
     else:
         lines.append(f"no test error worse by more than {c.fail_if_worse:g}%")
     return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class CompareResult:
+    """What :func:`compare_recordings` found.
+
+    Attributes
+    ----------
+    comparison : the metrics key by key, with the gate.
+    text : the table for people (:func:`format_comparison`).
+    merged : the merged recording written, or None.
+    diff_series : entity paths of the error differences in it.
+    """
+
+    comparison: Comparison
+    text: str
+    merged: Path | None = None
+    diff_series: tuple[str, ...] = ()
+
+    @property
+    def exit_code(self) -> int:
+        return self.comparison.exit_code
+
+
+def compare_recordings(
+    base: str | Path,
+    new: str | Path,
+    *,
+    out: str | Path | None = None,
+    fail_if_worse: float | None = None,
+    every: bool = False,
+) -> CompareResult:
+    """Compare two recordings' metrics; with ``out``, also write the merged recording.
+
+    Parameters
+    ----------
+    base, new : the two ``.rrd`` files.
+    out : where to write the merged recording (atomically), or None.
+    fail_if_worse : the gate's threshold in percent (see the module docstring).
+    every : the table lists every metric, not only those that differ.
+
+    Raises
+    ------
+    tt_viz.viz.inspect.RecordingError
+        For a missing or unreadable file, or one without metrics.
+    """
+    from tt_viz.viz.merge import merge_recordings, metrics_of, session_layouts
+
+    mb, mn = metrics_of(base), metrics_of(new)
+    comparison = compare_metrics(mb, mn, fail_if_worse=fail_if_worse)
+    text = format_comparison(comparison, (str(base), str(new)), every=every)
+    if out is None:
+        return CompareResult(comparison, text)
+    layouts = session_layouts(mb, mn)
+    diffs = merge_recordings(base, new, out, session_names=layouts, summary=text)
+    return CompareResult(comparison, text, Path(out), diffs)
