@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from tt_viz.learn.estimator import ToolTissueModel
+from tt_viz.metrics import contact_summary
 from tt_viz.pipeline import prepare_session, run_pipeline, session_geometry
 from tt_viz.records import Observer, Settings
 from tt_viz.report import contact_lines
-from tt_viz.run_metrics import contact_summary
 from tt_viz.synthetic import SceneConfig, make_demonstrations, scene_depth, session_input
 from tt_viz.tissue.lift import (
     CLOUD_POINTS,

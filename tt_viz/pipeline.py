@@ -28,6 +28,7 @@ from tt_viz.learn.estimator import Demonstration, ToolTissueModel, normalised_ti
 from tt_viz.learn.evaluate import Errors, holdout_last, session_errors
 from tt_viz.learn.online import OnlinePrediction, OnlinePredictor
 from tt_viz.learn.selection import ModelSelection, paper_fallback
+from tt_viz.metrics import run_metrics
 from tt_viz.records import (
     NullObserver,
     Observer,
@@ -39,7 +40,6 @@ from tt_viz.records import (
     Settings,
     Tracker,
 )
-from tt_viz.run_metrics import run_metrics
 from tt_viz.tissue.frames import (
     TissueFrames,
     frame_conditioning_summary,

@@ -12,9 +12,9 @@ from tt_viz.batch.sources import BatchOptions
 from tt_viz.batch.tasks import Fitted
 from tt_viz.io.atomic import RunFolder, atomic_write_text
 from tt_viz.io.outputs import metrics_json
+from tt_viz.metrics import run_metrics
 from tt_viz.records import RunResult, SessionResult
 from tt_viz.report import write_run_outputs
-from tt_viz.run_metrics import run_metrics
 
 SESSION_FIELDS = ("test_position_px", "test_angle_deg", "train_position_px", "train_angle_deg")
 

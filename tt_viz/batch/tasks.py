@@ -30,6 +30,7 @@ from tt_viz.learn.candidates import SelectionFailure, SelectionResult
 from tt_viz.learn.choices import model_and_selection
 from tt_viz.learn.estimator import Demonstration, ToolTissueModel
 from tt_viz.learn.online import OnlinePredictor
+from tt_viz.metrics import run_metrics
 from tt_viz.pipeline import (
     anchor_demonstration,
     anchor_session,
@@ -44,7 +45,6 @@ from tt_viz.pipeline import (
 )
 from tt_viz.records import PreparedSession, RunResult, SessionInput, SessionResult
 from tt_viz.report import write_run_outputs
-from tt_viz.run_metrics import run_metrics
 from tt_viz.tissue.layout import RegionLayout
 from tt_viz.tissue.regions import Regions
 from tt_viz.tissue.session3d import Session3D

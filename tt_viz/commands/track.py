@@ -9,7 +9,7 @@ and the tissue reference frame built from them; the output folder receives the t
 
 The tissue summary mirrors ``metrics.json``'s per-session block: ``tissue_only`` (True),
 ``sessions/<s>`` with ``frames``, ``image_size``, ``crop``, ``landmarks``, ``regions``,
-``tracking`` (:func:`tt_viz.run_metrics.tracking_summary`), ``frame_conditioning``
+``tracking`` (:func:`tt_viz.metrics.tracking_summary`), ``frame_conditioning``
 (:func:`tt_viz.tissue.frames.frame_conditioning_summary`) and ``reference_frame`` (how far the frame
 moved and turned), then ``tracker`` and ``settings``.
 """
@@ -33,10 +33,10 @@ from tt_viz.io.frames import Crop, CroppedFrames
 from tt_viz.io.outputs import metrics_json
 from tt_viz.io.session import load_session
 from tt_viz.io.tracks import Tracks, write_tracks
+from tt_viz.metrics import tracking_summary
 from tt_viz.pipeline import tissue_stage
 from tt_viz.records import Observer, SessionInput, Settings
 from tt_viz.report import TISSUE_SUMMARY_FILE, tissue_summary_lines, tissue_summary_text
-from tt_viz.run_metrics import tracking_summary
 from tt_viz.tissue.frames import TissueFrames, frame_conditioning_summary
 from tt_viz.tissue.regions import RegionGaussians, Regions
 from tt_viz.tracking.base import PointTracker
