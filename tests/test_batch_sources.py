@@ -11,7 +11,13 @@ from click.testing import CliRunner
 
 from tt_viz.batch import SessionSpec, read_manifest, resolve_sources
 from tt_viz.batch import keys as K
-from tt_viz.batch.outputs import commit_session, is_complete, sessions_table
+from tt_viz.batch.outputs import (
+    commit_session,
+    is_complete,
+    load_cached,
+    sessions_table,
+    store_cached,
+)
 from tt_viz.batch.sources import scan_sources
 from tt_viz.cli import main
 from tt_viz.io.errors import InputError
@@ -192,6 +198,24 @@ def test_session_outputs_complete_only_with_their_key(tmp_path):
     assert (folder / "a.txt").read_text() == "a"  # the old file, untouched
     assert not (folder / "key.json").exists()  # and never complete
     assert [p.name for p in folder.iterdir()] == ["a.txt"]
+
+
+def test_a_cache_of_a_module_gone_is_stale(tmp_path):
+    """A cache pickled by a tt-viz whose classes lived in other modules (``tt_viz.interaction``
+    before ``tt_viz.learn``) reads as no cache, so the batch makes it again."""
+    import pickle
+
+    store_cached(tmp_path / "ok.pkl", "k", {"a": 1})
+    assert load_cached(tmp_path / "ok.pkl", "k") == {"a": 1}
+    assert load_cached(tmp_path / "ok.pkl", "other") is None
+    gone = pickle.dumps(("k", ModelSelection()), protocol=pickle.HIGHEST_PROTOCOL)
+    here = b"tt_viz.learn.selection"
+    assert here in gone
+    old = gone.replace(here, b"tt_viz.gone_.selection")  # as long: the pickle stays whole
+    with pytest.raises(ImportError):
+        pickle.loads(old)
+    (tmp_path / "old.pkl").write_bytes(old)
+    assert load_cached(tmp_path / "old.pkl", "k") is None
 
 
 def test_sessions_table():

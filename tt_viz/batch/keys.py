@@ -16,6 +16,10 @@ from tt_viz.io.depth import POSES_FILE
 from tt_viz.io.session import Session
 
 CHUNK = 1 << 20
+CACHE_LAYOUT = 2
+"""The layout of the classes a batch pickles (``prepared.pkl``, ``result.pkl``), in every key: 2
+since the modules moved into ``tt_viz.tissue``, ``tt_viz.learn`` and ``tt_viz.commands``, so that
+a batch never takes the outputs of one that pickled them elsewhere for current."""
 
 
 def file_digest(path: Path) -> str:
@@ -29,8 +33,9 @@ def file_digest(path: Path) -> str:
 
 def combine(*parts: object) -> str:
     """SHA-256 of the JSON of ``parts`` (strings, numbers, lists, dicts), with the package
-    version, so that a new tt-viz never takes an old one's outputs for current."""
-    text = json.dumps(["tt-viz", __version__, *parts], sort_keys=True, default=str)
+    version and :data:`CACHE_LAYOUT`, so that a new tt-viz never takes an old one's outputs for
+    current."""
+    text = json.dumps(["tt-viz", __version__, CACHE_LAYOUT, *parts], sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()
 
 

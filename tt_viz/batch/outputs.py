@@ -29,11 +29,21 @@ def session_dir(out: Path, name: str) -> Path:
 
 
 def load_cached(path: Path, key: str) -> object | None:
-    """The object pickled at ``path`` when it was stored under ``key``, else None."""
+    """The object pickled at ``path`` when it was stored under ``key``, else None (also for a
+    cache that names classes this tt-viz no longer has where it had them: one written before a
+    module moved is stale, and is made again)."""
     try:
         with open(path, "rb") as f:
             stored_key, obj = pickle.load(f)
-    except (OSError, EOFError, pickle.UnpicklingError, ValueError, TypeError, AttributeError):
+    except (
+        OSError,
+        EOFError,
+        pickle.UnpicklingError,
+        ValueError,
+        TypeError,
+        AttributeError,
+        ImportError,
+    ):
         return None
     return obj if stored_key == key else None
 
