@@ -14,8 +14,9 @@ import numpy as np
 from tt_viz.geometry import apply_transform, transform_from_pose
 from tt_viz.learn.estimator import Demonstration, ToolTissueModel
 from tt_viz.learn.evaluate import angle_errors_deg, position_errors
-from tt_viz.tissue.frames import tissue_frames, tool_pose
+from tt_viz.tissue.frames import tissue_frames
 from tt_viz.tissue.regions import region_gaussians
+from tt_viz.tracking import tool_pose
 
 T = 120
 rng = np.random.default_rng(0)
@@ -52,9 +53,14 @@ def demonstration(i: int) -> Demonstration:
     visible = np.ones(tissue.shape[:2], dtype=bool)
     gaussians = region_gaussians(tissue, visible, labels, n_regions=4)
     frames = tissue_frames(gaussians.means)
-    xy, angle = tool_pose(tip, shaft)
+    pose = tool_pose(tip, shaft)
     return Demonstration(
-        name=f"demo_{i}", frame=k, t=t, tool_xy=xy, tool_angle=angle, tissue_frames=frames
+        name=f"demo_{i}",
+        frame=k,
+        t=t,
+        tool_xy=pose.tip,
+        tool_angle=pose.angle,
+        tissue_frames=frames,
     )
 
 

@@ -5,7 +5,7 @@ from hypothesis import strategies as st
 
 from tt_viz.geometry import apply_transform, rotation_matrix, transform_from_pose, wrap_angle
 from tt_viz.io.landmarks import Annotation, Landmark
-from tt_viz.tissue.frames import absolute_pose, relative_pose, tissue_frames, tool_pose
+from tt_viz.tissue.frames import absolute_pose, relative_pose, tissue_frames
 from tt_viz.tissue.regions import assign_regions, frame_ranges, region_gaussians
 
 
@@ -236,11 +236,3 @@ def test_reference_frame_two_regions_and_one_region():
     np.testing.assert_allclose(f1.spread[0], [5.0, 2.0])
     with pytest.raises(ValueError, match="covariances"):
         tissue_frames(np.array([[[10.0, 20.0]]]))
-
-
-def test_tool_pose_convention():
-    tip = np.array([[10.0, 10.0], [0.0, 5.0]])
-    shaft = np.array([[[0.0, 0.0], [-10.0, -10.0]], [[0.0, 10.0], [0.0, 20.0]]])
-    xy, angle = tool_pose(tip, shaft)
-    np.testing.assert_allclose(xy, tip)
-    np.testing.assert_allclose(angle, [np.pi / 4, -np.pi / 2])

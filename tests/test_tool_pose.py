@@ -10,7 +10,7 @@ from tt_viz.geometry import wrap_angle
 from tt_viz.io.landmarks import Annotation, Landmark
 from tt_viz.synthetic import SceneConfig, make_session
 from tt_viz.tracking import fuse_tool_landmarks, tool_pose_from_mask, tool_poses_from_masks
-from tt_viz.tracking.tool import MaskPoses
+from tt_viz.tracking.tool import MaskPoses, tool_pose
 
 W, H = 640, 512
 
@@ -188,3 +188,31 @@ def test_mask_stream_length_is_checked():
     with pytest.raises(ValueError, match="masks"):
         tool_poses_from_masks(iter(masks), 5)
     assert tool_poses_from_masks(iter(masks), 2).n_frames == 2
+
+
+def test_tool_pose_from_landmarks_convention():
+    tip = np.array([[10.0, 10.0], [0.0, 5.0]])
+    shaft = np.array([[[0.0, 0.0], [-10.0, -10.0]], [[0.0, 10.0], [0.0, 20.0]]])
+    pose = tool_pose(tip, shaft)
+    np.testing.assert_allclose(pose.tip, tip)
+    np.testing.assert_allclose(pose.angle, [np.pi / 4, -np.pi / 2])
+    assert pose.seen.all() and (pose.confidence == 1.0).all()
+
+
+def test_tool_pose_from_the_visible_landmarks_only():
+    tip = np.array([[10.0, 10.0], [0.0, 5.0], [3.0, 3.0]])
+    shaft = np.array(
+        [[[0.0, 0.0], [99.0, -99.0]], [[0.0, 10.0], [0.0, 20.0]], [[0.0, 0.0], [1.0, 1.0]]]
+    )
+    pose = tool_pose(
+        tip,
+        shaft,
+        tip_visible=[True, True, False],
+        shaft_visible=[[True, False], [False, False], [True, True]],
+        tip_confidence=[0.9, 1.0, 1.0],
+        shaft_confidence=[[0.5, 0.1], [1.0, 1.0], [1.0, 1.0]],
+    )
+    assert pose.seen.tolist() == [True, False, False]  # no shaft point / no tip
+    np.testing.assert_allclose(pose.angle[0], np.pi / 4)  # the hidden shaft point left out
+    assert pose.confidence.tolist() == [0.5, 0.0, 0.0]
+    assert np.isnan(pose.tip[1:]).all() and np.isnan(pose.angle[1:]).all()

@@ -20,9 +20,8 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
-from tt_viz.geometry import angle_from_direction
 from tt_viz.io.landmarks import Annotation
-from tt_viz.io.tracks import ToolPose, Tracks
+from tt_viz.io.tracks import Tracks
 from tt_viz.learn.candidates import SelectionError, SelectionFailure, SelectionResult
 from tt_viz.learn.estimator import Demonstration, ToolTissueModel, normalised_time
 from tt_viz.learn.evaluate import Errors, holdout_last, session_errors
@@ -50,6 +49,7 @@ from tt_viz.tissue.layout import RegionLayout, fit_layout
 from tt_viz.tissue.lift import GeometrySettings, lift_session, surface_points
 from tt_viz.tissue.regions import RegionGaussians, Regions, assign_regions, region_gaussians
 from tt_viz.tissue.session3d import Session3D
+from tt_viz.tracking.tool import tool_pose_from_tracks
 
 __all__ = [
     "anchor_demonstration",
@@ -65,7 +65,6 @@ __all__ = [
     "shared_layout",
     "split_of",
     "tissue_stage",
-    "tool_pose_from_tracks",
     "tool_stage",
     "training_demonstrations",
 ]
@@ -139,35 +138,6 @@ def _concatenate_gaussians(parts: Sequence[RegionGaussians]) -> RegionGaussians:
     )
 
 
-def tool_pose_from_tracks(annotation: Annotation, tracks: Tracks) -> ToolPose:
-    """The tool pose per frame: the tracker's own (``tracks.tool_pose``, from the masks) where
-    it has one, else from the tool landmarks.
-
-    From the landmarks, the tool is seen where the tip and at least one shaft landmark are
-    visible; the angle is the direction from the centroid of the visible shaft landmarks to the
-    tip, the confidence the smaller of the tip's and the visible shaft landmarks' mean
-    confidence. Where not seen the pose is NaN: nothing is filled in.
-    """
-    if tracks.tool_pose is not None:
-        return tracks.tool_pose
-    tip = annotation.indices("tool_tip")[0]
-    shaft = annotation.indices("tool_shaft")
-    vis = tracks.visible
-    conf = tracks.effective_confidence
-    w = vis[:, shaft].astype(np.float64)  # (T, S)
-    n = w.sum(axis=1)
-    seen = vis[:, tip] & (n >= 1)
-    centroid = np.einsum("ts,tsd->td", w, tracks.xy[:, shaft]) / np.maximum(n, 1.0)[:, None]
-    angle = angle_from_direction(tracks.xy[:, tip] - centroid)
-    shaft_conf = (w * conf[:, shaft]).sum(axis=1) / np.maximum(n, 1.0)
-    return ToolPose(
-        tip=np.where(seen[:, None], tracks.xy[:, tip], np.nan),
-        angle=np.where(seen, angle, np.nan),
-        seen=seen,
-        confidence=np.where(seen, np.minimum(conf[:, tip], shaft_conf), 0.0),
-    )
-
-
 def tool_stage(
     name: str,
     annotation: Annotation,
@@ -177,8 +147,8 @@ def tool_stage(
     region_valid: NDArray[np.bool_] | None = None,
 ) -> Demonstration:
     """The demonstration of one session: times, the observed tool pose (seen flags and
-    confidence with it, see :func:`tool_pose_from_tracks`), the tissue frames, the region
-    means (T, R, 2) (the origins of the ``"region:j"`` task frames) and where they were
+    confidence with it, see :func:`~tt_viz.tracking.tool.tool_pose_from_tracks`), the tissue frames,
+    the region means (T, R, 2) (the origins of the ``"region:j"`` task frames) and where they were
     measured (T, R)."""
     pose = tool_pose_from_tracks(annotation, tracks)
     T = tracks.n_frames

@@ -1,6 +1,6 @@
 """The tissue reference frame: a layout's principal axes carried into each frame (several
 regions) or one region's PCA axes, the paper's per-frame PCA frame, how well the layout
-conditions the axes, and tool poses relative to the frame.
+conditions the axes, and poses relative to the frame.
 
 Every function is vectorised over frames: inputs carry a leading time axis of length T.
 """
@@ -13,7 +13,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tt_viz.geometry import (
-    angle_from_direction,
     rotation_matrix,
     transform_from_pose,
     wrap_angle,
@@ -29,7 +28,6 @@ __all__ = [
     "pca_frames",
     "relative_pose",
     "tissue_frames",
-    "tool_pose",
 ]
 
 Array = NDArray[np.float64]
@@ -335,24 +333,6 @@ def pca_frames(region_means: Array) -> TissueFrames:
     axes = rotation_matrix(angle)
     spread = np.sqrt(np.maximum(evals[:, ::-1], 0.0))
     return TissueFrames(origin=origin, angle=angle, axes=axes, spread=spread)
-
-
-def tool_pose(tip: Array, shaft: Array) -> tuple[Array, Array]:
-    """SE(2) tool pose per frame from the tool landmarks.
-
-    Parameters
-    ----------
-    tip : shape (T, 2), tool-tip positions.
-    shaft : shape (T, S, 2), tool-shaft landmark positions.
-
-    Returns
-    -------
-    xy : shape (T, 2), the tip.
-    angle : shape (T,), radians: direction from the shaft centroid to the tip, atan2(dy, dx).
-    """
-    tip = np.asarray(tip, dtype=np.float64)
-    centroid = np.asarray(shaft, dtype=np.float64).mean(axis=1)
-    return tip.copy(), angle_from_direction(tip - centroid)
 
 
 def relative_pose(xy: Array, angle: Array, frames: TissueFrames) -> tuple[Array, Array]:

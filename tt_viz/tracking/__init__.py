@@ -5,7 +5,9 @@
   :class:`TorchPointTracker` runs a LocoTrack- or CoTracker-style model from a local checkpoint
   (torch is imported only when it is used).
 - :func:`tool_pose_from_mask` and :func:`fuse_tool_landmarks` place the tool landmarks from the
-  tool masks, independent of the shiny instrument's texture.
+  tool masks, independent of the shiny instrument's texture; :func:`tool_pose` is the tool's pose
+  from its landmarks, :func:`tool_pose_from_tracks` a session's (the masks' where the tracks
+  have it).
 - :func:`track_landmarks` is what the pipeline calls: tissue landmarks by the point tracker, tool
   landmarks by the masks when there are masks (by the point tracker otherwise).
 """
@@ -24,7 +26,9 @@ from tt_viz.tracking.tool import (
     MaskPoses,
     ToolLandmarks,
     fuse_tool_landmarks,
+    tool_pose,
     tool_pose_from_mask,
+    tool_pose_from_tracks,
     tool_poses_from_masks,
 )
 
@@ -40,7 +44,9 @@ __all__ = [
     "TorchPointTracker",
     "TrackResult",
     "fuse_tool_landmarks",
+    "tool_pose",
     "tool_pose_from_mask",
+    "tool_pose_from_tracks",
     "tool_poses_from_masks",
     "track_landmarks",
 ]

@@ -1,4 +1,6 @@
-"""Tool pose from the tool mask, independent of the (shiny, textureless) instrument's appearance.
+"""The tool's pose: from its landmarks (:func:`tool_pose`; a session's tracks,
+:func:`tool_pose_from_tracks`) and from the tool mask, independent of the (shiny, textureless)
+instrument's appearance.
 
 The instrument enters the image from its border: in each mask the tool is the largest connected
 component touching the border. Its shaft axis is the principal axis of the component's pixels,
@@ -21,20 +23,85 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from tt_viz.geometry import angle_from_direction, direction_from_angle, wrap_angle
 from tt_viz.io.landmarks import Annotation
-from tt_viz.io.tracks import ToolPose
+from tt_viz.io.tracks import ToolPose, Tracks
 from tt_viz.tracking.base import Array, Progress, ProgressReporter
 
 __all__ = [
     "MaskPoses",
     "ToolLandmarks",
     "fuse_tool_landmarks",
+    "tool_pose",
     "tool_pose_from_mask",
+    "tool_pose_from_tracks",
     "tool_poses_from_masks",
 ]
+
+
+def tool_pose(
+    tip: ArrayLike,
+    shaft: ArrayLike,
+    *,
+    tip_visible: ArrayLike | None = None,
+    shaft_visible: ArrayLike | None = None,
+    tip_confidence: ArrayLike | None = None,
+    shaft_confidence: ArrayLike | None = None,
+) -> ToolPose:
+    """The tool's SE(2) pose per frame from its landmarks.
+
+    The tool is seen where the tip and at least one shaft landmark are visible; the angle is the
+    direction from the centroid of the visible shaft landmarks to the tip, ``atan2(dy, dx)``, the
+    confidence the smaller of the tip's and the visible shaft landmarks' mean confidence. Where
+    not seen the pose is NaN: nothing is filled in.
+
+    Parameters
+    ----------
+    tip : shape (T, 2), the tool tip, pixels.
+    shaft : shape (T, S, 2), the tool-shaft landmarks.
+    tip_visible : shape (T,), default all visible; shaft_visible : shape (T, S), likewise.
+    tip_confidence : shape (T,), default 1; shaft_confidence : shape (T, S), likewise.
+    """
+    tip = np.asarray(tip, dtype=np.float64)
+    shaft = np.asarray(shaft, dtype=np.float64)
+    T, S = shaft.shape[:2]
+    tip_vis = np.ones(T, bool) if tip_visible is None else np.asarray(tip_visible, bool)
+    vis = np.ones((T, S), bool) if shaft_visible is None else np.asarray(shaft_visible, bool)
+    tip_conf = np.ones(T) if tip_confidence is None else np.asarray(tip_confidence, np.float64)
+    conf = np.ones((T, S)) if shaft_confidence is None else np.asarray(shaft_confidence, np.float64)
+    w = vis.astype(np.float64)  # (T, S)
+    n = w.sum(axis=1)
+    seen = tip_vis & (n >= 1)
+    centroid = np.einsum("ts,tsd->td", w, shaft) / np.maximum(n, 1.0)[:, None]
+    angle = angle_from_direction(tip - centroid)
+    shaft_conf = (w * conf).sum(axis=1) / np.maximum(n, 1.0)
+    return ToolPose(
+        tip=np.where(seen[:, None], tip, np.nan),
+        angle=np.where(seen, angle, np.nan),
+        seen=seen,
+        confidence=np.where(seen, np.minimum(tip_conf, shaft_conf), 0.0),
+    )
+
+
+def tool_pose_from_tracks(annotation: Annotation, tracks: Tracks) -> ToolPose:
+    """A session's tool pose per frame: the tracker's own (``tracks.tool_pose``, from the masks)
+    where it has one, else :func:`tool_pose` of the tracked tool landmarks (their visibility and
+    effective confidence)."""
+    if tracks.tool_pose is not None:
+        return tracks.tool_pose
+    tip = annotation.indices("tool_tip")[0]
+    shaft = annotation.indices("tool_shaft")
+    conf = tracks.effective_confidence
+    return tool_pose(
+        tracks.xy[:, tip],
+        tracks.xy[:, shaft],
+        tip_visible=tracks.visible[:, tip],
+        shaft_visible=tracks.visible[:, shaft],
+        tip_confidence=conf[:, tip],
+        shaft_confidence=conf[:, shaft],
+    )
 
 
 def tool_pose_from_mask(
