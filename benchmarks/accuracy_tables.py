@@ -30,7 +30,7 @@ from tt_viz.learn.estimator import (
     Demonstration,
     PosePrediction,
     ToolTissueModel,
-    _local_samples,
+    local_samples,
     task_parameters,
 )
 from tt_viz.learn.evaluate import session_errors, summarise
@@ -242,7 +242,7 @@ def naive_online(
     grid = np.linspace(0.0, 1.0, n_grid)
     curves = []
     for d in training:
-        z = _local_samples(d, ("tissue",), True)[:, 0]
+        z = local_samples(d, ("tissue",), True)[:, 0]
         ok = d.tool_visible & np.isfinite(z).all(axis=1)
         if ok.sum() >= 2:
             curves.append(
@@ -251,7 +251,7 @@ def naive_online(
     if not curves:
         raise ValueError("naive_online: no training session has two seen poses")
     m = np.mean(curves, axis=0)  # (G, 4)
-    z = _local_samples(demo, ("tissue",), True)[:, 0]
+    z = local_samples(demo, ("tissue",), True)[:, 0]
     T = len(demo)
     seen = demo.tool_visible & np.isfinite(z).all(axis=1)
     k = np.arange(T)

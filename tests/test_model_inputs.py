@@ -231,8 +231,9 @@ def test_relative_poses_are_the_model_local_samples_with_scale(scenes):
     for r, z_fit in zip(run.sessions[:2], model.training_samples_, strict=True):
         d = r.demonstration
         z = model.local_samples(d)
-        np.testing.assert_array_equal(r.relative_xy, z[:, m, 1:3])
-        np.testing.assert_allclose(r.relative_angle, np.arctan2(z[:, m, 4], z[:, m, 3]))
+        # relative_pose with the model's scale: EM's local samples, to rounding
+        np.testing.assert_allclose(r.relative_xy, z[:, m, 1:3], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(r.relative_angle, np.arctan2(z[:, m, 4], z[:, m, 3]), atol=1e-12)
         np.testing.assert_array_equal(z_fit, z[~r.test])
         # The tissue frame's scale, applied to the local pose, gives the image pose back.
         np.testing.assert_allclose(r.tissue_scale, tissue_scale(r.tissue_frames))

@@ -178,6 +178,13 @@ def test_reference_frame_recovers_rigid_motion():
     back, back_angle = absolute_pose(rel, rel_angle, f)
     np.testing.assert_allclose(back, xy, atol=1e-9)
     np.testing.assert_allclose(wrap_angle(back_angle - 0.3 - angles), 0, atol=1e-9)
+    # With a scale per frame (a scaled tissue frame's): positions divided by it, and back.
+    scale = np.linspace(0.5, 2.0, T)
+    scaled, scaled_angle = relative_pose(xy, 0.3 + angles, f, scale)
+    np.testing.assert_allclose(scaled * scale[:, None], rel, atol=1e-9)
+    np.testing.assert_array_equal(scaled_angle, rel_angle)
+    back, _ = absolute_pose(scaled, scaled_angle, f, scale)
+    np.testing.assert_allclose(back, xy, atol=1e-9)
 
 
 @settings(max_examples=30, deadline=None)

@@ -47,7 +47,7 @@ from tt_viz.geometry import wrap_angle
 from tt_viz.learn.task_frames import FRAME_KINDS, check_task_frames, region_index, tissue_scale
 from tt_viz.model import TPGMM, angle_gaussian_from_direction, to_local
 from tt_viz.model.extrapolation import EXTRAPOLATION_RULES
-from tt_viz.tissue.frames import TissueFrames, pca_frames
+from tt_viz.tissue.frames import TissueFrames, pca_frames, relative_pose
 
 Array = NDArray[np.float64]
 _D = 5  # t, x, y, cos, sin
@@ -252,19 +252,11 @@ def task_parameters(
     return A, b
 
 
-def _local_samples(
-    demo: Demonstration,
-    kinds: Sequence[str],
-    scale: bool,
-    xy: Array | None = None,
-    angle: Array | None = None,
-) -> Array:
-    """Samples of ``demo`` (or of the pose ``xy`` (T, 2), ``angle`` (T,)) in each task frame,
-    shape (T, P, 5); rows with a non-finite pose are NaN."""
-    if xy is None or angle is None:
-        X = samples(demo)
-    else:
-        X = np.column_stack([demo.t, xy, np.cos(angle), np.sin(angle)])
+def local_samples(demo: Demonstration, kinds: Sequence[str], scale: bool) -> Array:
+    """The samples of ``demo`` in each task frame of ``kinds``, shape (T, P, 5) (with ``scale``,
+    the tissue frame scaled; see :func:`task_parameters`); rows where the pose is not finite are
+    NaN. :meth:`ToolTissueModel.local_samples` is this with the model's settings."""
+    X = samples(demo)
     A, b = task_parameters(demo, kinds, scale=scale)
     ok = np.isfinite(X).all(axis=1)
     Z = np.full((len(demo), len(kinds), _D), np.nan)
@@ -379,7 +371,7 @@ class ToolTissueModel(BaseEstimator):
         in that frame's units (pixels; with ``scale``, tissue-spread units in the tissue frame).
         These are exactly what :meth:`fit` runs EM on; rows where the tool was not seen are NaN.
         """
-        return _local_samples(demo, self._check_task_frames(), self.scale)
+        return local_samples(demo, self._check_task_frames(), self.scale)
 
     def tissue_scale(self, frames: TissueFrames) -> Array:
         """Scale of the tissue frame's positions per frame, shape (T,): :func:`tissue_scale`
@@ -389,11 +381,12 @@ class ToolTissueModel(BaseEstimator):
     def tissue_pose(
         self, demo: Demonstration, xy: Array | None = None, angle: Array | None = None
     ) -> tuple[Array, Array]:
-        """A tool pose in the tissue frame as the model measures it.
+        """A tool pose in the tissue frame as the model measures it:
+        :func:`~tt_viz.tissue.frames.relative_pose` with the model's :meth:`tissue_scale`.
 
         Parameters
         ----------
-        demo : the demonstration (its times and tissue frames).
+        demo : the demonstration (its tissue frames).
         xy : shape (T, 2), pixels, and angle : shape (T,), radians: the pose to express (e.g. a
             prediction); by default the demonstration's observed pose.
 
@@ -401,10 +394,14 @@ class ToolTissueModel(BaseEstimator):
         -------
         rel_xy : shape (T, 2), the position in the tissue frame (pixels; with ``scale``, in
             units of the tissue spread / ``SCALE_REF``); NaN where the pose is NaN.
-        rel_angle : shape (T,), radians in (-pi, pi].
+        rel_angle : shape (T,), radians in (-pi, pi]; NaN where the pose is NaN.
         """
-        z = _local_samples(demo, ("tissue",), self.scale, xy, angle)[:, 0]
-        return z[:, 1:3], np.arctan2(z[:, 4], z[:, 3])
+        if xy is None or angle is None:
+            xy, angle = demo.tool_xy, demo.tool_angle
+        frames = demo.tissue_frames
+        rel_xy, rel_angle = relative_pose(xy, angle, frames, self.tissue_scale(frames))
+        ok = np.isfinite(rel_xy).all(axis=1) & np.isfinite(rel_angle)
+        return np.where(ok[:, None], rel_xy, np.nan), np.where(ok, rel_angle, np.nan)
 
     def fit(
         self,
@@ -440,7 +437,7 @@ class ToolTissueModel(BaseEstimator):
             raise ValueError("fit needs at least one demonstration")
         kinds = self._check_task_frames()
         averaged = self._check_average_frames(kinds)
-        local = [_local_samples(d, kinds, self.scale) for d in demos]
+        local = [local_samples(d, kinds, self.scale) for d in demos]
         seen = [
             d.tool_visible & np.isfinite(z).all(axis=(1, 2))
             for d, z in zip(demos, local, strict=True)

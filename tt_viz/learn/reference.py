@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from sklearn.base import BaseEstimator
 from sklearn.mixture import GaussianMixture
 
-from tt_viz.learn.estimator import Demonstration, PosePrediction, _local_samples, task_parameters
+from tt_viz.learn.estimator import Demonstration, PosePrediction, local_samples, task_parameters
 from tt_viz.model import angle_gaussian_from_direction, gmr, transform_gaussians
 from tt_viz.tissue.frames import pca_frames
 
@@ -82,7 +82,7 @@ class PlainReferenceModel(BaseEstimator):
     @classmethod
     def _samples(cls, demo: Demonstration) -> Array:
         """Seen samples of ``demo`` in the similarity PCA frame, shape (n, 5)."""
-        z = _local_samples(cls._in_pca_frames(demo), ("tissue",), True)[:, 0]
+        z = local_samples(cls._in_pca_frames(demo), ("tissue",), True)[:, 0]
         return z[demo.tool_visible & np.isfinite(z).all(axis=1)]
 
     def predict(self, demo: Demonstration) -> PosePrediction:

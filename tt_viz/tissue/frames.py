@@ -335,16 +335,32 @@ def pca_frames(region_means: Array) -> TissueFrames:
     return TissueFrames(origin=origin, angle=angle, axes=axes, spread=spread)
 
 
-def relative_pose(xy: Array, angle: Array, frames: TissueFrames) -> tuple[Array, Array]:
-    """Tool pose in the tissue frame: ``p_rel = R^T (xy - origin)``, ``angle_rel`` in (-pi, pi]."""
+def relative_pose(
+    xy: Array, angle: Array, frames: TissueFrames, scale: Array | None = None
+) -> tuple[Array, Array]:
+    """A pose in the tissue frame: ``p_rel = R^T (xy - origin) / scale``, ``angle_rel`` in
+    (-pi, pi].
+
+    ``scale`` (T,) is the frame's scale per frame (a scaled tissue frame's, e.g.
+    :func:`tt_viz.learn.task_frames.tissue_scale`; what :meth:`ToolTissueModel.tissue_pose
+    <tt_viz.learn.estimator.ToolTissueModel.tissue_pose>` uses with the model's ``scale``);
+    None: 1, positions in pixels."""
     d = np.asarray(xy, dtype=np.float64) - frames.origin
     p_rel = np.einsum("tji,tj->ti", frames.axes, d)
+    if scale is not None:
+        p_rel = p_rel / np.asarray(scale, dtype=np.float64)[:, None]
     return p_rel, wrap_angle(np.asarray(angle) - frames.angle)
 
 
-def absolute_pose(p_rel: Array, angle_rel: Array, frames: TissueFrames) -> tuple[Array, Array]:
-    """Inverse of :func:`relative_pose`: tissue-frame pose back to image pixels and radians."""
-    xy = np.einsum("tij,tj->ti", frames.axes, np.asarray(p_rel, dtype=np.float64)) + frames.origin
+def absolute_pose(
+    p_rel: Array, angle_rel: Array, frames: TissueFrames, scale: Array | None = None
+) -> tuple[Array, Array]:
+    """Inverse of :func:`relative_pose`: a tissue-frame pose (with the frame's ``scale``, None:
+    1) back to image pixels and radians."""
+    p = np.asarray(p_rel, dtype=np.float64)
+    if scale is not None:
+        p = p * np.asarray(scale, dtype=np.float64)[:, None]
+    xy = np.einsum("tij,tj->ti", frames.axes, p) + frames.origin
     return xy, wrap_angle(np.asarray(angle_rel) + frames.angle)
 
 
