@@ -1,8 +1,9 @@
 """The real in-vivo clip in the visual debugger: tracked tissue, its regions and reference frame.
 
-    python examples/real_clip.py [--out recordings/real_clip.rrd] [--clusters 3]
+    python examples/real_clip.py [--out recordings/real_clip.rrd] [--clusters 3] [--clip FILE]
 
-The clip (``../shared/data/real``: 10 frames of in-vivo tissue, side-by-side stereo) has no tool
+The clip (shipped in ``tt_viz/data/``: 10 frames of in-vivo tissue, side-by-side stereo, from
+the SurgT labelling tool's sample data, Apache-2.0; see ``tt_viz/data/README.md``) has no tool
 in view, so there is no tool pose to model; what it shows is the tissue half of the pipeline on
 real texture, specular highlights and real video decoding. A grid of points is laid on the left
 eye's first frame as unlabelled tissue landmarks, grouped into regions by KMeans, tracked by the
@@ -20,21 +21,19 @@ import numpy as np
 from tt_viz.io.frames import VideoFile
 from tt_viz.io.landmarks import Annotation, Landmark
 from tt_viz.pipeline import SessionInput, Settings, tissue_stage
+from tt_viz.synthetic import REAL_CLIP
 from tt_viz.tracking import track_landmarks
 from tt_viz.viz import open_recording
-
-CLIP = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
-CLIP = CLIP / "surgt_in_vivo_stereo_10f.mp4"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--clip", type=Path, default=CLIP)
+    ap.add_argument("--clip", type=Path, default=REAL_CLIP)
     ap.add_argument("--out", type=Path, default=Path("recordings/real_clip.rrd"))
     ap.add_argument("--clusters", type=int, default=3)
     args = ap.parse_args()
     if not args.clip.is_file():
-        raise SystemExit(f"{args.clip}: not found (it ships in ../shared/data/real)")
+        raise SystemExit(f"{args.clip}: not found (the clip ships in tt_viz/data/)")
     video = VideoFile.open(args.clip)
     w, h = video.size[0] // 2, video.size[1]
 

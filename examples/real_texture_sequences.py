@@ -1,11 +1,11 @@
 """Write real-texture tracking sequences (known motion, exact ground truth) as session folders.
 
-    python examples/real_texture_sequences.py OUT [--frames 60] [--names motion tool ...]
+    python examples/real_texture_sequences.py [--out DIR] [--frames 60] [--names motion tool ...]
 
 Each sequence of ``tt_viz.synthetic.real_texture_suite`` (a real in-vivo frame warped by a
 known smooth non-rigid motion, with illumination change, moving highlights, blur and haze or a
-tool, one stress at a time and all together) lands in ``OUT/<name>/`` laid out like an EndoNeRF
-sequence:
+tool, one stress at a time and all together) lands in ``DIR/<name>/`` (default
+``out/real_texture_sequences``) laid out like an EndoNeRF sequence:
 
     images/frame-000000.color.png ...   the rendered frames
     masks/frame-000000.mask.png ...     the tool's exact mask (255 = tool; all 0 without a tool)
@@ -14,8 +14,8 @@ sequence:
                                         format needs a tool tip): tissue points, tool tip, shaft
 
 Score a tracker by tracking ``tracks.npz``'s frame-0 points through ``images/`` and comparing
-with ``xy`` where ``visible``. The base frames are the bundled frame, plus the shared clip's
-frames where ``../shared/data/real`` exists.
+with ``xy`` where ``visible``. The base frames are the real frames shipped in ``tt_viz/data/``
+(``tt_viz.synthetic.default_bases``).
 """
 
 from __future__ import annotations
@@ -99,7 +99,12 @@ def write_sequence(seq: WarpedSequence, folder: Path) -> Path:
 def main(argv: list[str] | None = None) -> list[Path]:
     names = list(suite_configs())
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("out", type=Path, help="folder to write the sequences into")
+    ap.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/real_texture_sequences"),
+        help="folder to write the sequences into (default out/real_texture_sequences)",
+    )
     ap.add_argument("--frames", type=int, default=60, help="frames per sequence (default 60)")
     ap.add_argument("--names", nargs="+", choices=names, default=names, help="which sequences")
     ap.add_argument("--seed", type=int, default=0)

@@ -8,9 +8,9 @@
    frames are decoded one at a time, never all held in memory. The landmarks are tracked through
    the decoded video and compared with the scene's exact tracks. The session is written to a
    temporary folder, removed at the end.
-2. If ``../shared/data/real`` is present: the real in-vivo clip (stereo side by side; the left
-   eye is the left half) is read with :class:`tt_viz.io.frames.VideoFile`, a grid of tissue
-   points is tracked forward and back, and the round-trip error is printed.
+2. The real in-vivo clip shipped in ``tt_viz/data/`` (stereo side by side; the left eye is the
+   left half) is read with :class:`tt_viz.io.frames.VideoFile`, a grid of tissue points is
+   tracked forward and back, and the round-trip error is printed.
 """
 
 from __future__ import annotations
@@ -24,10 +24,8 @@ import numpy as np
 
 from tt_viz.io.frames import VideoFile
 from tt_viz.io.session import load_session
-from tt_viz.synthetic import SceneConfig, make_session, write_session
+from tt_viz.synthetic import REAL_CLIP, SceneConfig, make_session, write_session
 from tt_viz.tracking import LKTracker, track_landmarks
-
-REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
 
 
 def encode(frames, size: tuple[int, int], path: Path, fps: int = 25) -> None:
@@ -73,11 +71,7 @@ def _video_session(tmp: Path) -> None:
     )
 
 
-def real_clip() -> None:
-    clip = REAL / "surgt_in_vivo_stereo_10f.mp4"
-    if not clip.is_file():
-        print("(../shared/data/real not found: skipping the real clip)")
-        return
+def real_clip(clip: Path = REAL_CLIP) -> None:
     video = VideoFile.open(clip)
     w, h = video.size[0] // 2, video.size[1]  # left eye
 

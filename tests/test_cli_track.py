@@ -17,13 +17,12 @@ from tt_viz.io.frames import Crop, CroppedFrames, ImageFolder, VideoFile, read_m
 from tt_viz.io.landmarks import read_landmarks
 from tt_viz.io.session import load_session
 from tt_viz.io.tracks import read_tracks
-from tt_viz.synthetic import SceneConfig, make_session, write_session
+from tt_viz.synthetic import REAL_CLIP, SceneConfig, make_session, write_session
 from tt_viz.tracking import track_landmarks
 from tt_viz.tracking.choice import TrackerSpec, choose_tracker, parse_tracker_spec
 from tt_viz.viz.inspect import inspect_recording, read_columns
 
-CLIP = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
-CLIP = CLIP / "surgt_in_vivo_stereo_10f.mp4"
+CLIP = REAL_CLIP  # the real clip, shipped in tt_viz/data
 N_FRAMES = 20
 V = (0.5, -0.25)  # px per frame: how the test's torch models move every query
 
@@ -271,7 +270,6 @@ def test_track_a_session_without_its_tool(scene, tissue_dir, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not CLIP.is_file(), reason="../shared/data/real is absent (the real clip)")
 def test_track_the_real_stereo_clip_left_eye(tmp_path):
     """The real clip: no tool, no masks, no landmarks.json of its own; landmarks laid on the
     left eye's first frame, in the left eye's pixels."""

@@ -59,9 +59,10 @@ def test_bundled_frame_loads():
     assert np.array_equal(bundled_frame()[1:], frame[1:])
 
 
-def test_shared_clip_left_eye():
-    if not SHARED_CLIP.is_file():
-        pytest.skip("../shared/data/real is absent")
+def test_shipped_clip_left_eye():
+    # The clip ships in tt_viz/data (SHARED_CLIP is its former name), with its attribution.
+    assert SHARED_CLIP.is_file() and SHARED_CLIP.parent == BUNDLED_FRAME.parent
+    assert "Apache License" in (SHARED_CLIP.parent / "README.md").read_text(encoding="utf-8")
     frames = load_real_frames()
     assert frames.shape == (10, 512, 640, 3) and frames.dtype == np.uint8
     # The bundled frame is the clip's frame 0 (left eye), JPEG-compressed.

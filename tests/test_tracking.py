@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,13 +11,12 @@ from hypothesis import strategies as st
 
 from tt_viz.io.frames import VideoFile
 from tt_viz.io.landmarks import Annotation
-from tt_viz.synthetic import SceneConfig, make_session
+from tt_viz.synthetic import REAL_CLIP, SceneConfig, make_session
 from tt_viz.tracking import LKSettings, LKTracker, PointTracker, TrackResult, track_landmarks
 from tt_viz.tracking.base import ProgressReporter, check_queries, reversed_before
 from tt_viz.tracking.neighbours import neighbour_displacement
 
 N_FRAMES = 48
-REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
 
 
 class Clip:
@@ -318,11 +316,8 @@ def test_neighbour_displacement_edge_cases():
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(
-    not (REAL / "surgt_in_vivo_stereo_10f.mp4").is_file(), reason="real clip not present"
-)
 def test_forward_backward_round_trip_on_real_clip():
-    video = VideoFile.open(REAL / "surgt_in_vivo_stereo_10f.mp4")
+    video = VideoFile.open(REAL_CLIP)  # shipped in tt_viz/data
     frames = [f[:, : f.shape[1] // 2].copy() for f in video]  # left eye
     T = len(frames)
     h, w = frames[0].shape[:2]

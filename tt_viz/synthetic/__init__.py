@@ -20,6 +20,7 @@ from tt_viz.synthetic.inputs import session_input
 from tt_viz.synthetic.real_config import WarpConfig
 from tt_viz.synthetic.real_frames import (
     BUNDLED_FRAME,
+    REAL_CLIP,
     SHARED_CLIP,
     bundled_frame,
     default_bases,
@@ -43,6 +44,7 @@ from tt_viz.synthetic.writer import write_session
 __all__ = [
     "BUNDLED_FRAME",
     "DEFORMING_CONFIG",
+    "REAL_CLIP",
     "REGIONAL_VARIATION",
     "SHARED_CLIP",
     "DepthConfig",

@@ -1,4 +1,4 @@
-"""Real endoscopic frames: the frame bundled with the package and the shared in-vivo clip."""
+"""Real endoscopic frames: the frame and the in-vivo clip shipped in the package (tt_viz/data)."""
 
 from __future__ import annotations
 
@@ -9,12 +9,20 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["BUNDLED_FRAME", "SHARED_CLIP", "bundled_frame", "default_bases", "load_real_frames"]
+__all__ = [
+    "BUNDLED_FRAME",
+    "REAL_CLIP",
+    "SHARED_CLIP",
+    "bundled_frame",
+    "default_bases",
+    "load_real_frames",
+]
 
 _PACKAGE = Path(__file__).resolve().parents[1]  # tt_viz/
 BUNDLED_FRAME = _PACKAGE / "data" / "real_tissue_640x512.jpg"
-# The shared in-vivo clip, beside the repository (../shared/data/real), when it is there.
-SHARED_CLIP = _PACKAGE.parents[1] / "shared" / "data" / "real" / "surgt_in_vivo_stereo_10f.mp4"
+# The real in-vivo clip (10 frames of side-by-side stereo), shipped in the package.
+REAL_CLIP = _PACKAGE / "data" / "surgt_in_vivo_stereo_10f.mp4"
+SHARED_CLIP = REAL_CLIP  # the former name, kept for code that still uses it
 
 
 def load_real_frames(
@@ -24,8 +32,8 @@ def load_real_frames(
 
     Parameters
     ----------
-    path : the video (default: ``../shared/data/real/surgt_in_vivo_stereo_10f.mp4``, 2560 x 1024
-        side-by-side stereo, 10 frames).
+    path : the video (default: :data:`REAL_CLIP`, ``tt_viz/data/surgt_in_vivo_stereo_10f.mp4``,
+        2560 x 1024 side-by-side stereo, 10 frames).
     size : output ``(width, height)`` in pixels; the left half of each frame is resized to it with
         ``INTER_AREA``.
 
@@ -41,7 +49,7 @@ def load_real_frames(
     ValueError
         If it holds no decodable frame.
     """
-    path = Path(path) if path is not None else SHARED_CLIP
+    path = Path(path) if path is not None else REAL_CLIP
     if not path.is_file():
         raise FileNotFoundError(f"{path}: video file not found")
     cap = cv2.VideoCapture(str(path))
@@ -81,11 +89,12 @@ def bundled_frame() -> NDArray[np.uint8]:
 
 
 def default_bases() -> list[NDArray[np.uint8]]:
-    """Base frames: the bundled frame, then frames 1-9 of the shared clip where it exists.
+    """Base frames: the bundled frame, then frames 1-9 of the shipped clip (:data:`REAL_CLIP`).
 
-    Each is RGB (512, 640, 3) uint8. Without ``../shared/data/real`` only the bundled frame.
+    Each is RGB (512, 640, 3) uint8. Where the clip is missing (a copy of the package without
+    it) only the bundled frame.
     """
     bases = [bundled_frame()]
-    if SHARED_CLIP.is_file():
-        bases.extend(load_real_frames(SHARED_CLIP)[1:])
+    if REAL_CLIP.is_file():
+        bases.extend(load_real_frames(REAL_CLIP)[1:])
     return bases

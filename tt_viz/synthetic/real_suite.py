@@ -76,7 +76,7 @@ def real_texture_suite(
     Parameters
     ----------
     bases : real frames (H, W, 3) uint8; sequence i uses ``bases[i % len(bases)]`` (default
-        :func:`default_bases`: the bundled frame, plus the shared clip's frames where present).
+        :func:`default_bases`: the bundled frame, plus the shipped clip's frames 1-9).
     n_frames : frames per sequence.
     seed : sequence i's seed is ``seed + i``.
     names : make only these (in the suite's order), each the same as in the whole suite.
