@@ -1,5 +1,5 @@
 """The package's structure: who may import rerun and click, no import cycles, short files, and a
-README layout that names every module.
+layout in docs/architecture.md that names every module.
 
 Imports are read with :mod:`ast` (every ``import``/``from ... import`` statement anywhere in a
 file, inside functions and ``if TYPE_CHECKING:`` blocks too, and ``importlib.import_module`` /
@@ -15,12 +15,13 @@ The rules, as checked:
    relative imports are resolved against the importing module's package. The implicit import of
    parent packages is not an edge.
 4. No text file under ``tt_viz/`` (``__pycache__`` aside) is over 700 lines.
-5. README.md's ``## Layout`` section (up to the next heading) names every module. An *entry* is a
-   line whose first word starts with ``tt_viz/``, together with the lines below it that do not.
-   Every ``tt_viz/...`` path in the section must exist (a trailing ``/`` asks for a folder). Every
-   folder of ``tt_viz/`` holding a ``.py`` file must be named with its trailing ``/``, and every
-   ``.py`` file other than ``__init__.py`` must be named by its path anywhere in the section or by
-   its file name (``lk.py``) in the entry of its own folder (``tt_viz/tracking/``).
+5. docs/architecture.md's ``## Layout`` section (up to the next heading) names every module. An
+   *entry* is a line whose first word starts with ``tt_viz/``, together with the lines below it
+   that do not. Every ``tt_viz/...`` path in the section must exist (a trailing ``/`` asks for a
+   folder). Every folder of ``tt_viz/`` holding a ``.py`` file must be named with its trailing
+   ``/``, and every ``.py`` file other than ``__init__.py`` must be named by its path anywhere in
+   the section or by its file name (``lk.py``) in the entry of its own folder
+   (``tt_viz/tracking/``).
 """
 
 from __future__ import annotations
@@ -227,7 +228,7 @@ _PATH = re.compile(r"tt_viz(?:/[\w.]+)*/?")
 
 
 def layout_section(readme: str) -> list[str]:
-    """The lines of README's ``## Layout`` section, up to the next heading."""
+    """The lines of a document's ``## Layout`` section, up to the next heading."""
     lines = readme.splitlines()
     start = lines.index("## Layout") + 1
     end = next((i for i in range(start, len(lines)) if lines[i].startswith("#")), len(lines))
@@ -292,9 +293,10 @@ def test_no_file_over_700_lines():
     assert not found, f"files over {MAX_LINES} lines:\n" + "\n".join(found)
 
 
-def test_readme_layout_names_every_module():
-    problems = layout_problems((REPO / "README.md").read_text(encoding="utf-8"), PACKAGE)
-    assert not problems, "README.md ## Layout:\n" + "\n".join(problems)
+def test_architecture_layout_names_every_module():
+    doc = REPO / "docs" / "architecture.md"
+    problems = layout_problems(doc.read_text(encoding="utf-8"), PACKAGE)
+    assert not problems, "docs/architecture.md ## Layout:\n" + "\n".join(problems)
 
 
 def test_import_graph_sees_the_package():

@@ -131,7 +131,7 @@ def default_frame_sets(
 AVERAGE_WINDOW = 0.3
 """The default Occam's window of :class:`ModelSelection` (``average``): the smallest of the
 windows measured (0.15, 0.3, 0.5) with which no mean test error over 25 cases per scene family
-and protocol is above the plain reference's (README, accuracy section)."""
+and protocol is above the plain reference's (the accuracy history in CHANGELOG.md)."""
 
 PREFERRED = Candidate(8, 1e-3, ("tissue",), True)
 """The configuration preferred on near-ties: the similarity tissue frame, 8 components, relative

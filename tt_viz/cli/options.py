@@ -117,7 +117,7 @@ def model_options(f):
         default=None,
         metavar="W",
         help="Average the chosen model with every other task-frame set whose selection score "
-        "is within W of the best (Occam's window; see the README's accuracy section) "
+        "is within W of the best (Occam's window; see docs/model.md) "
         "[default: 0.3 with --select].",
     )(f)
     f = click.option(
