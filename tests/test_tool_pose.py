@@ -118,7 +118,7 @@ def test_fused_tool_landmarks_match_ground_truth(session, poses):
     assert np.median(err[:, 0]) <= 0.65  # target 3 px; measured 0.21 px
     assert np.median(err[:, 1:]) <= 0.6  # measured 0.20 px
     assert fused.visible.all() and fused.from_mask.all()
-    # The shaft landmarks lie on the axis: the DESIGN.md angle equals the mask angle.
+    # The shaft landmarks lie on the axis: the docs/formats.md angle equals the mask angle.
     d = fused.xy[:, 0] - fused.xy[:, 1:].mean(axis=1)
     np.testing.assert_allclose(
         wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - poses.angle), 0.0, atol=1e-9

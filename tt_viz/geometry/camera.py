@@ -1,8 +1,8 @@
 """The pinhole camera: intrinsics, projection and back-projection, and the LLFF pose convention.
 
 Camera space is OpenCV's: x right, y down, z forward (along the optical axis), in the scene's
-length unit (EndoNeRF: millimetres). Pixel coordinates follow DESIGN.md (x right, y down, origin
-at the top-left pixel's *corner*), so pixel ``(i, j)`` of an image has its centre at
+length unit (EndoNeRF: millimetres). Pixel coordinates follow docs/formats.md (x right, y down,
+origin at the top-left pixel's *corner*), so pixel ``(i, j)`` of an image has its centre at
 ``(i + 0.5, j + 0.5)`` and a principal point at the image centre is ``(W / 2, H / 2)``.
 
 A depth value is the point's z in camera space (distance along the optical axis, not along the
@@ -34,7 +34,7 @@ class Pinhole:
     Attributes
     ----------
     fx, fy : focal lengths, pixels.
-    cx, cy : principal point, pixel coordinates (DESIGN.md convention).
+    cx, cy : principal point, pixel coordinates (docs/formats.md convention).
     width, height : image size, pixels.
     """
 
@@ -64,7 +64,7 @@ class Pinhole:
 
     @property
     def matrix(self) -> Array:
-        """The 3x3 intrinsic matrix K (pixel coordinates of the DESIGN.md convention)."""
+        """The 3x3 intrinsic matrix K (pixel coordinates of the docs/formats.md convention)."""
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
     def cropped(self, x: int, y: int, width: int, height: int) -> Pinhole:

@@ -22,7 +22,7 @@ LLFF's format, shape (T, 17): per frame a 3x5 matrix stored row by row (columns:
 axes ``[down, right, back]`` in the world, the camera centre, and ``[H, W, focal]``), then the
 ``near`` and ``far`` depth bounds. The axes are converted to OpenCV's ``[right, down, forward]``
 (:func:`~tt_viz.geometry.camera.llff_to_opencv`); the intrinsics are ``fx = fy = focal`` with
-the principal point at the image centre ``(W / 2, H / 2)`` in DESIGN.md's pixel convention
+the principal point at the image centre ``(W / 2, H / 2)`` in docs/formats.md's pixel convention
 (EndoSurf's ``(W - 1) / 2`` in pixel-index coordinates; EndoGaussian and Deform3DGS use
 ``W // 2``, half a pixel off). EndoNeRF's own recordings keep the camera still (the same pose in
 every row); its loader then skips LLFF's axis swap (``davinci_endoscopic``), so its camera space

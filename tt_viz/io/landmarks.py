@@ -1,4 +1,4 @@
-"""``landmarks.json``: the expert annotation of one frame (format version 1, see DESIGN.md)."""
+"""``landmarks.json``: the expert annotation of one frame (format version 1, docs/formats.md)."""
 
 from __future__ import annotations
 

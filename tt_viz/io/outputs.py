@@ -1,5 +1,5 @@
 """Run outputs: ``predictions.csv``, ``predictions_online.csv``, ``metrics.json``,
-``tracks/SESSION.npz`` (see DESIGN.md), and ``contact.csv`` for sessions with depth.
+``tracks/SESSION.npz`` (see docs/formats.md), and ``contact.csv`` for sessions with depth.
 
 Every file is written under a temporary name and renamed when complete, so an interrupted run
 leaves nothing that looks finished.

@@ -1,4 +1,4 @@
-"""A session: one demonstration folder laid out like an EndoNeRF sequence (see DESIGN.md)."""
+"""A session: one demonstration folder laid out like an EndoNeRF sequence (see docs/formats.md)."""
 
 from __future__ import annotations
 

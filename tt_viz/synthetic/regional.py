@@ -37,8 +37,8 @@ Coordinates
 
 The working region's frame is ``A_w(k) = G(k) L_w(k)`` (``region_transform[:, w]``); the tool tip
 is ``A_w(k) (c_w + x(phase_k))`` with ``x`` the task path relative to ``c_w`` (rest tissue units,
-``tool_xy_region``), and its angle is ``angle(phase_k) + rotation of A_w(k)`` (DESIGN.md's angle:
-the vector from the shaft landmarks' centroid to the tip, ``atan2(dy, dx)``).
+``tool_xy_region``), and its angle is ``angle(phase_k) + rotation of A_w(k)`` (the angle of
+docs/formats.md: the vector from the shaft landmarks' centroid to the tip, ``atan2(dy, dx)``).
 
 Rendering samples the texture at ``B_k(p) = F_k^-1(W_k(G(k)^-1 p))``: the similarity and wave part
 exactly per pixel, the inverse of ``F_k`` by Newton iterations on a coarse grid, interpolated

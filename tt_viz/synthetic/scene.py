@@ -2,7 +2,7 @@
 coordinates) and the tissue's global motion (tissue -> image similarities ``G(k)``).
 
 *Tissue* (canonical) coordinates are the texture's pixel coordinates: x right, y down, origin at
-the top-left pixel's corner, like image coordinates (DESIGN.md).
+the top-left pixel's corner, like image coordinates (docs/formats.md).
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ pixels and in tissue coordinates.
 Coordinates
 -----------
 - *Tissue* (canonical) coordinates are the texture's pixel coordinates: x right, y down, origin at
-  the top-left pixel's corner, like image coordinates (DESIGN.md).
+  the top-left pixel's corner, like image coordinates (docs/formats.md).
 - Frame ``k`` maps tissue to image by a similarity ``G(k)`` (``tissue_transform``) combined with a
   small smooth deformation. The rendering map runs backwards, image pixel -> tissue point::
 
@@ -19,7 +19,7 @@ Coordinates
   iterations to about 1e-12 px.
 - The tool pose is set in tissue coordinates (a cutting stroke across the regions) and mapped to
   the image by ``G(k)`` alone: tip ``G(k) u_tip``, angle ``tissue angle + rotation of G(k)``. The
-  tool is rigid: tissue scale does not scale it. Its angle follows DESIGN.md: the angle of the
+  tool is rigid: tissue scale does not scale it. Its angle follows docs/formats.md: the angle of the
   vector from the shaft landmarks' centroid to the tip, ``atan2(dy, dx)`` in pixels.
 
 Several demonstrations of one task (``make_demonstrations``) share the task in tissue coordinates
@@ -81,7 +81,7 @@ class SyntheticSession:
         points keep their true position. A tissue point is not visible where the tool mask covers
         its pixel; tool points are always visible (they stay inside the image).
     tool_xy : shape (T, 2), true tool tip, pixels.
-    tool_angle : shape (T,), true tool angle in (-pi, pi], radians (DESIGN.md convention).
+    tool_angle : shape (T,), true tool angle in (-pi, pi], radians (docs/formats.md convention).
     tissue_transform : shape (T, 3, 3), tissue -> image similarity ``G(k)``.
     tool_xy_tissue : shape (T, 2), tool tip in tissue coordinates (the task).
     tool_angle_tissue : shape (T,), tool angle relative to the tissue, radians.

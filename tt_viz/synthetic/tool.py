@@ -2,7 +2,7 @@
 and its landmarks (the tip and points on the shaft axis).
 
 The tool frame has ``a`` along the axis (tip at 0, shaft at ``a < 0``) and ``b`` across it; the
-tool's angle is that of the vector from the shaft to the tip, ``atan2(dy, dx)`` (DESIGN.md).
+tool's angle is that of the vector from the shaft to the tip, ``atan2(dy, dx)`` (docs/formats.md).
 """
 
 from __future__ import annotations

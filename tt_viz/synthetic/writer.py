@@ -1,4 +1,4 @@
-"""Writing a synthetic session as a session folder (DESIGN.md) with its ground truth."""
+"""Writing a synthetic session as a session folder (docs/formats.md) with its ground truth."""
 
 from __future__ import annotations
 
@@ -48,7 +48,7 @@ def write_session(
     depth: SceneDepth | None = None,
     depth_scale: float = SYNTHETIC_DEPTH_SCALE,
 ) -> Path:
-    """Write ``session`` as a session folder (DESIGN.md) and return the folder.
+    """Write ``session`` as a session folder (docs/formats.md) and return the folder.
 
     ``folder`` is the session folder itself (created if needed)::
 

@@ -4,7 +4,7 @@ The instrument enters the image from its border: in each mask the tool is the la
 component touching the border. Its shaft axis is the principal axis of the component's pixels,
 refined on the midpoints of cross-sections away from the border (where the image border cuts the
 shaft obliquely and would tilt a plain principal axis). The tip is the extreme mask point along
-the axis at the end away from the border; the angle follows DESIGN.md: the direction from the
+the axis at the end away from the border; the angle follows docs/formats.md: the direction from the
 shaft towards the tip, ``atan2(dy, dx)`` in pixels.
 
 :func:`fuse_tool_landmarks` turns per-frame mask poses into the annotation's tool landmarks: the
