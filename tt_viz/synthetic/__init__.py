@@ -20,6 +20,7 @@ from tt_viz.synthetic.inputs import session_input
 from tt_viz.synthetic.real_config import WarpConfig
 from tt_viz.synthetic.real_frames import (
     BUNDLED_FRAME,
+    REAL_CLIP,
     SHARED_CLIP,
     bundled_frame,
     default_bases,
@@ -55,6 +56,7 @@ __all__ = [
     "BODY_POINTS",
     "BUNDLED_FRAME",
     "DEFORMING_CONFIG",
+    "REAL_CLIP",
     "REGIONAL_VARIATION",
     "SHARED_CLIP",
     "TOOL_LANDMARKS",
