@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from sklearn.exceptions import NotFittedError
 
 from tt_viz.cli import main
 from tt_viz.interaction import ToolTissueModel
@@ -156,7 +157,7 @@ def test_bad_parameters_are_refused(paced):
         OnlinePredictor("psychic").fit(run.model)
     with pytest.raises(ValueError, match="offset_window"):
         OnlinePredictor(offset_window=0).fit(run.model)
-    with pytest.raises(RuntimeError, match="not fitted"):
+    with pytest.raises(NotFittedError, match="not fitted"):
         OnlinePredictor().predict(run.sessions[0].demonstration, 5)
     with pytest.raises(ValueError, match="horizon"):
         OnlinePredictor().fit(run.model).predict(run.sessions[0].demonstration, 0)

@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from scipy.stats import wilcoxon
-from sklearn.exceptions import ConvergenceWarning
+from sklearn.exceptions import ConvergenceWarning, NotFittedError
 
 from tt_viz.benchmark import (
     VARIANTS,
@@ -370,7 +370,7 @@ def test_plain_reference_on_a_small_case():
     # In its own frame the reference reproduces the training path's mean closely.
     err = np.linalg.norm(p.xy - demos[0].tool_xy, axis=1).mean()
     assert err < 40.0
-    with pytest.raises(RuntimeError, match="not fitted"):
+    with pytest.raises(NotFittedError, match="not fitted"):
         PlainReferenceModel().predict(demos[0])
 
 

@@ -40,8 +40,9 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from sklearn.base import BaseEstimator
-from sklearn.utils._param_validation import Interval, StrOptions
+from sklearn.utils.validation import check_is_fitted
 
+from tt_viz._validation import Interval, StrOptions
 from tt_viz.geometry import wrap_angle
 from tt_viz.model import TPGMM, angle_gaussian_from_direction, to_local
 from tt_viz.model.extrapolation import EXTRAPOLATION_RULES
@@ -538,8 +539,7 @@ class ToolTissueModel(BaseEstimator):
         return self
 
     def _check_fitted(self) -> None:
-        if not hasattr(self, "tpgmm_"):
-            raise RuntimeError("ToolTissueModel is not fitted yet; call fit first")
+        check_is_fitted(self, "tpgmm_")
 
     def predict(self, demo: Demonstration) -> PosePrediction:
         """Predict the tool pose at every one of the demonstration's times from its tissue

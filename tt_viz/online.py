@@ -69,8 +69,9 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 from sklearn.base import BaseEstimator, clone
-from sklearn.utils._param_validation import Interval, StrOptions
+from sklearn.utils.validation import check_is_fitted
 
+from tt_viz._validation import Interval, StrOptions
 from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel, task_parameters
 from tt_viz.model import gmr
 
@@ -208,8 +209,8 @@ class OnlinePredictor(BaseEstimator):
             (empty without alignment).
         """
         self._check_params()
-        if not hasattr(model, "tpgmm_"):
-            raise RuntimeError("OnlinePredictor needs a fitted ToolTissueModel; call its fit first")
+        msg = "OnlinePredictor needs a fitted %(name)s; call its fit first"
+        check_is_fitted(model, "tpgmm_", msg=msg)
         self.model_ = model
         self._set_template(model)
         phases: tuple[Array, ...] = ()
@@ -275,8 +276,7 @@ class OnlinePredictor(BaseEstimator):
         return np.interp(demo.frame, demo.frame[idx], np.maximum.accumulate(phi))
 
     def _check_fitted(self) -> None:
-        if not hasattr(self, "template_"):
-            raise RuntimeError("OnlinePredictor is not fitted yet; call fit first")
+        check_is_fitted(self, "template_")
 
     # -- phase --------------------------------------------------------------------------------
 

@@ -17,12 +17,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import replace
+from numbers import Integral, Real
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 from sklearn.base import BaseEstimator
 from sklearn.mixture import GaussianMixture
+from sklearn.utils.validation import check_is_fitted
 
+from tt_viz._validation import Interval
 from tt_viz.interaction import Demonstration, PosePrediction, _local_samples, task_parameters
 from tt_viz.model import angle_gaussian_from_direction, gmr, transform_gaussians
 from tt_viz.tissue import pca_frames
@@ -51,6 +55,12 @@ class PlainReferenceModel(BaseEstimator):
         Samples it was fitted on (frames where the tool was seen).
     """
 
+    _parameter_constraints: ClassVar[dict[str, list[Any]]] = {
+        "n_components": [Interval(Integral, 1, None, closed="left")],
+        "reg_covar": [Interval(Real, 0.0, None, closed="left")],
+        "random_state": ["random_state"],
+    }
+
     def __init__(
         self, n_components: int = 8, *, reg_covar: float = 1e-6, random_state: int | None = 0
     ) -> None:
@@ -59,7 +69,9 @@ class PlainReferenceModel(BaseEstimator):
         self.random_state = random_state
 
     def fit(self, demos: Sequence[Demonstration]) -> PlainReferenceModel:
-        """Fit on the demonstrations' frames where the tool was seen."""
+        """Fit on the demonstrations' frames where the tool was seen (the parameters are checked
+        against ``_parameter_constraints`` first)."""
+        self._validate_params()
         if not demos:
             raise ValueError("fit needs at least one demonstration")
         Z = np.concatenate([self._samples(d) for d in demos])
@@ -87,8 +99,7 @@ class PlainReferenceModel(BaseEstimator):
 
     def predict(self, demo: Demonstration) -> PosePrediction:
         """The pose at every time of ``demo`` from its tissue frames alone."""
-        if not hasattr(self, "gmm_"):
-            raise RuntimeError("PlainReferenceModel is not fitted yet; call fit first")
+        check_is_fitted(self, "gmm_")
         g = self.gmm_
         mean, cov, _ = gmr(g.weights_, g.means_, g.covariances_, demo.t[:, None], [0], _OUT)
         A, b = task_parameters(self._in_pca_frames(demo), ("tissue",), scale=True)

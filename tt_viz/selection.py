@@ -40,12 +40,16 @@ from __future__ import annotations
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from numbers import Integral, Real
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 from sklearn.base import BaseEstimator
 from sklearn.exceptions import ConvergenceWarning
+from sklearn.utils.validation import check_is_fitted
 
+from tt_viz._validation import Interval, StrOptions
 from tt_viz.candidates import (  # noqa: F401  (the table's names, as selection's own)
     CRITERION,
     Candidate,
@@ -63,6 +67,7 @@ from tt_viz.folds import (  # noqa: F401  (the folds' names, as selection's own)
 )
 from tt_viz.geometry import wrap_angle
 from tt_viz.interaction import Demonstration, PosePrediction, ToolTissueModel, region_kind
+from tt_viz.model.extrapolation import EXTRAPOLATION_RULES
 
 Array = NDArray[np.float64]
 _LOG_2PI = float(np.log(2.0 * np.pi))
@@ -127,6 +132,8 @@ def default_frame_sets(
         sets.append((("tissue", region_kind(j)), s))
     return sets
 
+
+_INITS = ToolTissueModel._parameter_constraints["init"][0].options  # EM initialisations
 
 AVERAGE_WINDOW = 0.3
 """The default Occam's window of :class:`ModelSelection` (``average``): the smallest of the
@@ -281,6 +288,23 @@ class ModelSelection(BaseEstimator):
         The chosen candidate's :class:`ToolTissueModel` parameters.
     """
 
+    _parameter_constraints: ClassVar[dict[str, list[Any]]] = {
+        "n_components": ["array-like"],
+        "reg_covar": ["array-like"],
+        "frame_sets": ["array-like", None],
+        "n_blocks": [Interval(Integral, 1, None, closed="left")],
+        "time_folds": [StrOptions(set(TIME_FOLDS))],
+        "tie_tolerance": [Interval(Real, 0.0, None, closed="left")],
+        "tie_se": [Interval(Real, 0.0, None, closed="left"), None],
+        "preferred": [Candidate, None],
+        "extrapolation": ["array-like"],
+        "model_params": [dict, None],
+        "fixed_scale": ["boolean", None],
+        "init": ["array-like"],
+        "average": [Real, None],
+        "plain": ["boolean"],
+    }
+
     def __init__(
         self,
         n_components: Sequence[int] = (4, 6, 8, 10, 12),
@@ -307,7 +331,7 @@ class ModelSelection(BaseEstimator):
         self.tie_tolerance = tie_tolerance
         self.tie_se = tie_se
         self.preferred = preferred
-        self.extrapolation = tuple(extrapolation)
+        self.extrapolation = extrapolation
         self.model_params = model_params
         self.fixed_scale = fixed_scale
         self.init = init
@@ -386,8 +410,17 @@ class ModelSelection(BaseEstimator):
         Raises
         ------
         ValueError
-            With no demonstration, an empty grid, or when every candidate fails.
+            With a parameter outside ``_parameter_constraints`` (scikit-learn's
+            ``InvalidParameterError``) or an unknown extrapolation rule or initialisation, no
+            demonstration, an empty grid, or when every candidate fails.
         """
+        self._validate_params()
+        for name, allowed in (("extrapolation", EXTRAPOLATION_RULES), ("init", _INITS)):
+            unknown = [v for v in getattr(self, name) if v not in allowed]
+            if unknown:
+                raise ValueError(
+                    f"ModelSelection: {name} must be among {sorted(allowed)}, got {unknown!r}"
+                )
         demos = list(demos)
         if not demos:
             raise ValueError("model selection needs at least one training demonstration")
@@ -548,10 +581,13 @@ class SelectedModel(BaseEstimator):
         The selection's table.
     """
 
+    _parameter_constraints: ClassVar[dict[str, list[Any]]] = {"selection": [ModelSelection, None]}
+
     def __init__(self, selection: ModelSelection | None = None) -> None:
         self.selection = selection
 
     def fit(self, demos: Sequence[Demonstration]) -> SelectedModel:
+        self._validate_params()
         sel = (self.selection or ModelSelection()).fit(demos)
         self.result_ = sel.result_
         params = {**(sel.model_params or {}), **sel.best_params_}
@@ -559,6 +595,5 @@ class SelectedModel(BaseEstimator):
         return self
 
     def predict(self, demo: Demonstration) -> PosePrediction:
-        if not hasattr(self, "model_"):
-            raise RuntimeError("SelectedModel is not fitted yet; call fit first")
+        check_is_fitted(self, "model_")
         return self.model_.predict(demo)
