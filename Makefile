@@ -14,9 +14,12 @@ PYTEST_ARGS ?=
 $(CORE): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install --quiet --upgrade pip
-	# OpenCV's contrib build (RLOF, CSRT) provides the same cv2 module as the plain build: the two
-	# must never sit side by side, so a venv made before the switch drops the plain one first.
-	$(PIP) uninstall --quiet --yes opencv-python-headless 2>/dev/null || true
+	# The core needs OpenCV's plain build. The contrib build (RLOF, CSRT: the `baselines` extra,
+	# which `make` never installs) provides the same cv2 module: where it is installed (a venv made
+	# before the core went back to the plain build), both builds are removed, since removing the
+	# contrib one alone deletes the files they share, and the install below brings the plain one.
+	if $(PIP) show --quiet opencv-contrib-python-headless 2>/dev/null; then \
+	  $(PIP) uninstall --quiet --yes opencv-contrib-python-headless opencv-python-headless; fi
 	$(PIP) install --quiet -e .
 	touch $@
 

@@ -19,7 +19,8 @@ Candidates: tt-viz's ``LKTracker`` with the tool masks and without them; plain p
 (21 x 21, 3 levels, no checks); OpenCV's RLOF (contrib, one point per call); DIS (ultrafast,
 medium) and Farnebäck dense flow sampled at the points; CSRT per point (``--fast`` leaves out
 RLOF and CSRT, which run at about 1 frame/s). Only tt-viz's tracker uses masks or declares
-occlusion.
+occlusion. RLOF and CSRT need OpenCV's contrib build (the ``baselines`` extra, in place of the
+plain build: see the README); without it the run skips them and says so.
 
 Per candidate and set: median and 95th percentile end-point error over the (frame, point) pairs
 the ground truth shows, STIR's delta_avg (mean share within 4, 8, 16, 32, 64 px), TAP-Vid's
@@ -62,7 +63,13 @@ from tt_viz.synthetic import (
 )
 from tt_viz.tracking import LKTracker, fuse_tool_landmarks, tool_poses_from_masks
 from tt_viz.tracking.base import PointTracker
-from tt_viz.tracking.baselines import CSRTTracker, DenseFlowTracker, PlainLKTracker, RLOFTracker
+from tt_viz.tracking.baselines import (
+    CSRTTracker,
+    DenseFlowTracker,
+    PlainLKTracker,
+    RLOFTracker,
+    missing_contrib,
+)
 from tt_viz.tracking.metrics import TrackingScores, score_tracks
 
 
@@ -83,7 +90,8 @@ class Clip:
 
 
 def candidates(fast: bool) -> dict[str, tuple[PointTracker, bool]]:
-    """Name -> (tracker, whether it is given the tool masks)."""
+    """Name -> (tracker, whether it is given the tool masks); RLOF and CSRT only where this
+    OpenCV build has them (see :func:`skipped`)."""
     out: dict[str, tuple[PointTracker, bool]] = {
         "tt-viz LK + masks": (LKTracker(), True),
         "tt-viz LK, no masks": (LKTracker(), False),
@@ -93,9 +101,18 @@ def candidates(fast: bool) -> dict[str, tuple[PointTracker, bool]]:
         "Farneback": (DenseFlowTracker("farneback"), False),
     }
     if not fast:
-        out["RLOF"] = (RLOFTracker(), False)
-        out["CSRT"] = (CSRTTracker(), False)
+        missing = missing_contrib()
+        for name, tracker in (("RLOF", RLOFTracker()), ("CSRT", CSRTTracker())):
+            if name not in missing:
+                out[name] = (tracker, False)
     return out
+
+
+def skipped(fast: bool) -> list[str]:
+    """The candidates :func:`candidates` leaves out, each with why."""
+    if fast:
+        return [f"{name}: left out by --fast" for name in ("RLOF", "CSRT")]
+    return list(missing_contrib().values())
 
 
 def run_candidate(
@@ -378,6 +395,8 @@ def main() -> None:
         f"{os.cpu_count()} CPU cores; {args.points} points a sequence; frames in memory; "
         f"real-texture bases: {n_bases} real frame(s)"
     )
+    for why in skipped(args.fast):
+        print(f"skipped: {why}")
     if args.only in (None, "synthetic"):
         bench_set(
             f"synthetic: {args.sessions} sessions x {args.frames} frames (own generator)",

@@ -3,6 +3,9 @@ OpenCV candidates it is measured against (``benchmarks/bench_tracking.py``)."""
 
 from __future__ import annotations
 
+import importlib.util
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
@@ -13,8 +16,15 @@ from tt_viz.synthetic import (
     instrument_suite,
     real_texture_suite,
 )
-from tt_viz.tracking import LKTracker, PointTracker
-from tt_viz.tracking.baselines import CSRTTracker, DenseFlowTracker, PlainLKTracker, RLOFTracker
+from tt_viz.tracking import LKTracker, PointTracker, baselines
+from tt_viz.tracking.baselines import (
+    ContribMissingError,
+    CSRTTracker,
+    DenseFlowTracker,
+    PlainLKTracker,
+    RLOFTracker,
+    missing_contrib,
+)
 from tt_viz.tracking.metrics import score_tracks
 from tt_viz.tracking.preprocess import glare_mask, local_mean, normalise_contrast
 
@@ -207,8 +217,21 @@ def _shifted(n_frames: int = 6, step=(2, 1)):
         (PlainLKTracker(), 0.025),
         (DenseFlowTracker("dis-medium"), 0.5),
         (DenseFlowTracker("farneback"), 0.15),
-        (RLOFTracker(), 0.15),
-        (CSRTTracker(), 2.0),  # whole-pixel boxes
+        # RLOF and CSRT: OpenCV's contrib build only (the `baselines` extra).
+        pytest.param(
+            RLOFTracker(),
+            0.15,
+            marks=pytest.mark.skipif(
+                RLOFTracker.unavailable() is not None, reason=str(RLOFTracker.unavailable())
+            ),
+        ),
+        pytest.param(
+            CSRTTracker(),
+            2.0,  # whole-pixel boxes
+            marks=pytest.mark.skipif(
+                CSRTTracker.unavailable() is not None, reason=str(CSRTTracker.unavailable())
+            ),
+        ),
     ],
     ids=["plain-lk", "dis", "farneback", "rlof", "csrt"],
 )
@@ -223,6 +246,46 @@ def test_candidates_follow_a_translation(tracker, tol):
     assert res.visible.shape == truth.shape[:2] and res.visible.dtype == np.bool_
     assert np.abs(res.xy - truth).max() < tol
     assert res.visible.all()
+
+
+def test_contrib_trackers_say_why_they_cannot_run_on_the_plain_build(monkeypatch):
+    # The plain build: no cv2.optflow, no CSRT (top level or legacy).
+    monkeypatch.setattr(baselines, "cv2", type("PlainCV2", (), {"legacy": object()})())
+    missing = missing_contrib()
+    assert set(missing) == {"RLOF", "CSRT"}
+    for name, tracker in (("RLOF", RLOFTracker()), ("CSRT", CSRTTracker())):
+        why = type(tracker).unavailable()
+        assert why == missing[name] and "contrib" in why and "baselines" in why
+        frames, q, _ = _shifted(2)
+        with pytest.raises(ContribMissingError, match=rf"^{name} .*contrib build"):
+            tracker.track(lambda f=frames: iter(f), 2, q)
+
+
+def test_contrib_trackers_are_found_where_the_build_has_them(monkeypatch):
+    def rlof(*_args):
+        raise AssertionError("not called")
+
+    legacy = type("Legacy", (), {"TrackerCSRT_create": staticmethod(lambda: "legacy csrt")})()
+    optflow = type("Optflow", (), {"calcOpticalFlowSparseRLOF": staticmethod(rlof)})()
+    monkeypatch.setattr(baselines, "cv2", type("ContribCV2", (), {"optflow": optflow})())
+    assert RLOFTracker.unavailable() is None and "RLOF" not in missing_contrib()
+    assert CSRTTracker.unavailable() is not None  # no CSRT at all in this stub
+    monkeypatch.setattr(baselines.cv2, "legacy", legacy, raising=False)
+    assert CSRTTracker.unavailable() is None and missing_contrib() == {}
+    assert baselines._csrt_factory()() == "legacy csrt"
+
+
+def test_the_tracking_benchmark_skips_the_contrib_trackers_and_says_why(monkeypatch):
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_tracking.py"
+    spec = importlib.util.spec_from_file_location("bench_tracking", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    monkeypatch.setattr(baselines, "cv2", type("PlainCV2", (), {})())
+    assert {"RLOF", "CSRT"}.isdisjoint(bench.candidates(False))
+    assert bench.candidates(False).keys() == bench.candidates(True).keys()
+    assert bench.skipped(False) == [RLOFTracker.unavailable(), CSRTTracker.unavailable()]
+    assert all("contrib build" in why for why in bench.skipped(False))
+    assert bench.skipped(True) == ["RLOF: left out by --fast", "CSRT: left out by --fast"]
 
 
 def test_candidates_track_backward_from_a_later_query_frame():

@@ -11,6 +11,12 @@ These are the candidates :class:`~tt_viz.tracking.lk.LKTracker` is measured agai
 - :class:`CSRTTracker`: one CSRT correlation-filter tracker per point, on a square patch around
   it (centre of the box = the point).
 
+RLOF and CSRT are in OpenCV's contrib build only (``opencv-contrib-python-headless``, the
+``baselines`` extra, which replaces the plain ``opencv-python-headless`` that tt-viz depends on:
+see the README). With the plain build, their ``unavailable()`` says why they cannot run (None
+where they can), :func:`missing_contrib` lists both, and ``track`` raises
+:class:`ContribMissingError`.
+
 None of them uses the tool masks (as the interface allows) and none declares occlusion: a point
 is visible while it is inside the image (and, for LK, RLOF and CSRT, while the method still
 reports it found). They track forward from the query frame; with a query frame after 0 they
@@ -37,7 +43,41 @@ from tt_viz.tracking.base import (
     reversed_before,
 )
 
-__all__ = ["CSRTTracker", "DenseFlowTracker", "PlainLKTracker", "RLOFTracker"]
+__all__ = [
+    "CSRTTracker",
+    "ContribMissingError",
+    "DenseFlowTracker",
+    "PlainLKTracker",
+    "RLOFTracker",
+    "missing_contrib",
+]
+
+CONTRIB_HINT = (
+    "needs OpenCV's contrib build: install the `baselines` extra (opencv-contrib-python-headless) "
+    "in place of opencv-python-headless (README, installing the tracking baselines)"
+)
+
+
+class ContribMissingError(RuntimeError):
+    """A tracker that needs OpenCV's contrib build, run with the plain build."""
+
+
+def _csrt_factory() -> Callable[[], object] | None:
+    """OpenCV's CSRT constructor where this build has one (``cv2.TrackerCSRT_create``, else the
+    legacy ``cv2.legacy.TrackerCSRT_create``; both only in the contrib build), else None."""
+    for owner in (cv2, getattr(cv2, "legacy", None)):
+        make = getattr(owner, "TrackerCSRT_create", None)
+        if make is not None:
+            return make
+    return None
+
+
+def missing_contrib() -> dict[str, str]:
+    """The trackers of this module that this OpenCV build cannot run, name -> why (empty with
+    the contrib build)."""
+    out = {"RLOF": RLOFTracker.unavailable(), "CSRT": CSRTTracker.unavailable()}
+    return {name: why for name, why in out.items() if why is not None}
+
 
 # A frame-to-frame step: (previous image, current image, points (N, 2), found (N,)) -> new
 # points and which are still found. Images are whatever ``prepare`` made of the RGB frame.
@@ -157,7 +197,16 @@ class PlainLKTracker:
 
 class RLOFTracker:
     """OpenCV's sparse robust local optical flow (RLOF, ``cv2.optflow``), frame to frame, with
-    its default parameters (illumination-robust model, adaptive support region)."""
+    its default parameters (illumination-robust model, adaptive support region). Needs OpenCV's
+    contrib build (see :meth:`unavailable`)."""
+
+    @staticmethod
+    def unavailable() -> str | None:
+        """Why this OpenCV build cannot run RLOF (``cv2.optflow`` is in the contrib build only),
+        None where it can."""
+        if hasattr(getattr(cv2, "optflow", None), "calcOpticalFlowSparseRLOF"):
+            return None
+        return f"RLOF (cv2.optflow) {CONTRIB_HINT}"
 
     def track(
         self,
@@ -172,8 +221,9 @@ class RLOFTracker:
     ) -> TrackResult:
         """See :class:`~tt_viz.tracking.base.PointTracker`; ``masks`` and ``groups`` are
         ignored."""
-        if not hasattr(cv2, "optflow"):
-            raise RuntimeError("RLOF needs OpenCV's contrib build (opencv-contrib-python-headless)")
+        why = self.unavailable()
+        if why is not None:
+            raise ContribMissingError(why)
 
         def make_step(_first: object, _q: Array) -> _Step:
             def step(prev, cur, p, ok):
@@ -261,6 +311,8 @@ class CSRTTracker:
     """One OpenCV CSRT tracker per point (``cv2.TrackerCSRT``), on a ``patch`` x ``patch`` box
     centred on it; the point is the box's centre.
 
+    Needs OpenCV's contrib build (see :meth:`unavailable`).
+
     Parameters
     ----------
     patch : box side, pixels.
@@ -268,6 +320,13 @@ class CSRTTracker:
 
     def __init__(self, *, patch: int = 31) -> None:
         self.patch = patch
+
+    @staticmethod
+    def unavailable() -> str | None:
+        """Why this OpenCV build cannot run CSRT (in the contrib build only), None where it can."""
+        if _csrt_factory() is not None:
+            return None
+        return f"CSRT (cv2.TrackerCSRT) {CONTRIB_HINT}"
 
     def track(
         self,
@@ -282,6 +341,9 @@ class CSRTTracker:
     ) -> TrackResult:
         """See :class:`~tt_viz.tracking.base.PointTracker`; ``masks`` and ``groups`` are
         ignored."""
+        create = _csrt_factory()
+        if create is None:
+            raise ContribMissingError(str(self.unavailable()))
         half = self.patch / 2.0
 
         def prepare(rgb: NDArray[np.uint8]) -> NDArray[np.uint8]:
@@ -291,7 +353,7 @@ class CSRTTracker:
         def make_step(first: object, q: Array) -> _Step:
             trackers = []
             for x, y in q:
-                tr = cv2.TrackerCSRT_create()
+                tr = create()
                 box = (round(x - half), round(y - half), self.patch, self.patch)
                 tr.init(first, box)
                 trackers.append(tr)
