@@ -423,20 +423,18 @@ def test_test_names_one_of_the_sessions_given(session_dirs, tmp_path, monkeypatc
     assert [n for n, v in held.items() if v["held_out"]] == [name]
 
 
-def test_the_renamed_options_keep_their_old_names_for_one_release(session_dirs, tmp_path):
-    # run --frames (the task frames) is now --task-frames; demo --frames (a count) --n-frames.
-    old = _run(["run", str(session_dirs[0]), "--test-frames", "8", "--frames", "tissue,organ"])
-    assert old.exit_code == 2 and "--task-frames" in old.output
-    assert "warning: --frames is deprecated" in old.output and "use --task-frames" in old.output
-    both = _run(["run", str(session_dirs[0]), "--frames", "tissue", "--task-frames", "image"])
-    assert both.exit_code == 2 and "give only --task-frames" in both.output
-    out = tmp_path / "demo"
-    demo = ["demo", "--sessions", "2", "--frames", "12", "--gt-tracks", "--components", "2"]
-    res = _run([*demo, "--out", str(out)])
-    assert res.exit_code == 0, res.output
-    assert "warning: --frames is deprecated" in res.output and "use --n-frames" in res.output
-    metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["test"]["frames"] == 12  # the held-out session's 12 frames
+def test_the_old_frames_option_is_gone():
+    # 0.1.0 carries no deprecated aliases: run/batch --frames (now --task-frames) and demo
+    # --frames (now --n-frames) are unknown options, refused before anything runs.
+    for args in (
+        ["run", "session", "--frames", "tissue"],
+        ["batch", "session", "--frames", "tissue"],
+        ["demo", "--frames", "12"],
+    ):
+        res = _run(args)
+        assert res.exit_code == 2, (args, res.output)
+        assert "No such option" in res.output and "'--frames'" in res.output
+    assert "--frames " not in _run(["demo", "--help"]).output
 
 
 def test_nan_track_names_the_landmark_without_a_numpy_repr(one_session, tmp_path):

@@ -25,7 +25,7 @@ from tt_viz.io.errors import InputError
 @click.option("--force", is_flag=True, help="Redo sessions whose outputs are current.")
 @model_options
 @depth_options
-def batch(sources, tests, out, workers, scheduler, force, quiet, task_frames_old, **options):
+def batch(sources, tests, out, workers, scheduler, force, quiet, **options):
     """Many sessions on Dask: SOURCE is a session folder, a folder of them or a manifest."""
     from tt_viz.batch.command import batch_command
 

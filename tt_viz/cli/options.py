@@ -97,7 +97,6 @@ def model_options(f):
         help="Task frames, comma-separated from: tissue, image, region:J (region J, 0-based) "
         "(default: chosen by model selection; tissue with --no-select).",
     )(f)
-    f = deprecated_alias("--frames", "task_frames_old", "--task-frames")(f)
     f = click.option(
         "--select/--no-select",
         default=True,
@@ -174,26 +173,6 @@ def depth_options(f):
         "sessions: 0.01).",
     )(f)
     return f
-
-
-def deprecated_alias(old: str, dest: str, new: str, **kwargs: object):
-    """A hidden option ``old`` kept for one release beside its new name ``new``: read it with
-    :func:`renamed`, which warns."""
-    return click.option(old, dest, default=None, hidden=True, help=f"Deprecated: {new}.", **kwargs)
-
-
-def renamed(new_value, old_value, old: str, new: str):
-    """The value of an option renamed from ``old`` to ``new`` (the new name wins when both are
-    given); warns on stderr when the old name is used."""
-    if old_value is None:
-        return new_value
-    click.echo(
-        f"warning: {old} is deprecated and will be removed in the next release; use {new}",
-        err=True,
-    )
-    if new_value is not None and new_value != old_value:
-        raise click.UsageError(f"{old} and {new} name the same option; give only {new}")
-    return old_value
 
 
 def parse_task_frames(value: str) -> tuple[str, ...]:

@@ -16,14 +16,12 @@ from tt_viz.cli.options import (
     Echo,
     command_name,
     contact_option,
-    deprecated_alias,
     depth_options,
     fail_on_input,
     main,
     model_options,
     parse_task_frames,
     recording_options,
-    renamed,
     tracker_options,
 )
 from tt_viz.depth_stage import GeometrySettings
@@ -99,9 +97,8 @@ def _execute(
 )
 @click.option("--sessions", "n_sessions", type=click.IntRange(2, 20), default=5, show_default=True)
 @click.option(
-    "--n-frames", "n_frames", type=click.IntRange(10, 2000), default=None, help="[default: 156]"
+    "--n-frames", "n_frames", type=click.IntRange(10, 2000), default=156, show_default=True
 )
-@deprecated_alias("--frames", "n_frames_old", "--n-frames", type=click.IntRange(10, 2000))
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option(
     "--components", "n_components", type=click.IntRange(1, 200), default=8, show_default=True
@@ -133,8 +130,7 @@ def _execute(
 def demo(
     out: Path,
     n_sessions: int,
-    n_frames: int | None,
-    n_frames_old: int | None,
+    n_frames: int,
     seed: int,
     n_components: int,
     gt_tracks: bool,
@@ -158,7 +154,6 @@ def demo(
     from tt_viz.pipeline import Settings
     from tt_viz.synthetic import make_demonstrations, scene_depth, session_input
 
-    n_frames = renamed(n_frames, n_frames_old, "--frames", "--n-frames") or 156
     if gt_tracks and tracking.tracker is not None:
         raise click.UsageError("--tracker tracks the frames; --gt-tracks uses exact tracks")
     echo = Echo(quiet)
@@ -263,7 +258,6 @@ def run(
     out: Path,
     n_components: int | None,
     task_frames: str | None,
-    task_frames_old: str | None,
     select: bool,
     average: float | None,
     no_average: bool,
@@ -292,7 +286,6 @@ def run(
         given = split_sessions(sessions, test_sessions)
     except InputError as err:
         fail_on_input(err)
-    task_frames = renamed(task_frames, task_frames_old, "--frames", "--task-frames")
     kinds = parse_task_frames(task_frames) if task_frames is not None else None
     try:
         model, selection = model_and_selection(
