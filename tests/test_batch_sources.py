@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import shutil
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -238,7 +239,18 @@ def test_selection_is_the_same_through_another_map(scenes):
     assert a.result_.to_dict() == b.result_.to_dict()
     assert a.best_params_ == b.best_params_
     assert calls == [2 * (3 + 1), 1 * (3 + 1)]  # per stage: new candidates x (3 folds + full fit)
-    assert isinstance(ToolTissueModel(**a.best_params_), ToolTissueModel)
+    # The choice is the table's best, and the model it gives (with the frame sets averaged in,
+    # their fits through the map as well) predicts the same through either map.
+    assert a.best_params_ == {**a.result_.best.params(), "average_frames": a.result_.averaged}
+    calls.clear()
+    plain = ToolTissueModel(**a.best_params_).fit(demos)
+    other = ToolTissueModel(**b.best_params_).fit(demos, mapper=backwards)
+    assert calls == [len(a.result_.averaged)] and len(other.members_) == len(a.result_.averaged)
+    for d in demos:
+        p, q = plain.predict(d), other.predict(d)
+        np.testing.assert_array_equal(p.xy, q.xy)
+        np.testing.assert_array_equal(p.xy_covariance, q.xy_covariance)
+        np.testing.assert_array_equal(p.angle, q.angle)
 
 
 def _settings():
@@ -277,8 +289,17 @@ def test_command_line_errors(shared, tmp_path):
     assert res.exit_code == 2 and "--scheduler uses a running one" in res.output
 
 
+def _tree(root):
+    """Every path under ``root`` with its size and modification time."""
+    return {
+        p.relative_to(root).as_posix(): (p.stat().st_size, p.stat().st_mtime_ns)
+        for p in sorted(root.rglob("*"))
+    }
+
+
 @pytest.mark.slow  # waits for the connection's timeout
 def test_no_scheduler_at_the_address(shared, tmp_path):
+    before = _tree(shared)
     res = CliRunner().invoke(
         main,
         [
@@ -296,6 +317,4 @@ def test_no_scheduler_at_the_address(shared, tmp_path):
     assert res.output.startswith("Error: cannot reach the Dask scheduler at tcp://127.0.0.1:9")
     assert len(res.output.strip().splitlines()) == 1
     assert not (tmp_path / "o" / "sessions").exists()
-    assert sorted(p.name for p in shared.iterdir()) == sorted(
-        p.name for p in shared.iterdir() if p.is_dir()
-    )
+    assert _tree(shared) == before  # the sources untouched: nothing written, moved or removed
