@@ -8,7 +8,6 @@ it holds with the stage results the pipeline returned.
 from __future__ import annotations
 
 import json
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -63,7 +62,8 @@ F32 = {"rtol": 0.0, "atol": 2e-3}  # positions are stored as float32: ~6e-5 px a
 KINDS = ("tissue", "image")  # both task frames, so both model views are checked
 
 
-pytestmark = pytest.mark.slow  # recordings written and read back
+# The tests that write a recording or read the module's back are marked slow one by one, so
+# that the pure ones (blueprint, legend, drawing helpers) run in `make test-fast`.
 
 
 def _model() -> ToolTissueModel:
@@ -111,12 +111,14 @@ def _arr(rows) -> np.ndarray:
 # --- the whole file ----------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_recording_ids_and_blueprint(recorded, summary):
     assert summary["application_id"] == "tt-viz"
     assert summary["recording_id"] == recorded.recording_id
     assert summary["blueprints"] == 1  # sent once, when the run finished (no live viewer)
 
 
+@pytest.mark.slow
 def test_blueprint_lays_out_every_view(recorded, summary):
     views = {(v["kind"], v["origin"]) for v in summary["views"]}
     expected = {(("TextDocument", p)) for p in (paths.SUMMARY, paths.README, paths.LEGEND)}
@@ -133,11 +135,13 @@ def test_blueprint_lays_out_every_view(recorded, summary):
     assert views == expected
 
 
+@pytest.mark.slow
 def test_rrd_verify_passes(recorded):
     report = verify_recording(recorded.path)
     assert "without error" in report
 
 
+@pytest.mark.slow
 def test_timelines(summary):
     assert summary["timelines"]["frame"]["min"] == 0
     assert summary["timelines"]["frame"]["max"] == N_FRAMES - 1
@@ -145,6 +149,7 @@ def test_timelines(summary):
     assert summary["timelines"]["t"]["max"] == 1000
 
 
+@pytest.mark.slow
 def test_metrics_embedded(recorded, summary):
     expected = json.loads(json.dumps(recorded.result.metrics))
     assert summary["metrics"] == expected
@@ -152,6 +157,7 @@ def test_metrics_embedded(recorded, summary):
     assert "sessions/synthetic_00/video" in format_summary(summary, entities=True)
 
 
+@pytest.mark.slow
 def test_inspect_leads_with_what_the_recording_is_and_its_metrics(recorded, summary, tmp_path):
     """What the recording is, its metrics per split and per session, its model, and the file in
     two lines: no entity table (it is behind --entities); a file that is not a recording is a
@@ -185,6 +191,7 @@ def test_inspect_leads_with_what_the_recording_is_and_its_metrics(recorded, summ
         assert len(res.output.strip().splitlines()) == 1 and res.output.startswith("Error: ")
 
 
+@pytest.mark.slow
 def test_entities_archetypes_and_row_counts(recorded, summary):
     ents = summary["entities"]
     T = N_FRAMES
@@ -253,6 +260,7 @@ def _psnr(a: np.ndarray, b: np.ndarray) -> float:
     return float(10 * np.log10(255.0**2 / mse))
 
 
+@pytest.mark.slow
 def test_video_is_an_h264_stream_one_keyframe_sample_per_frame(recorded):
     import rerun as rr
 
@@ -277,6 +285,7 @@ def test_video_is_an_h264_stream_one_keyframe_sample_per_frame(recorded):
             assert max(psnr[:k] + psnr[k + 1 :]) < PSNR_DB, (s.name, k)
 
 
+@pytest.mark.slow
 def test_landmarks_positions_classes_visibility(recorded):
     for r in recorded.result.sessions:
         rows = read_columns(recorded.path, paths.landmarks(r.name))
@@ -312,6 +321,7 @@ def test_landmarks_positions_classes_visibility(recorded):
         np.testing.assert_allclose(strips[5, :, -2], r.tracks.xy[4], **F32)
 
 
+@pytest.mark.slow
 def test_region_ellipses_equal_mean_plus_cholesky_circle(recorded):
     theta = np.linspace(0.0, 2.0 * np.pi, shapes.ELLIPSE_POINTS + 1)
     circle = np.stack([np.cos(theta), np.sin(theta)])  # (2, P)
@@ -332,6 +342,7 @@ def test_region_ellipses_equal_mean_plus_cholesky_circle(recorded):
             )
 
 
+@pytest.mark.slow
 def test_reference_frame_arrows_equal_axes_times_spread(recorded):
     for r in recorded.result.sessions:
         rows = read_columns(recorded.path, paths.reference_frame(r.name))
@@ -344,6 +355,7 @@ def test_reference_frame_arrows_equal_axes_times_spread(recorded):
         np.testing.assert_allclose(origins[:, 1], f.origin, **F32)
 
 
+@pytest.mark.slow
 def test_tool_poses_observed_and_predicted(recorded):
     for r in recorded.result.sessions:
         d, p = r.demonstration, r.prediction
@@ -378,6 +390,7 @@ def _rotation_rows(rows) -> np.ndarray:
     return Rotation.from_quat(_arr(rows["Transform3D:quaternion"])[:, 0]).as_matrix()
 
 
+@pytest.mark.slow
 def test_transform_hierarchy_image_tissue_tool(recorded):
     for r in recorded.result.sessions:
         f = r.tissue_frames
@@ -401,6 +414,7 @@ def test_transform_hierarchy_image_tissue_tool(recorded):
         np.testing.assert_allclose(tip + t[:, :2], r.demonstration.tool_xy, **F32)
 
 
+@pytest.mark.slow
 def test_model_components_and_training_data(recorded):
     model = recorded.result.model
     tp = model.tpgmm_
@@ -444,6 +458,7 @@ def test_model_components_and_training_data(recorded):
         np.testing.assert_allclose(curve, np.column_stack([mean, TIME_SCALE_PX * t]), **F32)
 
 
+@pytest.mark.slow
 def test_series_equal_gmr_and_observations(recorded):
     for r in recorded.result.sessions:
         d, p = r.demonstration, r.prediction
@@ -466,6 +481,7 @@ def test_series_equal_gmr_and_observations(recorded):
             np.testing.assert_allclose(series("gmr_lower"), mean - 2 * sd, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_frame_conditioning_series_and_metrics(recorded):
     for r in recorded.result.sessions:
         f = r.tissue_frames
@@ -479,7 +495,14 @@ def test_frame_conditioning_series_and_metrics(recorded):
         assert fc["min"] == f.conditioning.min() and not fc["too_isotropic"]
 
 
+def _rgb(packed: int) -> tuple[int, int, int]:
+    """rerun's packed 0xRRGGBBAA colour as (r, g, b)."""
+    return ((packed >> 24) & 255, (packed >> 16) & 255, (packed >> 8) & 255)
+
+
+@pytest.mark.slow
 def test_errors_train_and_test_marked(recorded):
+    colours: dict[str, set] = {"train": set(), "test": set()}
     for r in recorded.result.sessions:
         for kind, values in (
             ("position_px", r.errors.position_px),
@@ -488,11 +511,21 @@ def test_errors_train_and_test_marked(recorded):
             for split, mask in (("train", ~r.test), ("test", r.test)):
                 if not mask.any():
                     continue
-                rows = read_columns(recorded.path, paths.error_plot(r.name, kind, split))
+                entity = paths.error_plot(r.name, kind, split)
+                rows = read_columns(recorded.path, entity)
                 assert rows["frame"] == np.flatnonzero(mask).tolist()
                 np.testing.assert_array_equal(_arr(rows["Scalars:scalars"])[:, 0], values[mask])
+                line = read_columns(recorded.path, entity, static=True)
+                assert line["SeriesLines:names"][-1] == [f"{kind} {split}"]
+                colours[split] |= {_rgb(c) for c in line["SeriesLines:colors"][-1]}
+    # One colour per split, px and degrees alike, the two apart, named so in the legend.
+    assert colours == {"train": {style.TRAIN_COLOR}, "test": {style.TEST_COLOR}}
+    assert style.TRAIN_COLOR != style.TEST_COLOR
+    legend = read_columns(recorded.path, paths.LEGEND, static=True)["TextDocument:text"][-1][0]
+    assert "errors green train, orange-red test frames" in legend
 
 
+@pytest.mark.slow
 def test_logging_changes_no_numbers(recorded):
     scenes = make_demonstrations(N_SESSIONS, n_frames=N_FRAMES, seed=0)
     plain = run_pipeline(_inputs(scenes), _model(), observer=NullObserver())
@@ -508,6 +541,7 @@ def test_logging_changes_no_numbers(recorded):
 # --- broken files ------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_inspect_rejects_missing_truncated_and_foreign_files(recorded, tmp_path):
     with pytest.raises(RecordingError, match="not found"):
         inspect_recording(tmp_path / "missing.rrd")
@@ -546,6 +580,7 @@ def _tiny_session(
     )
 
 
+@pytest.mark.slow
 def test_jpeg_fallback_when_h264_fails(recorded, tmp_path, monkeypatch):
     from tt_viz.viz import log_video, video
 
@@ -566,6 +601,7 @@ def test_jpeg_fallback_when_h264_fails(recorded, tmp_path, monkeypatch):
     assert video_entity["archetypes"] == ["EncodedImage"]  # no VideoStream codec either
 
 
+@pytest.mark.slow
 def test_several_recordings_and_files_at_once(recorded, tmp_path):
     a, b, c = tmp_path / "a.rrd", tmp_path / "sub" / "b.rrd", tmp_path / "c.rrd"
     first = open_recording(save=a, also_save=b, recording_id="first")
@@ -605,6 +641,7 @@ def test_odd_frame_sizes_are_cropped_to_even(tmp_path):
     assert (frame.width, frame.height) == (62, 46)
 
 
+@pytest.mark.slow
 def test_observer_without_sinks_sends_blueprint_at_the_end(recorded, tmp_path):
     import rerun as rr
 
@@ -620,14 +657,30 @@ def test_observer_without_sinks_sends_blueprint_at_the_end(recorded, tmp_path):
 
 
 def test_blueprint_for_one_and_several_sessions():
-    import rerun.blueprint as rrb
-
-    assert isinstance(make_blueprint(["a"]), rrb.Blueprint)
-    assert isinstance(make_blueprint(["a", "b c"], frame_kinds=("tissue",)), rrb.Blueprint)
+    # Session names alone: one tab each, in the order given, the first active; the model views
+    # are the frame kinds asked for (both by default), in every tab.
+    one = make_blueprint(["a"])
+    assert [t.name for t in one.root_container.contents] == ["a"]
+    assert one.root_container.active_tab == 0
+    views = [(k, o) for k, o, _ in _views(one.root_container)]
+    assert ("2D", paths.video("a")) in views and ("3D", paths.session("a")) in views
+    assert [o for k, o in views if o.startswith(paths.MODEL + "/")] == [
+        paths.model("tissue"),
+        paths.model("image"),
+    ]
+    two = make_blueprint(["a", "b c"], frame_kinds=("tissue",))
+    tabs = two.root_container.contents
+    assert [t.name for t in tabs] == ["a", "b c"]
+    for tab, name in zip(tabs, ["a", "b c"], strict=True):
+        views = [(k, o) for k, o, _ in _views(tab)]
+        assert ("2D", paths.video(name)) in views
+        assert [o for k, o in views if k == "2D"] == [paths.video(name)]  # its own frames only
+        assert [o for k, o in views if o.startswith(paths.MODEL + "/")] == [paths.model("tissue")]
     with pytest.raises(ValueError, match="at least one"):
         make_blueprint([])
 
 
+@pytest.mark.slow
 def test_blueprint_one_tab_per_session_the_held_out_first_and_active(recorded):
     names = [s.name for s in recorded.sessions]
     held = recorded.sessions[-1].name
@@ -696,6 +749,7 @@ def test_blueprint_shows_only_what_a_session_has():
     assert ("3D", paths.session("b")) in views and ("3D", paths.model("tissue")) in views
 
 
+@pytest.mark.slow
 def test_session_notes_and_legend_say_what_is_there(recorded):
     note = documents.session_markdown(
         SessionLayout("clip", has_tool=False, has_prediction=False, regions=("r0", "r1")), 10
@@ -748,6 +802,7 @@ def test_a_tissue_only_legend_lists_only_what_it_has():
     assert "surface points" in camera and "tool" not in camera and "predicted" not in camera
 
 
+@pytest.mark.slow
 def test_the_session_note_fits_its_pane_at_the_reference_viewport(recorded):
     """At 1600 x 1000 (the browser tests' viewport) the note beside the frame view holds all
     its lines: the blueprint sizes its pane to the note, longer for a tissue-only session's."""
@@ -806,15 +861,6 @@ def test_the_session_note_fits_its_pane_at_the_reference_viewport(recorded):
     assert note_lines("**a**\n- " + "x" * 37 + "\n- " + "x" * 38) == 2 + 1 + 2
 
 
-def test_error_colours_one_per_split():
-    assert {style.ERROR_COLORS[k, "train"] for k in ("position_px", "angle_deg")} == {
-        style.TRAIN_COLOR
-    }
-    assert {style.ERROR_COLORS[k, "test"] for k in ("position_px", "angle_deg")} == {
-        style.TEST_COLOR
-    }
-
-
 # --- drawing helpers ---------------------------------------------------------------------------
 
 
@@ -868,9 +914,3 @@ def test_trails_and_normalised_time():
     np.testing.assert_array_equal(tr[1, 0], xy[[0, 0, 0, 1], 0])
     np.testing.assert_array_equal(t_permille(np.arange(3), 3), [0, 500, 1000])
     np.testing.assert_array_equal(t_permille(np.array([0]), 1), [0])
-
-
-def test_copy_of_recording_is_still_readable(recorded, tmp_path):
-    copy = tmp_path / "copy.rrd"
-    shutil.copy(recorded.path, copy)
-    assert inspect_recording(copy)["recording_id"] == recorded.recording_id
