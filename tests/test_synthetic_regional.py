@@ -6,7 +6,9 @@ masks, similarities fitted to the tracks), not against the generator's own formu
 
 from __future__ import annotations
 
+import csv
 import itertools
+import json
 
 import cv2
 import numpy as np
@@ -24,6 +26,7 @@ from tt_viz.synthetic import (
     RegionalSession,
     SceneConfig,
     SyntheticSession,
+    make_demonstrations,
     make_regional_demonstrations,
     make_regional_session,
     session_input,
@@ -104,7 +107,16 @@ def test_same_outward_shape_as_the_own_family(session: RegionalSession) -> None:
     assert isinstance(session, SyntheticSession)
     cfg, ann, tracks = session.config, session.annotation, session.tracks
     assert session.size == (640, 512) and session.n_frames == 30
-    assert RegionalConfig().n_frames == 156
+    # The own family's session of the same length: the same outward shape, field by field.
+    own = make_demonstrations(1, n_frames=30, seed=7)[0]
+    assert session.size == own.size and session.n_frames == own.n_frames
+    assert [lm.id for lm in ann.landmarks if lm.role != "tissue"] == [
+        lm.id for lm in own.annotation.landmarks if lm.role != "tissue"
+    ]
+    assert (tracks.xy.shape[0], tracks.xy.shape[2]) == (own.tracks.xy.shape[0], 2)
+    assert tracks.xy.dtype == own.tracks.xy.dtype
+    assert tracks.visible.dtype == own.tracks.visible.dtype
+    assert session.tool_xy.shape == own.tool_xy.shape == (30, 2)
     np.testing.assert_array_equal(tracks.ids, ann.ids)
     np.testing.assert_array_equal(tracks.xy[0], ann.xy)
     assert tracks.visible[0].all()
@@ -406,11 +418,23 @@ def test_pipeline_runs_on_regional_sessions() -> None:
     inputs = [session_input(s, held_out=i == 2) for i, s in enumerate(scenes)]
     run = run_pipeline(inputs, ToolTissueModel(n_components=4))
     m = run.metrics
-    for split in ("train", "test"):
-        assert np.isfinite(m[split]["position_px"]) and np.isfinite(m[split]["angle_deg"])
-        assert m[split]["position_px"] > 0.0
-    for r in run.sessions:
-        assert np.isfinite(r.prediction.xy).all() and np.isfinite(r.errors.position_px).all()
+    # The figures are the predictions' errors against the scenes' own ground truth pose (the
+    # tool is seen throughout): recomputed here from the predictions alone.
+    pos, ang = {"train": [], "test": []}, {"train": [], "test": []}
+    for s, r in zip(scenes, run.sessions, strict=True):
+        assert r.name == s.name and r.held_out == (s is scenes[2])
+        split = "test" if r.held_out else "train"
+        pos[split].append(np.linalg.norm(r.prediction.xy - s.tool_xy, axis=1))
+        ang[split].append(np.degrees(np.abs(wrap_angle(r.prediction.angle - s.tool_angle))))
+    for split, n in (("train", 80), ("test", 40)):
+        assert (m[split]["frames"], m[split]["frames_scored"]) == (n, n)
+        assert m[split]["position_px"] == pytest.approx(np.concatenate(pos[split]).mean(), 1e-9)
+        assert m[split]["angle_deg"] == pytest.approx(np.concatenate(ang[split]).mean(), 1e-9)
+    # And the model has learnt something: on the held-out session it beats the training
+    # sessions' mean tool position at each time (in the image) by more than half.
+    at_time = np.mean([s.tool_xy for s in scenes[:2]], axis=0)
+    baseline = np.linalg.norm(scenes[2].tool_xy - at_time, axis=1).mean()
+    assert m["test"]["position_px"] < 0.5 * baseline, (m["test"]["position_px"], baseline)
 
 
 @pytest.mark.slow
@@ -440,7 +464,20 @@ def test_written_sessions_run_through_the_cli(tmp_path) -> None:
         main, [*args, "--components", "3", "--out", str(out), "--quiet"], catch_exceptions=False
     )
     assert res.exit_code == 0, res.output
-    assert (out / "predictions.csv").is_file() and (out / "metrics.json").is_file()
+    # One row per frame of every session, the held-out one's all test; its error in
+    # metrics.json is that of its rows against the scene's ground truth tool position.
+    with (out / "predictions.csv").open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["session"], int(r["frame"])) for r in rows] == [
+        (p.name, k) for p in folders for k in range(12)
+    ]
+    test = [r for r in rows if r["session"] == "plain"]
+    assert {r["split"] for r in test} == {"test"} and {r["split"] for r in rows[:24]} == {"train"}
+    xy = np.array([[float(r["x"]), float(r["y"])] for r in test])
+    metrics = json.loads((out / "metrics.json").read_text())
+    error = np.linalg.norm(xy - scenes[2].tool_xy, axis=1).mean()
+    assert metrics["test"]["frames_scored"] == 12
+    assert metrics["test"]["position_px"] == pytest.approx(error, abs=1e-3)  # 4 decimals a row
 
 
 def test_bad_settings_are_refused() -> None:
