@@ -224,9 +224,11 @@ def test_track_a_session_without_its_tool(scene, tissue_dir, tmp_path):
     truth, seen = scene.tracks.xy[:, tissue], scene.tracks.visible[:, tissue]
     err = np.linalg.norm(tracks.xy - truth, axis=-1)
     assert np.median(err[seen & tracks.visible]) < 0.5
+    # The masks mark the tool that hides tissue: those points are not seen (this scene's tool
+    # hides 13 (frame, point) pairs of 8 points, so the check always runs).
     hidden = ~seen
-    if hidden.any():  # the masks mark the tool that hides tissue: those points are not seen
-        assert (~tracks.visible[hidden]).mean() > 0.8
+    assert hidden.sum() >= 10 and hidden.any(axis=0).sum() >= 5
+    assert (~tracks.visible[hidden]).mean() > 0.8
     # The summary against what the annotation says.
     summary = json.loads((out / "tissue.json").read_text())
     assert summary["tissue_only"] is True and summary["tracker"] == {"name": "lk"}
