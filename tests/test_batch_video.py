@@ -4,6 +4,8 @@ same MP4 as encoding the frames directly, each frame read once, whatever the tra
 from __future__ import annotations
 
 import itertools
+import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -60,11 +62,43 @@ def test_frames_the_tracker_did_not_read_the_encoder_reads(direct, read):
     assert video == direct
 
 
-def test_a_tracker_far_ahead_waits_and_a_failed_preparation_stops_the_encoder():
-    src = Source(n=3 * QUEUE_FRAMES)
+def test_a_tracker_far_ahead_waits_and_a_failed_preparation_stops_the_encoder(monkeypatch):
+    # An encoder held back: the tracker's pass gets QUEUE_FRAMES frames ahead of it and waits
+    # there (the next frame read, not handed on); let go, the encoder catches up and the pass
+    # goes on to the end, the video the same as encoding the frames directly.
+    import tt_viz.viz.video as video
+
+    go, encode = threading.Event(), video.encode_h264
+
+    def held(frames, fps):
+        assert go.wait(30)
+        return encode(frames, fps=fps)
+
+    monkeypatch.setattr(video, "encode_h264", held)
+    n = 3 * QUEUE_FRAMES
+    src = Source(n=n)
+    seen: list[int] = []
     with ThreadPoolExecutor(1) as pool:
         tee = FramesTee(src, 25.0, pool)
-        assert sum(1 for _ in tee.frames()) == 3 * QUEUE_FRAMES
+        tracker = threading.Thread(target=lambda: seen.extend(1 for _ in tee.frames()))
+        tracker.start()
+        deadline = time.monotonic() + 30
+        while len(seen) < QUEUE_FRAMES and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.3)  # time enough to run far past the queue, were it not bounded
+        assert len(seen) == QUEUE_FRAMES and tracker.is_alive()
+        assert src.read == QUEUE_FRAMES + 1
+        go.set()
+        tracker.join(30)
+        assert len(seen) == n and not tracker.is_alive()
+        mp4 = tee.result()
+    assert mp4 == encode(Source(n=n)(), fps=25.0).data
+    assert src.read == n  # and the encoder read nothing itself
+    monkeypatch.setattr(video, "encode_h264", encode)
+    src = Source(n=n)
+    with ThreadPoolExecutor(1) as pool:
+        tee = FramesTee(src, 25.0, pool)
+        assert sum(1 for _ in tee.frames()) == n
         tee.finish(ok=False)
         assert tee.result() is None
     src = Source(bad_at=5)
