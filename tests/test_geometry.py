@@ -24,8 +24,11 @@ scales = st.floats(0.1, 10.0)
 def test_wrap_angle_interval_and_periodicity(a):
     w = wrap_angle(a)
     assert -np.pi < w <= np.pi
-    assert np.isclose(np.cos(w), np.cos(a)) and np.isclose(np.sin(w), np.sin(a), atol=1e-9)
-    assert np.isclose(wrap_angle(a + 2 * np.pi), w, atol=1e-9) or np.isclose(abs(w), np.pi)
+    turns = (a - w) / (2 * np.pi)  # a and w differ by whole turns
+    assert abs(turns - round(turns)) < 1e-12
+    # A turn more is the same angle, compared on the circle (no escape at the cut, where the
+    # rounding of a + 2 pi may land either side of +-pi).
+    assert abs(np.exp(1j * wrap_angle(a + 2 * np.pi)) - np.exp(1j * w)) < 1e-12
 
 
 def test_wrap_angle_edges():
