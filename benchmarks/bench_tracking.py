@@ -20,7 +20,7 @@ Candidates: tt-viz's ``LKTracker`` with the tool masks and without them; plain p
 medium) and Farnebäck dense flow sampled at the points; CSRT per point (``--fast`` leaves out
 RLOF and CSRT, which run at about 1 frame/s). Only tt-viz's tracker uses masks or declares
 occlusion. RLOF and CSRT need OpenCV's contrib build (the ``baselines`` extra, in place of the
-plain build: see the README); without it the run skips them and says so.
+plain build: see docs/tracking.md); without it the run skips them and says so.
 
 Per candidate and set: median and 95th percentile end-point error over the (frame, point) pairs
 the ground truth shows, STIR's delta_avg (mean share within 4, 8, 16, 32, 64 px), TAP-Vid's

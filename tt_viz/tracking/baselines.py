@@ -13,7 +13,7 @@ These are the candidates :class:`~tt_viz.tracking.lk.LKTracker` is measured agai
 
 RLOF and CSRT are in OpenCV's contrib build only (``opencv-contrib-python-headless``, the
 ``baselines`` extra, which replaces the plain ``opencv-python-headless`` that tt-viz depends on:
-see the README). With the plain build, their ``unavailable()`` says why they cannot run (None
+see docs/tracking.md). With the plain build, their ``unavailable()`` says why they cannot run (None
 where they can), :func:`missing_contrib` lists both, and ``track`` raises
 :class:`ContribMissingError`.
 
@@ -54,7 +54,7 @@ __all__ = [
 
 CONTRIB_HINT = (
     "needs OpenCV's contrib build: install the `baselines` extra (opencv-contrib-python-headless) "
-    "in place of opencv-python-headless (README, installing the tracking baselines)"
+    "in place of opencv-python-headless (docs/tracking.md, installing the tracking baselines)"
 )
 
 
