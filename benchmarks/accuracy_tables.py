@@ -17,13 +17,14 @@ from __future__ import annotations
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.stats import wilcoxon
 from sklearn.base import BaseEstimator
 from sklearn.exceptions import ConvergenceWarning
+from sklearn.utils.validation import check_is_fitted
 
 from tt_viz.io.tracks import Tracks
 from tt_viz.learn.estimator import (
@@ -98,10 +99,13 @@ class SelectedModel(BaseEstimator):
         The selection's table.
     """
 
+    _parameter_constraints: ClassVar[dict[str, list[Any]]] = {"selection": [ModelSelection, None]}
+
     def __init__(self, selection: ModelSelection | None = None) -> None:
         self.selection = selection
 
     def fit(self, demos: Sequence[Demonstration]) -> SelectedModel:
+        self._validate_params()
         sel = (self.selection or ModelSelection()).fit(demos)
         self.result_ = sel.result_
         params = {**(sel.model_params or {}), **sel.best_params_}
@@ -109,8 +113,7 @@ class SelectedModel(BaseEstimator):
         return self
 
     def predict(self, demo: Demonstration) -> PosePrediction:
-        if not hasattr(self, "model_"):
-            raise RuntimeError("SelectedModel is not fitted yet; call fit first")
+        check_is_fitted(self, "model_")
         return self.model_.predict(demo)
 
 

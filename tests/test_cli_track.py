@@ -17,13 +17,12 @@ from tt_viz.io.frames import Crop, CroppedFrames, ImageFolder, VideoFile, read_m
 from tt_viz.io.landmarks import read_landmarks
 from tt_viz.io.session import load_session
 from tt_viz.io.tracks import read_tracks
-from tt_viz.synthetic import SceneConfig, make_session, write_session
+from tt_viz.synthetic import REAL_CLIP, SceneConfig, make_session, write_session
 from tt_viz.tracking import track_landmarks
 from tt_viz.tracking.choice import TrackerSpec, choose_tracker, parse_tracker_spec
 from tt_viz.viz.inspect import inspect_recording, read_columns
 
-CLIP = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
-CLIP = CLIP / "surgt_in_vivo_stereo_10f.mp4"
+CLIP = REAL_CLIP  # the real clip, shipped in tt_viz/data
 N_FRAMES = 20
 V = (0.5, -0.25)  # px per frame: how the test's torch models move every query
 
@@ -224,9 +223,11 @@ def test_track_a_session_without_its_tool(scene, tissue_dir, tmp_path):
     truth, seen = scene.tracks.xy[:, tissue], scene.tracks.visible[:, tissue]
     err = np.linalg.norm(tracks.xy - truth, axis=-1)
     assert np.median(err[seen & tracks.visible]) < 0.5
+    # The masks mark the tool that hides tissue: those points are not seen (this scene's tool
+    # hides 13 (frame, point) pairs of 8 points, so the check always runs).
     hidden = ~seen
-    if hidden.any():  # the masks mark the tool that hides tissue: those points are not seen
-        assert (~tracks.visible[hidden]).mean() > 0.8
+    assert hidden.sum() >= 10 and hidden.any(axis=0).sum() >= 5
+    assert (~tracks.visible[hidden]).mean() > 0.8
     # The summary against what the annotation says.
     summary = json.loads((out / "tissue.json").read_text())
     assert summary["tissue_only"] is True and summary["tracker"] == {"name": "lk"}
@@ -271,7 +272,6 @@ def test_track_a_session_without_its_tool(scene, tissue_dir, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not CLIP.is_file(), reason="../shared/data/real is absent (the real clip)")
 def test_track_the_real_stereo_clip_left_eye(tmp_path):
     """The real clip: no tool, no masks, no landmarks.json of its own; landmarks laid on the
     left eye's first frame, in the left eye's pixels."""

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from benchmark_modules import load_benchmark
 from scipy.stats import wilcoxon
-from sklearn.exceptions import ConvergenceWarning
+from sklearn.exceptions import ConvergenceWarning, NotFittedError
 
 from tt_viz.learn.candidates import Candidate, CandidateScore, SelectionError, SelectionFailure
 from tt_viz.learn.estimator import Demonstration, ToolTissueModel
@@ -364,7 +364,7 @@ def test_plain_reference_on_a_small_case():
     # In its own frame the reference reproduces the training path's mean closely.
     err = np.linalg.norm(p.xy - demos[0].tool_xy, axis=1).mean()
     assert err < 40.0
-    with pytest.raises(RuntimeError, match="not fitted"):
+    with pytest.raises(NotFittedError, match="not fitted"):
         PlainReferenceModel().predict(demos[0])
 
 

@@ -1,6 +1,6 @@
 """Run outputs: ``predictions.csv``, ``predictions_online.csv``, ``metrics.json`` (and the JSON
-of any metrics: :func:`json_safe`, :func:`metrics_json`), ``tracks/SESSION.npz`` (see DESIGN.md),
-and ``contact.csv`` for sessions with depth.
+of any metrics: :func:`json_safe`, :func:`metrics_json`), ``tracks/SESSION.npz`` (see
+docs/formats.md), and ``contact.csv`` for sessions with depth.
 
 Every file is written under a temporary name and renamed when complete, so an interrupted run
 leaves nothing that looks finished.

@@ -40,12 +40,15 @@ from __future__ import annotations
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from numbers import Integral, Real
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 from sklearn.base import BaseEstimator
 from sklearn.exceptions import ConvergenceWarning
 
+from tt_viz._validation import Interval, StrOptions
 from tt_viz.geometry import wrap_angle
 from tt_viz.learn.candidates import (
     Candidate,
@@ -54,8 +57,9 @@ from tt_viz.learn.candidates import (
     SelectionResult,
 )
 from tt_viz.learn.estimator import Demonstration, PosePrediction, ToolTissueModel
-from tt_viz.learn.folds import training_folds
+from tt_viz.learn.folds import TIME_FOLDS, training_folds
 from tt_viz.learn.task_frames import region_kind
+from tt_viz.model.extrapolation import EXTRAPOLATION_RULES
 
 Array = NDArray[np.float64]
 _LOG_2PI = float(np.log(2.0 * np.pi))
@@ -121,10 +125,12 @@ def default_frame_sets(
     return sets
 
 
+_INITS = ToolTissueModel._parameter_constraints["init"][0].options  # EM initialisations
+
 AVERAGE_WINDOW = 0.3
 """The default Occam's window of :class:`ModelSelection` (``average``): the smallest of the
 windows measured (0.15, 0.3, 0.5) with which no mean test error over 25 cases per scene family
-and protocol is above the plain reference's (README, accuracy section)."""
+and protocol is above the plain reference's (the accuracy history in CHANGELOG.md)."""
 
 PREFERRED = Candidate(8, 1e-3, ("tissue",), True)
 """The configuration preferred on near-ties: the similarity tissue frame, 8 components, relative
@@ -274,6 +280,23 @@ class ModelSelection(BaseEstimator):
         The chosen candidate's :class:`ToolTissueModel` parameters.
     """
 
+    _parameter_constraints: ClassVar[dict[str, list[Any]]] = {
+        "n_components": ["array-like"],
+        "reg_covar": ["array-like"],
+        "frame_sets": ["array-like", None],
+        "n_blocks": [Interval(Integral, 1, None, closed="left")],
+        "time_folds": [StrOptions(set(TIME_FOLDS))],
+        "tie_tolerance": [Interval(Real, 0.0, None, closed="left")],
+        "tie_se": [Interval(Real, 0.0, None, closed="left"), None],
+        "preferred": [Candidate, None],
+        "extrapolation": ["array-like"],
+        "model_params": [dict, None],
+        "fixed_scale": ["boolean", None],
+        "init": ["array-like"],
+        "average": [Real, None],
+        "plain": ["boolean"],
+    }
+
     def __init__(
         self,
         n_components: Sequence[int] = (4, 6, 8, 10, 12),
@@ -300,7 +323,7 @@ class ModelSelection(BaseEstimator):
         self.tie_tolerance = tie_tolerance
         self.tie_se = tie_se
         self.preferred = preferred
-        self.extrapolation = tuple(extrapolation)
+        self.extrapolation = extrapolation
         self.model_params = model_params
         self.fixed_scale = fixed_scale
         self.init = init
@@ -379,8 +402,17 @@ class ModelSelection(BaseEstimator):
         Raises
         ------
         ValueError
-            With no demonstration, an empty grid, or when every candidate fails.
+            With a parameter outside ``_parameter_constraints`` (scikit-learn's
+            ``InvalidParameterError``) or an unknown extrapolation rule or initialisation, no
+            demonstration, an empty grid, or when every candidate fails.
         """
+        self._validate_params()
+        for name, allowed in (("extrapolation", EXTRAPOLATION_RULES), ("init", _INITS)):
+            unknown = [v for v in getattr(self, name) if v not in allowed]
+            if unknown:
+                raise ValueError(
+                    f"ModelSelection: {name} must be among {sorted(allowed)}, got {unknown!r}"
+                )
         demos = list(demos)
         if not demos:
             raise ValueError("model selection needs at least one training demonstration")
