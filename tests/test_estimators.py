@@ -4,7 +4,7 @@
 - ``__init__`` stores the parameters as given (so that ``sklearn.base.clone`` works and keeps
   them); ``fit`` checks them against ``_parameter_constraints``.
 - scikit-learn's private ``sklearn.utils._param_validation`` is imported by one module of ours,
-  ``tt_viz._validation``, and nowhere else.
+  ``tt_viz.model._validation``, and nowhere else.
 """
 
 from __future__ import annotations
@@ -20,13 +20,12 @@ from benchmark_modules import load_benchmark
 from sklearn.base import BaseEstimator, clone
 from sklearn.exceptions import NotFittedError
 
-from tt_viz import _validation
-from tt_viz._validation import Interval, InvalidParameterError, StrOptions
 from tt_viz.learn.estimator import Demonstration, ToolTissueModel
 from tt_viz.learn.online import OnlinePredictor
 from tt_viz.learn.reference import PlainReferenceModel
 from tt_viz.learn.selection import ModelSelection
-from tt_viz.model import TPGMM
+from tt_viz.model import TPGMM, _validation
+from tt_viz.model._validation import Interval, InvalidParameterError, StrOptions
 from tt_viz.tissue.frames import tissue_frames
 
 SelectedModel = load_benchmark("accuracy_tables").SelectedModel  # the benchmarks' own

@@ -361,7 +361,7 @@ class _Scene:
 def test_the_estimator_is_a_scikit_learn_estimator():
     from sklearn.base import clone
 
-    from tt_viz._validation import InvalidParameterError
+    from tt_viz.model._validation import InvalidParameterError
 
     model = ToolTissueModel(6, task_frames=("tissue", "region:0"), scale=True, reg_covar=1e-4)
     copy = clone(model)

@@ -43,10 +43,10 @@ from numpy.typing import ArrayLike, NDArray
 from sklearn.base import BaseEstimator
 from sklearn.utils.validation import check_is_fitted
 
-from tt_viz._validation import Interval, StrOptions
 from tt_viz.geometry import wrap_angle
 from tt_viz.learn.task_frames import FRAME_KINDS, check_task_frames, region_index, tissue_scale
 from tt_viz.model import TPGMM, angle_gaussian_from_direction, to_local
+from tt_viz.model._validation import Interval, StrOptions
 from tt_viz.model.extrapolation import EXTRAPOLATION_RULES
 from tt_viz.tissue.frames import TissueFrames, pca_frames, relative_pose
 

@@ -71,9 +71,9 @@ from numpy.typing import NDArray
 from sklearn.base import BaseEstimator, clone
 from sklearn.utils.validation import check_is_fitted
 
-from tt_viz._validation import Interval, StrOptions
 from tt_viz.learn.estimator import Demonstration, PosePrediction, ToolTissueModel, task_parameters
 from tt_viz.model import gmr
+from tt_viz.model._validation import Interval, StrOptions
 
 Array = NDArray[np.float64]
 METHODS = ("dtw", "nearest")

@@ -48,7 +48,6 @@ from numpy.typing import NDArray
 from sklearn.base import BaseEstimator
 from sklearn.exceptions import ConvergenceWarning
 
-from tt_viz._validation import Interval, StrOptions
 from tt_viz.geometry import wrap_angle
 from tt_viz.learn.candidates import (
     Candidate,
@@ -59,6 +58,7 @@ from tt_viz.learn.candidates import (
 from tt_viz.learn.estimator import Demonstration, PosePrediction, ToolTissueModel
 from tt_viz.learn.folds import TIME_FOLDS, training_folds
 from tt_viz.learn.task_frames import region_kind
+from tt_viz.model._validation import Interval, StrOptions
 from tt_viz.model.extrapolation import EXTRAPOLATION_RULES
 
 Array = NDArray[np.float64]

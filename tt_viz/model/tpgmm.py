@@ -26,7 +26,7 @@ from sklearn.base import BaseEstimator
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.utils.validation import check_is_fitted
 
-from tt_viz._validation import Interval, StrOptions
+from tt_viz.model._validation import Interval, StrOptions
 from tt_viz.model.em import (
     init_from_params,
     init_kmeans,
