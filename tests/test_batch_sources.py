@@ -256,7 +256,7 @@ def test_selection_is_the_same_through_another_map(scenes):
     grid = {
         "n_components": (3, 4),
         "reg_covar": (1e-3,),
-        "frame_sets": [(("tissue",), False), (("tissue",), True)],
+        "task_frame_sets": [(("tissue",), False), (("tissue",), True)],
     }
     a = ModelSelection(**grid).fit(demos)
     b = ModelSelection(**grid).fit(demos, mapper=backwards)

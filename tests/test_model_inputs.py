@@ -256,7 +256,7 @@ def test_the_recorded_tissue_frame_matches_the_model_under_scale(scenes, tmp_pat
     inputs = _inputs(scenes, held_out_last=True)
     path = tmp_path / "scale.rrd"
     observer = open_recording(
-        save=path, sessions=[s.name for s in inputs], frame_kinds=("tissue", "image")
+        save=path, sessions=[s.name for s in inputs], task_frames=("tissue", "image")
     )
     try:
         with warnings.catch_warnings():
@@ -391,7 +391,7 @@ def test_relative_poses_are_in_the_frame_of_the_model_selection_chose(scenes):
     from tt_viz.learn.selection import ModelSelection
 
     selection = ModelSelection(
-        n_components=(4,), reg_covar=(1e-3,), frame_sets=[(("tissue",), True)]
+        n_components=(4,), reg_covar=(1e-3,), task_frame_sets=[(("tissue",), True)]
     )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -61,7 +61,10 @@ def test_selection_recovers_the_true_number_of_components():
     rng = np.random.default_rng(0)
     demos = [_mixture_demo(rng, f"d{i}") for i in range(3)]
     sel = ModelSelection(
-        (1, 2, 3, 4, 5, 6), reg_covar=(1e-3,), frame_sets=[(("tissue",), False)], preferred=None
+        (1, 2, 3, 4, 5, 6),
+        reg_covar=(1e-3,),
+        task_frame_sets=[(("tissue",), False)],
+        preferred=None,
     ).fit(demos)
     assert sel.best_params_["n_components"] == 3
     r = sel.result_
@@ -81,7 +84,7 @@ def test_selection_recovers_the_true_number_of_components():
 def test_selection_prefers_the_preferred_candidate_on_near_ties():
     rng = np.random.default_rng(0)
     demos = [_mixture_demo(rng, f"d{i}") for i in range(3)]
-    grid = {"reg_covar": (1e-3,), "frame_sets": [(("tissue",), False)]}
+    grid = {"reg_covar": (1e-3,), "task_frame_sets": [(("tissue",), False)]}
     pref = ModelSelection((3, 4), **grid, tie_tolerance=0.0).fit(demos)
     crit = {s.candidate.n_components: s.criterion for s in pref.result_.scores}
     assert min(crit.values()) == pytest.approx(2.0, abs=0.5)
@@ -122,7 +125,7 @@ def test_the_k_standard_error_rule_keeps_the_preferred_unless_beaten_fold_by_fol
 def test_initialisations_compared_in_a_last_stage():
     rng = np.random.default_rng(0)
     demos = [_mixture_demo(rng, f"d{i}") for i in range(3)]
-    grid = {"reg_covar": (1e-3,), "frame_sets": [(("tissue",), False)]}
+    grid = {"reg_covar": (1e-3,), "task_frame_sets": [(("tissue",), False)]}
     one = ModelSelection((3, 4), **grid).fit(demos)
     assert {s.stage for s in one.result_.scores} == {2} and "init" not in one.best_params_
     both = ModelSelection((3, 4), **grid, init=("quantile", "kmeans"), tie_tolerance=10.0)

@@ -60,7 +60,7 @@ N_SESSIONS, N_FRAMES = 3, 24
 F32 = {"rtol": 0.0, "atol": 2e-3}  # positions are stored as float32: ~6e-5 px at 640 px
 
 
-KINDS = ("tissue", "image")  # both task frames, so both model views are checked
+TASK_FRAMES = ("tissue", "image")  # both task frames, so both model views are checked
 
 
 # The tests that write a recording or read the module's back are marked slow one by one, so
@@ -68,7 +68,7 @@ KINDS = ("tissue", "image")  # both task frames, so both model views are checked
 
 
 def _model() -> ToolTissueModel:
-    return ToolTissueModel(n_components=5, task_frames=KINDS)
+    return ToolTissueModel(n_components=5, task_frames=TASK_FRAMES)
 
 
 def _inputs(scenes) -> list[SessionInput]:
@@ -92,7 +92,7 @@ def recorded(tmp_path_factory) -> Recorded:
     obs = open_recording(
         save=path,
         sessions=[s.name for s in sessions],
-        frame_kinds=KINDS,
+        task_frames=TASK_FRAMES,
         recording_id="test-run",
     )
     result = run_pipeline(sessions, _model(), observer=obs)
@@ -132,7 +132,7 @@ def test_blueprint_lays_out_every_view(recorded, summary):
             for kind in ("position_px", "angle_deg")
         }
         expected.add(("TimeSeries", paths.region_plots(s.name)))
-    expected |= {("3D", paths.model(kind)) for kind in KINDS}
+    expected |= {("3D", paths.model(kind)) for kind in TASK_FRAMES}
     assert views == expected
 
 
@@ -240,8 +240,8 @@ def test_entities_archetypes_and_row_counts(recorded, summary):
             assert e["rows"] == rows, ep
             if rows:
                 assert e["timelines"]["frame"][1] <= T - 1, ep
-    assert tuple(recorded.result.model.task_frames_) == KINDS
-    for kind in KINDS:
+    assert tuple(recorded.result.model.task_frames_) == TASK_FRAMES
+    for kind in TASK_FRAMES:
         for child in ("components", "orientation", "data", "gmr"):
             assert ents[f"/{paths.model(kind)}/{child}"]["static_rows"] >= 1
     for doc in (paths.README, paths.SUMMARY, paths.METRICS):
@@ -659,7 +659,7 @@ def test_observer_without_sinks_sends_blueprint_at_the_end(recorded, tmp_path):
 
 def test_blueprint_for_one_and_several_sessions():
     # Session names alone: one tab each, in the order given, the first active; the model views
-    # are the frame kinds asked for (both by default), in every tab.
+    # are the task frames asked for (both by default), in every tab.
     one = make_blueprint(["a"])
     assert [t.name for t in one.root_container.contents] == ["a"]
     assert one.root_container.active_tab == 0
@@ -669,7 +669,7 @@ def test_blueprint_for_one_and_several_sessions():
         paths.model("tissue"),
         paths.model("image"),
     ]
-    two = make_blueprint(["a", "b c"], frame_kinds=("tissue",))
+    two = make_blueprint(["a", "b c"], task_frames=("tissue",))
     tabs = two.root_container.contents
     assert [t.name for t in tabs] == ["a", "b c"]
     for tab, name in zip(tabs, ["a", "b c"], strict=True):
@@ -690,7 +690,7 @@ def test_blueprint_one_tab_per_session_the_held_out_first_and_active(recorded):
         SessionLayout(n, held_out=n == held, test_range=(0, N_FRAMES - 1) if n == held else None)
         for n in names
     ]
-    bp = make_blueprint(layouts, frame_kinds=KINDS)
+    bp = make_blueprint(layouts, task_frames=TASK_FRAMES)
     tabs = bp.root_container
     assert tabs.name == "sessions" and tabs.active_tab == 0
     assert [t.name for t in tabs.contents] == [f"{held} (held out)", *names[:-1]]
@@ -705,7 +705,7 @@ def test_blueprint_one_tab_per_session_the_held_out_first_and_active(recorded):
             ("TimeSeries", f"{paths.error_plots(n)}/angle_deg"),
             ("TimeSeries", paths.region_plots(n)),
             ("3D", paths.session(n)),
-            *[("3D", paths.model(k)) for k in KINDS],
+            *[("3D", paths.model(k)) for k in TASK_FRAMES],
             ("TextDocument", paths.SUMMARY),
             ("TextDocument", paths.README),
         ]
@@ -732,7 +732,7 @@ def test_blueprint_opens_paused_on_the_first_test_frame():
 
 def test_blueprint_shows_only_what_a_session_has():
     no_tool = SessionLayout("clip", has_tool=False, has_prediction=False)
-    bp = make_blueprint([no_tool], frame_kinds=(), summary=False)
+    bp = make_blueprint([no_tool], task_frames=(), summary=False)
     views = [(k, o) for k, o, _ in _views(bp.root_container)]
     assert views == [
         ("2D", paths.video("clip")),
@@ -743,7 +743,7 @@ def test_blueprint_shows_only_what_a_session_has():
     ]
     # A tool-less session of a run with a model: GMR bands, 3D frame and model, no errors.
     predicted = SessionLayout("b", has_tool=False)
-    bp = make_blueprint([predicted], frame_kinds=("tissue",))
+    bp = make_blueprint([predicted], task_frames=("tissue",))
     views = [(k, o) for k, o, _ in _views(bp.root_container)]
     assert ("TimeSeries", paths.quantity_plots("b", "x")) in views
     assert not any(o.startswith(paths.error_plots("b")) for _, o in views)
@@ -825,7 +825,7 @@ def test_the_session_note_fits_its_pane_at_the_reference_viewport(recorded):
     for layout in cases:
         n = layout.test_range[1] + 1 if layout.held_out else None
         note = documents.session_markdown(layout, n)
-        bp = make_blueprint([layout], frame_kinds=(), notes={layout.name: note})
+        bp = make_blueprint([layout], task_frames=(), notes={layout.name: note})
         tab = bp.root_container.contents[0]
         column = tab.contents[0].contents[0].contents[1]  # beside the frame view
         assert [v.origin for v in column.contents] == [

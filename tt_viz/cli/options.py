@@ -179,9 +179,9 @@ def depth_options(f):
 def parse_task_frames(value: str) -> tuple[str, ...]:
     from tt_viz.learn.task_frames import check_task_frames
 
-    kinds = tuple(k.strip() for k in value.split(",") if k.strip())
+    names = tuple(k.strip() for k in value.split(",") if k.strip())
     try:
-        return check_task_frames(kinds)
+        return check_task_frames(names)
     except ValueError:
         raise click.BadParameter(
             f"expected distinct names from tissue, image, region:J; got {value!r}",

@@ -287,10 +287,10 @@ def run(
         given = split_sessions(sessions, test_sessions)
     except InputError as err:
         fail_on_input(err)
-    kinds = parse_task_frames(task_frames) if task_frames is not None else None
+    frames = parse_task_frames(task_frames) if task_frames is not None else None
     try:
         model, selection = model_and_selection(
-            n_components, kinds, scale, select, average, no_average
+            n_components, frames, scale, select, average, no_average
         )
     except InputError as err:
         raise click.UsageError(str(err)) from None

@@ -40,9 +40,9 @@ def batch_command(
     if frames is not None:
         from tt_viz.learn.task_frames import check_task_frames
 
-        kinds = tuple(k.strip() for k in str(frames).split(",") if k.strip())
+        names = tuple(k.strip() for k in str(frames).split(",") if k.strip())
         try:
-            options["task_frames"] = check_task_frames(kinds)
+            options["task_frames"] = check_task_frames(names)
         except ValueError:
             raise InputError(
                 f"--task-frames: expected distinct names of tissue, image, region:J; got {frames!r}"

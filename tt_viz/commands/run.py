@@ -72,12 +72,12 @@ def split_sessions(sessions: Sequence[Path], tests: Sequence[Path]) -> list[tupl
 
 
 def _open_observer(
-    rrd: Path, *, spawn: bool, connect: str | None, names: Sequence[str], kinds: Sequence[str]
+    rrd: Path, *, spawn: bool, connect: str | None, names: Sequence[str], task_frames: Sequence[str]
 ) -> RecordingObserver:
     from tt_viz.viz import open_recording
 
     return open_recording(
-        save=rrd, spawn=spawn, connect=connect, sessions=names, frame_kinds=tuple(kinds)
+        save=rrd, spawn=spawn, connect=connect, sessions=names, task_frames=tuple(task_frames)
     )
 
 
@@ -147,7 +147,7 @@ def execute(
     """
     names = [s.name for s in sessions]
     open_observer = functools.partial(
-        _open_observer, spawn=spawn, connect=connect, names=names, kinds=model.task_frames
+        _open_observer, spawn=spawn, connect=connect, names=names, task_frames=model.task_frames
     )
     status: Echo = (lambda line: None) if quiet else functools.partial(print, file=sys.stderr)
     with recorded_run(out, save, open_observer) as (folder, observer):

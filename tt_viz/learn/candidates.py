@@ -30,7 +30,7 @@ class SelectionError(ValueError):
 
 
 def frames_label(task_frames: Sequence[str], scale: bool, init: str | None = None) -> str:
-    """A frame set as tables show it: ``"tissue+region:0 (scaled)"``, `` [kmeans]`` with an
+    """A task-frame set as tables show it: ``"tissue+region:0 (scaled)"``, `` [kmeans]`` with an
     init."""
     return "+".join(task_frames) + (" (scaled)" if scale else "") + (f" [{init}]" if init else "")
 
@@ -92,7 +92,7 @@ class CandidateScore:
         fold failed): reported, not used to choose.
     fold_ll : per fold, the mean log-likelihood over its held-out frames.
     bic : BIC of the model fitted on all training frames (None where that fit failed).
-    stage : 1 (frame sets), 2 (components x regularisation), 3 (extrapolation rules) or 4
+    stage : 1 (task-frame sets), 2 (components x regularisation), 3 (extrapolation rules) or 4
         (initialisations).
     error : why a fit failed, or None.
     fold_px, fold_deg : per fold, the mean position (px) and angle (°) error over its held-out

@@ -67,9 +67,10 @@ def model_and_selection(
     if n_components is not None:
         grid["n_components"] = (n_components,)
     if task_frames is not None:
-        kinds = task_frames
-        both = [(kinds, False), (kinds, True)] if kinds != ("image",) else [(kinds, False)]
-        grid["frame_sets"] = [(kinds, scale)] if scale is not None else both
+        both = [(task_frames, False), (task_frames, True)]
+        if task_frames == ("image",):  # the image frame has no scale
+            both = [(task_frames, False)]
+        grid["task_frame_sets"] = [(task_frames, scale)] if scale is not None else both
     else:
         grid["fixed_scale"] = scale
     return model, ModelSelection(**grid)

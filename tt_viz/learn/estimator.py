@@ -44,7 +44,7 @@ from sklearn.base import BaseEstimator
 from sklearn.utils.validation import check_is_fitted
 
 from tt_viz.geometry import wrap_angle
-from tt_viz.learn.task_frames import FRAME_KINDS, check_task_frames, region_index, tissue_scale
+from tt_viz.learn.task_frames import TASK_FRAME_NAMES, check_task_frames, region_index, tissue_scale
 from tt_viz.model import TPGMM, angle_gaussian_from_direction, to_local
 from tt_viz.model._validation import Interval, StrOptions
 from tt_viz.model.extrapolation import EXTRAPOLATION_RULES
@@ -202,7 +202,7 @@ def samples(demo: Demonstration) -> Array:
 
 
 def task_parameters(
-    demo: Demonstration, kinds: Sequence[str], *, scale: bool = False
+    demo: Demonstration, task_frames: Sequence[str], *, scale: bool = False
 ) -> tuple[Array, Array]:
     """Task frames of a demonstration: ``A`` (T, P, 5, 5) and ``b`` (T, P, 5), local -> image.
 
@@ -211,19 +211,20 @@ def task_parameters(
     farther gives the same local path.
     """
     T = len(demo)
-    A = np.zeros((T, len(kinds), _D, _D))
-    b = np.zeros((T, len(kinds), _D))
+    A = np.zeros((T, len(task_frames), _D, _D))
+    b = np.zeros((T, len(task_frames), _D))
     s = None
-    for m, kind in enumerate(kinds):
+    for m, name in enumerate(task_frames):
         A[:, m] = np.eye(_D)
-        if kind == "image":
+        if name == "image":
             continue
-        j = region_index(kind)
-        if kind not in ("tissue", "pca") and j is None:
+        j = region_index(name)
+        if name not in ("tissue", "pca") and j is None:
             raise ValueError(
-                f"unknown task frame {kind!r}; expected one of {FRAME_KINDS} or 'region:<index>'"
+                f"unknown task frame {name!r}; expected one of {TASK_FRAME_NAMES} or "
+                "'region:<index>'"
             )
-        if kind == "pca":
+        if name == "pca":
             if demo.region_means is None:
                 raise ValueError("task frame 'pca' needs the demonstration's region_means")
             pca = pca_frames(demo.region_means)
@@ -237,10 +238,10 @@ def task_parameters(
             origin = demo.tissue_frames.origin
         else:
             if demo.region_means is None:
-                raise ValueError(f"task frame {kind!r} needs the demonstration's region_means")
+                raise ValueError(f"task frame {name!r} needs the demonstration's region_means")
             if j >= demo.region_means.shape[1]:
                 raise ValueError(
-                    f"task frame {kind!r}: the demonstration has "
+                    f"task frame {name!r}: the demonstration has "
                     f"{demo.region_means.shape[1]} regions"
                 )
             origin = demo.region_means[:, j]
@@ -253,14 +254,14 @@ def task_parameters(
     return A, b
 
 
-def local_samples(demo: Demonstration, kinds: Sequence[str], scale: bool) -> Array:
-    """The samples of ``demo`` in each task frame of ``kinds``, shape (T, P, 5) (with ``scale``,
+def local_samples(demo: Demonstration, task_frames: Sequence[str], scale: bool) -> Array:
+    """The samples of ``demo`` in each of ``task_frames``, shape (T, P, 5) (with ``scale``,
     the tissue frame scaled; see :func:`task_parameters`); rows where the pose is not finite are
     NaN. :meth:`ToolTissueModel.local_samples` is this with the model's settings."""
     X = samples(demo)
-    A, b = task_parameters(demo, kinds, scale=scale)
+    A, b = task_parameters(demo, task_frames, scale=scale)
     ok = np.isfinite(X).all(axis=1)
-    Z = np.full((len(demo), len(kinds), _D), np.nan)
+    Z = np.full((len(demo), len(task_frames), _D), np.nan)
     Z[ok] = to_local(X[ok], A[ok], b[ok])
     return Z
 
@@ -436,9 +437,9 @@ class ToolTissueModel(BaseEstimator):
         self._validate_params()
         if not demos:
             raise ValueError("fit needs at least one demonstration")
-        kinds = self._check_task_frames()
-        averaged = self._check_average_frames(kinds)
-        local = [local_samples(d, kinds, self.scale) for d in demos]
+        task_frames = self._check_task_frames()
+        averaged = self._check_average_frames(task_frames)
+        local = [local_samples(d, task_frames, self.scale) for d in demos]
         seen = [
             d.tool_visible & np.isfinite(z).all(axis=(1, 2))
             for d, z in zip(demos, local, strict=True)
@@ -462,7 +463,7 @@ class ToolTissueModel(BaseEstimator):
             tol=self.tol,
             random_state=self.random_state,
         ).fit(Z, progress=progress)
-        self.task_frames_ = kinds
+        self.task_frames_ = task_frames
         self.training_samples_ = per_demo
         self.training_frames_ = tuple(d.frame[ok] for d, ok in zip(demos, seen, strict=True))
         self.n_training_frames_ = int(Z.shape[0])

@@ -9,7 +9,7 @@ frames with or without the tissue's scale; the plain reference's settings) is sc
 - **Score** (:data:`CRITERION`, lower is better): the mean held-out position error in pixels over
   the best candidate's of the same stage, plus the mean held-out angle error in degrees over the
   best candidate's (:func:`pose_errors`); a candidate best in both scores 2. Both errors are in
-  the image, so candidates of every frame set and scale compare.
+  the image, so candidates of every task-frame set and scale compare.
 - **Folds**: with several training demonstrations, leave one demonstration out. With one (the
   paper's protocol, where the test frames lie beyond the training times), forward-chaining
   folds (:func:`forward_folds`): fit on a prefix of the frames, score on the next block, which
@@ -18,18 +18,18 @@ frames with or without the tissue's scale; the plain reference's settings) is sc
   fallback where the shortest prefix holds fewer than 4 frames per component of the smallest K.
 - **Reported, not used to choose**: the held-out log-likelihood of the observed pose under the
   prediction (:func:`pose_log_likelihood`) and the BIC of the TP-GMM fitted on all training
-  frames (comparable across K and regularisation for one frame set only).
+  frames (comparable across K and regularisation for one task-frame set only).
 
 Candidates within ``tie_tolerance`` of the best score count as ties: the preferred configuration
 (:data:`PREFERRED`: the scaled tissue frame, K = 8, regularisation 1e-3, velocity extrapolation)
 wins among them where it is one, else the fewest parameters. The grid is walked in stages: (1) the
-frame sets at the preferred K and regularisation, and the plain reference (:data:`PLAIN`, final
-where chosen); (2) K in 4..12 x regularisation for the chosen frame set; (3) where more than one
-is given (none by default), with forward-chaining folds only, the extrapolation rules for the
+task-frame sets at the preferred K and regularisation, and the plain reference (:data:`PLAIN`, final
+where chosen); (2) K in 4..12 x regularisation for the chosen task-frame set; (3) where more than
+one is given (none by default), with forward-chaining folds only, the extrapolation rules for the
 chosen candidate (velocity preferred on ties); (4) where more than one is given, the EM
 initialisations for it (its own preferred on ties). The folds are :mod:`tt_viz.learn.folds`'. The
-chosen model is then averaged with the other frame sets that stage 1 scored within
-``average`` of its best (Occam's window, :data:`AVERAGE_WINDOW`; ``average=None``: not).
+chosen model is then averaged with the other task-frame sets that stage 1 scored within ``average``
+of its best (Occam's window, :data:`AVERAGE_WINDOW`; ``average=None``: not).
 
 Nothing here sees a test frame: :class:`ModelSelection` is fitted on the demonstrations the model
 is fitted on, which the pipeline has already cut to the training split.
@@ -57,7 +57,7 @@ from tt_viz.learn.candidates import (
 )
 from tt_viz.learn.estimator import Demonstration, PosePrediction, ToolTissueModel
 from tt_viz.learn.folds import TIME_FOLDS, training_folds
-from tt_viz.learn.task_frames import region_kind
+from tt_viz.learn.task_frames import region_frame
 from tt_viz.model._validation import Interval, StrOptions
 from tt_viz.model.extrapolation import EXTRAPOLATION_RULES
 
@@ -103,7 +103,7 @@ def pose_errors(prediction: PosePrediction, demo: Demonstration) -> tuple[Array,
     return px, deg
 
 
-def default_frame_sets(
+def default_task_frame_sets(
     n_regions: int, scale: bool | None = None
 ) -> list[tuple[tuple[str, ...], bool]]:
     """The task-frame options compared by default, as ``(frames, scale)``: the paper's tissue
@@ -120,8 +120,8 @@ def default_frame_sets(
         sets = [(("tissue",), scale), (("tissue", "image"), scale)]
     s = True if scale is None else scale
     for j in range(n_regions):
-        sets.append(((region_kind(j),), s))
-        sets.append((("tissue", region_kind(j)), s))
+        sets.append(((region_frame(j),), s))
+        sets.append((("tissue", region_frame(j)), s))
     return sets
 
 
@@ -140,7 +140,7 @@ PLAIN = Candidate(8, 1e-6, ("pca",), True, "gmr", "kmeans", "absolute")
 """The plain reference as a candidate (:class:`tt_viz.learn.reference.PlainReferenceModel`'s
 settings in :class:`ToolTissueModel`): one GMM over the samples in the per-frame PCA similarity
 frame, k-means start, absolute regularisation 1e-6 (scikit-learn's default), plain GMR beyond
-the training times. Scored in stage 1 beside the frame sets; where it is chosen it is final (no
+the training times. Scored in stage 1 beside the task-frame sets; where it is chosen it is final (no
 grid over its settings, no averaging)."""
 
 
@@ -230,8 +230,8 @@ class ModelSelection(BaseEstimator):
         Components to compare (one value: fixed, e.g. the user's ``--components``).
     reg_covar : sequence of float, default=(1e-4, 1e-3)
         Relative regularisation levels (fractions of each coordinate's variance).
-    frame_sets : sequence of (frames, scale) or None, default=None
-        Task-frame options; None: :func:`default_frame_sets` for the demonstrations' regions.
+    task_frame_sets : sequence of (frames, scale) or None, default=None
+        Task-frame options; None: :func:`default_task_frame_sets` for the demonstrations' regions.
     n_blocks : int, default=3
         Time folds with a single training demonstration.
     time_folds : {"forward", "blocked"}, default="forward"
@@ -256,7 +256,7 @@ class ModelSelection(BaseEstimator):
     model_params : dict or None
         Other :class:`ToolTissueModel` settings (init, extrapolation, ...), shared by all.
     fixed_scale : bool or None, default=None
-        With ``frame_sets`` None, compare only the default sets with this scale (the user's
+        With ``task_frame_sets`` None, compare only the default sets with this scale (the user's
         ``--scale`` / ``--no-scale``).
     init : sequence of str, default=("quantile",)
         EM initialisations compared (:class:`ToolTissueModel`'s ``init``) in a last stage, for
@@ -264,10 +264,10 @@ class ModelSelection(BaseEstimator):
         default) wins ties; one value (the default): no such stage.
     plain : bool, default=True
         Whether the plain reference (:data:`PLAIN`, at stage 1's K) is a stage-1 candidate, where
-        the frame sets are the default ones (``frame_sets`` None; not with ``fixed_scale``
+        the task-frame sets are the default ones (``task_frame_sets`` None; not with ``fixed_scale``
         False) and the demonstrations have two regions or more.
     average : float or None, default=AVERAGE_WINDOW (0.3)
-        With a window W, the chosen model is averaged with every other stage-1 frame set whose
+        With a window W, the chosen model is averaged with every other stage-1 task-frame set whose
         score is within W of the best stage-1 score (Occam's window; ``best_params_`` then sets
         :class:`ToolTissueModel`'s ``average_frames``): each fitted with the chosen components,
         regularisation, rule and initialisation. None: the chosen model alone.
@@ -283,7 +283,7 @@ class ModelSelection(BaseEstimator):
     _parameter_constraints: ClassVar[dict[str, list[Any]]] = {
         "n_components": ["array-like"],
         "reg_covar": ["array-like"],
-        "frame_sets": ["array-like", None],
+        "task_frame_sets": ["array-like", None],
         "n_blocks": [Interval(Integral, 1, None, closed="left")],
         "time_folds": [StrOptions(set(TIME_FOLDS))],
         "tie_tolerance": [Interval(Real, 0.0, None, closed="left")],
@@ -302,7 +302,7 @@ class ModelSelection(BaseEstimator):
         n_components: Sequence[int] = (4, 6, 8, 10, 12),
         *,
         reg_covar: Sequence[float] = (1e-4, 1e-3),
-        frame_sets: Sequence[tuple[Sequence[str], bool]] | None = None,
+        task_frame_sets: Sequence[tuple[Sequence[str], bool]] | None = None,
         n_blocks: int = 3,
         time_folds: str = "forward",
         tie_tolerance: float = 0.15,
@@ -317,7 +317,7 @@ class ModelSelection(BaseEstimator):
     ) -> None:
         self.n_components = n_components
         self.reg_covar = reg_covar
-        self.frame_sets = frame_sets
+        self.task_frame_sets = task_frame_sets
         self.n_blocks = n_blocks
         self.time_folds = time_folds
         self.tie_tolerance = tie_tolerance
@@ -420,13 +420,13 @@ class ModelSelection(BaseEstimator):
         regs = sorted({float(r) for r in self.reg_covar})
         if not Ks or not regs:
             raise ValueError("model selection needs at least one n_components and reg_covar")
-        if self.frame_sets is None:
+        if self.task_frame_sets is None:
             rm = demos[0].region_means
-            sets = default_frame_sets(0 if rm is None else rm.shape[1], self.fixed_scale)
+            sets = default_task_frame_sets(0 if rm is None else rm.shape[1], self.fixed_scale)
         else:
-            sets = [(tuple(f), bool(s)) for f, s in self.frame_sets]
+            sets = [(tuple(f), bool(s)) for f, s in self.task_frame_sets]
         if not sets:
-            raise ValueError("model selection needs at least one frame set")
+            raise ValueError("model selection needs at least one task-frame set")
         scheme, folds = training_folds(demos, self.n_blocks, self.time_folds)
         if scheme == "forward-chaining":
             shortest = min(int(f[0].tool_visible.sum()) for _, f, _ in folds)
@@ -435,7 +435,7 @@ class ModelSelection(BaseEstimator):
         fixed_rule = (self.model_params or {}).get("extrapolation")
         rule = str(fixed_rule) if fixed_rule is not None else "velocity"
         pref = None if self.preferred is None else replace(self.preferred, extrapolation=rule)
-        # Stage 1: the frame sets at the preferred K and regulariser (where in the grid).
+        # Stage 1: the task-frame sets at the preferred K and regulariser (where in the grid).
         K0 = pref.n_components if pref is not None and pref.n_components in Ks else None
         r0 = pref.reg_covar if pref is not None and pref.reg_covar in regs else regs[0]
         K0 = Ks[(len(Ks) - 1) // 2] if K0 is None else K0
@@ -444,7 +444,7 @@ class ModelSelection(BaseEstimator):
         plain = (
             replace(PLAIN, n_components=K0, extrapolation=str(fixed_rule or PLAIN.extrapolation))
             if self.plain
-            and self.frame_sets is None
+            and self.task_frame_sets is None
             and self.fixed_scale is not False
             and rm is not None
             and rm.shape[1] >= 2
@@ -463,7 +463,7 @@ class ModelSelection(BaseEstimator):
             return self._finish(
                 stage1, plain, scheme, folds, demos, Ks, regs, sets, fixed_rule, averaged=()
             )
-        # Stage 2: K x regularisation for that frame set (stage 1's scores reused).
+        # Stage 2: K x regularisation for that task-frame set (stage 1's scores reused).
         done = {s.candidate: s for s in stage1}
         grid2 = [Candidate(K, r, frames, scale, rule) for r in regs for K in Ks]
         new2 = iter(self._score([c for c in grid2 if c not in done], folds, demos, 2, mapper))

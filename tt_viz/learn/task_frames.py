@@ -15,26 +15,27 @@ from numpy.typing import NDArray
 from tt_viz.tissue.frames import TissueFrames
 
 __all__ = [
-    "FRAME_KINDS",
     "REGION_PREFIX",
     "SCALE_REF",
+    "TASK_FRAME_NAMES",
     "check_task_frames",
+    "region_frame",
     "region_index",
-    "region_kind",
     "tissue_scale",
 ]
 
 Array = NDArray[np.float64]
-FRAME_KINDS = ("tissue", "image", "pca")
+TASK_FRAME_NAMES = ("tissue", "image", "pca")
+"""The task frames with a name of their own; a region's is ``REGION_PREFIX`` and its index."""
 REGION_PREFIX = "region:"
 
 
-def region_kind(j: int) -> str:
+def region_frame(j: int) -> str:
     """The task-frame name of tissue region ``j`` (0-based): ``"region:j"``."""
     return f"{REGION_PREFIX}{int(j)}"
 
 
-def region_index(kind: str) -> int | None:
+def region_index(name: str) -> int | None:
     """Region index of a ``"region:j"`` task-frame name, None for other names.
 
     Raises
@@ -42,28 +43,28 @@ def region_index(kind: str) -> int | None:
     ValueError
         For a name that starts with ``"region:"`` but has no non-negative integer after it.
     """
-    if not kind.startswith(REGION_PREFIX):
+    if not name.startswith(REGION_PREFIX):
         return None
-    tail = kind[len(REGION_PREFIX) :]
+    tail = name[len(REGION_PREFIX) :]
     if not tail.isdigit():
-        raise ValueError(f"task frame {kind!r}: expected 'region:<index>', e.g. 'region:0'")
+        raise ValueError(f"task frame {name!r}: expected 'region:<index>', e.g. 'region:0'")
     return int(tail)
 
 
-def check_task_frames(kinds: Sequence[str]) -> tuple[str, ...]:
+def check_task_frames(task_frames: Sequence[str]) -> tuple[str, ...]:
     """Validate a task-frame list: non-empty, distinct, each ``"tissue"``, ``"image"``,
     ``"pca"`` or ``"region:j"``; returns it as a tuple."""
-    kinds = tuple(kinds)
-    ok = bool(kinds) and len(set(kinds)) == len(kinds)
-    for k in kinds:
-        if k not in FRAME_KINDS:
+    task_frames = tuple(task_frames)
+    ok = bool(task_frames) and len(set(task_frames)) == len(task_frames)
+    for k in task_frames:
+        if k not in TASK_FRAME_NAMES:
             ok = ok and region_index(k) is not None
     if not ok:
         raise ValueError(
-            f"task frames must be distinct names from {FRAME_KINDS} or 'region:<index>', "
-            f"got {kinds}"
+            f"task frames must be distinct names from {TASK_FRAME_NAMES} or 'region:<index>', "
+            f"got {task_frames}"
         )
-    return kinds
+    return task_frames
 
 
 SCALE_REF = 100.0  # px: with scale=True, local positions are in units of (tissue spread / 100)

@@ -128,12 +128,12 @@ def eye_for(bounds: Bounds) -> rrb.archetypes.EyeControls3D:
     )
 
 
-def model_view(kind: str, bounds: Bounds | None = None) -> rrb.Spatial3DView:
+def model_view(task_frame: str, bounds: Bounds | None = None) -> rrb.Spatial3DView:
     """3D: the TP-GMM in one task frame over (x, y, t scaled to pixels), framed on
     ``bounds`` (its data) when given."""
     return rrb.Spatial3DView(
-        origin=paths.model(kind),
-        name=f"model: {kind} frame",
+        origin=paths.model(task_frame),
+        name=f"model: {task_frame} frame",
         eye_controls=eye_for(bounds) if bounds is not None else None,
     )
 
@@ -228,7 +228,7 @@ def series_views(session: SessionLayout) -> rrb.Grid:
 
 def session_tab(
     session: SessionLayout,
-    frame_kinds: Sequence[str],
+    task_frames: Sequence[str],
     model_bounds: Mapping[str, Bounds],
     summary: bool = True,
     note: str | None = None,
@@ -254,8 +254,8 @@ def session_tab(
     if session.has_prediction:
         right.append(reference_frame_view(name))
         shares.append(2)
-    if frame_kinds:
-        models = [model_view(k, model_bounds.get(k)) for k in frame_kinds]
+    if task_frames:
+        models = [model_view(k, model_bounds.get(k)) for k in task_frames]
         right.append(rrb.Tabs(*models, name="model"))
         shares.append(3)
     texts = [text_view(paths.SUMMARY, "run summary")] if summary else []
@@ -294,13 +294,13 @@ def time_panel(shown: SessionLayout) -> rrb.TimePanel:
 def make_blueprint(
     sessions: Sequence[str | SessionLayout],
     *,
-    frame_kinds: Sequence[str] = ("tissue", "image"),
+    task_frames: Sequence[str] = ("tissue", "image"),
     model_bounds: Mapping[str, Bounds] | None = None,
     summary: bool = True,
     notes: Mapping[str, str] | None = None,
 ) -> rrb.Blueprint:
     """The layout for a recording of ``sessions`` (names, or what each has) with a model over
-    ``frame_kinds`` (none: no model views), its views framed on ``model_bounds`` per kind;
+    ``task_frames`` (none: no model views), its views framed on ``model_bounds`` per task frame;
     ``summary`` False leaves the run summary out (a recording of no finished run); ``notes``:
     each session's note, which its pane is sized to."""
     layouts = [s if isinstance(s, SessionLayout) else SessionLayout(s) for s in sessions]
@@ -309,7 +309,7 @@ def make_blueprint(
     ordered = opening_order(layouts)
     bounds = dict(model_bounds or {})
     notes = dict(notes or {})
-    tabs = [session_tab(s, tuple(frame_kinds), bounds, summary, notes.get(s.name)) for s in ordered]
+    tabs = [session_tab(s, tuple(task_frames), bounds, summary, notes.get(s.name)) for s in ordered]
     return rrb.Blueprint(
         rrb.Tabs(*tabs, active_tab=0, name="sessions"),
         rrb.BlueprintPanel(state="collapsed"),

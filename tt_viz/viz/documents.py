@@ -20,11 +20,11 @@ from tt_viz.viz.style import (
     CONTACT_COLOR,
     E1_COLOR,
     E2_COLOR,
-    FRAME_KIND_COLORS,
     LAYOUT_COLOR,
     NORMAL_COLOR,
     OBSERVED_COLOR,
     PREDICTED_COLOR,
+    TASK_FRAME_COLORS,
     TEST_COLOR,
     TIME_SCALE_PX,
     TOOL_SHAFT_COLOR,
@@ -115,8 +115,8 @@ def legend_markdown(
     if predicted:
         frame += [
             f"- {c(PREDICTED_COLOR)}: tool predicted by GMR, 1σ and 2σ ellipses",
-            f"- small dots: {c(FRAME_KIND_COLORS['tissue'])} tissue, "
-            f"{c(FRAME_KIND_COLORS['image'])} image frame's own prediction",
+            f"- small dots: {c(TASK_FRAME_COLORS['tissue'])} tissue, "
+            f"{c(TASK_FRAME_COLORS['image'])} image frame's own prediction",
         ]
     parts = ["\n".join(frame)]
     plots = [f"{c(OBSERVED_COLOR)} observed"] if tool else []

@@ -33,7 +33,7 @@ def record_session(
     """One session's recording at ``path``: its stages in the order ``tt-viz run`` logs them,
     the model, and ``metrics`` (the session's own) as the run's. ``video``: the session's
     frames already encoded (H.264 MP4), else they are encoded here."""
-    obs = open_recording(save=path, sessions=[session.name], frame_kinds=model.task_frames_)
+    obs = open_recording(save=path, sessions=[session.name], task_frames=model.task_frames_)
     try:
         if video is not None:
             obs.session_started(replace(session, iter_frames=None))
@@ -65,7 +65,7 @@ def record_summary(
     """``summary.rrd`` at ``path``: the model, each session's predictions and plots (no video),
     the run summary and metrics, and ``table_markdown`` at :data:`BATCH_SESSIONS`."""
     names = [r.name for r in results]
-    obs = open_recording(save=path, sessions=names, frame_kinds=model.task_frames_)
+    obs = open_recording(save=path, sessions=names, task_frames=model.task_frames_)
     try:
         obs.model_fitted(model, ())
         for r in results:

@@ -47,12 +47,12 @@ def model_bounds(model: ToolTissueModel) -> dict[str, Bounds]:
     means, view coordinates (x, y, s·t)), for the view's eye."""
     tp = model.tpgmm_
     out: dict[str, Bounds] = {}
-    for m, kind in enumerate(model.task_frames_):
+    for m, task_frame in enumerate(model.task_frames_):
         pts = [model_space(z[:, m, :3]) for z in model.training_samples_]
         pts.append(model_space(tp.means_[:, m, :3]))
         xyz = np.concatenate(pts)
         lo, hi = xyz.min(axis=0), xyz.max(axis=0)
-        out[kind] = (
+        out[task_frame] = (
             (float(lo[0]), float(lo[1]), float(lo[2])),
             (float(hi[0]), float(hi[1]), float(hi[2])),
         )
@@ -61,27 +61,27 @@ def model_bounds(model: ToolTissueModel) -> dict[str, Bounds]:
 
 def log_model(out: Writer, model: ToolTissueModel) -> tuple[str, ...]:
     """Per task frame: components over (x, y, t·s), their directions, the training samples and
-    the GMR mean (static). Returns the task frames' kinds, in the model's order."""
+    the GMR mean (static). Returns the task frames, in the model's order."""
     tp = model.tpgmm_
-    kinds = tuple(model.task_frames_)
+    task_frames = tuple(model.task_frames_)
     local = model.training_samples_  # per demonstration, (n, P, 5): what EM ran on
-    for m, kind in enumerate(kinds):
-        out.static(paths.model(kind), rr.ViewCoordinates.RDF)
+    for m, task_frame in enumerate(task_frames):
+        out.static(paths.model(task_frame), rr.ViewCoordinates.RDF)
         mu, cov = tp.means_[:, m], tp.covariances_[:, m]  # (K, 5), (K, 5, 5): t, x, y, c, s
-        log_components(out, kind, tp.weights_, mu, cov)
-        log_component_directions(out, kind, mu)
-        log_training_data(out, kind, [z[:, m, :3] for z in local])
-        log_gmr_curve(out, kind, tp.weights_, mu, cov)
-    return kinds
+        log_components(out, task_frame, tp.weights_, mu, cov)
+        log_component_directions(out, task_frame, mu)
+        log_training_data(out, task_frame, [z[:, m, :3] for z in local])
+        log_gmr_curve(out, task_frame, tp.weights_, mu, cov)
+    return task_frames
 
 
-def log_components(out: Writer, kind: str, weights: Array, mu: Array, cov: Array) -> None:
+def log_components(out: Writer, task_frame: str, weights: Array, mu: Array, cov: Array) -> None:
     """The components' (t, x, y) marginals as 1σ ellipsoids, t scaled to pixels: a faint fill
     in the component's colour and its major circles, so the samples inside still show."""
     half, quat = shapes.ellipsoids(model_space_covariance(cov[:, :3, :3]))
     K = weights.shape[0]
     out.static(
-        paths.model_part(kind, "components"),
+        paths.model_part(task_frame, "components"),
         rr.Ellipsoids3D(
             centers=model_space(mu[:, :3]),
             half_sizes=half,
@@ -95,11 +95,11 @@ def log_components(out: Writer, kind: str, weights: Array, mu: Array, cov: Array
     )
 
 
-def log_component_directions(out: Writer, kind: str, mu: Array) -> None:
+def log_component_directions(out: Writer, task_frame: str, mu: Array) -> None:
     """Each component's mean tool direction (cos, sin) as an arrow from its centre."""
     K = mu.shape[0]
     out.static(
-        paths.model_part(kind, "orientation"),
+        paths.model_part(task_frame, "orientation"),
         rr.Arrows3D(
             origins=model_space(mu[:, :3]),
             vectors=TOOL_ARROW_PX * np.column_stack([mu[:, 3], mu[:, 4], np.zeros(K)]),
@@ -109,31 +109,32 @@ def log_component_directions(out: Writer, kind: str, mu: Array) -> None:
     )
 
 
-def log_training_data(out: Writer, kind: str, per_demo: Sequence[Array]) -> None:
+def log_training_data(out: Writer, task_frame: str, per_demo: Sequence[Array]) -> None:
     """The training samples (t, x, y) in the task frame, one colour per demonstration."""
     pts = [model_space(z) for z in per_demo]
     colors = np.concatenate(
         [np.tile(SESSION_COLORS[i % len(SESSION_COLORS)], (len(p), 1)) for i, p in enumerate(pts)]
     ).astype(np.uint8)
     out.static(
-        paths.model_part(kind, "data"), rr.Points3D(np.concatenate(pts), colors=colors, radii=[1.5])
+        paths.model_part(task_frame, "data"),
+        rr.Points3D(np.concatenate(pts), colors=colors, radii=[1.5]),
     )
 
 
-def log_gmr_curve(out: Writer, kind: str, weights: Array, mu: Array, cov: Array) -> None:
+def log_gmr_curve(out: Writer, task_frame: str, weights: Array, mu: Array, cov: Array) -> None:
     """GMR of (x, y) on t in the task frame itself, over t in [0, 1] (101 points)."""
     t_grid = np.linspace(0.0, 1.0, 101)
     mean, _, _ = gmr(weights, mu, cov, t_grid, in_idx=(0,), out_idx=(1, 2))
     curve = model_space(np.column_stack([t_grid, mean]))
     out.static(
-        paths.model_part(kind, "gmr"),
+        paths.model_part(task_frame, "gmr"),
         rr.LineStrips3D([curve], colors=[PREDICTED_COLOR], radii=[2.0]),
     )
 
 
 def log_selection(out: Writer, selection: SelectionResult | SelectionFailure) -> None:
     """Held-out log-likelihood and BIC over the components, one series per regularisation
-    level (the chosen frames) and per frame set compared (on the ``n_components`` timeline)."""
+    level (the chosen frames) and per task-frame set compared (on the ``n_components`` timeline)."""
     groups: dict[str, list[tuple[int, float, float | None]]] = {}
     for sc in selection.scores:
         c = sc.candidate

@@ -21,10 +21,10 @@ from tt_viz.viz import paths, shapes
 from tt_viz.viz.columns import Columns
 from tt_viz.viz.style import (
     ERROR_COLORS,
-    FRAME_KIND_COLORS,
     OBSERVED_COLOR,
     PREDICTED_COLOR,
     SIGMAS,
+    TASK_FRAME_COLORS,
     TOOL_ARROW_PX,
 )
 from tt_viz.viz.writer import Array, Writer
@@ -105,19 +105,19 @@ def log_frame_predictions(
     frames: NDArray[np.integer],
     n_frames: int,
     frame_xy: Array,
-    kinds: Sequence[str] = (),
+    task_frames: Sequence[str] = (),
 ) -> None:
     """Each task frame's own position prediction (before the product), per frame: ``frame_xy``
-    (P, F, 2); ``kinds`` (P,) name the task frames (``frame_<m>`` when not given)."""
+    (P, F, 2); ``task_frames`` (P,) name the task frames (``frame_<m>`` when not given)."""
     P, T = frame_xy.shape[:2]
-    kinds = tuple(kinds) or tuple(f"frame_{m}" for m in range(P))
+    task_frames = tuple(task_frames) or tuple(f"frame_{m}" for m in range(P))
     entity = paths.tool_frames(name)
     out.static(
         entity,
         rr.Points2D.from_fields(
-            labels=[f"{kind} frame" for kind in kinds],
+            labels=[f"{f} frame" for f in task_frames],
             show_labels=False,
-            colors=[FRAME_KIND_COLORS.get(kind, (255, 255, 255)) for kind in kinds],
+            colors=[TASK_FRAME_COLORS.get(f, (255, 255, 255)) for f in task_frames],
             radii=[3.0],
         ),
     )

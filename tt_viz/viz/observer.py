@@ -59,7 +59,7 @@ class RecordingObserver(Observer):
         already went out with the sinks. The blueprint is built from what was logged (which
         session is held out, which has a tool, a prediction, a model) and sent when the run
         finishes or the observer closes, unless it equals the one that went out.
-    blueprint_kinds : the task frames of the blueprint that went out.
+    blueprint_task_frames : the task frames of the blueprint that went out.
     columnar : False logs per-frame data with one ``rr.log`` per frame instead of
         ``send_columns`` (same content; only for benchmarks).
     video : ``"h264"`` (JPEG on failure), ``"jpeg"``, or ``"none"`` to log no frames.
@@ -71,7 +71,7 @@ class RecordingObserver(Observer):
         *,
         sessions: Sequence[str] | None = None,
         blueprint_sent: bool = False,
-        blueprint_kinds: Sequence[str] | None = None,
+        blueprint_task_frames: Sequence[str] | None = None,
         columnar: bool = True,
         video: str = "h264",
     ) -> None:
@@ -86,12 +86,12 @@ class RecordingObserver(Observer):
         self._classes: dict[str, tuple[NDArray[np.uint16], tuple[str, ...]]] = {}
         """Per session with regions: each landmark's class and the region names."""
         self._order: list[str] = list(sessions or ())
-        self._given_kinds = tuple(blueprint_kinds or ToolTissueModel().task_frames)
+        self._given_task_frames = tuple(blueprint_task_frames or ToolTissueModel().task_frames)
         self._layouts: dict[str, SessionLayout] = {}
         """Per session that started: what was logged of it (for the blueprint and its note)."""
         self._n_frames: dict[str, int] = {}
         self._model_bounds: dict[str, Bounds] = {}
-        self._frame_kinds: tuple[str, ...] = ()
+        self._task_frames: tuple[str, ...] = ()
         self._summary = False
         self._sent_blueprint = self._layout_spec() if blueprint_sent else None
         self._published: object = None
@@ -158,14 +158,14 @@ class RecordingObserver(Observer):
         given; after, what was logged (the model's views only once a model was fitted)."""
         observed = bool(self._layouts)
         layouts = tuple(self._layouts.get(n, SessionLayout(n)) for n in self._order)
-        kinds = self._frame_kinds if observed else self._given_kinds
-        return layouts, kinds, tuple(sorted(self._model_bounds.items())), self._summary
+        task_frames = self._task_frames if observed else self._given_task_frames
+        return layouts, task_frames, tuple(sorted(self._model_bounds.items())), self._summary
 
     def _publish_layout(self) -> None:
         """The sessions' notes and the blueprint for what was logged (sent when it differs
         from the one that went out); once per change."""
         spec = self._layout_spec()
-        layouts, kinds, bounds, summary = spec
+        layouts, task_frames, bounds, summary = spec
         if not layouts or spec == self._published:
             return
         notes = {
@@ -181,7 +181,11 @@ class RecordingObserver(Observer):
             self._legend = documents.log_legend(self.out, observed, marked)  # what is there
         if spec != self._sent_blueprint:
             blueprint = make_blueprint(
-                layouts, frame_kinds=kinds, model_bounds=dict(bounds), summary=summary, notes=notes
+                layouts,
+                task_frames=task_frames,
+                model_bounds=dict(bounds),
+                summary=summary,
+                notes=notes,
             )
             self.rec.send_blueprint(blueprint, make_active=True, make_default=True)
             self._sent_blueprint = spec
@@ -260,7 +264,7 @@ class RecordingObserver(Observer):
 
     def model_fitted(self, model: ToolTissueModel, training: Sequence[Demonstration]) -> None:
         """The TP-GMM in each task frame, with its training data and GMR mean (static)."""
-        self._frame_kinds = log_model.log_model(self.out, model)
+        self._task_frames = log_model.log_model(self.out, model)
         self._model_bounds = log_model.model_bounds(model)
 
     def prediction_ready(self, result: SessionResult) -> None:
@@ -286,7 +290,7 @@ class RecordingObserver(Observer):
             log_tool.log_tool_3d(out, name, "observed", d.frame[seen], T, rel_xy, rel_angle)
         log_tool.log_tool_pose(out, name, "predicted", d.frame, T, p.xy, p.angle)
         log_tool.log_predicted_covariance(out, name, d.frame, T, p.xy, p.xy_covariance)
-        log_tool.log_frame_predictions(out, name, d.frame, T, p.frame_xy, self._frame_kinds)
+        log_tool.log_frame_predictions(out, name, d.frame, T, p.frame_xy, self._task_frames)
         log_tool.log_tool_3d(
             out,
             name,
@@ -326,7 +330,7 @@ class RecordingObserver(Observer):
                 space_eye=space,
             )
             self._n_frames[r.name] = len(r.demonstration)
-        self._frame_kinds = tuple(result.model.task_frames_)
+        self._task_frames = tuple(result.model.task_frames_)
         if not self._model_bounds:
             self._model_bounds = log_model.model_bounds(result.model)
         self._publish_layout()

@@ -1,6 +1,7 @@
 """Entity paths of a tt-viz recording, in one place (logging modules, blueprint and tests).
 
-The tree (``<s>`` a session, ``<r>`` a region, ``<q>`` a quantity, ``<kind>`` a task frame)::
+The tree (``<s>`` a session, ``<r>`` a region, ``<q>`` a quantity, ``<f>`` a task frame,
+``<kind>`` an error: position_px or angle_deg)::
 
     run/readme, run/summary, run/metrics            text: what is where, the run, metrics (JSON)
     run/legend                                       text: what each colour and mark means
@@ -42,10 +43,10 @@ The tree (``<s>`` a session, ``<r>`` a region, ``<q>`` a quantity, ``<kind>`` a 
     sessions/<s>/tissue_frame                        Transform3D image -> tissue reference frame
     sessions/<s>/tissue_frame/tool                   Transform3D tissue frame -> observed tool
     sessions/<s>/tissue_frame/tool_predicted         Transform3D tissue frame -> predicted tool
-    model/<kind>/components                          TP-GMM components over (x, y, t)
-    model/<kind>/orientation                         each component's mean direction
-    model/<kind>/data                                training samples in that task frame
-    model/<kind>/gmr                                 GMR mean trajectory in that task frame
+    model/<f>/components                          TP-GMM components over (x, y, t)
+    model/<f>/orientation                         each component's mean direction
+    model/<f>/data                                training samples in that task frame
+    model/<f>/gmr                                 GMR mean trajectory in that task frame
     plots/<s>/<q>/observed|gmr_mean|gmr_upper|gmr_lower    q in x, y, angle (px, px, degrees)
     plots/<s>/<q>/online_h<K>                       the online prediction K frames ahead
     plots/<s>/phase/time|online_h<K>                 normalised time and the online phase the
@@ -58,7 +59,7 @@ The tree (``<s>`` a session, ``<r>`` a region, ``<q>`` a quantity, ``<kind>`` a 
                                                      frame) or bic over the ``n_components``
                                                      timeline; series ``reg_<level>`` (the K grid
                                                      of the chosen frames), ``frames/<set>`` (the
-                                                     frame sets compared at one K)
+                                                     task-frame sets compared at one K)
     plots/<s>/contact/distance|threshold|contact     (with depth) the tip's distance from the
                                                      tissue surface (scene units), the contact
                                                      threshold, the frames in contact (markers)
@@ -166,8 +167,8 @@ def tool_3d(name: str, which: str) -> str:
     return f"{tissue_frame(name)}/{'tool' if which == 'observed' else 'tool_predicted'}"
 
 
-def model(kind: str) -> str:
-    return f"{MODEL}/{part(kind)}"
+def model(task_frame: str) -> str:
+    return f"{MODEL}/{part(task_frame)}"
 
 
 def plots(name: str) -> str:
@@ -243,9 +244,9 @@ def online_covariance(name: str, horizon: int) -> str:
 MODEL_PARTS = ("components", "orientation", "data", "gmr")
 
 
-def model_part(kind: str, what: str) -> str:
-    """``model/<kind>/<what>``; what in :data:`MODEL_PARTS`."""
-    return f"{model(kind)}/{what}"
+def model_part(task_frame: str, what: str) -> str:
+    """``model/<f>/<what>``; what in :data:`MODEL_PARTS`."""
+    return f"{model(task_frame)}/{what}"
 
 
 def quantity_plots(name: str, quantity: str) -> str:

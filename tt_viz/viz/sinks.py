@@ -28,7 +28,7 @@ def open_recording(
     connect: str | None = None,
     recording_id: str | None = None,
     sessions: Sequence[str] | None = None,
-    frame_kinds: Sequence[str] | None = None,
+    task_frames: Sequence[str] | None = None,
     spawn_port: int = 9876,
 ) -> RecordingObserver:
     """A :class:`RecordingObserver` on a new recording stream with its sinks set.
@@ -46,7 +46,7 @@ def open_recording(
         while the pipeline computes. The blueprint for what was logged (the held-out session
         first, only the views that have data) is sent when the run finishes or the observer
         closes, and stored in the ``.rrd`` files (once, when no viewer is given).
-    frame_kinds : task frames given a model view in that early blueprint (pass the model's
+    task_frames : task frames given a model view in that early blueprint (pass the model's
         ``frames``; default: :class:`ToolTissueModel`'s default).
     spawn_port : port of the spawned viewer's gRPC server.
 
@@ -76,13 +76,18 @@ def open_recording(
     if connect is not None:
         if not spawn or connect != f"rerun+http://127.0.0.1:{spawn_port}/proxy":
             sinks.append(rr.GrpcSink(connect))
-    kinds = tuple(frame_kinds) if frame_kinds is not None else tuple(ToolTissueModel().task_frames)
+    task_frames = (
+        tuple(task_frames) if task_frames is not None else tuple(ToolTissueModel().task_frames)
+    )
     live = spawn or connect is not None
-    blueprint = make_blueprint(sessions, frame_kinds=kinds) if sessions and live else None
+    blueprint = make_blueprint(sessions, task_frames=task_frames) if sessions and live else None
     if sinks:
         rec.set_sinks(*sinks, default_blueprint=blueprint)
     else:
         rec.memory_recording()
     return RecordingObserver(
-        rec, sessions=sessions, blueprint_sent=blueprint is not None, blueprint_kinds=kinds
+        rec,
+        sessions=sessions,
+        blueprint_sent=blueprint is not None,
+        blueprint_task_frames=task_frames,
     )

@@ -48,7 +48,7 @@ OBSERVED_COLOR = (255, 210, 0)
 PREDICTED_COLOR = (40, 120, 255)
 ONLINE_COLORS = ((0, 200, 200), (200, 0, 200), (255, 120, 0), (120, 220, 80))
 """Online predictions, by horizon rank (cycled)."""
-FRAME_KIND_COLORS = {"tissue": (255, 0, 255), "image": (200, 200, 200)}
+TASK_FRAME_COLORS = {"tissue": (255, 0, 255), "image": (200, 200, 200)}
 E1_COLOR, E2_COLOR = (255, 60, 60), (60, 255, 60)
 LAYOUT_COLOR = (255, 255, 255)
 """The regions' layout mapped onto each frame (the shape the frame's axes come from)."""
@@ -102,8 +102,8 @@ COLOR_NAMES = {
     CARRIED_COLOR: "grey",
     TRAIN_COLOR: "green",
     TEST_COLOR: "orange-red",
-    FRAME_KIND_COLORS["tissue"]: "magenta",
-    FRAME_KIND_COLORS["image"]: "light grey",
+    TASK_FRAME_COLORS["tissue"]: "magenta",
+    TASK_FRAME_COLORS["image"]: "light grey",
 }
 """What the legend calls each colour it names (the observed tool is the tip's yellow)."""
 
