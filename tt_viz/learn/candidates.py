@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tt_viz.learn.task_frames import SAMPLE_DIM
+
 __all__ = [
     "CRITERION",
     "Candidate",
@@ -22,7 +24,6 @@ CRITERION = (
     "held-out GMR prediction error: mean position px / the best candidate's + mean angle deg / "
     "the best candidate's (lower is better)"
 )
-_D = 5
 
 
 class SelectionError(ValueError):
@@ -57,7 +58,9 @@ class Candidate:
         """Free parameters of the TP-GMM: K - 1 weights, per component and frame a mean (5)
         and a symmetric covariance (15)."""
         P = len(self.task_frames)
-        return (self.n_components - 1) + self.n_components * P * (_D + _D * (_D + 1) // 2)
+        return (self.n_components - 1) + self.n_components * P * (
+            SAMPLE_DIM + SAMPLE_DIM * (SAMPLE_DIM + 1) // 2
+        )
 
     def to_json(self) -> dict[str, object]:
         """As in metrics.json's ``model_selection.chosen``: :meth:`params` with the task frames

@@ -44,15 +44,20 @@ from sklearn.base import BaseEstimator
 from sklearn.utils.validation import check_is_fitted
 
 from tt_viz.geometry import wrap_angle
-from tt_viz.learn.task_frames import TASK_FRAME_NAMES, check_task_frames, region_index, tissue_scale
+from tt_viz.learn.task_frames import (
+    POSE_DIMS,
+    SAMPLE_DIM,
+    TASK_FRAME_NAMES,
+    check_task_frames,
+    region_index,
+    tissue_scale,
+)
 from tt_viz.model import TPGMM, angle_gaussian_from_direction, to_local
 from tt_viz.model._validation import Interval, StrOptions
 from tt_viz.model.extrapolation import EXTRAPOLATION_RULES
 from tt_viz.tissue.frames import TissueFrames, pca_frames, relative_pose
 
 Array = NDArray[np.float64]
-_D = 5  # t, x, y, cos, sin
-_OUT = (1, 2, 3, 4)
 
 
 def normalised_time(frame: ArrayLike, n_frames: int) -> Array:
@@ -211,11 +216,11 @@ def task_parameters(
     farther gives the same local path.
     """
     T = len(demo)
-    A = np.zeros((T, len(task_frames), _D, _D))
-    b = np.zeros((T, len(task_frames), _D))
+    A = np.zeros((T, len(task_frames), SAMPLE_DIM, SAMPLE_DIM))
+    b = np.zeros((T, len(task_frames), SAMPLE_DIM))
     s = None
     for m, name in enumerate(task_frames):
-        A[:, m] = np.eye(_D)
+        A[:, m] = np.eye(SAMPLE_DIM)
         if name == "image":
             continue
         j = region_index(name)
@@ -261,7 +266,7 @@ def local_samples(demo: Demonstration, task_frames: Sequence[str], scale: bool) 
     X = samples(demo)
     A, b = task_parameters(demo, task_frames, scale=scale)
     ok = np.isfinite(X).all(axis=1)
-    Z = np.full((len(demo), len(task_frames), _D), np.nan)
+    Z = np.full((len(demo), len(task_frames), SAMPLE_DIM), np.nan)
     Z[ok] = to_local(X[ok], A[ok], b[ok])
     return Z
 
@@ -495,7 +500,7 @@ class ToolTissueModel(BaseEstimator):
             A,
             b,
             in_idx=(0,),
-            out_idx=_OUT,
+            out_idx=POSE_DIMS,
             reg=self.output_reg,
             extrapolation=self.extrapolation,
         )

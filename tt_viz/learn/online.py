@@ -72,12 +72,12 @@ from sklearn.base import BaseEstimator, clone
 from sklearn.utils.validation import check_is_fitted
 
 from tt_viz.learn.estimator import Demonstration, PosePrediction, ToolTissueModel, task_parameters
+from tt_viz.learn.task_frames import POSE_DIMS
 from tt_viz.model import gmr
 from tt_viz.model._validation import Interval, StrOptions
 
 Array = NDArray[np.float64]
 METHODS = ("dtw", "nearest")
-_OUT = (1, 2, 3, 4)  # x, y, cos, sin of a local sample [t, x, y, cos, sin]
 _VAR_FLOOR = 1e-6
 
 
@@ -251,11 +251,11 @@ class OnlinePredictor(BaseEstimator):
         tp = model.tpgmm_
         grid = np.linspace(0.0, 1.0, self.n_grid)
         P = tp.means_.shape[1]
-        template = np.empty((self.n_grid, P, len(_OUT)))
-        inv_var = np.empty((P, len(_OUT)))
+        template = np.empty((self.n_grid, P, len(POSE_DIMS)))
+        inv_var = np.empty((P, len(POSE_DIMS)))
         for m in range(P):
             mean, cov, _ = gmr(
-                tp.weights_, tp.means_[:, m], tp.covariances_[:, m], grid, (0,), _OUT
+                tp.weights_, tp.means_[:, m], tp.covariances_[:, m], grid, (0,), POSE_DIMS
             )
             assert cov is not None
             var = np.diagonal(cov, axis1=-2, axis2=-1).mean(axis=0)  # (4,)

@@ -27,12 +27,13 @@ from sklearn.mixture import GaussianMixture
 from sklearn.utils.validation import check_is_fitted
 
 from tt_viz.learn.estimator import Demonstration, PosePrediction, local_samples, task_parameters
+from tt_viz.learn.task_frames import POSE_DIMS
 from tt_viz.model import angle_gaussian_from_direction, gmr, transform_gaussians
 from tt_viz.model._validation import Interval
 from tt_viz.tissue.frames import pca_frames
 
 Array = NDArray[np.float64]
-_OUT = np.array([1, 2, 3, 4])
+_OUT = np.asarray(POSE_DIMS)  # for indexing
 
 
 class PlainReferenceModel(BaseEstimator):

@@ -1,5 +1,6 @@
 """Task frames: their names (``"tissue"``, ``"image"``, ``"pca"``, ``"region:j"``), a list of
-them checked, and the tissue's scale that a scaled tissue frame (``scale=True``) applies.
+them checked, the samples they act on (``[t, x, y, cos, sin]``: :data:`SAMPLE_DIM`,
+:data:`POSE_DIMS`), and the tissue's scale that a scaled tissue frame (``scale=True``) applies.
 
 The frames themselves, affine maps of a demonstration's samples ``[t, x, y, cos, sin]``, are
 :func:`tt_viz.learn.estimator.task_parameters`.
@@ -25,6 +26,10 @@ __all__ = [
 ]
 
 Array = NDArray[np.float64]
+SAMPLE_DIM = 5
+"""The dimensions of a sample ``[t, x, y, cos, sin]`` (a task frame is a 5 x 5 affine map)."""
+POSE_DIMS = (1, 2, 3, 4)
+"""The pose's dimensions of a sample (x, y, cos, sin): what GMR predicts from the time."""
 TASK_FRAME_NAMES = ("tissue", "image", "pca")
 """The task frames with a name of their own; a region's is ``REGION_PREFIX`` and its index."""
 REGION_PREFIX = "region:"
