@@ -18,12 +18,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from tt_viz.io.session import load_session
+from tt_viz import SessionInput, ToolTissueModel, load_session, run_pipeline, track_landmarks
 from tt_viz.io.tracks import Tracks
-from tt_viz.learn.estimator import ToolTissueModel
-from tt_viz.pipeline import run_pipeline
-from tt_viz.records import SessionInput
-from tt_viz.tracking import track_landmarks
 from tt_viz.viz import open_recording
 
 

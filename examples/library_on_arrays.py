@@ -11,12 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from tt_viz import Demonstration, ToolTissueModel, region_gaussians, tissue_frames, tool_pose
 from tt_viz.geometry import apply_transform, transform_from_pose
-from tt_viz.learn.estimator import Demonstration, ToolTissueModel
 from tt_viz.learn.evaluate import angle_errors_deg, position_errors
-from tt_viz.tissue.frames import tissue_frames
-from tt_viz.tissue.regions import region_gaussians
-from tt_viz.tracking import tool_pose
 
 T = 120
 rng = np.random.default_rng(0)

@@ -18,12 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
+from tt_viz import SessionInput, Settings, track_landmarks
 from tt_viz.io.frames import VideoFile
 from tt_viz.io.landmarks import Annotation, Landmark
 from tt_viz.pipeline import tissue_stage
-from tt_viz.records import SessionInput, Settings
 from tt_viz.synthetic import REAL_CLIP
-from tt_viz.tracking import track_landmarks
 from tt_viz.viz import open_recording
 
 

@@ -22,10 +22,9 @@ from pathlib import Path
 import av
 import numpy as np
 
+from tt_viz import LKTracker, load_session, track_landmarks
 from tt_viz.io.frames import VideoFile
-from tt_viz.io.session import load_session
 from tt_viz.synthetic import REAL_CLIP, SceneConfig, make_session, write_session
-from tt_viz.tracking import LKTracker, track_landmarks
 
 
 def encode(frames, size: tuple[int, int], path: Path, fps: int = 25) -> None:

@@ -15,8 +15,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from tt_viz.learn.estimator import ToolTissueModel
-from tt_viz.pipeline import run_pipeline
+from tt_viz import ToolTissueModel, run_pipeline
 from tt_viz.synthetic import make_demonstrations, session_input
 from tt_viz.viz import open_recording, serve_web
 from tt_viz.viz.replay import free_port

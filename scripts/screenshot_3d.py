@@ -24,8 +24,7 @@ from pathlib import Path
 import rerun as rr
 import rerun.blueprint as rrb
 
-from tt_viz.learn.estimator import ToolTissueModel
-from tt_viz.pipeline import run_pipeline
+from tt_viz import ToolTissueModel, run_pipeline
 from tt_viz.synthetic import make_demonstrations, session_input
 from tt_viz.viz import paths, serve_web
 from tt_viz.viz.blueprint import camera_space_view, frame_view

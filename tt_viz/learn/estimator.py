@@ -277,6 +277,18 @@ class ToolTissueModel(BaseEstimator):
     A scikit-learn estimator: its parameters are checked against ``_parameter_constraints`` at
     :meth:`fit`, and ``get_params`` / ``set_params`` / ``sklearn.base.clone`` work on it.
 
+    ``ToolTissueModel()`` is fitted as given: the paper's model (8 components, the tissue frame
+    alone, unscaled), one model. **It is not what ``tt-viz run`` fits.** By default ``tt-viz run``
+    lets a :class:`~tt_viz.learn.selection.ModelSelection` choose the components, the
+    regularisation, the task frames and the scale (``scale=True`` is preferred on ties) by
+    held-out error on the training demonstrations, and averages the chosen model with the other
+    task-frame sets that score within its window (``average_frames``). The same in the library:
+    ``model, selection = model_and_selection(None, None, None, select=True)``
+    (:mod:`tt_viz.learn.choices`), then ``run_pipeline(sessions, model, selection=selection)``,
+    or on demonstrations :func:`tt_viz.pipeline.fit_model` ``(demos, model,
+    selection=selection)`` (the selection fitted, its ``best_params_`` set on the model, the
+    model fitted).
+
     Parameters
     ----------
     n_components : number of Gaussian components.
