@@ -1,5 +1,6 @@
-"""The package's structure: who may import rerun and click, no import cycles, short files, and a
-layout in docs/architecture.md that names every module.
+"""The package's structure: who may import rerun and click, no import cycles, packages in layers,
+few modules at the top, short files, ``__all__`` in every module, and a layout in
+docs/architecture.md that names every module.
 
 Imports are read with :mod:`ast` (every ``import``/``from ... import`` statement anywhere in a
 file, inside functions and ``if TYPE_CHECKING:`` blocks too, and ``importlib.import_module`` /
@@ -14,7 +15,8 @@ The rules, as checked:
    ``tt_viz.a.b`` when that is a module, otherwise to ``tt_viz.a`` (its ``__init__.py``);
    relative imports are resolved against the importing module's package. The implicit import of
    parent packages is not an edge.
-4. No text file under ``tt_viz/`` (``__pycache__`` aside) is over 700 lines.
+4. No Python module under ``tt_viz/`` is over 600 lines, no other text file (``__pycache__``
+   aside) over 700.
 5. docs/architecture.md's ``## Layout`` section (up to the next heading) names every module. An
    *entry* is a line whose first word starts with ``tt_viz/``, together with the lines below it
    that do not. Every ``tt_viz/...`` path in the section must exist (a trailing ``/`` asks for a
@@ -22,6 +24,14 @@ The rules, as checked:
    ``/``, and every ``.py`` file other than ``__init__.py`` must be named by its path anywhere in
    the section or by its file name (``lk.py``) in the entry of its own folder
    (``tt_viz/tracking/``).
+6. At most six modules lie at ``tt_viz/``'s top; the rest is in packages named for what they hold.
+7. The packages (and the top's modules) stand in layers, :data:`LAYERS`, lowest first: a module
+   imports from its own unit and from units of lower layers only, never from one beside it or
+   above it (``tt_viz.__version__`` aside). A unit is a top-level package or module of
+   ``tt_viz``; the API at ``tt_viz/__init__.py`` is the top.
+8. Every module declares ``__all__``; a module's (other than a package's ``__init__.py``, which
+   re-exports) names only what it defines itself, so that each name has one home
+   (``tt_viz/model/_validation.py``, scikit-learn's helpers behind one module, aside).
 """
 
 from __future__ import annotations
@@ -35,7 +45,29 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = REPO / "tt_viz"
-MAX_LINES = 700
+MAX_LINES = 600
+"""Most lines of a Python module."""
+MAX_TEXT_LINES = 700
+"""Most lines of any other text file (the annotation page's script, styles, notes)."""
+MAX_TOP_MODULES = 6
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("geometry",),
+    ("io",),
+    ("model", "tissue", "tracking"),
+    ("learn",),
+    ("records",),
+    ("metrics", "synthetic"),
+    ("pipeline",),
+    ("report",),
+    ("annotate", "viz"),
+    ("batch",),
+    ("commands",),
+    ("cli",),
+    ("__main__", ""),
+)
+"""The units of ``tt_viz`` by layer, lowest first (``""``: the API, ``tt_viz/__init__.py``)."""
+REEXPORTING = {"tt_viz/model/_validation.py"}
+"""Modules whose ``__all__`` names what they import: their purpose is to stand in for another."""
 
 
 # ---------------------------------------------------------------------------- reading imports
@@ -209,8 +241,9 @@ def import_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return sorted(cycles)
 
 
-def long_files(root: Path, limit: int = MAX_LINES) -> list[str]:
-    """``"path: N lines"`` for each text file under ``root`` over ``limit`` lines."""
+def long_files(root: Path, limit: int = MAX_LINES, text_limit: int = MAX_TEXT_LINES) -> list[str]:
+    """``"path: N lines"`` for each Python module under ``root`` over ``limit`` lines and each
+    other text file over ``text_limit``."""
     found = []
     for path in sorted(root.rglob("*")):
         if not path.is_file() or "__pycache__" in path.parts:
@@ -219,8 +252,87 @@ def long_files(root: Path, limit: int = MAX_LINES) -> list[str]:
             n = len(path.read_text(encoding="utf-8").splitlines())
         except UnicodeDecodeError:  # binary data (the bundled image)
             continue
-        if n > limit:
+        if n > (limit if path.suffix == ".py" else text_limit):
             found.append(f"{_rel(path, root)}: {n} lines")
+    return found
+
+
+def top_modules(root: Path) -> list[str]:
+    """The ``.py`` files directly in the package folder ``root``, by name."""
+    return sorted(p.name for p in root.glob("*.py"))
+
+
+def unit_of(module: str) -> str:
+    """The unit of a dotted module name: ``tt_viz.learn.selection`` -> ``learn``,
+    ``tt_viz.pipeline`` -> ``pipeline``, ``tt_viz`` -> ``""`` (the package itself)."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else ""
+
+
+def layer_violations(root: Path, layers: tuple[tuple[str, ...], ...] = LAYERS) -> list[str]:
+    """``"path:line imports X (unit a, layer i) from unit b (layer j)"`` for each import of a
+    ``tt_viz`` module of a unit not below the importer's, and ``"unit u has no layer"`` for each
+    unit :data:`LAYERS` does not place (rule 7)."""
+    layer = {u: i for i, units in enumerate(layers) for u in units}
+    top = root.name
+    found = []
+    units = {unit_of(module_name(p, root)) for p in python_files(root)}
+    found += [f"unit {u or top!r} has no layer" for u in sorted(units - set(layer))]
+    for path in python_files(root):
+        me = unit_of(module_name(path, root))
+        for imp in read_imports(path, root):
+            if imp.module != top and not imp.module.startswith(top + "."):
+                continue
+            if imp.module == top and imp.name == "__version__":
+                continue
+            dotted = f"{imp.module}.{imp.name}" if imp.name else imp.module
+            it = unit_of(dotted if imp.module == top else imp.module)
+            if it == me or it not in layer or me not in layer:
+                continue
+            if layer[it] >= layer[me]:
+                found.append(
+                    f"{_rel(path, root)}:{imp.line} imports {dotted} (unit {it or top!r}, "
+                    f"layer {layer[it]}) from unit {me or top!r} (layer {layer[me]})"
+                )
+    return found
+
+
+def all_problems(root: Path, reexporting: set[str] = REEXPORTING) -> list[str]:
+    """What rule 8 finds: modules without ``__all__``, and names in a module's ``__all__`` that
+    it does not define itself (or, in a package's ``__init__.py``, neither define nor import)."""
+    found = []
+    for path in python_files(root):
+        rel = _rel(path, root)
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        defined, imported, names = set(), set(), None
+        for node in tree.body:
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+                defined.add(node.name)
+            elif isinstance(node, ast.Assign | ast.AnnAssign):
+                targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+                for t in targets:
+                    if isinstance(t, ast.Name):
+                        defined.add(t.id)
+                        if t.id == "__all__" and node.value is not None:
+                            names = [ast.literal_eval(e) for e in node.value.elts]  # type: ignore[attr-defined]
+            elif isinstance(node, ast.Import | ast.ImportFrom):
+                imported |= {(a.asname or a.name).split(".")[0] for a in node.names}
+            elif isinstance(node, ast.If):  # if TYPE_CHECKING: the API's names for checkers
+                for sub in ast.walk(node):
+                    if isinstance(sub, ast.ImportFrom):
+                        imported |= {a.asname or a.name for a in sub.names}
+        if names is None:
+            found.append(f"{rel} has no __all__")
+            continue
+        if "__getattr__" in defined:  # a lazy package: the names its __getattr__ looks up
+            imported |= {
+                c.value
+                for c in ast.walk(tree)
+                if isinstance(c, ast.Constant) and isinstance(c.value, str)
+            }
+        reexports = path.name == "__init__.py" or rel in reexporting
+        own = defined | imported if reexports else defined
+        found += [f"{rel}: __all__ names {n!r}, not its own" for n in names if n not in own]
     return found
 
 
@@ -288,9 +400,26 @@ def test_no_import_cycle():
     assert not cycles, "import cycles:\n" + "\n".join(" -> ".join(c) for c in cycles)
 
 
-def test_no_file_over_700_lines():
+def test_no_module_over_600_lines():
     found = long_files(PACKAGE)
-    assert not found, f"files over {MAX_LINES} lines:\n" + "\n".join(found)
+    assert not found, (
+        f"modules over {MAX_LINES} lines, text files over {MAX_TEXT_LINES}:\n" + "\n".join(found)
+    )
+
+
+def test_at_most_six_modules_at_the_top():
+    top = top_modules(PACKAGE)
+    assert len(top) <= MAX_TOP_MODULES, f"{len(top)} modules at tt_viz/'s top: {top}"
+
+
+def test_packages_in_layers():
+    found = layer_violations(PACKAGE)
+    assert not found, "imports against the layers (LAYERS, lowest first):\n" + "\n".join(found)
+
+
+def test_every_module_has_all_naming_its_own():
+    found = all_problems(PACKAGE)
+    assert not found, "__all__:\n" + "\n".join(found)
 
 
 def test_architecture_layout_names_every_module():
@@ -372,14 +501,59 @@ def test_long_files_found(tmp_path):
         tmp_path,
         {
             "tt_viz/__init__.py": "",
-            "tt_viz/short.py": "x = 1\n" * 700,
-            "tt_viz/sub/long.py": "x = 1\n" * 701,
-            "tt_viz/data/notes.md": "line\n" * 800,
+            "tt_viz/short.py": "x = 1\n" * 600,
+            "tt_viz/sub/long.py": "x = 1\n" * 601,
+            "tt_viz/data/notes.md": "line\n" * 701,
+            "tt_viz/data/short.md": "line\n" * 700,
             "tt_viz/__pycache__/long.py": "x = 1\n" * 900,
         },
     )
     (root / "data" / "image.bin").write_bytes(bytes(range(256)) * 100)
-    assert long_files(root) == ["tt_viz/data/notes.md: 800 lines", "tt_viz/sub/long.py: 701 lines"]
+    assert long_files(root) == ["tt_viz/data/notes.md: 701 lines", "tt_viz/sub/long.py: 601 lines"]
+
+
+def test_layer_violations_found(tmp_path):
+    root = _tree(
+        tmp_path,
+        {
+            "tt_viz/__init__.py": "from tt_viz.up import x\n",
+            "tt_viz/low/__init__.py": "",
+            "tt_viz/low/a.py": "import numpy\nfrom tt_viz.low import b\n",  # its own unit
+            "tt_viz/low/b.py": "def f():\n    from tt_viz.up.c import g\n",  # upwards
+            "tt_viz/side.py": "from tt_viz import low\nfrom tt_viz.low.a import numpy\n",
+            "tt_viz/up/__init__.py": "from tt_viz.side import y\nfrom tt_viz import __version__\n",
+            "tt_viz/up/c.py": "from tt_viz.low.b import f\nfrom tt_viz.stray import z\n",
+            "tt_viz/stray.py": "",
+        },
+    )
+    layers = (("low",), ("side", "other"), ("up",), ("",))
+    assert layer_violations(root, layers) == [
+        "unit 'stray' has no layer",
+        "tt_viz/low/b.py:2 imports tt_viz.up.c.g (unit 'up', layer 2) from unit 'low' (layer 0)",
+    ]
+    layers = (("low",), ("up",), ("side",), ("",))
+    assert layer_violations(root, layers)[1:] == [
+        "tt_viz/low/b.py:2 imports tt_viz.up.c.g (unit 'up', layer 1) from unit 'low' (layer 0)",
+        "tt_viz/up/__init__.py:1 imports tt_viz.side.y (unit 'side', layer 2) from unit 'up' "
+        "(layer 1)",
+    ]
+
+
+def test_all_problems_found(tmp_path):
+    root = _tree(
+        tmp_path,
+        {
+            "tt_viz/__init__.py": "from tt_viz.a import f\n__all__ = ['f']\n",
+            "tt_viz/a.py": "X = 1\ndef f(): ...\nclass C: ...\n__all__ = ['C', 'X', 'f']\n",
+            "tt_viz/b.py": "from tt_viz.a import f\n__all__ = ['f']\n",
+            "tt_viz/c.py": "def g(): ...\n",
+            "tt_viz/d.py": "from os import path\n__all__ = ['path']\n",
+        },
+    )
+    assert all_problems(root, {"tt_viz/d.py"}) == [
+        "tt_viz/b.py: __all__ names 'f', not its own",
+        "tt_viz/c.py has no __all__",
+    ]
 
 
 def test_layout_problems_found(tmp_path):

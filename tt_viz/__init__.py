@@ -42,7 +42,8 @@ if TYPE_CHECKING:
     from tt_viz.tracking.base import PointTracker
     from tt_viz.tracking.landmarks import track_landmarks
     from tt_viz.tracking.learned import TorchPointTracker
-    from tt_viz.tracking.lk import LKSettings, LKTracker
+    from tt_viz.tracking.lk import LKTracker
+    from tt_viz.tracking.lk_settings import LKSettings
     from tt_viz.tracking.tool import tool_pose
 
 __version__ = "0.1.0"
@@ -71,7 +72,7 @@ __all__ = [
 
 _HOMES = {
     "Demonstration": "tt_viz.learn.estimator",
-    "LKSettings": "tt_viz.tracking.lk",
+    "LKSettings": "tt_viz.tracking.lk_settings",
     "LKTracker": "tt_viz.tracking.lk",
     "ModelSelection": "tt_viz.learn.selection",
     "OnlinePredictor": "tt_viz.learn.online",

@@ -2,4 +2,7 @@
 
 from tt_viz.cli import main
 
+__all__: list[str] = []
+
+
 main(prog_name="tt-viz")

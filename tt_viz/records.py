@@ -28,6 +28,7 @@ if TYPE_CHECKING:
     from tt_viz.io.session import Session
 
 __all__ = [
+    "Echo",
     "NullObserver",
     "Observer",
     "PreparedSession",
@@ -247,3 +248,7 @@ class ProgressBar(Protocol):
 
 
 ProgressFactory = Callable[[str, int], ProgressBar]
+"""Makes a progress bar: ``progress(description, total)``."""
+
+Echo = Callable[[str], object]
+"""Where a line of text goes (the command line's: status lines to stderr, the summary to stdout)."""

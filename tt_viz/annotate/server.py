@@ -39,6 +39,17 @@ from tt_viz.annotate.workspace import (
 )
 from tt_viz.io.errors import InputError
 
+__all__ = [
+    "ASSETS",
+    "MAX_BODY",
+    "STATIC",
+    "AnnotationServer",
+    "Refused",
+    "running",
+    "serve",
+]
+
+
 MAX_BODY = 1 << 20
 """Largest request body accepted, bytes (1 MiB: some ten thousand landmarks)."""
 STATIC = Path(__file__).resolve().parent / "static"

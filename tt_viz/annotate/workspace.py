@@ -21,6 +21,30 @@ from tt_viz.io.frames import ImageFolder, VideoFile, read_mask
 from tt_viz.io.landmarks import Annotation, parse_annotation, write_landmarks
 from tt_viz.io.session import find_mask_paths, open_frames
 
+__all__ = [
+    "BACKUP",
+    "LANDMARKS",
+    "MASK_RGBA",
+    "MAX_PREVIEW_FRAMES",
+    "MOVED_PX",
+    "Existing",
+    "Saved",
+    "Workspace",
+    "check_document",
+    "check_moved",
+    "document",
+    "frame_png",
+    "load_existing",
+    "mask_png",
+    "open_workspace",
+    "other_frame_warning",
+    "preview_tracks",
+    "read_frame",
+    "save_document",
+    "unmoved",
+]
+
+
 LANDMARKS = "landmarks.json"
 BACKUP = "landmarks.json.bak"
 MAX_PREVIEW_FRAMES = 200

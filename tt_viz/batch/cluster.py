@@ -16,16 +16,30 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from tt_viz.batch.sources import BatchOptions, SessionSpec
 from tt_viz.io.errors import InputError
 
-Echo = Callable[[str], object]
+if TYPE_CHECKING:
+    from tt_viz.records import Echo
+
+__all__ = [
+    "PRELOAD",
+    "SPAWN_ENVIRON",
+    "THREAD_VARIABLES",
+    "BatchError",
+    "BatchResult",
+    "connect",
+    "run_batch",
+    "usable_cores",
+    "worker_settings",
+]
 
 
 class BatchError(InputError):

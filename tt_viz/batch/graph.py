@@ -11,7 +11,7 @@ import sys
 import time
 import uuid
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 from tt_viz.batch import keys
@@ -39,8 +39,14 @@ from tt_viz.batch.tasks import (
     status,
     training_task,
 )
+from tt_viz.records import Echo
 
-Echo = Callable[[str], object]
+__all__ = [
+    "RETRIES",
+    "run_on",
+]
+
+
 RETRIES = 2
 """Reruns of a task that raised (a worker that dies has its tasks rerun by the scheduler)."""
 

@@ -15,6 +15,18 @@ from tt_viz import __version__
 from tt_viz.io.depth import POSES_FILE
 from tt_viz.io.session import Session
 
+__all__ = [
+    "CACHE_LAYOUT",
+    "CHUNK",
+    "combine",
+    "file_digest",
+    "input_key",
+    "model_key",
+    "output_key",
+    "session_files",
+]
+
+
 CHUNK = 1 << 20
 CACHE_LAYOUT = 2
 """The layout of the classes a batch pickles (``prepared.pkl``, ``result.pkl``), in every key: 2

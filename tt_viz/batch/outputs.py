@@ -20,6 +20,21 @@ from pathlib import Path
 
 from tt_viz.io.atomic import RunFolder, atomic_destination, atomic_write_text
 
+__all__ = [
+    "KEY_FILE",
+    "TMP_PREFIX",
+    "commit_session",
+    "has_outputs",
+    "is_complete",
+    "load_cached",
+    "read_key",
+    "remove_leftovers",
+    "session_dir",
+    "sessions_table",
+    "store_cached",
+]
+
+
 KEY_FILE = "key.json"
 TMP_PREFIX = ".tt-viz-run."
 

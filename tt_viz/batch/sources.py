@@ -15,6 +15,20 @@ from tt_viz.tissue.lift import CONTACT_THRESHOLD_MM, GeometrySettings
 if TYPE_CHECKING:
     from tt_viz.records import Settings
 
+
+__all__ = [
+    "MANIFEST_FIELDS",
+    "BatchOptions",
+    "SessionSpec",
+    "Sources",
+    "is_session_folder",
+    "looks_like_session",
+    "read_manifest",
+    "resolve_sources",
+    "scan_sources",
+]
+
+
 MANIFEST_FIELDS = ("session", "split", "video", "crop")
 """A manifest's columns (CSV header, JSON keys): the session folder (relative to the manifest's
 folder), ``train`` or ``test`` (default ``train``), an optional video file for its frames

@@ -16,6 +16,12 @@ from tt_viz.metrics import run_metrics
 from tt_viz.records import RunResult, SessionResult
 from tt_viz.report import write_run_outputs
 
+__all__ = [
+    "SESSION_FIELDS",
+    "summary_task",
+]
+
+
 SESSION_FIELDS = ("test_position_px", "test_angle_deg", "train_position_px", "train_angle_deg")
 
 

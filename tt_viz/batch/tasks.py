@@ -49,6 +49,27 @@ from tt_viz.tissue.layout import RegionLayout
 from tt_viz.tissue.regions import Regions
 from tt_viz.tissue.session3d import Session3D
 
+__all__ = [
+    "BAD_INPUT",
+    "Failure",
+    "Fitted",
+    "Prepared",
+    "Recorded",
+    "Status",
+    "Training",
+    "fit_task",
+    "key_task",
+    "open_session",
+    "predict_task",
+    "prepare_task",
+    "record_task",
+    "session_key",
+    "session_metrics",
+    "status",
+    "training_task",
+]
+
+
 BAD_INPUT = (InputError, ValueError)
 
 

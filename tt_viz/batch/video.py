@@ -21,6 +21,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+__all__ = [
+    "QUEUE_FRAMES",
+    "Frames",
+    "FramesTee",
+]
+
+
 Frames = Callable[[], Iterator[NDArray[np.uint8]]]
 QUEUE_FRAMES = 16
 """Frames waiting for the encoder at most (16 MB at 640x512); a tracker that gets this far

@@ -9,6 +9,10 @@ import click
 from tt_viz.cli.options import fail_on_input, main
 from tt_viz.io.errors import InputError
 
+__all__ = [
+    "annotate",
+]
+
 
 @main.command()
 @click.argument("session", type=click.Path(file_okay=False, path_type=Path))

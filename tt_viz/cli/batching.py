@@ -10,6 +10,10 @@ import click
 from tt_viz.cli.options import Echo, depth_options, fail_on_input, main, model_options
 from tt_viz.io.errors import InputError
 
+__all__ = [
+    "batch",
+]
+
 
 @main.command()
 @click.argument("sources", nargs=-1, required=True, type=click.Path(path_type=Path))

@@ -16,6 +16,24 @@ import numpy as np
 from tt_viz.io.errors import InputError
 from tt_viz.tissue.lift import CONTACT_THRESHOLD_MM
 
+__all__ = [
+    "CLUSTERS_HELP",
+    "FOLDER",
+    "QUIET_HELP",
+    "Echo",
+    "command_name",
+    "contact_option",
+    "depth_options",
+    "fail_on_input",
+    "main",
+    "model_options",
+    "parse_size",
+    "parse_task_frames",
+    "recording_options",
+    "tracker_options",
+]
+
+
 QUIET_HELP = "No progress or status lines on stderr (the summary still goes to stdout)."
 
 

@@ -14,6 +14,12 @@ from tt_viz.cli.options import (
 )
 from tt_viz.io.outputs import json_safe
 
+__all__ = [
+    "compare",
+    "inspect",
+    "replay",
+]
+
 
 @main.command()
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))

@@ -34,6 +34,13 @@ if TYPE_CHECKING:
     from tt_viz.tracking.choice import Tracking
 
 
+__all__ = [
+    "demo",
+    "run",
+    "track",
+]
+
+
 def _execute(
     sessions: list[SessionInput],
     model: ToolTissueModel,

@@ -17,6 +17,11 @@ from tt_viz.cli.options import (
 )
 from tt_viz.io.errors import InputError
 
+__all__ = [
+    "import_tracks_command",
+    "score_tracks_command",
+]
+
 
 @main.command("import-tracks")
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))

@@ -11,7 +11,7 @@ from tt_viz.batch.cluster import BatchError, BatchResult, run_batch
 from tt_viz.batch.sources import BatchOptions, scan_sources
 from tt_viz.io.errors import InputError
 
-__all__ = ["BatchError", "batch_command", "report_lines"]
+__all__ = ["batch_command", "report_lines"]
 
 
 def batch_command(

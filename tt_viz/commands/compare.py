@@ -18,6 +18,28 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+__all__ = [
+    "ERRORS",
+    "MISSING",
+    "SETTINGS",
+    "CompareResult",
+    "Comparison",
+    "Key",
+    "MetricRow",
+    "compare_metrics",
+    "compare_recordings",
+    "dotted",
+    "flatten",
+    "format_comparison",
+    "input_differences",
+    "is_number",
+    "is_setting",
+    "is_test_error",
+    "percent_change",
+    "shown_rows",
+]
+
+
 Key = tuple[str, ...]
 """A metric's path in the metrics dict, e.g. ``("sessions", "synthetic_04", "test_angle_deg")``."""
 

@@ -9,6 +9,11 @@ from pathlib import Path
 
 from tt_viz.io.tracks import Tracks
 
+__all__ = [
+    "ImportReport",
+    "import_into_session",
+]
+
 
 @dataclass(frozen=True)
 class ImportReport:

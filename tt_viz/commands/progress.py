@@ -13,13 +13,10 @@ from numpy.typing import NDArray
 from tt_viz.io.tracks import Tracks
 from tt_viz.learn.estimator import ToolTissueModel
 from tt_viz.learn.selection import ModelSelection
-from tt_viz.records import Observer, RunResult, SessionInput
+from tt_viz.records import Echo, Observer, RunResult, SessionInput
 from tt_viz.tracking.base import PointTracker
 
-__all__ = ["CountedSelection", "Echo", "StageLines", "landmark_tracker", "progress_bars"]
-
-Echo = Callable[[str], object]
-"""Where a line of text goes (the CLI: the summary to stdout)."""
+__all__ = ["CountedSelection", "StageLines", "landmark_tracker", "progress_bars"]
 
 
 def _bar(description: str, total: int, unit: str, quiet: bool):

@@ -15,19 +15,13 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from tt_viz.commands.progress import (
-    CountedSelection,
-    Echo,
-    StageLines,
-    landmark_tracker,
-    progress_bars,
-)
+from tt_viz.commands.progress import CountedSelection, StageLines, landmark_tracker, progress_bars
 from tt_viz.io.atomic import RunFolder, atomic_copy
 from tt_viz.io.errors import InputError
 from tt_viz.learn.estimator import ToolTissueModel
 from tt_viz.learn.selection import ModelSelection
 from tt_viz.pipeline import run_pipeline
-from tt_viz.records import Observer, RunResult, SessionInput, Settings
+from tt_viz.records import Echo, Observer, RunResult, SessionInput, Settings
 from tt_viz.report import summary_text, write_run_outputs
 from tt_viz.tracking.base import PointTracker
 

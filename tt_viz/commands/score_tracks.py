@@ -12,6 +12,12 @@ import numpy as np
 
 from tt_viz.io.errors import InputError
 
+__all__ = [
+    "LabelScores",
+    "score_against_labels",
+    "score_table",
+]
+
 
 @dataclass(frozen=True)
 class LabelScores:

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from tt_viz.commands.progress import Echo, landmark_tracker
+from tt_viz.commands.progress import landmark_tracker
 from tt_viz.commands.run import recorded_run
 from tt_viz.io.atomic import atomic_write_text
 from tt_viz.io.errors import InputError
@@ -35,12 +35,21 @@ from tt_viz.io.session import load_session
 from tt_viz.io.tracks import Tracks, write_tracks
 from tt_viz.metrics import tracking_summary
 from tt_viz.pipeline import tissue_stage
-from tt_viz.records import Observer, SessionInput, Settings
+from tt_viz.records import Echo, Observer, SessionInput, Settings
 from tt_viz.report import TISSUE_SUMMARY_FILE, tissue_summary_lines, tissue_summary_text
 from tt_viz.tissue.frames import TissueFrames, frame_conditioning_summary
 from tt_viz.tissue.regions import RegionGaussians, Regions
 from tt_viz.tracking.base import PointTracker
 from tt_viz.tracking.choice import Tracking
+
+__all__ = [
+    "TissueRun",
+    "execute_track",
+    "load_tissue_session",
+    "reference_motion",
+    "tissue_summary",
+    "track_tissue",
+]
 
 
 @dataclass(frozen=True)

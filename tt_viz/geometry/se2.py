@@ -10,6 +10,20 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+__all__ = [
+    "angle_from_direction",
+    "apply_transform",
+    "check_transform",
+    "compose",
+    "direction_from_angle",
+    "invert",
+    "pose_from_transform",
+    "rotation_matrix",
+    "transform_from_pose",
+    "wrap_angle",
+]
+
+
 Array = NDArray[np.float64]
 
 

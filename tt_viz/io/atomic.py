@@ -10,6 +10,13 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+__all__ = [
+    "RunFolder",
+    "atomic_copy",
+    "atomic_destination",
+    "atomic_write_text",
+]
+
 
 def _umask() -> int:
     mask = os.umask(0)

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+__all__ = [
+    "InputError",
+    "npz_error",
+]
+
 
 class InputError(ValueError):
     """A session file is missing or malformed; the message names the file and the problem."""

@@ -15,6 +15,19 @@ from PIL import Image as PILImage
 
 from tt_viz.io.errors import InputError
 
+__all__ = [
+    "IMAGE_SUFFIXES",
+    "Crop",
+    "CroppedFrames",
+    "ImageFolder",
+    "VideoFile",
+    "frame_number",
+    "numbered_images",
+    "read_image",
+    "read_mask",
+]
+
+
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 _NUMBER = re.compile(r"(\d+)")
 

@@ -12,6 +12,17 @@ from numpy.typing import NDArray
 
 from tt_viz.io.errors import InputError
 
+__all__ = [
+    "FORMAT_VERSION",
+    "ROLES",
+    "Annotation",
+    "Landmark",
+    "parse_annotation",
+    "read_landmarks",
+    "write_landmarks",
+]
+
+
 FORMAT_VERSION = 1
 ROLES = ("tissue", "tool_tip", "tool_shaft")
 

@@ -21,6 +21,20 @@ from numpy.typing import NDArray
 
 from tt_viz.io.atomic import atomic_write_text
 
+__all__ = [
+    "CONTACT_COLUMNS",
+    "ONLINE_PREDICTION_COLUMNS",
+    "PREDICTION_COLUMNS",
+    "contact_rows",
+    "json_safe",
+    "metrics_json",
+    "online_prediction_rows",
+    "prediction_rows",
+    "write_metrics",
+    "write_predictions",
+]
+
+
 PREDICTION_COLUMNS = ("session", "frame", "t", "split", "x", "y", "theta_deg", "x_std", "y_std")
 ONLINE_PREDICTION_COLUMNS = (*PREDICTION_COLUMNS[:4], "horizon", *PREDICTION_COLUMNS[4:])
 CONTACT_COLUMNS = (

@@ -17,6 +17,16 @@ from tt_viz.io.frames import CroppedFrames, ImageFolder, VideoFile, numbered_ima
 from tt_viz.io.landmarks import Annotation, read_landmarks
 from tt_viz.io.tracks import Tracks, read_tracks
 
+__all__ = [
+    "VIDEO_SUFFIXES",
+    "Session",
+    "find_mask_paths",
+    "load_session",
+    "open_frames",
+    "session_names",
+]
+
+
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v")
 
 

@@ -13,6 +13,14 @@ from numpy.typing import NDArray
 from tt_viz.io.atomic import atomic_destination
 from tt_viz.io.errors import InputError, npz_error
 
+__all__ = [
+    "ToolPose",
+    "Tracks",
+    "check_confidence",
+    "read_tracks",
+    "write_tracks",
+]
+
 
 @dataclass(frozen=True)
 class ToolPose:

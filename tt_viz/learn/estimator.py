@@ -57,6 +57,19 @@ from tt_viz.model._validation import Interval, StrOptions
 from tt_viz.model.extrapolation import EXTRAPOLATION_RULES
 from tt_viz.tissue.frames import TissueFrames, pca_frames, relative_pose
 
+__all__ = [
+    "Demonstration",
+    "PosePrediction",
+    "TooFewFramesError",
+    "ToolTissueModel",
+    "average_predictions",
+    "local_samples",
+    "normalised_time",
+    "samples",
+    "task_parameters",
+]
+
+
 Array = NDArray[np.float64]
 
 

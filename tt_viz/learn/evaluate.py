@@ -15,6 +15,16 @@ from numpy.typing import NDArray
 
 from tt_viz.geometry import wrap_angle
 
+__all__ = [
+    "Errors",
+    "angle_errors_deg",
+    "holdout_last",
+    "position_errors",
+    "session_errors",
+    "summarise",
+]
+
+
 Array = NDArray[np.float64]
 
 

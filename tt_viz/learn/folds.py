@@ -15,6 +15,13 @@ from numpy.typing import NDArray
 from tt_viz.learn.candidates import SelectionError
 from tt_viz.learn.estimator import Demonstration
 
+__all__ = [
+    "TIME_FOLDS",
+    "blocked_folds",
+    "forward_folds",
+    "training_folds",
+]
+
 
 def blocked_folds(n_frames: int, n_blocks: int) -> list[NDArray[np.bool_]]:
     """Contiguous time folds of one demonstration: ``n_blocks`` masks (n_frames,), each True on

@@ -76,6 +76,13 @@ from tt_viz.learn.task_frames import POSE_DIMS
 from tt_viz.model import gmr
 from tt_viz.model._validation import Interval, StrOptions
 
+__all__ = [
+    "METHODS",
+    "OnlinePrediction",
+    "OnlinePredictor",
+]
+
+
 Array = NDArray[np.float64]
 METHODS = ("dtw", "nearest")
 _VAR_FLOOR = 1e-6

@@ -32,6 +32,11 @@ from tt_viz.model import angle_gaussian_from_direction, gmr, transform_gaussians
 from tt_viz.model._validation import Interval
 from tt_viz.tissue.frames import pca_frames
 
+__all__ = [
+    "PlainReferenceModel",
+]
+
+
 Array = NDArray[np.float64]
 _OUT = np.asarray(POSE_DIMS)  # for indexing
 

@@ -61,6 +61,18 @@ from tt_viz.learn.task_frames import region_frame
 from tt_viz.model._validation import Interval, StrOptions
 from tt_viz.model.extrapolation import EXTRAPOLATION_RULES
 
+__all__ = [
+    "AVERAGE_WINDOW",
+    "PLAIN",
+    "PREFERRED",
+    "ModelSelection",
+    "default_task_frame_sets",
+    "paper_fallback",
+    "pose_errors",
+    "pose_log_likelihood",
+]
+
+
 Array = NDArray[np.float64]
 _LOG_2PI = float(np.log(2.0 * np.pi))
 

@@ -14,6 +14,17 @@ from sklearn.cluster import KMeans
 
 from tt_viz.model.gaussian import log_density_from_cholesky
 
+__all__ = [
+    "Parameters",
+    "init_from_params",
+    "init_kmeans",
+    "init_time_bins",
+    "one_hot",
+    "weighted_log_prob",
+    "weighted_moments",
+]
+
+
 Array = NDArray[np.float64]
 Parameters = tuple[Array, Array, Array]
 """Weights (K,), per-frame means (K, P, D) and covariances (K, P, D, D)."""

@@ -22,6 +22,12 @@ from numpy.typing import NDArray
 
 from tt_viz.model.gmr import gmr
 
+__all__ = [
+    "EXTRAPOLATION_RULES",
+    "extrapolated_gmr",
+]
+
+
 Array = NDArray[np.float64]
 
 EXTRAPOLATION_RULES = ("gmr", "clamp", "last", "velocity")

@@ -10,6 +10,18 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+__all__ = [
+    "cholesky",
+    "log_density_from_cholesky",
+    "log_det_from_cholesky",
+    "log_gaussian_density",
+    "normalise_log_weights",
+    "product_of_gaussians",
+    "transform_gaussians",
+    "triangular_inverse",
+]
+
+
 Array = NDArray[np.float64]
 
 _LOG_2PI = float(np.log(2.0 * np.pi))

@@ -36,6 +36,12 @@ from tt_viz.model.gaussian import (
     triangular_inverse,
 )
 
+__all__ = [
+    "check_indices",
+    "gmr",
+]
+
+
 Array = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 

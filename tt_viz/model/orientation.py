@@ -13,6 +13,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from tt_viz.geometry import wrap_angle
 
+__all__ = [
+    "angle_gaussian_from_direction",
+    "circular_mean",
+    "circular_std",
+    "slerp",
+]
+
+
 Array = NDArray[np.float64]
 
 

@@ -45,6 +45,13 @@ from tt_viz.model.gaussian import (
 )
 from tt_viz.model.gmr import check_indices
 
+__all__ = [
+    "TPGMM",
+    "Reproduction",
+    "to_local",
+]
+
+
 Array = NDArray[np.float64]
 
 _REG_HINT = (

@@ -18,6 +18,17 @@ from tt_viz.geometry.se2 import apply_transform
 from tt_viz.synthetic.curves import random_stream
 from tt_viz.synthetic.scene import NOISE, SceneConfig, scene_scale
 
+__all__ = [
+    "Glints",
+    "add_glints",
+    "elliptic_blob",
+    "make_glints",
+    "noise_table",
+    "sensor_noise",
+    "vignette",
+]
+
+
 Array = NDArray[np.float64]
 
 

@@ -5,6 +5,16 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+__all__ = [
+    "bump",
+    "frame_curves",
+    "random_stream",
+    "smooth_curve",
+    "smootherstep",
+    "unit_curve",
+]
+
+
 Array = NDArray[np.float64]
 
 

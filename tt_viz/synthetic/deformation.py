@@ -18,6 +18,14 @@ from numpy.typing import NDArray
 from tt_viz.geometry.se2 import invert
 from tt_viz.synthetic.scene import SceneConfig, scene_scale
 
+__all__ = [
+    "Deformation",
+    "make_deformation",
+    "render_map",
+    "undeform",
+]
+
+
 Array = NDArray[np.float64]
 
 _N_MODES = 5  # plane waves in the deformation field

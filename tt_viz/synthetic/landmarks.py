@@ -13,6 +13,12 @@ from tt_viz.io.landmarks import Annotation, Landmark
 from tt_viz.io.tracks import Tracks
 from tt_viz.synthetic.scene import SceneConfig, inside
 
+__all__ = [
+    "ground_truth",
+    "pick_landmarks",
+]
+
+
 Array = NDArray[np.float64]
 
 

@@ -13,6 +13,16 @@ from tt_viz.synthetic.appearance import elliptic_blob
 from tt_viz.synthetic.curves import bump, frame_curves, random_stream
 from tt_viz.synthetic.real_config import BLUR, HAZE, HIGHLIGHTS, LIGHT, WarpConfig
 
+__all__ = [
+    "Appearance",
+    "add_highlights",
+    "haze",
+    "illumination",
+    "make_appearance",
+    "motion_kernel",
+]
+
+
 Array = NDArray[np.float64]
 
 

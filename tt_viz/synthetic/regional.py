@@ -101,9 +101,6 @@ from tt_viz.synthetic.writer import write_session
 Array = NDArray[np.float64]
 
 __all__ = [
-    "DEFORMING_CONFIG",
-    "REGIONAL_VARIATION",
-    "RegionalConfig",
     "RegionalSession",
     "make_deforming_demonstrations",
     "make_regional_demonstrations",

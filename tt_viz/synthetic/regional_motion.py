@@ -15,6 +15,15 @@ from tt_viz.synthetic.curves import smooth_curve, smootherstep, unit_curve
 from tt_viz.synthetic.regional_scene import RegionalConfig
 from tt_viz.synthetic.scene import scene_scale
 
+__all__ = [
+    "LocalMotion",
+    "make_local_motion",
+    "make_zoom",
+    "spectral_norm",
+    "zoom_transforms",
+]
+
+
 Array = NDArray[np.float64]
 
 _MAX_LOCAL_GRADIENT = 0.6  # largest |d (F_k - id) / d u| (spectral norm): keeps F_k one-to-one

@@ -13,6 +13,15 @@ from scipy.interpolate import CubicSpline
 from tt_viz.geometry.se2 import wrap_angle
 from tt_viz.synthetic.scene import SceneConfig, Variation, scene_scale, texture_centre
 
+__all__ = [
+    "DEFORMING_CONFIG",
+    "REGIONAL_VARIATION",
+    "RegionalConfig",
+    "RegionalTask",
+    "make_regional_task",
+]
+
+
 Array = NDArray[np.float64]
 
 # Random streams of their own (distinct from the own family's 1..8).

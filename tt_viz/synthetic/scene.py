@@ -23,6 +23,23 @@ from tt_viz.geometry.se2 import (
 from tt_viz.synthetic.curves import smooth_curve
 from tt_viz.synthetic.tool import CLEVIS_BASE, tool_points
 
+__all__ = [
+    "SceneConfig",
+    "Task",
+    "Variation",
+    "inside",
+    "make_motion",
+    "make_task",
+    "motion_ok",
+    "region_envelope",
+    "rotation_of",
+    "scene_scale",
+    "texture_centre",
+    "texture_covers_image",
+    "texture_shape",
+]
+
+
 Array = NDArray[np.float64]
 
 # Independent random streams, so that changing one knob (say the noise) leaves the rest alone.

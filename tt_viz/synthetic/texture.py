@@ -9,6 +9,10 @@ from numpy.typing import NDArray
 
 from tt_viz.synthetic.scene import SceneConfig, scene_scale, texture_shape
 
+__all__ = [
+    "make_texture",
+]
+
 
 def _smooth_noise(rng: np.random.Generator, shape: tuple[int, int], cell: float) -> NDArray:
     """Zero-mean, unit-variance noise with features about ``cell`` px wide, float32."""

@@ -15,6 +15,15 @@ from numpy.typing import NDArray
 
 from tt_viz.geometry.se2 import rotation_matrix
 
+__all__ = [
+    "CLEVIS_BASE",
+    "JAW_END",
+    "tool_layers",
+    "tool_points",
+    "tool_sprite",
+]
+
+
 Array = NDArray[np.float64]
 
 # Tool geometry for a 44 px wide shaft (scaled with the tool width), distances from the tip along

@@ -16,6 +16,12 @@ from tt_viz.io.tracks import write_tracks
 from tt_viz.synthetic.depth import SceneDepth
 from tt_viz.synthetic.session import SyntheticSession
 
+__all__ = [
+    "SYNTHETIC_DEPTH_SCALE",
+    "write_session",
+]
+
+
 _LAYOUTS = {
     "endonerf": ("frame-{k:06d}.color.{ext}", "frame-{k:06d}.mask.png"),
     "plain": ("{k:06d}.{ext}", "{k:06d}.png"),

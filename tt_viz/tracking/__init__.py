@@ -21,7 +21,8 @@ from tt_viz.tracking.base import (
 )
 from tt_viz.tracking.landmarks import track_landmarks
 from tt_viz.tracking.learned import TorchPointTracker
-from tt_viz.tracking.lk import LKSettings, LKTracker
+from tt_viz.tracking.lk import LKTracker
+from tt_viz.tracking.lk_settings import LKSettings
 from tt_viz.tracking.tool import (
     MaskPoses,
     ToolLandmarks,

@@ -21,6 +21,15 @@ from numpy.typing import NDArray
 
 from tt_viz.tracking.base import Array
 
+__all__ = [
+    "AffineMatch",
+    "Templates",
+    "frame_stack",
+    "make_templates",
+    "match_affine",
+    "patch_scores",
+]
+
 
 def _sample(img: NDArray[np.float32], xy: NDArray[np.float32]) -> NDArray[np.float32]:
     """Bilinear samples of ``img`` at points ``xy`` (M, K, 2) in pixel-corner coordinates."""

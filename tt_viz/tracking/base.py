@@ -16,6 +16,19 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+__all__ = [
+    "FrameSource",
+    "MaskSource",
+    "PointTracker",
+    "Progress",
+    "ProgressReporter",
+    "TrackResult",
+    "check_queries",
+    "paired",
+    "reversed_before",
+]
+
+
 Array = NDArray[np.float64]
 FrameSource = Callable[[], Iterator[NDArray[np.uint8]]]
 MaskSource = Callable[[], Iterator[NDArray[np.bool_]]]

@@ -91,7 +91,7 @@ from tt_viz.tracking.lk_settings import LKSettings
 from tt_viz.tracking.lk_state import TrackState
 from tt_viz.tracking.preprocess import TrackerFrame, plain_gray, prepare_frame, tissue_mean
 
-__all__ = ["LKSettings", "LKTracker"]
+__all__ = ["LKTracker"]
 
 
 class LKTracker:

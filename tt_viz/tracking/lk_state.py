@@ -22,7 +22,7 @@ from tt_viz.tracking.lk_settings import LKSettings
 from tt_viz.tracking.neighbours import neighbour_displacement
 from tt_viz.tracking.preprocess import TrackerFrame, grow_mask, union
 
-__all__ = ["Step", "TrackState", "disc_offsets", "touches"]
+__all__ = ["Step", "TrackState"]
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,11 @@ import shutil
 import sys
 from pathlib import Path
 
+__all__ = [
+    "rerun_binary",
+    "rerun_binary_or_none",
+]
+
 
 def rerun_binary() -> Path:
     """The viewer binary of the installed rerun-sdk (``rerun_cli/rerun``), else ``rerun`` on PATH.

@@ -28,6 +28,28 @@ import rerun.blueprint as rrb
 from tt_viz.viz import paths
 from tt_viz.viz.columns import FRAME
 
+__all__ = [
+    "LEGEND_SHARE",
+    "NOTE_CHARS",
+    "Bounds",
+    "Eye",
+    "SessionLayout",
+    "camera_space_view",
+    "eye_for",
+    "frame_view",
+    "make_blueprint",
+    "model_view",
+    "note_lines",
+    "note_share",
+    "opening_order",
+    "reference_frame_view",
+    "series_views",
+    "session_tab",
+    "text_view",
+    "time_panel",
+]
+
+
 Bounds = tuple[tuple[float, float, float], tuple[float, float, float]]
 """(lowest corner, highest corner) of a 3D view's content, in view coordinates."""
 Eye = tuple[tuple[float, float, float], tuple[float, float, float]]

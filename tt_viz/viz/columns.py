@@ -18,6 +18,19 @@ from numpy.typing import NDArray
 
 from tt_viz.learn.estimator import normalised_time
 
+__all__ = [
+    "FRAME",
+    "SEND_ROWS",
+    "TIME",
+    "Columns",
+    "Part",
+    "log_rows",
+    "send",
+    "t_permille",
+    "time_indexes",
+]
+
+
 FRAME = "frame"
 """Sequence timeline: the frame number k (0-based)."""
 TIME = "t"

@@ -36,6 +36,16 @@ from tt_viz.viz.style import (
 )
 from tt_viz.viz.writer import Writer
 
+__all__ = [
+    "legend_markdown",
+    "log_legend",
+    "log_readme",
+    "log_run",
+    "log_session_note",
+    "readme_markdown",
+    "session_markdown",
+]
+
 
 def readme_markdown() -> str:
     """The static description of the recording: what is where, units, timelines."""

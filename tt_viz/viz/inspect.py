@@ -21,6 +21,19 @@ from rerun.chunk import RrdReader
 from tt_viz.viz import paths
 from tt_viz.viz.binary import rerun_binary
 
+__all__ = [
+    "RRD_MAGIC",
+    "RecordingError",
+    "format_summary",
+    "inspect_recording",
+    "read_columns",
+    "read_metrics",
+    "recording_kind",
+    "validate_recording",
+    "verify_recording",
+]
+
+
 RRD_MAGIC = (b"RRF0", b"RRF1", b"RRF2")
 """First four bytes of an .rrd file (RRF2 is what rerun 0.41 writes)."""
 

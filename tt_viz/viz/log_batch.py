@@ -17,6 +17,13 @@ from tt_viz.viz import paths
 from tt_viz.viz.log_video import log_h264
 from tt_viz.viz.sinks import open_recording
 
+__all__ = [
+    "BATCH_SESSIONS",
+    "record_session",
+    "record_summary",
+]
+
+
 BATCH_SESSIONS = "batch/sessions"
 """Entity of the summary's table of sessions (status, split, errors, the error of a failed one)."""
 

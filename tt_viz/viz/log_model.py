@@ -27,6 +27,18 @@ from tt_viz.viz.style import (
 )
 from tt_viz.viz.writer import Array, Writer
 
+__all__ = [
+    "log_component_directions",
+    "log_components",
+    "log_gmr_curve",
+    "log_model",
+    "log_selection",
+    "log_training_data",
+    "model_bounds",
+    "model_space",
+    "model_space_covariance",
+]
+
 
 def model_space(tz: Array) -> Array:
     """Model-view coordinates (x, y, s·t) of (..., 3) points given as (t, x, y)."""

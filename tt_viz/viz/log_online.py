@@ -15,6 +15,10 @@ from tt_viz.viz.columns import Columns
 from tt_viz.viz.style import ONLINE_COLORS, PREDICTED_COLOR, SIGMAS, TOOL_ARROW_PX
 from tt_viz.viz.writer import Writer
 
+__all__ = [
+    "log_online",
+]
+
 
 def log_online(out: Writer, name: str, result: SessionResult) -> None:
     """Each online prediction: pose and ellipses over the video, x / y / angle series, the

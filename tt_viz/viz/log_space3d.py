@@ -38,6 +38,31 @@ from tt_viz.viz.style import (
 )
 from tt_viz.viz.writer import Array, Writer
 
+__all__ = [
+    "CLOUD_FILL",
+    "EYE_DISTANCE",
+    "EYE_TARGET",
+    "FRAME_AXES",
+    "IMAGE_PLANE_SHARE",
+    "LANDMARK_SHARE",
+    "TOOL_SHARE",
+    "cloud_radius",
+    "frame_axis_length",
+    "log_camera",
+    "log_distance",
+    "log_landmarks_3d",
+    "log_predicted_contact",
+    "log_regions_3d",
+    "log_session3d",
+    "log_surface",
+    "log_tissue_frame",
+    "log_tool_3d",
+    "scene_depth",
+    "tool_strips",
+    "view_eye",
+]
+
+
 IMAGE_PLANE_SHARE = 0.25
 """The camera's image is drawn this share of the scene's depth in front of it."""
 LANDMARK_SHARE = 0.018

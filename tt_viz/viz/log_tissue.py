@@ -30,6 +30,19 @@ from tt_viz.viz.style import (
 )
 from tt_viz.viz.writer import Array, Writer
 
+__all__ = [
+    "OWN_MOTION_SCALE",
+    "log_frame_conditioning",
+    "log_landmarks",
+    "log_layout",
+    "log_reference_frame",
+    "log_region_gaussians",
+    "log_region_series",
+    "log_tissue_frame_3d",
+    "log_tracks",
+]
+
+
 #: How much larger a landmark followed on its own evidence is drawn.
 OWN_MOTION_SCALE = 1.6
 

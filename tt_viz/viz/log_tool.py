@@ -29,6 +29,16 @@ from tt_viz.viz.style import (
 )
 from tt_viz.viz.writer import Array, Writer
 
+__all__ = [
+    "log_errors",
+    "log_frame_predictions",
+    "log_gmr_series",
+    "log_observed_series",
+    "log_predicted_covariance",
+    "log_tool_3d",
+    "log_tool_pose",
+]
+
 
 def log_tool_pose(
     out: Writer,

@@ -18,6 +18,18 @@ from tt_viz.viz.columns import FRAME, t_permille, time_indexes
 from tt_viz.viz.video import EncodingError, VideoSample, h264_samples, jpeg_frames, mp4_samples
 from tt_viz.viz.writer import Writer
 
+__all__ = [
+    "JPEG_BATCH",
+    "JPEG_QUALITY",
+    "VIDEO_BATCH",
+    "VIDEO_MODES",
+    "log_h264",
+    "log_h264_samples",
+    "log_jpeg",
+    "log_video",
+]
+
+
 log = logging.getLogger(__name__)
 T = TypeVar("T")
 

@@ -32,6 +32,22 @@ from tt_viz.viz.columns import FRAME, TIME
 from tt_viz.viz.inspect import RecordingError, read_columns, read_metrics, validate_recording
 from tt_viz.viz.style import ERROR_COLORS
 
+__all__ = [
+    "COMPARISON",
+    "DIFF",
+    "ERROR_KINDS",
+    "SCALARS",
+    "SIDES",
+    "compare_blueprint",
+    "diff_plot",
+    "merge_recordings",
+    "metrics_of",
+    "session_layouts",
+    "session_view",
+    "side",
+]
+
+
 SIDES = ("base", "new")
 """The two runs' entity-path prefixes in the merged recording."""
 DIFF = "diff"

@@ -44,6 +44,11 @@ from tt_viz.viz.columns import log_rows, send
 from tt_viz.viz.style import annotation_context, landmark_classes
 from tt_viz.viz.writer import Writer
 
+__all__ = [
+    "RecordingObserver",
+]
+
+
 log = logging.getLogger(__name__)
 
 

@@ -24,7 +24,7 @@ from types import FrameType
 from urllib.parse import quote
 
 from tt_viz.viz.binary import rerun_binary
-from tt_viz.viz.inspect import RecordingError, validate_recording
+from tt_viz.viz.inspect import validate_recording
 
 LOOPBACK = "127.0.0.1"
 
@@ -345,7 +345,6 @@ def _in_main_thread() -> bool:
 __all__ = [
     "LOOPBACK",
     "PortInUseError",
-    "RecordingError",
     "ViewerError",
     "WebServer",
     "free_port",

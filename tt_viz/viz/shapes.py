@@ -10,6 +10,24 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+__all__ = [
+    "CONFIDENCE_COLORS",
+    "CONFIDENCE_STOPS",
+    "ELLIPSE_POINTS",
+    "cholesky_2x2",
+    "confidence_colors",
+    "ellipse_polylines",
+    "ellipsoids",
+    "frame_arrows",
+    "pose_arrows",
+    "quaternions_about_z",
+    "scale_time",
+    "scale_time_covariance",
+    "trails",
+    "unit_circle",
+]
+
+
 Array = NDArray[np.float64]
 
 ELLIPSE_POINTS = 48  # vertices of a drawn ellipse (the polyline repeats the first: 49 points)

@@ -17,6 +17,12 @@ from tt_viz.viz.blueprint import make_blueprint
 from tt_viz.viz.observer import RecordingObserver
 from tt_viz.viz.replay import ViewerError, has_display
 
+__all__ = [
+    "APPLICATION_ID",
+    "open_recording",
+]
+
+
 APPLICATION_ID = "tt-viz"
 
 

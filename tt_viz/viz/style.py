@@ -13,6 +13,41 @@ from numpy.typing import NDArray
 
 from tt_viz.tissue.regions import Regions
 
+__all__ = [
+    "CAMERA_COLOR",
+    "CARRIED_COLOR",
+    "CLASS_REGION",
+    "CLASS_TOOL_SHAFT",
+    "CLASS_TOOL_TIP",
+    "COLOR_NAMES",
+    "COMPONENT_FILL_ALPHA",
+    "CONTACT_COLOR",
+    "ERROR_COLORS",
+    "HIDDEN",
+    "LANDMARK_RADIUS",
+    "LAYOUT_COLOR",
+    "NORMAL_COLOR",
+    "OBSERVED_COLOR",
+    "ONLINE_COLORS",
+    "PREDICTED_COLOR",
+    "REGION_COLORS",
+    "REGION_COLOR_NAMES",
+    "SESSION_COLORS",
+    "SIGMAS",
+    "TASK_FRAME_COLORS",
+    "TIME_SCALE_PX",
+    "TOOL_ARROW_PX",
+    "TOOL_SHAFT_COLOR",
+    "TOOL_TIP_COLOR",
+    "TRAIL_FRAMES",
+    "annotation_context",
+    "color_name",
+    "landmark_classes",
+    "region_color",
+    "region_color_name",
+]
+
+
 TIME_SCALE_PX = 400.0
 """Pixels per unit of normalised time in the model views: t in [0, 1] is drawn over 400 px."""
 TRAIL_FRAMES = 8

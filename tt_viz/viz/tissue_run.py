@@ -16,6 +16,11 @@ from tt_viz.viz import log_tissue, paths
 from tt_viz.viz.columns import FRAME
 from tt_viz.viz.observer import RecordingObserver
 
+__all__ = [
+    "log_tissue_run",
+    "tissue_blueprint",
+]
+
 
 def tissue_blueprint(name: str) -> rrb.Blueprint:
     """The frame view with its overlays and the regions' plots (left); the 3D tissue frame and

@@ -19,6 +19,23 @@ from fractions import Fraction
 import numpy as np
 from numpy.typing import NDArray
 
+__all__ = [
+    "CRF",
+    "KEYFRAME_S",
+    "TUNE",
+    "EncodedVideo",
+    "EncodingError",
+    "SeekCost",
+    "VideoSample",
+    "encode_h264",
+    "even_crop",
+    "h264_samples",
+    "jpeg_frames",
+    "mp4_samples",
+    "seek_cost",
+]
+
+
 log = logging.getLogger(__name__)
 
 CRF = 29

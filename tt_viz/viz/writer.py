@@ -17,6 +17,12 @@ from numpy.typing import NDArray
 
 from tt_viz.viz.columns import Columns, send
 
+__all__ = [
+    "Sender",
+    "Writer",
+]
+
+
 Array = NDArray[np.float64]
 Sender = Callable[[rr.RecordingStream, Columns], None]
 """How per-frame rows go out: :func:`~tt_viz.viz.columns.send` (one ``send_columns`` per
