@@ -101,17 +101,17 @@ def timed_run(dirs: list[Path], out: Path) -> tuple[float, dict[str, float]]:
     from click.testing import CliRunner
 
     import tt_viz.cli as cli
-    import tt_viz.commands.run as runner
+    import tt_viz.commands.run as run_command
 
     timers: list[_Timer] = []
-    original = runner._open_observer
+    original = run_command._open_observer
 
     def open_observer(*args, **kwargs):
         timer = _Timer(original(*args, **kwargs))
         timers.append(timer)
         return timer
 
-    runner._open_observer = open_observer
+    run_command._open_observer = open_observer
     try:
         start = time.perf_counter()
         if len(dirs) > 1:
@@ -122,7 +122,7 @@ def timed_run(dirs: list[Path], out: Path) -> tuple[float, dict[str, float]]:
         res = CliRunner().invoke(cli.main, args, catch_exceptions=False)
         total = time.perf_counter() - start
     finally:
-        runner._open_observer = original
+        run_command._open_observer = original
     if res.exit_code != 0:
         raise SystemExit(res.output)
     return total, timers[0].stages
