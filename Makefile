@@ -39,14 +39,18 @@ lint: $(DEV)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 
-# pytest's exit code 5 (no tests collected) is a failure here.
+# The tests run on PYTEST_WORKERS processes (pytest-xdist; the tests are independent), the
+# browser tests after them on one, so that their timing budgets are not shared with the rest.
+# pytest's exit code 5 (no tests collected) is a failure here, in each run.
+PYTEST_WORKERS ?= 2
+PYTEST_RUN = rc=$$?; if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing" >&2; exit 1; fi; [ $$rc -eq 0 ] || exit $$rc
+
 test: lint
-	$(PY) -m pytest $(PYTEST_ARGS); rc=$$?; \
-	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing" >&2; exit 1; fi; exit $$rc
+	$(PY) -m pytest -n $(PYTEST_WORKERS) -m "not browser" $(PYTEST_ARGS); $(PYTEST_RUN)
+	$(PY) -m pytest -m browser $(PYTEST_ARGS); $(PYTEST_RUN)
 
 test-fast: $(DEV)
-	$(PY) -m pytest -m "not slow and not browser" $(PYTEST_ARGS); rc=$$?; \
-	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing" >&2; exit 1; fi; exit $$rc
+	$(PY) -m pytest -n $(PYTEST_WORKERS) -m "not slow and not browser" $(PYTEST_ARGS); $(PYTEST_RUN)
 
 format: $(DEV)
 	$(VENV)/bin/ruff format .
