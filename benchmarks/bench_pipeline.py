@@ -23,10 +23,13 @@ memory growth flat in the number of frames (the marginal MB per 1000 frames near
 from __future__ import annotations
 
 import argparse
+import cProfile
 import gc
 import json
 import os
+import pstats
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -47,6 +50,16 @@ def write_sessions(root: Path, n: int, frames: int) -> list[Path]:
     ]
 
 
+def _sessions(root: Path, n: int, frames: int) -> list[Path]:
+    """The sessions under ``root``: those written there before with the same counts, or new."""
+    stamp = root / "written.json"
+    if stamp.exists() and json.loads(stamp.read_text()) == [n, frames]:
+        return sorted(p for p in root.iterdir() if p.is_dir())
+    dirs = write_sessions(root, n, frames)
+    stamp.write_text(json.dumps([n, frames]))
+    return dirs
+
+
 def decode_only(dirs: list[Path]) -> float:
     from tt_viz.io.session import load_session
 
@@ -60,60 +73,85 @@ def decode_only(dirs: list[Path]) -> float:
     return time.perf_counter() - start
 
 
+STAGES = {
+    "session_started": "regions, frames, tool pose, 3D",
+    "tracks_ready": "tracking (frames + masks decoded, LK)",
+    "tissue_ready": "regions, frames, tool pose, 3D",
+    "tool_ready": "regions, frames, tool pose, 3D",
+    "geometry_ready": "regions, frames, tool pose, 3D",
+    "model_fitted": "EM fit of the chosen model(s)",
+    "prediction_ready": "predictions (GMR, online, contact)",
+    "run_finished": "metrics",
+    "close": "output files written",
+}
+"""The stage charged with the time up to each observer hook (from the mark before), by the
+hook's name (the first ``session_started``: the start); the hooks' own time is the recording's
+logging, except ``run_finished``'s, which waits for the video thread first."""
+
+
 class _Timer:
-    """Wraps an observer and charges wall time to the stage each hook ends."""
+    """Wraps an observer and charges wall and CPU time (this process's) to the stage that ends
+    at each hook (:data:`STAGES`); ``mark(stage)`` charges a stage between hooks."""
 
-    def __init__(self, inner: object) -> None:
+    def __init__(self, inner: object, since: tuple[float, float]) -> None:
         self.inner = inner
-        self.stages: dict[str, float] = {}
-        self._last = time.perf_counter()
+        self.stages: dict[str, list[float]] = {}
+        self._last = since  # (wall, CPU) when the run started
 
-    def _mark(self, stage: str) -> None:
-        now = time.perf_counter()
-        self.stages[stage] = self.stages.get(stage, 0.0) + now - self._last
+    def mark(self, stage: str) -> None:
+        now = (time.perf_counter(), time.process_time())
+        wall, cpu = self.stages.get(stage, (0.0, 0.0))
+        self.stages[stage] = [wall + now[0] - self._last[0], cpu + now[1] - self._last[1]]
         self._last = now
 
     def __getattr__(self, name: str):
         hook = getattr(self.inner, name)
-        stage = {
-            "session_started": "session start (video encode on a worker thread)",
-            "tracks_ready": "tracks handed over",
-            "tissue_ready": "regions + frames (+ logging)",
-            "tool_ready": "tool pose (+ logging)",
-            "model_fitted": "TP-GMM fit (+ logging)",
-            "prediction_ready": "GMR predict + errors (+ logging)",
-            "run_finished": "summary (+ logging)",
-            "close": "flush recording",
-        }.get(name)
+        if name not in STAGES:
+            return hook
 
         def wrapped(*args, **kwargs):
-            if stage is not None:
-                self._mark("tracking" if name == "tracks_ready" else "(between hooks)")
+            first = name == "session_started" and not self.stages
+            self.mark("start: imports, recording opened" if first else STAGES[name])
             result = hook(*args, **kwargs)
-            if stage is not None:
-                self._mark(stage)
+            after = {"run_finished": "video thread awaited, summary logged"}
+            self.mark(after.get(name, "recording (logging, flush)"))
             return result
 
         return wrapped
 
 
-def timed_run(dirs: list[Path], out: Path) -> tuple[float, dict[str, float]]:
+def timed_run(
+    dirs: list[Path], out: Path
+) -> tuple[float, float, dict[str, list[float]], dict[str, float]]:
+    """One ``tt-viz run`` in this process: its wall time, CPU time (this process and the workers
+    it waited for), the per-stage wall and CPU time, and the run's ``video_bytes``."""
     from click.testing import CliRunner
 
     import tt_viz.cli as cli
     import tt_viz.commands.run as run_command
+    from tt_viz.learn.selection import ModelSelection
 
     timers: list[_Timer] = []
-    original = run_command._open_observer
+    original, select = run_command._open_observer, ModelSelection.fit
 
     def open_observer(*args, **kwargs):
-        timer = _Timer(original(*args, **kwargs))
+        timer = _Timer(original(*args, **kwargs), since)
         timers.append(timer)
         return timer
 
+    def selection_fit(self, *args, **kwargs):
+        timers[-1].mark(STAGES["tissue_ready"])
+        try:
+            return select(self, *args, **kwargs)
+        finally:
+            timers[-1].mark("model selection (fold fits)")
+
     run_command._open_observer = open_observer
+    ModelSelection.fit = selection_fit
     try:
+        cpu0 = _cpu()
         start = time.perf_counter()
+        since = (start, time.process_time())
         if len(dirs) > 1:
             split = [*map(str, dirs[:-1]), "--test", str(dirs[-1])]
         else:
@@ -121,11 +159,21 @@ def timed_run(dirs: list[Path], out: Path) -> tuple[float, dict[str, float]]:
         args = ["run", *split, "--out", str(out), "-q"]
         res = CliRunner().invoke(cli.main, args, catch_exceptions=False)
         total = time.perf_counter() - start
+        cpu = _cpu() - cpu0
     finally:
         run_command._open_observer = original
+        ModelSelection.fit = select
     if res.exit_code != 0:
         raise SystemExit(res.output)
-    return total, timers[0].stages
+    timers[0].mark("run folder committed, summary")
+    return total, cpu, timers[0].stages, dict(timers[0].inner.video_bytes)
+
+
+def _cpu() -> float:
+    """CPU seconds of this process and of its children that ended (e.g. a process pool's)."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def rss_mb() -> float:
@@ -228,6 +276,53 @@ def memory_table(lengths: list[int], trace: bool) -> None:
         )
 
 
+def profiled_run(dirs: list[Path], out: Path, top: int) -> None:
+    """One more run under cProfile (every thread of this process, the main one apart), its
+    ``top`` functions by own time; a process pool's workers are not profiled."""
+    threads: list[tuple[str, cProfile.Profile]] = []
+    run = threading.Thread.run
+
+    def profiled(self: threading.Thread) -> None:
+        prof = cProfile.Profile()
+        threads.append((self.name, prof))
+        prof.enable()
+        try:
+            run(self)
+        finally:
+            prof.disable()
+
+    main = cProfile.Profile()
+    threading.Thread.run = profiled  # type: ignore[method-assign]
+    try:
+        main.enable()
+        total, cpu, _, _ = timed_run(dirs, out)
+        main.disable()
+    finally:
+        threading.Thread.run = run  # type: ignore[method-assign]
+    print(f"\ncProfile of one more run ({total:.1f} s wall, {cpu:.1f} s CPU, profiled):")
+    print("main thread, by own time:")
+    _print_stats(pstats.Stats(main), top)
+    others = [p for _, p in threads if p.getstats()]
+    if others:
+        stats = pstats.Stats(others[0])
+        for p in others[1:]:
+            stats.add(p)
+        print(f"the other {len(others)} threads ({', '.join(sorted({n for n, _ in threads}))}):")
+        _print_stats(stats, top // 2)
+
+
+def _print_stats(stats: pstats.Stats, top: int) -> None:
+    rows = sorted(stats.stats.items(), key=lambda kv: -kv[1][2])[:top]  # type: ignore[attr-defined]
+    print("    own s  cumul s    calls  function")
+    for (file, line, name), (_, calls, own, cumulative, _) in rows:
+        where = name if file == "~" else f"{Path(file).name}:{line}({name})"
+        print(f"  {own:7.2f}  {cumulative:7.2f}  {calls:7d}  {where}")
+
+
+def _median(values: list[float]) -> float:
+    return statistics.median(values)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sessions", type=int, default=5)
@@ -238,8 +333,14 @@ def main() -> None:
         default=None,
         help="clip lengths (frames) for the memory table; default 1x, 10x and 20x --frames",
     )
+    ap.add_argument("--repeat", type=int, default=1, help="rounds of decode-only and run")
+    ap.add_argument("--profile", type=int, default=0, metavar="N", help="cProfile's top N")
     ap.add_argument("--tracemalloc", action="store_true", help="also trace Python allocations")
     ap.add_argument("--memory-only", action="store_true", help="only the memory table")
+    ap.add_argument("--no-memory", action="store_true", help="no memory table")
+    ap.add_argument(
+        "--sessions-dir", type=Path, default=None, help="write the sessions here, or reuse them"
+    )
     ap.add_argument("--child", type=Path, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child is not None:
@@ -250,29 +351,50 @@ def main() -> None:
         memory_table(lengths, args.tracemalloc)
         return
     cv2.setNumThreads(cv2.getNumThreads())
+    n = args.sessions * args.frames
+    rounds: list[tuple[float, float, float, dict[str, list[float]]]] = []
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        dirs = write_sessions(Path(tmp) / "sessions", args.sessions, args.frames)
+        dirs = _sessions(args.sessions_dir or Path(tmp) / "sessions", args.sessions, args.frames)
         print(
-            f"wrote {args.sessions} sessions x {args.frames} frames (640x512 PNG) in "
+            f"{args.sessions} sessions x {args.frames} frames (640x512 PNG) in "
             f"{time.perf_counter() - t0:.1f} s"
         )
-        decode = decode_only(dirs)
-        decode = min(decode, decode_only(dirs))
-        total, stages = timed_run(dirs, Path(tmp) / "out")
-        size = (Path(tmp) / "out" / "recording.rrd").stat().st_size / 1e6
-    n = args.sessions * args.frames
-    print(f"\ndecode only (frames + masks): {decode:6.2f} s  ({n / decode:.0f} frames/s)")
+        print("\nround  decode-only s   run s  run CPU s  run / decode-only")
+        for r in range(args.repeat):
+            decode = min(decode_only(dirs), decode_only(dirs))
+            total, cpu, stages, _ = timed_run(dirs, Path(tmp) / f"out{r}")
+            size = (Path(tmp) / f"out{r}" / "recording.rrd").stat().st_size / 1e6
+            rounds.append((decode, total, cpu, stages))
+            print(
+                f"  {r + 1:3d}  {decode:13.2f}  {total:6.2f}  {cpu:9.1f}  {total / decode:8.2f}x",
+                flush=True,
+            )
+        if args.profile:
+            profiled_run(dirs, Path(tmp) / "profiled", args.profile)
+    decode = _median([d for d, *_ in rounds])
+    total = _median([t for _, t, *_ in rounds])
+    ratio = _median([t / d for d, t, *_ in rounds])
+    print(f"\n{len(rounds)} round(s), medians:")
+    print(f"decode only (frames + masks): {decode:6.2f} s  ({n / decode:.0f} frames/s)")
     print(
         f"tt-viz run, whole:            {total:6.2f} s  ({n / total:.0f} frames/s), "
         f"recording {size:.1f} MB"
     )
-    print(f"run / decode-only:            {total / decode:6.2f}x   (target <= 3x)")
-    print(f"under 30 s:                   {'yes' if total < 30 else 'NO'}")
-    print("\nper stage (wall s):")
-    for stage, seconds in sorted(stages.items(), key=lambda kv: -kv[1]):
-        print(f"  {stage:<36}{seconds:7.2f}")
-    memory_table(lengths, args.tracemalloc)
+    print(f"run / decode-only:            {ratio:6.2f}x   (target <= 2x)")
+    print("\nper stage (median wall s, CPU s of this process; CPU / wall > 1: threads overlap):")
+    names = {name for *_, stages in rounds for name in stages}
+    table = {
+        name: (
+            _median([st.get(name, [0.0, 0.0])[0] for *_, st in rounds]),
+            _median([st.get(name, [0.0, 0.0])[1] for *_, st in rounds]),
+        )
+        for name in names
+    }
+    for name, (wall, cpu) in sorted(table.items(), key=lambda kv: -kv[1][0]):
+        print(f"  {name:<42}{wall:7.2f}  {cpu:7.2f}")
+    if not args.no_memory:
+        memory_table(lengths, args.tracemalloc)
 
 
 if __name__ == "__main__":
