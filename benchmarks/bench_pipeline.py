@@ -160,6 +160,7 @@ def timed_run(
         res = CliRunner().invoke(cli.main, args, catch_exceptions=False)
         total = time.perf_counter() - start
         cpu = _cpu() - cpu0
+        _stop_fork_server()
     finally:
         run_command._open_observer = original
         ModelSelection.fit = select
@@ -170,10 +171,35 @@ def timed_run(
 
 
 def _cpu() -> float:
-    """CPU seconds of this process and of its children that ended (e.g. a process pool's)."""
+    """CPU seconds of this process, of its children that ended, and of the fork server's
+    (``tt-viz run``'s fit workers are forked from it, which reaps them): its own and its ended
+    children's, from ``/proc`` (Linux)."""
     own = resource.getrusage(resource.RUSAGE_SELF)
     kids = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime + _fork_server_cpu()
+
+
+def _fork_server_cpu() -> float:
+    from multiprocessing import forkserver
+
+    pid = getattr(forkserver._forkserver, "_forkserver_pid", None)
+    if pid is None:
+        return 0.0
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return sum(int(f) for f in fields[11:15]) / os.sysconf("SC_CLK_TCK")  # utime .. cstime
+
+
+def _stop_fork_server() -> None:
+    """Stop the fork server a run started, so that the next run starts its own, as a fresh
+    ``tt-viz run`` process does."""
+    from multiprocessing import forkserver
+
+    stop = getattr(forkserver._forkserver, "_stop", None)
+    if stop is not None:
+        stop()
 
 
 def rss_mb() -> float:
@@ -278,12 +304,13 @@ def memory_table(lengths: list[int], trace: bool) -> None:
 
 def profiled_run(dirs: list[Path], out: Path, top: int) -> None:
     """One more run under cProfile (every thread of this process, the main one apart), its
-    ``top`` functions by own time; a process pool's workers are not profiled."""
+    ``top`` functions by own CPU time (each thread's: what a loaded machine takes from the run
+    is not counted); the fit workers are not profiled."""
     threads: list[tuple[str, cProfile.Profile]] = []
     run = threading.Thread.run
 
     def profiled(self: threading.Thread) -> None:
-        prof = cProfile.Profile()
+        prof = cProfile.Profile(time.thread_time)
         threads.append((self.name, prof))
         prof.enable()
         try:
@@ -291,7 +318,7 @@ def profiled_run(dirs: list[Path], out: Path, top: int) -> None:
         finally:
             prof.disable()
 
-    main = cProfile.Profile()
+    main = cProfile.Profile(time.thread_time)
     threading.Thread.run = profiled  # type: ignore[method-assign]
     try:
         main.enable()
@@ -300,7 +327,7 @@ def profiled_run(dirs: list[Path], out: Path, top: int) -> None:
     finally:
         threading.Thread.run = run  # type: ignore[method-assign]
     print(f"\ncProfile of one more run ({total:.1f} s wall, {cpu:.1f} s CPU, profiled):")
-    print("main thread, by own time:")
+    print("main thread, by own CPU time:")
     _print_stats(pstats.Stats(main), top)
     others = [p for _, p in threads if p.getstats()]
     if others:

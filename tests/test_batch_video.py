@@ -11,7 +11,8 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 
-from tt_viz.batch.video import QUEUE_FRAMES, FramesTee
+from tt_viz.batch.video import FramesTee
+from tt_viz.io.tee import QUEUE_FRAMES
 from tt_viz.viz.video import encode_h264
 
 N = 40

@@ -431,6 +431,7 @@ def run_pipeline(
     tracker: Tracker | None = None,
     progress: ProgressFactory | None = None,
     selection: ModelSelection | None = None,
+    mapper: Callable = map,
 ) -> RunResult:
     """Run every stage on the sessions, fit on the training frames, predict all frames.
 
@@ -451,7 +452,8 @@ def run_pipeline(
     ``progress(description, total)``, if given, makes a progress bar for the EM iterations
     (trackers report their own). With ``selection``, the model's components, regularisation and
     task frames are first chosen by it on the training demonstrations (never a test frame) and
-    set on ``model``; its table goes into ``metrics["model_selection"]``.
+    set on ``model``; its table goes into ``metrics["model_selection"]``. The selection's fits
+    and the averaged members' go through ``mapper`` (:func:`fit_model`).
     """
     obs: Observer = observer if observer is not None else NullObserver()
     if not sessions:
@@ -476,7 +478,7 @@ def run_pipeline(
         if g is not None:
             obs.geometry_ready(s, g)
     training = training_demonstrations(prepared)
-    chosen = fit_model(training, model, selection=selection, progress=progress)
+    chosen = fit_model(training, model, selection=selection, progress=progress, mapper=mapper)
     obs.model_fitted(model, training)
     horizons = _check_horizons(settings.horizons)
     online = OnlinePredictor(**settings.online).fit(model, training) if horizons else None

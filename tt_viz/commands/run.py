@@ -15,6 +15,7 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from tt_viz.commands.parallel import SharedFrames, fit_pool, usable_cores
 from tt_viz.commands.progress import CountedSelection, StageLines, landmark_tracker, progress_bars
 from tt_viz.io.atomic import RunFolder, atomic_copy
 from tt_viz.io.errors import InputError
@@ -144,16 +145,25 @@ def execute(
         _open_observer, spawn=spawn, connect=connect, names=names, task_frames=model.task_frames
     )
     status: Echo = (lambda line: None) if quiet else functools.partial(print, file=sys.stderr)
-    with recorded_run(out, save, open_observer) as (folder, observer):
-        result = run_pipeline(
-            sessions,
-            model,
-            settings,
-            observer=StageLines(observer, status, len(sessions)),
-            tracker=landmark_tracker(quiet, point_tracker) if track else None,
-            progress=progress_bars(quiet),
-            selection=CountedSelection(selection, quiet) if selection is not None else None,
-        )
+    workers = usable_cores() if selection is not None else 1
+    with fit_pool(workers) as mapper, recorded_run(out, save, open_observer) as (folder, rec):
+        # With tracking, each frame is decoded once, for the tracker and the video.
+        shared = SharedFrames(rec) if track and getattr(rec, "video", "none") != "none" else None
+        try:
+            result = run_pipeline(
+                sessions if shared is None else [shared.session(s) for s in sessions],
+                model,
+                settings,
+                observer=StageLines(rec if shared is None else shared, status, len(sessions)),
+                tracker=landmark_tracker(quiet, point_tracker) if track else None,
+                progress=progress_bars(quiet),
+                selection=CountedSelection(selection, quiet) if selection is not None else None,
+                mapper=mapper,
+            )
+        except BaseException:
+            if shared is not None:
+                shared.stop()
+            raise
         write_run_outputs(folder, result)
     echo(summary_text(result, out, save, command))
     return result
