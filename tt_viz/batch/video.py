@@ -4,10 +4,11 @@ to decode, a third of its tracking's CPU time).
 
 :class:`FramesTee` hands a session's frame source to the tracker and passes the frames of its
 first pass, as the tracker reads them, to H.264 encoding on a thread through a bounded queue
-(:class:`tt_viz.io.tee.FrameTee`: :data:`~tt_viz.io.tee.QUEUE_FRAMES` frames at most). Whatever that pass did
-not read (no tracking with ``--use-tracks``, or a pass stopped early) the encoder reads itself,
-so the video is always every frame of the source, in order, and the same bytes as encoding the
-source directly. The whole MP4 is kept: the batch caches it with the prepared session.
+(:class:`tt_viz.io.tee.FrameTee`: :data:`~tt_viz.io.tee.QUEUE_FRAMES` frames at most).
+Whatever that pass did not read (no tracking with ``--use-tracks``, or a pass stopped early)
+the encoder reads itself, so the video is always every frame of the source, in order, and the
+same bytes as encoding the source directly. The whole MP4 is kept: the batch caches it with
+the prepared session.
 """
 
 from __future__ import annotations
