@@ -18,6 +18,8 @@ from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 
+import cv2
+
 from tt_viz.io.tee import FrameTee, read_ahead
 from tt_viz.io.tracks import Tracks
 from tt_viz.records import Observer, SessionInput
@@ -68,14 +70,30 @@ class SharedFrames:
     feeds the observer's video (a :class:`~tt_viz.io.tee.FrameTee`: the observer gets the
     session with the tee's stream as its frames), which the observer encodes on its own thread.
     Every other event goes on to ``observer`` unchanged. :meth:`stop` (the run failed) ends
-    the streams."""
+    the streams.
+
+    As a context manager (around the pipeline): OpenCV on one thread inside (the decoding and
+    encoding threads take the other core: alone, the tracker on two OpenCV threads took 1.5
+    times the CPU time for 13 % less wall time, time the other threads then lack; its tracks
+    are the same), and the streams stopped on an error."""
 
     def __init__(self, observer: Observer) -> None:
         self._observer = observer
         self._tees: dict[str, FrameTee] = {}
+        self._threads = cv2.getNumThreads()
 
     def __getattr__(self, name: str):
         return getattr(self._observer, name)
+
+    def __enter__(self) -> SharedFrames:
+        self._threads = cv2.getNumThreads()
+        cv2.setNumThreads(1)
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, *_: object) -> None:
+        cv2.setNumThreads(self._threads)
+        if kind is not None:
+            self.stop()
 
     def session(self, s: SessionInput) -> SessionInput:
         """``s`` for the pipeline: frames and masks read ahead, the frames' first pass teed."""

@@ -149,7 +149,7 @@ def execute(
     with fit_pool(workers) as mapper, recorded_run(out, save, open_observer) as (folder, rec):
         # With tracking, each frame is decoded once, for the tracker and the video.
         shared = SharedFrames(rec) if track and getattr(rec, "video", "none") != "none" else None
-        try:
+        with shared if shared is not None else contextlib.nullcontext():
             result = run_pipeline(
                 sessions if shared is None else [shared.session(s) for s in sessions],
                 model,
@@ -160,10 +160,6 @@ def execute(
                 selection=CountedSelection(selection, quiet) if selection is not None else None,
                 mapper=mapper,
             )
-        except BaseException:
-            if shared is not None:
-                shared.stop()
-            raise
         write_run_outputs(folder, result)
     echo(summary_text(result, out, save, command))
     return result
