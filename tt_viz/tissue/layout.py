@@ -138,8 +138,8 @@ def region_weights(region_means: Array, weights: Array | None = None) -> Array:
 
 def _complex(region_means: Array) -> CArray:
     mu = np.asarray(region_means, dtype=np.float64)
-    z = mu[..., 0] + 1j * mu[..., 1]
-    return np.where(np.isfinite(z), z, 0.0)
+    mu = np.where(np.isfinite(mu).all(axis=-1, keepdims=True), mu, 0.0)
+    return mu[..., 0] + 1j * mu[..., 1]
 
 
 def _similarity(m: CArray, z: CArray, w: Array) -> tuple[CArray, CArray, Array]:
