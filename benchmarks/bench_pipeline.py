@@ -16,8 +16,10 @@ then in one run:
    the run). The process's lifetime high-water mark (``ru_maxrss``) is printed beside it: it
    includes the setup, so it cannot show the run's growth on its own.
 
-Targets: the whole run within 3x of decode-only and under 30 s for 5 x 156 frames; the run's
-memory growth flat in the number of frames (the marginal MB per 1000 frames near zero).
+Targets: the whole run within 2x of decode-only for 5 x 156 frames, nothing else running (each
+frame is decoded once in a run, on a thread beside the tracker: decode-only is its floor on one
+core); the run's memory growth flat in the number of frames (the marginal MB per 1000 frames
+near zero).
 """
 
 from __future__ import annotations
