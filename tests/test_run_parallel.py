@@ -226,3 +226,37 @@ def test_a_run_decodes_each_frame_once_for_its_tracker_and_its_video(tmp_path, m
             for o in ("shared", "alone")
         ]
         assert video[0] == video[1] and len(video[0]["frame"]) == 30
+
+
+class _Seen:
+    """An observer that keeps the sessions it is told of."""
+
+    def __init__(self) -> None:
+        self.started = []
+
+    def session_started(self, session) -> None:
+        self.started.append(session)
+
+
+def test_shared_frames_run_opencv_on_one_thread_and_end_the_video_on_an_error():
+    import cv2
+
+    from tt_viz.commands.parallel import SharedFrames
+    from tt_viz.io.landmarks import Annotation
+    from tt_viz.records import SessionInput
+
+    before = cv2.getNumThreads()
+    src = Source()
+    session = SessionInput("s", Annotation(0, ()), None, (8, 8), iter_frames=src, n_frames=N)
+    seen = _Seen()
+    with pytest.raises(RuntimeError, match="tracker failed"):
+        with SharedFrames(seen) as shared:
+            assert cv2.getNumThreads() == 1
+            given = shared.session(session)
+            shared.session_started(given)
+            video = _on_thread(lambda: _numbers(seen.started[0].iter_frames()))
+            assert _numbers(itertools.islice(given.iter_frames(), 5)) == list(range(5))
+            raise RuntimeError("tracker failed")
+    assert cv2.getNumThreads() == before
+    with pytest.raises(TeeStopped):
+        video()  # the video's stream ends: it does not wait for frames that never come
