@@ -290,8 +290,16 @@ def text_rows(
 
 
 @contextmanager
-def viewer_page(url: str, *, viewport: tuple[int, int] = VIEWPORT, chromium: str | None = None):
-    """A Playwright page on ``url`` in headless Chromium (fresh profile, closed afterwards)."""
+def viewer_page(
+    url: str,
+    *,
+    viewport: tuple[int, int] = VIEWPORT,
+    chromium: str | None = None,
+    init_script: str | None = None,
+):
+    """A Playwright page on ``url`` in headless Chromium (fresh profile, closed afterwards);
+    ``init_script`` runs in the page before the viewer's own scripts (e.g.
+    :data:`DECODER_LOG_JS`)."""
     from playwright.sync_api import sync_playwright
 
     chromium = chromium or find_chromium()
@@ -308,6 +316,8 @@ def viewer_page(url: str, *, viewport: tuple[int, int] = VIEWPORT, chromium: str
             viewport={"width": viewport[0], "height": viewport[1]},
         )
         try:
+            if init_script is not None:
+                ctx.add_init_script(init_script)
             page = ctx.new_page()
             page.goto(url, wait_until="load")
             yield page
@@ -328,3 +338,121 @@ def wait_until(page, check, *, timeout_s: float = 150.0, poll_s: float = 3.0):
         time.sleep(poll_s)
         rgb = screenshot(page)
     return rgb, time.monotonic() - t0, bool(check(rgb))
+
+
+# --- seeking the video in the web viewer --------------------------------------------------------
+
+DECODER_LOG_JS = """(() => {
+  // The viewer decodes the video with WebCodecs: note each sample it decodes, each frame the
+  // decoder gives back (with the sample's timestamp), each reset, each click and each frame the
+  // page draws, on the page's clock (performance.now(), ms), in window.__ttviz_log.
+  const log = [];
+  window.__ttviz_log = log;
+  const Decoder = window.VideoDecoder;
+  if (Decoder) {
+    window.VideoDecoder = class extends Decoder {
+      constructor(init) {
+        const output = init.output;
+        super({...init, output: (f) => {
+          log.push(["out", performance.now(), f.timestamp]);
+          output(f);
+        }});
+      }
+      decode(c) {
+        log.push(["dec", performance.now(), c.timestamp, c.type]);
+        return super.decode(c);
+      }
+      reset() { log.push(["reset", performance.now()]); return super.reset(); }
+    };
+  }
+  addEventListener("pointerdown", () => log.push(["click", performance.now()]), true);
+  const frame = (t) => { log.push(["raf", t]); requestAnimationFrame(frame); };
+  requestAnimationFrame(frame);
+})();"""
+"""The page script that makes :func:`seek` measurable: pass it as ``viewer_page``'s
+``init_script``."""
+VIDEO_US_PER_FRAME = 1e6 / 30
+"""The video time rerun 0.41's web viewer gives frame k of a sequence timeline, per frame
+(k / 30 s: the timeline's default 30 fps; read from the decoder's samples)."""
+
+
+def time_bar(rgb: NDArray[np.uint8]) -> tuple[float, float, float] | None:
+    """(x of frame 0, x of the last frame, y) of the collapsed time panel's bar (its blue
+    selected range, at the bottom of the viewport): where a click puts the time cursor."""
+    h = rgb.shape[0]
+    y0 = max(h - 45, 0)
+    band = np.asarray(rgb[y0:, :, :3], dtype=int)
+    blue = (band[..., 2] > 200) & (band[..., 0] > 80) & (band[..., 0] < 160)
+    cols = np.flatnonzero(blue.mean(axis=0) > 0.3)
+    rows = np.flatnonzero(blue.mean(axis=1) > 0.3)
+    if cols.size < 2 or rows.size == 0:
+        return None
+    return float(cols[0]), float(cols[-1]), y0 + (rows[0] + rows[-1]) / 2.0
+
+
+@dataclass(frozen=True)
+class Seek:
+    """One click on the time bar, as the page's log saw it.
+
+    Attributes
+    ----------
+    target : the frame clicked.
+    keyframe : the frame of the first keyframe the viewer decoded after the click (None: it
+        decoded on from before, the target being ahead of where it was).
+    decoded : frames the decoder gave back from the click until the target (the target
+        included).
+    ms : from the click to the first page frame drawn after the decoder gave back the target
+        (None: not within the wait).
+    draw_ms : the median time between the page's frames meanwhile (the viewer draws one frame
+        per decoded frame it takes: software GL makes each slow).
+    """
+
+    target: int
+    keyframe: int | None
+    decoded: int
+    ms: float | None
+    draw_ms: float | None
+
+
+def seek(page, target: int, n_frames: int, *, timeout_s: float = 40.0) -> Seek:
+    """Click frame ``target`` on the time bar of a viewer opened with :data:`DECODER_LOG_JS`
+    and wait until the decoder has given it back and the page drawn once more (or
+    ``timeout_s``); the mouse then rests on the top bar, off every view."""
+    rgb = screenshot(page)
+    bar = time_bar(rgb)
+    if bar is None:
+        raise AssertionError("no time bar found")
+    x0, x1, y = bar
+    start = page.evaluate("window.__ttviz_log.length")
+    page.mouse.click(x0 + target / max(n_frames - 1, 1) * (x1 - x0), y)
+    page.mouse.move(rgb.shape[1] - 300, 15)
+    us = target * VIDEO_US_PER_FRAME
+
+    def is_target(e: list) -> bool:
+        return e[0] == "out" and abs(e[2] - us) < VIDEO_US_PER_FRAME / 2
+
+    t0 = time.monotonic()
+    log: list = []
+    shown = None
+    while time.monotonic() - t0 < timeout_s:
+        time.sleep(0.25)
+        log = page.evaluate(f"window.__ttviz_log.slice({start})")
+        out = next(
+            (e for e in log if e[0] == "out" and abs(e[2] - us) < VIDEO_US_PER_FRAME / 2), None
+        )
+        if out is not None:
+            shown = next((e[1] for e in log if e[0] == "raf" and e[1] > out[1]), None)
+            if shown is not None:
+                break
+    click = next(e[1] for e in log if e[0] == "click") if log else None
+    outs = [e for e in log if e[0] == "out"]
+    hit = next((i for i, e in enumerate(outs) if is_target(e)), None)
+    key = next((e[2] for e in log if e[0] == "dec" and e[3] == "key"), None)
+    frames = [e[1] for e in log if e[0] == "raf" and (shown is None or e[1] <= shown)]
+    return Seek(
+        target=target,
+        keyframe=None if key is None else round(key / VIDEO_US_PER_FRAME),
+        decoded=len(outs) if hit is None else hit + 1,
+        ms=None if shown is None or click is None else shown - click,
+        draw_ms=float(np.median(np.diff(frames))) if len(frames) > 2 else None,
+    )

@@ -109,16 +109,16 @@ def test_run_with_every_region_lost_for_a_while(session, tmp_path):
         carried = np.zeros(N_FRAMES, dtype=bool)
         for a, b in expected[region]:
             carried[a : b + 1] = True
-        rows = read_columns(rrd, paths.region_plot("hard", region, "reliable"))
+        rows = read_columns(rrd, paths.region_plot("hard", "reliable"))  # a series per region
         assert rows["frame"] == list(range(N_FRAMES))
-        np.testing.assert_array_equal(np.asarray(rows["Scalars:scalars"])[:, 0], ~carried)
-        counts = read_columns(rrd, paths.region_plot("hard", region, "visible_points"))
+        np.testing.assert_array_equal(np.asarray(rows["Scalars:scalars"])[:, j], ~carried)
+        counts = read_columns(rrd, paths.region_plot("hard", "visible_points"))
         in_region = np.array([lm.cluster == region for lm in ann.landmarks])
         np.testing.assert_array_equal(
-            np.asarray(counts["Scalars:scalars"])[:, 0], tracks.visible[:, in_region].sum(axis=1)
+            np.asarray(counts["Scalars:scalars"])[:, j], tracks.visible[:, in_region].sum(axis=1)
         )
         ellipses = read_columns(rrd, paths.region("hard", region))
-        colors = np.asarray(ellipses["LineStrips2D:colors"], dtype=np.int64)  # (T, 2) packed
+        colors = np.asarray(ellipses["Ellipses2D:colors"], dtype=np.int64)  # (T, 2) packed
         rgb = np.where(carried[:, None], np.array(CARRIED_COLOR), np.array(region_color(j)))
         packed = (rgb[:, 0] << 24) | (rgb[:, 1] << 16) | (rgb[:, 2] << 8) | 255
         np.testing.assert_array_equal(colors, np.repeat(packed[:, None], 2, axis=1))

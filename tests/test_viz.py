@@ -206,25 +206,25 @@ def test_entities_archetypes_and_row_counts(recorded, summary):
             paths.reference_frame(n): ({"Arrows2D"}, T),
             paths.tool(n, "observed"): ({"Arrows2D", "Points2D"}, T),
             paths.tool(n, "predicted"): ({"Arrows2D", "Points2D"}, T),
-            f"{paths.tool(n, 'predicted')}/covariance": ({"LineStrips2D"}, T),
+            f"{paths.tool(n, 'predicted')}/covariance": ({"Ellipses2D", "Transform3D"}, T),
             f"{paths.tool(n, 'predicted')}/frames": ({"Points2D"}, T),
             f"{paths.tool(n, 'observed')}/path": ({"LineStrips2D"}, 0),
             paths.tissue_frame(n): ({"Transform3D", "TransformAxes3D"}, T),
             paths.tool_3d(n, "observed"): ({"Transform3D", "Arrows3D"}, T),
             paths.tool_3d(n, "predicted"): ({"Transform3D", "Arrows3D"}, T),
             paths.region_means_3d(n): ({"Points3D"}, T),
-            paths.session(n): ({"AnnotationContext", "ViewCoordinates"}, 0),
+            paths.session(n): ({"ViewCoordinates"}, 0),
         }
         for region in r.regions.names:
-            expect[paths.region(n, region)] = ({"LineStrips2D"}, T)
-            expect[paths.region_mean(n, region)] = ({"Points2D"}, T)
-            for series in paths.REGION_SERIES:
-                expect[paths.region_plot(n, region, series)] = ({"Scalars", "SeriesLines"}, T)
-        for series in paths.FRAME_SERIES:
-            expect[paths.frame_plot(n, series)] = ({"Scalars", "SeriesLines"}, T)
+            # The ellipses and the mean: one entity, under a per-frame transform.
+            expect[paths.region(n, region)] = ({"Ellipses2D", "Points2D", "Transform3D"}, T)
+            assert f"/{paths.region(n, region)}/mean" not in ents
+        for series in paths.REGION_SERIES:  # one series per region
+            expect[paths.region_plot(n, series)] = ({"Scalars", "SeriesLines"}, T)
+        expect[paths.frame_plots(n)] = ({"Scalars", "SeriesLines"}, T)
         for q in paths.QUANTITIES:
-            for series in ("observed", *paths.GMR_SERIES):
-                expect[paths.plot(n, q, series)] = ({"Scalars", "SeriesLines"}, T)
+            expect[paths.plot(n, q, "observed")] = ({"Scalars", "SeriesLines"}, T)
+            expect[paths.gmr_plot(n, q)] = ({"Scalars", "SeriesLines"}, T)
         for kind in ("position_px", "angle_deg"):
             for split, mask in (("train", ~r.test), ("test", r.test)):
                 if mask.any():
@@ -240,6 +240,8 @@ def test_entities_archetypes_and_row_counts(recorded, summary):
             assert e["rows"] == rows, ep
             if rows:
                 assert e["timelines"]["frame"][1] <= T - 1, ep
+    # One annotation context for the sessions, whose regions are the same: at their parent.
+    assert ents["/" + paths.SESSIONS]["archetypes"] == ["AnnotationContext"]
     assert tuple(recorded.result.model.task_frames_) == TASK_FRAMES
     for kind in TASK_FRAMES:
         for child in ("components", "orientation", "data", "gmr"):
@@ -252,8 +254,9 @@ def test_entities_archetypes_and_row_counts(recorded, summary):
 
 
 PSNR_DB = 27.0
-"""Decoded H.264 frames (crf 29, yuv420p) against their own frame: 28.8-33.6 dB measured on the
-demo scenes; against any other frame of the session at most 22.6 dB."""
+"""Decoded H.264 frames (crf 32, keyframes 10 frames apart, yuv420p) against their own frame:
+about 31 dB on the demo scenes (29.9 dB the lowest); against any other frame of the session at
+most 22.6 dB."""
 
 
 def _psnr(a: np.ndarray, b: np.ndarray) -> float:
@@ -262,23 +265,31 @@ def _psnr(a: np.ndarray, b: np.ndarray) -> float:
 
 
 @pytest.mark.slow
-def test_video_is_an_h264_stream_one_keyframe_sample_per_frame(recorded):
+def test_video_is_an_h264_stream_one_sample_per_frame_keyframes_apart(recorded):
     import rerun as rr
 
+    from tt_viz.viz.video import KEYFRAME_INTERVAL
+
+    assert KEYFRAME_INTERVAL > 1
     for s in recorded.sessions:
         static = read_columns(recorded.path, paths.video(s.name), static=True)
         assert static["VideoStream:codec"] == [[int(rr.VideoCodec.H264.value)]]
         rows = read_columns(recorded.path, paths.video(s.name))
         assert rows["frame"] == list(range(N_FRAMES))
         assert rows["t"] == t_permille(np.arange(N_FRAMES), N_FRAMES).tolist()
-        assert rows["VideoStream:is_keyframe"] == [[True]] * N_FRAMES
+        keys = [k % KEYFRAME_INTERVAL == 0 for k in range(N_FRAMES)]
+        assert rows["VideoStream:is_keyframe"] == [[key] for key in keys]
         originals = list(s.iter_frames())
+        decoder = av.CodecContext.create("h264", "r")
+        decoder.thread_count = 1  # no frame threads: each sample decodes to its frame at once
         for k, sample in enumerate(rows["VideoStream:sample"]):
-            # each sample decodes alone (a keyframe) to exactly one frame: frame k
-            decoder = av.CodecContext.create("h264", "r")
-            (frame,) = decoder.decode(av.Packet(bytes(sample[0]))) + decoder.decode(None)
-            assert frame.format.name == "yuv420p" and frame.key_frame
-            assert PictureType(frame.pict_type) == PictureType.I
+            if keys[k]:  # a keyframe decodes alone, to exactly one frame: frame k
+                alone = av.CodecContext.create("h264", "r")
+                (frame,) = alone.decode(av.Packet(bytes(sample[0]))) + alone.decode(None)
+                assert frame.key_frame and PictureType(frame.pict_type) == PictureType.I
+            # in order from the keyframe before it, each sample gives frame k (no B-frames)
+            (frame,) = decoder.decode(av.Packet(bytes(sample[0])))
+            assert frame.format.name == "yuv420p"
             rgb = frame.to_ndarray(format="rgb24")
             assert rgb.shape == (512, 640, 3)
             psnr = [_psnr(rgb, o) for o in originals]
@@ -322,25 +333,48 @@ def test_landmarks_positions_classes_visibility(recorded):
         np.testing.assert_allclose(strips[5, :, -2], r.tracks.xy[4], **F32)
 
 
+def _ellipse_covariances(rows, n_sigma: int, n_levels: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """The centres (T, 2) and the covariances (T, 2, 2) that rows of an ``Ellipses2D`` at the
+    origin under a per-frame ``Transform3D`` draw as level ``n_sigma`` (1σ is level 1):
+    ``R diag(h / n)² Rᵀ`` with R the transform's rotation, h that level's half sizes."""
+    centres = _arr(rows["Transform3D:translation"])[:, 0]
+    R = _rotation_rows(rows)[:, :2, :2]
+    half = _arr(rows["Ellipses2D:half_sizes"]).reshape(len(centres), n_levels, 2)[:, n_sigma - 1]
+    d = (half / n_sigma) ** 2
+    return centres, np.einsum("tij,tj,tkj->tik", R, d, R)
+
+
 @pytest.mark.slow
-def test_region_ellipses_equal_mean_plus_cholesky_circle(recorded):
-    theta = np.linspace(0.0, 2.0 * np.pi, shapes.ELLIPSE_POINTS + 1)
-    circle = np.stack([np.cos(theta), np.sin(theta)])  # (2, P)
+def test_region_ellipses_are_the_gaussians_contours(recorded):
+    """Each region's ellipses (1σ and 2σ) and its mean: an Ellipses2D and a point at the
+    origin of a per-frame transform whose translation is the mean and whose rotation and half
+    sizes give back the covariance; the same curves as mean + nσ L circle."""
     for r in recorded.result.sessions:
         for j, region in enumerate(r.regions.names):
             rows = read_columns(recorded.path, paths.region(r.name, region))
-            strips = _arr(rows["LineStrips2D:strips"])  # (T, 2 sigmas, P, 2)
-            assert strips.shape == (N_FRAMES, 2, shapes.ELLIPSE_POINTS + 1, 2)
-            for k in range(N_FRAMES):
-                mean = r.gaussians.means[k, j]
-                L = np.linalg.cholesky(r.gaussians.covariances[k, j])
-                for i, n_sigma in enumerate((1.0, 2.0)):
-                    expected = (mean[:, None] + n_sigma * L @ circle).T
-                    np.testing.assert_allclose(strips[k, i], expected, **F32)
-            mean_rows = read_columns(recorded.path, paths.region_mean(r.name, region))
-            np.testing.assert_allclose(
-                _arr(mean_rows["Points2D:positions"])[:, 0], r.gaussians.means[:, j], **F32
+            assert rows["frame"] == list(range(N_FRAMES))
+            assert np.asarray(rows["Transform3D:translation"]).shape == (N_FRAMES, 1, 3)
+            mean, cov = r.gaussians.means[:, j], r.gaussians.covariances[:, j]
+            for n_sigma in (1, 2):
+                centres, rebuilt = _ellipse_covariances(rows, n_sigma)
+                np.testing.assert_allclose(centres[:, :2], mean, **F32)
+                np.testing.assert_allclose(rebuilt, cov, rtol=1e-5, atol=1e-3)
+            # The 2σ contour it draws is the polyline mean + 2 L circle of earlier recordings.
+            R = _rotation_rows(rows)[:, :2, :2]
+            half = _arr(rows["Ellipses2D:half_sizes"]).reshape(N_FRAMES, 2, 2)[:, 1]
+            contour = shapes.ellipse_polylines(mean, cov, 2.0)  # (T, P, 2)
+            local = np.einsum("tji,tpj->tpi", R, contour - mean[:, None, :]) / half[:, None, :]
+            np.testing.assert_allclose(np.linalg.norm(local, axis=-1), 1.0, atol=1e-4)
+            static = read_columns(recorded.path, paths.region(r.name, region), static=True)
+            np.testing.assert_array_equal(_arr(static["Points2D:positions"][0]), [[0.0, 0.0]])
+            assert static["Ellipses2D:labels"][0] == [f"{region} 1σ", f"{region} 2σ"]
+            # The colour per frame: the region's where valid, grey where carried.
+            want = np.where(
+                r.gaussians.valid[:, j, None], style.region_color(j), style.CARRIED_COLOR
             )
+            got = np.array([_rgb(c[0]) for c in rows["Points2D:colors"]])
+            np.testing.assert_array_equal(got, want)
+            assert [len(c) for c in rows["Ellipses2D:colors"]] == [2] * N_FRAMES
 
 
 @pytest.mark.slow
@@ -375,12 +409,10 @@ def test_tool_poses_observed_and_predicted(recorded):
             path = read_columns(recorded.path, f"{paths.tool(r.name, which)}/path", static=True)
             np.testing.assert_allclose(_arr(path["LineStrips2D:strips"][0][0]), xy, **F32)
         cov = read_columns(recorded.path, f"{paths.tool(r.name, 'predicted')}/covariance")
-        strips = _arr(cov["LineStrips2D:strips"])
-        L = np.linalg.cholesky(p.xy_covariance)
-        theta = np.linspace(0.0, 2.0 * np.pi, shapes.ELLIPSE_POINTS + 1)
-        circle = np.stack([np.cos(theta), np.sin(theta)])
-        expected = p.xy[:, None, :] + 2.0 * np.einsum("tij,jp->tpi", L, circle)
-        np.testing.assert_allclose(strips[:, 1], expected, **F32)
+        for n_sigma in (1, 2):
+            centres, rebuilt = _ellipse_covariances(cov, n_sigma)
+            np.testing.assert_allclose(centres[:, :2], p.xy, **F32)
+            np.testing.assert_allclose(rebuilt, p.xy_covariance, rtol=1e-5, atol=1e-3)
         frames = read_columns(recorded.path, f"{paths.tool(r.name, 'predicted')}/frames")
         got = _arr(frames["Points2D:positions"])  # (T, P, 2)
         np.testing.assert_allclose(got, np.swapaxes(p.frame_xy, 0, 1), **F32)
@@ -477,20 +509,49 @@ def test_series_equal_gmr_and_observations(recorded):
                 return _arr(rows["Scalars:scalars"])[:, 0]
 
             np.testing.assert_array_equal(series("observed"), obs)
-            np.testing.assert_array_equal(series("gmr_mean"), mean)
-            np.testing.assert_allclose(series("gmr_upper"), mean + 2 * sd, rtol=1e-12)
-            np.testing.assert_allclose(series("gmr_lower"), mean - 2 * sd, rtol=1e-12)
+            rows = read_columns(recorded.path, paths.gmr_plot(r.name, q))
+            assert rows["frame"] == list(range(N_FRAMES))
+            bands = _arr(rows["Scalars:scalars"])  # (T, 3): mean, +2σ, −2σ
+            assert paths.GMR_SERIES == ("gmr_mean", "gmr_upper", "gmr_lower")
+            np.testing.assert_array_equal(bands[:, 0], mean)
+            np.testing.assert_allclose(bands[:, 1], mean + 2 * sd, rtol=1e-12)
+            np.testing.assert_allclose(bands[:, 2], mean - 2 * sd, rtol=1e-12)
+            line = read_columns(recorded.path, paths.gmr_plot(r.name, q), static=True)
+            assert line["SeriesLines:names"][0] == [
+                f"{q} GMR mean",
+                f"{q} GMR +2σ",
+                f"{q} GMR −2σ",
+            ]
 
 
 @pytest.mark.slow
 def test_frame_conditioning_series_and_metrics(recorded):
     for r in recorded.result.sessions:
         f = r.tissue_frames
-        rows = read_columns(recorded.path, paths.frame_plot(r.name, "conditioning"))
+        rows = read_columns(recorded.path, paths.frame_plots(r.name))
         assert rows["frame"] == list(range(N_FRAMES))
-        np.testing.assert_array_equal(_arr(rows["Scalars:scalars"])[:, 0], f.conditioning)
-        rows = read_columns(recorded.path, paths.frame_plot(r.name, "threshold"))
-        np.testing.assert_array_equal(_arr(rows["Scalars:scalars"])[:, 0], f.min_conditioning)
+        series = _arr(rows["Scalars:scalars"])  # (T, 3): conditioning, threshold, residual
+        np.testing.assert_array_equal(series[:, 0], f.conditioning)
+        np.testing.assert_array_equal(series[:, 1], f.min_conditioning)
+        np.testing.assert_array_equal(series[:, 2], f.residual)
+        line = read_columns(recorded.path, paths.frame_plots(r.name), static=True)
+        assert line["SeriesLines:names"][0] == [
+            "frame conditioning",
+            "frame threshold",
+            "layout residual (px)",
+        ]
+        # The regions' series: one entity per quantity, a series per region in their order.
+        g = r.gaussians
+        for series, values in (("visible_points", g.n_visible), ("reliable", g.valid)):
+            rows = read_columns(recorded.path, paths.region_plot(r.name, series))
+            assert rows["frame"] == list(range(N_FRAMES))
+            np.testing.assert_array_equal(_arr(rows["Scalars:scalars"]), values.astype(float))
+            line = read_columns(recorded.path, paths.region_plot(r.name, series), static=True)
+            label = series.replace("_", " ")
+            assert line["SeriesLines:names"][0] == [f"{n} {label}" for n in r.regions.names]
+            assert [_rgb(c) for c in line["SeriesLines:colors"][0]] == [
+                style.region_color(j) for j in range(r.regions.n_regions)
+            ]
         fc = recorded.result.metrics["sessions"][r.name]["frame_conditioning"]
         assert fc["threshold"] == f.min_conditioning and fc["reference_frame"] == f.reference
         assert fc["min"] == f.conditioning.min() and not fc["too_isotropic"]
@@ -638,7 +699,7 @@ def test_odd_frame_sizes_are_cropped_to_even(tmp_path):
     samples = list(h264_samples(iter(frames), fps=10.0))
     assert [s.frame for s in samples] == [0, 1, 2, 3]
     decoder = av.CodecContext.create("h264", "r")
-    (frame,) = decoder.decode(av.Packet(samples[2].data)) + decoder.decode(None)
+    (frame,) = decoder.decode(av.Packet(samples[0].data)) + decoder.decode(None)
     assert (frame.width, frame.height) == (62, 46)
 
 

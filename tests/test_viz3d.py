@@ -300,3 +300,23 @@ def test_distance_series_threshold_and_contact_marks(recorded):
         assert 0 < len(expected) < N_FRAMES  # hovering at the ends, touching in the middle
         assert touch["frame"] == expected.tolist()
         np.testing.assert_allclose(_arr(touch["Scalars:scalars"]).ravel(), d.tip_height[expected])
+
+
+def test_a_cloud_that_did_not_change_is_not_sent_again():
+    from types import SimpleNamespace
+
+    from tt_viz.viz.log_space3d import changed_clouds
+
+    pos = np.arange(12, dtype=np.float32).reshape(4, 3)
+    col = np.full((4, 3), 7, dtype=np.uint8)
+    # Frames 0, 5, 10, 15: 5 repeats 0 (a still scene), 10 moves, 15 repeats 10.
+    moved = pos + 1.0
+    g = SimpleNamespace(
+        cloud_frames=np.repeat(np.array([0, 5, 10, 15], dtype=np.int32), 4),
+        cloud_positions=np.concatenate([pos, pos, moved, moved]),
+        cloud_colors=np.concatenate([col, col, col, col]),
+    )
+    keep = changed_clouds(g)
+    np.testing.assert_array_equal(np.unique(g.cloud_frames[keep]), [0, 10])
+    g.cloud_colors = np.concatenate([col, col + 1, col, col])  # a colour change is a change
+    np.testing.assert_array_equal(np.unique(g.cloud_frames[changed_clouds(g)]), [0, 5, 10])

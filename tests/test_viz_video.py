@@ -1,8 +1,9 @@
 """The session video as an H.264 ``VideoStream``: samples sent in batches while the encoder
-runs (memory bounded whatever the length), one per frame, each a keyframe that decodes alone to
-its frame; the ``t`` timeline with repeated values; an encoder failing midway; an MP4 (tt-viz
-batch's cached encoding) logged as the same stream; and the other per-frame columns, sent in
-slices for the same reason.
+runs (memory bounded whatever the length), one per frame, a keyframe every
+``KEYFRAME_INTERVAL`` frames that decodes alone to its frame and the frames between decoded from
+it; the ``t`` timeline with repeated values (there every frame a keyframe); an encoder failing
+midway; an MP4 (tt-viz batch's cached encoding) logged as the same stream; and the other
+per-frame columns, sent in slices for the same reason.
 """
 
 from __future__ import annotations
@@ -22,8 +23,14 @@ import rerun as rr
 from tt_viz.viz import paths
 from tt_viz.viz.columns import t_permille
 from tt_viz.viz.inspect import read_columns
-from tt_viz.viz.log_video import log_h264, log_h264_samples
-from tt_viz.viz.video import EncodingError, VideoSample, encode_h264, h264_samples
+from tt_viz.viz.log_video import DISTINCT_T, keyframe_interval, log_h264, log_h264_samples
+from tt_viz.viz.video import (
+    KEYFRAME_INTERVAL,
+    EncodingError,
+    VideoSample,
+    encode_h264,
+    h264_samples,
+)
 from tt_viz.viz.writer import Writer
 
 ENTITY = paths.video("s")
@@ -42,6 +49,22 @@ def _decode(sample: bytes) -> np.ndarray:
     decoder = av.CodecContext.create("h264", "r")
     (frame,) = decoder.decode(av.Packet(sample)) + decoder.decode(None)
     return frame.to_ndarray(format="rgb24")
+
+
+def _decode_all(samples: list[bytes]) -> list[np.ndarray]:
+    """Samples decoded in order by one decoder, one frame each as it goes in: RGB frames."""
+    decoder = av.CodecContext.create("h264", "r")
+    decoder.thread_count = 1  # no frame threads, whose output lags the input
+    out = []
+    for sample in samples:
+        (frame,) = decoder.decode(av.Packet(sample))
+        out.append(frame.to_ndarray(format="rgb24"))
+    return out
+
+
+def _keys(n: int) -> list[list[bool]]:
+    """The ``is_keyframe`` rows of an n-frame video: a keyframe every KEYFRAME_INTERVAL."""
+    return [[k % KEYFRAME_INTERVAL == 0] for k in range(n)]
 
 
 def _psnr(a: np.ndarray, b: np.ndarray) -> float:
@@ -72,8 +95,8 @@ def _recording(path: Path) -> rr.RecordingStream:
 
 
 PSNR_DB = 26.0
-"""These pictures decode at 28.7-30.9 dB against their own frame (measured, crf 29, yuv420p);
-against the frame before or after at most 22.1."""
+"""These pictures decode at 27.5 dB and more against their own frame (measured, crf 32,
+keyframes 10 apart, yuv420p); against the frame before or after at most 22.1."""
 
 
 def test_samples_are_sent_in_batches_while_the_frames_are_encoded(tmp_path):
@@ -106,27 +129,65 @@ def test_samples_are_sent_in_batches_while_the_frames_are_encoded(tmp_path):
     rows = read_columns(path, ENTITY)
     assert rows["frame"] == list(range(n))
     assert rows["t"] == t_permille(np.arange(n), n).tolist()
-    assert rows["VideoStream:is_keyframe"] == [[True]] * n
+    assert rows["VideoStream:is_keyframe"] == _keys(n)
     assert sent == sum(len(bytes(s[0])) for s in rows["VideoStream:sample"])
     static = read_columns(path, ENTITY, static=True)
     assert static["VideoStream:codec"] == [[int(rr.VideoCodec.H264.value)]]
-    for k, s in enumerate(rows["VideoStream:sample"]):
-        rgb = _decode(bytes(s[0]))
+    decoded = _decode_all([bytes(s[0]) for s in rows["VideoStream:sample"]])
+    for k, rgb in enumerate(decoded):
         assert _psnr(rgb, _frame(k)) > PSNR_DB, k
         for other in (k - 1, k + 1):
             if 0 <= other < n:
                 assert _psnr(rgb, _frame(other)) < PSNR_DB, (k, other)
 
 
-def test_every_sample_is_an_annex_b_keyframe_with_its_parameter_sets():
-    samples = list(h264_samples(_frame(k) for k in range(6)))
-    assert [s.frame for s in samples] == list(range(6))
+def _nal_types(data: bytes) -> set[int]:
+    return {data[i + 3] & 0x1F for i in range(len(data) - 3) if data[i : i + 3] == b"\0\0\1"}
+
+
+def test_keyframes_are_annex_b_with_their_parameter_sets_every_interval():
+    n = 2 * KEYFRAME_INTERVAL + 3
+    samples = list(h264_samples(_frame(k) for k in range(n)))
+    assert [s.frame for s in samples] == list(range(n))
+    assert [[s.keyframe] for s in samples] == _keys(n)
     for s in samples:
-        assert s.keyframe and s.data[:4] == b"\x00\x00\x00\x01"
-        nal_types = {
-            s.data[i + 3] & 0x1F for i in range(len(s.data) - 3) if s.data[i : i + 3] == b"\0\0\1"
-        }
-        assert {7, 8, 5} <= nal_types  # SPS, PPS, IDR slice: each decodes with no other
+        assert s.data[:4] == b"\x00\x00\x00\x01"
+        if s.keyframe:
+            assert {7, 8, 5} <= _nal_types(s.data)  # SPS, PPS, IDR slice: decodes with no other
+            assert _psnr(_decode(s.data), _frame(s.frame)) > PSNR_DB
+        else:
+            assert 1 in _nal_types(s.data) and 5 not in _nal_types(s.data)  # a P slice
+    # Every frame a keyframe where asked (sessions whose t repeats values).
+    every = list(h264_samples((_frame(k) for k in range(4)), keyframe_interval=1))
+    assert all(s.keyframe for s in every)
+
+
+def test_every_frame_is_a_keyframe_where_t_repeats_values():
+    assert keyframe_interval(DISTINCT_T) == KEYFRAME_INTERVAL
+    assert keyframe_interval(DISTINCT_T + 1) == 1
+    assert keyframe_interval(None) == 1
+
+
+def test_a_long_mp4_with_frames_between_keyframes_is_on_the_frame_timeline_only(
+    tmp_path, caplog, monkeypatch
+):
+    # An MP4 is logged as encoded (tt-viz batch's cache): one over DISTINCT_T frames with
+    # P-frames cannot go on t, where only the last frame of each value would be.
+    from tt_viz.viz import log_video
+
+    monkeypatch.setattr(log_video, "DISTINCT_T", 12)
+    n = 15
+    mp4 = encode_h264((_frame(k) for k in range(n)), fps=10.0).data
+    path = tmp_path / "long.rrd"
+    rec = _recording(path)
+    with caplog.at_level(logging.WARNING):
+        log_h264(Writer(rec), ENTITY, mp4)
+    rec.flush()
+    rec.disconnect()
+    rows = read_columns(path, ENTITY)
+    assert rows["frame"] == list(range(n))
+    assert rows.get("t", [None] * n) == [None] * n  # no row on t
+    assert "frame timeline only" in caplog.text
 
 
 def test_t_timeline_gets_the_last_frame_of_each_repeated_value(tmp_path):
@@ -179,13 +240,15 @@ def test_an_mp4_is_logged_as_the_same_stream(tmp_path):
     rec.disconnect()
     rows = read_columns(path, ENTITY)
     assert rows["frame"] == list(range(n))
-    assert rows["VideoStream:is_keyframe"] == [[True]] * n
+    assert rows["VideoStream:is_keyframe"] == _keys(n)
     direct = list(h264_samples((_frame(k) for k in range(n)), fps=10.0))
     assert abs(sent - sum(len(s.data) for s in direct)) < 0.01 * sent
-    for k, s in enumerate(rows["VideoStream:sample"]):
-        assert bytes(s[0])[:4] == b"\x00\x00\x00\x01"  # Annex B, not the MP4's lengths
-        rgb = _decode(bytes(s[0]))
-        np.testing.assert_array_equal(rgb, _decode(direct[k].data))
+    samples = [bytes(s[0]) for s in rows["VideoStream:sample"]]
+    assert all(s[:4] == b"\x00\x00\x00\x01" for s in samples)  # Annex B, not the MP4's lengths
+    for k, (rgb, want) in enumerate(
+        zip(_decode_all(samples), _decode_all([s.data for s in direct]), strict=True)
+    ):
+        np.testing.assert_array_equal(rgb, want)
         assert _psnr(rgb, _frame(k)) > PSNR_DB
 
 

@@ -26,7 +26,8 @@ import numpy as np
 import rerun.blueprint as rrb
 
 from tt_viz.viz import paths
-from tt_viz.viz.columns import FRAME
+from tt_viz.viz.columns import FRAME, TIME
+from tt_viz.viz.style import TRAIL_FRAMES
 
 __all__ = [
     "LEGEND_SHARE",
@@ -71,6 +72,7 @@ class SessionLayout:
     space_eye : for a session with depth, where its camera-space view looks from and at
         ((eye position, look target), scene units), or None: no camera-space view, no
         distance plot.
+    n_frames : the session's frame count (its trails' time range on ``t``), or None.
     """
 
     name: str
@@ -80,6 +82,7 @@ class SessionLayout:
     has_prediction: bool = True
     regions: tuple[str, ...] = ()
     space_eye: Eye | None = None
+    n_frames: int | None = None
 
     @property
     def has_depth(self) -> bool:
@@ -103,9 +106,42 @@ def opening_order(sessions: Sequence[SessionLayout]) -> list[SessionLayout]:
     return [first, *[s for s in sessions if s is not first]]
 
 
-def frame_view(name: str) -> rrb.Spatial2DView:
-    """The video with its overlays (landmarks, regions, reference frame, tool poses)."""
-    return rrb.Spatial2DView(origin=paths.video(name), name=f"{name}: frame")
+def trail_time_ranges(n_frames: int | None = None) -> rrb.VisibleTimeRanges:
+    """The landmarks' trails as the frame view shows them: the steps of the last
+    :data:`~tt_viz.viz.style.TRAIL_FRAMES` frames up to the time cursor on ``frame`` (each row
+    of the trails entity is one step, :func:`~tt_viz.viz.log_tissue.log_tracks`), and on ``t``
+    as many per-mille as those frames span in a session of ``n_frames`` (when known)."""
+    ranges = [
+        rrb.VisibleTimeRange(
+            FRAME,
+            start=rrb.TimeRangeBoundary.cursor_relative(seq=-(TRAIL_FRAMES - 1)),
+            end=rrb.TimeRangeBoundary.cursor_relative(seq=0),
+        )
+    ]
+    if n_frames is not None and n_frames > 1:
+        span = round(1000.0 * (TRAIL_FRAMES - 1) / (n_frames - 1))
+        ranges.append(
+            rrb.VisibleTimeRange(
+                TIME,
+                start=rrb.TimeRangeBoundary.cursor_relative(seq=-span),
+                end=rrb.TimeRangeBoundary.cursor_relative(seq=0),
+            )
+        )
+    return rrb.VisibleTimeRanges(ranges)
+
+
+def frame_view(
+    name: str, n_frames: int | None = None, *, root: str = "", title: str | None = None
+) -> rrb.Spatial2DView:
+    """The video with its overlays (landmarks and their trails, regions, reference frame, tool
+    poses); ``root`` the subtree the session is under (a merged recording's side), ``title``
+    the view's name."""
+    trails = f"/{root}/{paths.trails(name)}" if root else f"/{paths.trails(name)}"
+    return rrb.Spatial2DView(
+        origin=f"{root}/{paths.video(name)}" if root else paths.video(name),
+        name=title or f"{name}: frame",
+        overrides={trails: trail_time_ranges(n_frames)},
+    )
 
 
 def reference_frame_view(name: str) -> rrb.Spatial3DView:
@@ -259,7 +295,7 @@ def session_tab(
     to ``note`` (its text, :func:`note_share`)."""
     name = session.name
     top = rrb.Horizontal(
-        frame_view(name),
+        frame_view(name, session.n_frames),
         rrb.Vertical(
             text_view(paths.session_note(name), f"{name}: about this session"),
             text_view(paths.LEGEND, "legend"),

@@ -84,12 +84,12 @@ PCA tissue reference frame. Every stage of the pipeline is logged here.
   the training samples and the GMR mean. **t is scaled to {TIME_SCALE_PX:g} px** (t = 1 is drawn
   {TIME_SCALE_PX:g} px deep) so it is visible beside positions in pixels; the arrows are the
   components' mean tool directions.
-- `plots/<s>`: x, y and angle over time: observed, GMR mean and ±2σ; per-frame position and angle
-  errors, train and test frames as separate series; per region (`plots/<s>/regions/<r>`) its
-  visible landmarks and `reliable` (1 where its Gaussian is valid, 0 where carried);
-  `plots/<s>/frame/conditioning`: how well the region means define PCA axes, 0 (isotropic: the
-  frame carries its orientation with the regions' rotation) to 1 (collinear), with its
-  `threshold`.
+- `plots/<s>`: x, y and angle over time: observed, and `gmr` (the GMR mean and ±2σ); per-frame
+  position and angle errors, train and test frames as separate series; per region (a series
+  each in `plots/<s>/regions/visible_points` and `reliable`) its visible landmarks and 1 where
+  its Gaussian is valid, 0 where carried; `plots/<s>/frame`: its `conditioning`, how well the
+  region means define PCA axes, 0 (isotropic: the frame carries its orientation with the
+  regions' rotation) to 1 (collinear), with its `threshold` and the layout's residual.
 - `run/summary`: sessions, settings and metrics; `run/metrics`: the same metrics as JSON.
 """
 

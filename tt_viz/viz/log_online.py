@@ -11,7 +11,7 @@ import rerun as rr
 
 from tt_viz.records import SessionResult
 from tt_viz.viz import paths, shapes
-from tt_viz.viz.columns import Columns
+from tt_viz.viz.columns import Columns, gaussian_parts
 from tt_viz.viz.style import ONLINE_COLORS, PREDICTED_COLOR, SIGMAS, TOOL_ARROW_PX
 from tt_viz.viz.writer import Writer
 
@@ -50,19 +50,10 @@ def log_online(out: Writer, name: str, result: SessionResult) -> None:
         out.send(Columns(entity, parts, d.frame, T))
         out.static(
             paths.online_covariance(name, k),
-            rr.LineStrips2D.from_fields(colors=[color], radii=[1.0, 0.7]),
+            rr.Ellipses2D.from_fields(colors=[color], line_radii=[1.0, 0.7]),
         )
-        strips = np.stack([shapes.ellipse_polylines(p.xy, p.xy_covariance, s) for s in SIGMAS], 1)
-        out.send(
-            Columns.of(
-                paths.online_covariance(name, k),
-                rr.LineStrips2D,
-                {"strips": strips.reshape(T * len(SIGMAS), -1, 2)},
-                d.frame,
-                T,
-                np.full(T, len(SIGMAS)),
-            )
-        )
+        ellipses = gaussian_parts(p.xy, p.xy_covariance, SIGMAS)
+        out.send(Columns(paths.online_covariance(name, k), ellipses, d.frame, T))
         values = {"x": p.xy[:, 0], "y": p.xy[:, 1], "angle": np.degrees(p.angle)}
         for q in paths.QUANTITIES:
             out.series(

@@ -143,19 +143,39 @@ def log_camera(out: Writer, name: str, geometry: Session3D) -> None:
     )
 
 
+def changed_clouds(geometry: Session3D) -> NDArray[np.bool_]:
+    """Per cloud point, whether its frame's cloud is logged: a cloud equal to the last one
+    logged (points and colours; a still scene) is not, the one before is held instead."""
+    g = geometry
+    _, starts = np.unique(g.cloud_frames, return_index=True)
+    ends = np.append(starts[1:], g.cloud_frames.size)
+    keep = np.zeros(g.cloud_frames.size, dtype=bool)
+    last: tuple[NDArray, NDArray] | None = None
+    for a, b in zip(starts, ends, strict=True):
+        cloud = (g.cloud_positions[a:b], g.cloud_colors[a:b])
+        if last is None or not (
+            np.array_equal(cloud[0], last[0]) and np.array_equal(cloud[1], last[1])
+        ):
+            keep[a:b] = True
+            last = cloud
+    return keep
+
+
 def log_surface(out: Writer, name: str, geometry: Session3D) -> None:
-    """The tissue surface: each cloud's coloured points at its frame (held until the next)."""
+    """The tissue surface: each cloud's coloured points at its frame, held until the next; a
+    cloud that did not change is not sent again (:func:`changed_clouds`)."""
     g = geometry
     if g.cloud_frames.size == 0:
         return
-    frames, counts = np.unique(g.cloud_frames, return_counts=True)
+    keep = changed_clouds(g)
+    frames, counts = np.unique(g.cloud_frames[keep], return_counts=True)
     entity = paths.camera_space_part(name, "surface")
     out.static(entity, rr.Points3D.from_fields(radii=[cloud_radius(g)]))
     out.send(
         Columns.of(
             entity,
             rr.Points3D,
-            {"positions": g.cloud_positions, "colors": g.cloud_colors},
+            {"positions": g.cloud_positions[keep], "colors": g.cloud_colors[keep]},
             frames,
             g.n_frames,
             counts,

@@ -15,7 +15,7 @@ from tt_viz.tissue.frames import TissueFrames
 from tt_viz.tissue.layout import align_to_layout, mapped_layout
 from tt_viz.tissue.regions import RegionGaussians, Regions
 from tt_viz.viz import paths, shapes
-from tt_viz.viz.columns import Columns
+from tt_viz.viz.columns import Columns, gaussian_parts
 from tt_viz.viz.style import (
     CARRIED_COLOR,
     CLASS_REGION,
@@ -25,7 +25,6 @@ from tt_viz.viz.style import (
     LANDMARK_RADIUS,
     LAYOUT_COLOR,
     SIGMAS,
-    TRAIL_FRAMES,
     region_color,
 )
 from tt_viz.viz.writer import Array, Writer
@@ -49,7 +48,12 @@ OWN_MOTION_SCALE = 1.6
 
 def log_tracks(out: Writer, name: str, tracks: Tracks) -> None:
     """What the tracks give before any region exists: each landmark's label (static) and its
-    trail, its last :data:`TRAIL_FRAMES` positions, per frame."""
+    trail: per frame the step each landmark made into it (a segment from its position in the
+    frame before; at frame 0 a point). A view shows an entity's latest row, but of the trails
+    the rows of the last :data:`~tt_viz.viz.style.TRAIL_FRAMES` frames (the blueprint's visible
+    time range on this entity, :func:`~tt_viz.viz.blueprint.trail_time_ranges`): together the
+    landmark's last steps, 2 points a landmark and frame where the whole trail re-sent each
+    frame took ``TRAIL_FRAMES + 1``."""
     T, N = tracks.visible.shape
     out.static(
         paths.landmarks(name),
@@ -57,12 +61,11 @@ def log_tracks(out: Writer, name: str, tracks: Tracks) -> None:
             labels=tracks.ids.tolist(), radii=[LANDMARK_RADIUS], show_labels=False
         ),
     )
-    strips = shapes.trails(tracks.xy, TRAIL_FRAMES)
     out.send(
         Columns.of(
             paths.trails(name),
             rr.LineStrips2D,
-            {"strips": strips.reshape(T * N, TRAIL_FRAMES + 1, 2)},
+            {"strips": shapes.steps(tracks.xy).reshape(T * N, 2, 2)},
             np.arange(T),
             T,
             np.full(T, N),
@@ -129,70 +132,54 @@ def log_landmarks(out: Writer, name: str, tracks: Tracks, classes: NDArray[np.ui
 def log_region_gaussians(
     out: Writer, name: str, regions: Regions, gaussians: RegionGaussians
 ) -> None:
-    """Per region: its 1σ and 2σ ellipses (closed polylines) and its mean, per frame, in the
-    region's colour where the Gaussian is valid and grey where it is carried."""
+    """Per region, one entity: its 1σ and 2σ ellipses and its mean (a large dot), per frame, in
+    the region's colour where the Gaussian is valid and grey where it is carried.
+
+    The ellipses are an ``Ellipses2D`` under a per-frame ``Transform3D`` (the mean and the
+    covariance's principal axes, :func:`~tt_viz.viz.columns.gaussian_parts`), and the mean a
+    static point at that frame's origin: a row is a transform, two half sizes and colours."""
     T = gaussians.means.shape[0]
     k = np.arange(T)
     for r, region_name in enumerate(regions.names):
-        mean = gaussians.means[:, r]
-        cov = gaussians.covariances[:, r]
         color = np.where(
             gaussians.valid[:, r, None], np.array(region_color(r)), np.array(CARRIED_COLOR)
         ).astype(np.uint8)  # (T, 3)
         entity = paths.region(name, region_name)
-        cid = CLASS_REGION + r
         out.static(
             entity,
-            rr.LineStrips2D.from_fields(
-                class_ids=[cid] * len(SIGMAS),
+            rr.Ellipses2D.from_fields(
                 labels=[f"{region_name} {s:g}σ" for s in SIGMAS],
-                radii=[1.5, 1.0],
+                line_radii=[1.5, 1.0],
                 show_labels=False,
             ),
+            rr.Points2D([[0.0, 0.0]], radii=[6.0]),  # the mean, coloured per frame
         )
-        strips = np.stack([shapes.ellipse_polylines(mean, cov, s) for s in SIGMAS], axis=1)
-        out.send(
-            Columns.of(
-                entity,
-                rr.LineStrips2D,
-                {
-                    "strips": strips.reshape(T * len(SIGMAS), -1, 2),
-                    "colors": np.repeat(color, len(SIGMAS), axis=0),
-                },
-                k,
-                T,
-                np.full(T, len(SIGMAS)),
-            )
+        parts = gaussian_parts(
+            gaussians.means[:, r], gaussians.covariances[:, r], SIGMAS, colors=color
         )
-        mean_entity = paths.region_mean(name, region_name)
-        out.static(
-            mean_entity,
-            rr.Points2D.from_fields(
-                class_ids=[cid], labels=[region_name], radii=[6.0], show_labels=False
-            ),
-        )
-        out.send(Columns.of(mean_entity, rr.Points2D, {"positions": mean, "colors": color}, k, T))
-        log_region_series(out, name, r, region_name, gaussians)
+        parts.append((rr.Points2D, {"colors": color}, None))
+        out.send(Columns(entity, parts, k, T))
+    log_region_series(out, name, regions, gaussians)
 
 
-def log_region_series(
-    out: Writer, name: str, r: int, region_name: str, gaussians: RegionGaussians
-) -> None:
-    """The region's visible landmarks per frame and its reliability (1 valid, 0 carried)."""
+def log_region_series(out: Writer, name: str, regions: Regions, gaussians: RegionGaussians) -> None:
+    """Each region's visible landmarks per frame and its reliability (1 valid, 0 carried): one
+    entity per quantity (:data:`~tt_viz.viz.paths.REGION_SERIES`), series r the region r."""
     T = gaussians.means.shape[0]
     k = np.arange(T)
+    K = len(regions.names)
     for series, values, width in (
-        ("visible_points", gaussians.n_visible[:, r].astype(np.float64), 2.0),
-        ("reliable", gaussians.valid[:, r].astype(np.float64), 1.0),
+        ("visible_points", gaussians.n_visible.astype(np.float64), 2.0),
+        ("reliable", gaussians.valid.astype(np.float64), 1.0),
     ):
-        out.series(
-            paths.region_plot(name, region_name, series),
-            values,
+        out.multi_series(
+            paths.region_plot(name, series),
+            values[:, :K],
             k,
             T,
-            label=f"{region_name} {series.replace('_', ' ')}",
-            color=region_color(r),
-            width=width,
+            labels=[f"{r} {series.replace('_', ' ')}" for r in regions.names],
+            colors=[region_color(r) for r in range(K)],
+            widths=[width] * K,
         )
 
 
@@ -240,27 +227,27 @@ def log_layout(out: Writer, name: str, gaussians: RegionGaussians, frames: Tissu
 
 def log_frame_conditioning(out: Writer, name: str, frames: TissueFrames) -> None:
     """The frame's conditioning per frame (0 isotropic, 1 collinear), its threshold, and the
-    region means' distance from the mapped layout (px)."""
+    region means' distance from the mapped layout (px): one entity, ``plots/<s>/frame``, its
+    series in the order of :data:`~tt_viz.viz.paths.FRAME_SERIES` (no residual without a
+    layout)."""
     if frames.conditioning is None:
         return
     T = frames.origin.shape[0]
-    k = np.arange(T)
     rows = [
-        ("conditioning", frames.conditioning, E1_COLOR, 2.0, "frame conditioning"),
-        ("threshold", np.full(T, frames.min_conditioning), CARRIED_COLOR, 1.0, "frame threshold"),
+        (frames.conditioning, E1_COLOR, 2.0, "frame conditioning"),
+        (np.full(T, frames.min_conditioning), CARRIED_COLOR, 1.0, "frame threshold"),
     ]
     if frames.residual is not None:
-        rows.append(("residual", frames.residual, LAYOUT_COLOR, 1.0, "layout residual (px)"))
-    for series, values, color, width, label in rows:
-        out.series(
-            paths.frame_plot(name, series),
-            values,
-            k,
-            T,
-            label=label,
-            color=color,
-            width=width,
-        )
+        rows.append((frames.residual, LAYOUT_COLOR, 1.0, "layout residual (px)"))
+    out.multi_series(
+        paths.frame_plots(name),
+        np.column_stack([values for values, *_ in rows]),
+        np.arange(T),
+        T,
+        labels=[label for *_, label in rows],
+        colors=[color for _, color, _, _ in rows],
+        widths=[width for _, _, width, _ in rows],
+    )
 
 
 def log_tissue_frame_3d(

@@ -18,7 +18,7 @@ from tt_viz.learn.estimator import Demonstration
 from tt_viz.records import SessionResult
 from tt_viz.tissue.regions import frame_ranges
 from tt_viz.viz import paths, shapes
-from tt_viz.viz.columns import Columns
+from tt_viz.viz.columns import Columns, gaussian_parts
 from tt_viz.viz.style import (
     ERROR_COLORS,
     OBSERVED_COLOR,
@@ -84,29 +84,19 @@ def log_tool_pose(
 def log_predicted_covariance(
     out: Writer, name: str, frames: NDArray[np.integer], n_frames: int, xy: Array, cov: Array
 ) -> None:
-    """1σ and 2σ ellipses of the predicted tip position, per frame."""
+    """1σ and 2σ ellipses of the predicted tip position, per frame (an ``Ellipses2D`` under a
+    per-frame ``Transform3D``, :func:`~tt_viz.viz.columns.gaussian_parts`)."""
     entity = paths.tool_covariance(name)
     out.static(
         entity,
-        rr.LineStrips2D.from_fields(
+        rr.Ellipses2D.from_fields(
             colors=[PREDICTED_COLOR],
-            radii=[1.5, 1.0],
+            line_radii=[1.5, 1.0],
             labels=[f"{s:g}σ" for s in SIGMAS],
             show_labels=False,
         ),
     )
-    strips = np.stack([shapes.ellipse_polylines(xy, cov, s) for s in SIGMAS], axis=1)
-    T = len(frames)
-    out.send(
-        Columns.of(
-            entity,
-            rr.LineStrips2D,
-            {"strips": strips.reshape(T * len(SIGMAS), -1, 2)},
-            frames,
-            n_frames,
-            np.full(T, len(SIGMAS)),
-        )
-    )
+    out.send(Columns(entity, gaussian_parts(xy, cov, SIGMAS), frames, n_frames))
 
 
 def log_frame_predictions(
@@ -196,7 +186,8 @@ def log_observed_series(out: Writer, name: str, demo: Demonstration) -> None:
 
 
 def log_gmr_series(out: Writer, name: str, result: SessionResult) -> None:
-    """GMR mean and ±2σ bands of x, y (px) and angle (degrees) over time."""
+    """GMR mean and ±2σ bands of x, y (px) and angle (degrees) over time: per quantity one
+    entity ``plots/<s>/<q>/gmr`` of three series (:data:`~tt_viz.viz.paths.GMR_SERIES`)."""
     d, p = result.demonstration, result.prediction
     T = len(d)
     std = p.xy_std
@@ -207,20 +198,15 @@ def log_gmr_series(out: Writer, name: str, result: SessionResult) -> None:
     }
     for q in paths.QUANTITIES:
         mean, sd = bands[q]
-        for series, values, label, width in (
-            ("gmr_mean", mean, f"{q} GMR mean", 2.0),
-            ("gmr_upper", mean + 2.0 * sd, f"{q} GMR +2σ", 1.0),
-            ("gmr_lower", mean - 2.0 * sd, f"{q} GMR −2σ", 1.0),
-        ):
-            out.series(
-                paths.plot(name, q, series),
-                values,
-                d.frame,
-                T,
-                label=label,
-                color=PREDICTED_COLOR,
-                width=width,
-            )
+        out.multi_series(
+            paths.gmr_plot(name, q),
+            np.column_stack([mean, mean + 2.0 * sd, mean - 2.0 * sd]),
+            d.frame,
+            T,
+            labels=[f"{q} GMR mean", f"{q} GMR +2σ", f"{q} GMR −2σ"],
+            colors=[PREDICTED_COLOR] * 3,
+            widths=[2.0, 1.0, 1.0],
+        )
 
 
 def log_errors(out: Writer, name: str, result: SessionResult) -> None:

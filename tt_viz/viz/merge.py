@@ -27,7 +27,7 @@ import rerun.blueprint as rrb
 
 from tt_viz.io.atomic import atomic_destination
 from tt_viz.viz import paths
-from tt_viz.viz.blueprint import SessionLayout, opening_order, time_panel
+from tt_viz.viz.blueprint import SessionLayout, frame_view, opening_order, time_panel
 from tt_viz.viz.columns import FRAME, TIME
 from tt_viz.viz.inspect import RecordingError, read_columns, read_metrics, validate_recording
 from tt_viz.viz.style import ERROR_COLORS
@@ -98,7 +98,12 @@ def session_layouts(*metrics: dict[str, Any]) -> list[SessionLayout]:
                 continue
             frames, tested = int(s.get("frames") or 0), int(s.get("test_frames") or 0)
             test = (frames - tested, frames - 1) if frames and tested else None
-            layouts[name] = SessionLayout(name, held_out=bool(s.get("held_out")), test_range=test)
+            layouts[name] = SessionLayout(
+                name,
+                held_out=bool(s.get("held_out")),
+                test_range=test,
+                n_frames=frames or None,
+            )
     return list(layouts.values())
 
 
@@ -245,12 +250,13 @@ ERROR_KINDS = (("position_px", "position error (px)"), ("angle_deg", "angle erro
 """The per-frame error series compared, each on its own axis."""
 
 
-def session_view(name: str, title: str | None = None) -> rrb.Vertical:
-    """One session of both runs: frame views side by side, then per error kind (position in px,
+def session_view(name: str, title: str | None = None, n_frames: int | None = None) -> rrb.Vertical:
+    """One session of both runs: frame views side by side (its trails over ``n_frames``
+    frames, :func:`~tt_viz.viz.blueprint.frame_view`), then per error kind (position in px,
     angle in degrees: never on one axis) both runs' plots and their difference; the tab named
     ``title`` (default: the session's name)."""
     frames = rrb.Horizontal(
-        *[rrb.Spatial2DView(origin=side(s, paths.video(name)), name=f"{s}: {name}") for s in SIDES]
+        *[frame_view(name, n_frames, root=s, title=f"{s}: {name}") for s in SIDES]
     )
     legend = rrb.PlotLegend(rrb.Corner2D.LeftTop)
     rows = [
@@ -286,7 +292,7 @@ def compare_blueprint(sessions: Sequence[str | SessionLayout]) -> rrb.Blueprint:
     return rrb.Blueprint(
         rrb.Vertical(
             rrb.Tabs(
-                *[session_view(s.name, s.title) for s in ordered],
+                *[session_view(s.name, s.title, s.n_frames) for s in ordered],
                 active_tab=0,
                 name="sessions: base | new",
             ),

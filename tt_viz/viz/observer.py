@@ -88,6 +88,9 @@ class RecordingObserver(Observer):
         self._closed = False
         self._roles: dict[str, tuple[str, ...]] = {}
         """Per session: each landmark's role (tool tip, shaft, tissue), for its class."""
+        self._shared_context: tuple[str, ...] | None = None
+        """The region names of the annotation context logged at ``sessions`` (the first
+        session's), which every session with the same regions uses."""
         self._classes: dict[str, tuple[NDArray[np.uint16], tuple[str, ...]]] = {}
         """Per session with regions: each landmark's class and the region names."""
         self._order: list[str] = list(sessions or ())
@@ -204,7 +207,11 @@ class RecordingObserver(Observer):
         if session.name not in self._order:
             self._order.append(session.name)
         self._layouts[session.name] = SessionLayout(
-            session.name, held_out=session.held_out, has_tool=False, has_prediction=False
+            session.name,
+            held_out=session.held_out,
+            has_tool=False,
+            has_prediction=False,
+            n_frames=session.n_frames,
         )
         if session.n_frames is not None:
             self._n_frames[session.name] = session.n_frames
@@ -229,9 +236,16 @@ class RecordingObserver(Observer):
         """The landmark points coloured by their regions, the region Gaussians and the PCA
         frame (2D), and the frame's conditioning."""
         name = session.name
-        self._update(name, regions=tuple(regions.names))
+        self._update(name, regions=tuple(regions.names), n_frames=tracks.n_frames)
         self._n_frames[name] = tracks.n_frames
-        self.out.static(paths.session(name), annotation_context(regions))
+        # One annotation context for every session with the same regions, at their parent;
+        # a session whose regions differ gets its own (the nearest ancestor's applies).
+        context = tuple(regions.names)
+        if self._shared_context is None:
+            self.out.static(paths.SESSIONS, annotation_context(regions))
+            self._shared_context = context
+        elif context != self._shared_context:
+            self.out.static(paths.session(name), annotation_context(regions))
         roles = self._roles.get(name, ())
         classes = landmark_classes(roles, regions, len(roles))
         self._classes[name] = (classes, tuple(regions.names))

@@ -15,9 +15,11 @@ The tree (``<s>`` a session, ``<r>`` a region, ``<q>`` a quantity, ``<f>`` a tas
     sessions/<s>/video/landmarks/trails              each landmark's last frames
     sessions/<s>/video/landmarks/lost                hidden landmarks as hollow circles at their
                                                      estimated positions
-    sessions/<s>/video/regions/<r>                   the region's 1σ and 2σ ellipses (grey where
-                                                     the Gaussian is carried: unreliable)
-    sessions/<s>/video/regions/<r>/mean              the region's mean
+    sessions/<s>/video/regions/<r>                   the region's 1σ and 2σ ellipses and its mean
+                                                     (grey where the Gaussian is carried:
+                                                     unreliable): Ellipses2D and a point at the
+                                                     origin under a per-frame Transform3D (the
+                                                     mean, the covariance's principal axes)
     sessions/<s>/video/reference_frame               PCA frame: e1, e2 scaled by the spreads
     sessions/<s>/video/layout                        the regions' layout (the session's own or
                                                      the one shared by the sessions) mapped
@@ -27,6 +29,7 @@ The tree (``<s>`` a session, ``<r>`` a region, ``<q>`` a quantity, ``<f>`` a tas
     sessions/<s>/video/tool/observed/path            its whole trajectory (static)
     sessions/<s>/video/tool/predicted                GMR tool pose (arrow, tip)
     sessions/<s>/video/tool/predicted/covariance     1σ and 2σ of the predicted position
+                                                     (Ellipses2D under a per-frame Transform3D)
     sessions/<s>/video/tool/predicted/frames         each task frame's prediction before fusion
     sessions/<s>/video/tool/predicted/path           the whole predicted trajectory (static)
     sessions/<s>/video/tool/predicted_online/h<K>    online prediction K frames ahead (arrow, tip)
@@ -47,14 +50,16 @@ The tree (``<s>`` a session, ``<r>`` a region, ``<q>`` a quantity, ``<f>`` a tas
     model/<f>/orientation                         each component's mean direction
     model/<f>/data                                training samples in that task frame
     model/<f>/gmr                                 GMR mean trajectory in that task frame
-    plots/<s>/<q>/observed|gmr_mean|gmr_upper|gmr_lower    q in x, y, angle (px, px, degrees)
+    plots/<s>/<q>/observed                          q in x, y, angle (px, px, degrees)
+    plots/<s>/<q>/gmr                                the GMR mean, +2σ and −2σ: three series
     plots/<s>/<q>/online_h<K>                       the online prediction K frames ahead
     plots/<s>/phase/time|online_h<K>                 normalised time and the online phase the
                                                      frame was predicted at (model time)
     plots/<s>/error/position_px/train|test, plots/<s>/error/angle_deg/train|test
     plots/<s>/error/<kind>/online_h<K>               the online prediction's errors (scored frames)
-    plots/<s>/regions/<r>/visible_points|reliable     visible landmarks of the region per frame, and
-                                                     1 where its Gaussian is valid, 0 where carried
+    plots/<s>/regions/visible_points|reliable        per region (one series each): its visible
+                                                     landmarks per frame, and 1 where its Gaussian
+                                                     is valid, 0 where carried
     plots/model_selection/<score>/<series>           model selection: score heldout_ll (nats per
                                                      frame) or bic over the ``n_components``
                                                      timeline; series ``reg_<level>`` (the K grid
@@ -63,11 +68,11 @@ The tree (``<s>`` a session, ``<r>`` a region, ``<q>`` a quantity, ``<f>`` a tas
     plots/<s>/contact/distance|threshold|contact     (with depth) the tip's distance from the
                                                      tissue surface (scene units), the contact
                                                      threshold, the frames in contact (markers)
-    plots/<s>/frame/conditioning|threshold           the reference frame's conditioning per frame
-                                                     (0 isotropic layout, 1 collinear) and the
-                                                     threshold below which PCA axes are not used
-    plots/<s>/frame/residual                         the region means' RMS distance from the
-                                                     mapped layout, px
+    plots/<s>/frame                                  three series: the reference frame's
+                                                     conditioning per frame (0 isotropic layout, 1
+                                                     collinear), the threshold below which PCA
+                                                     axes are not used, and the region means' RMS
+                                                     distance from the mapped layout, px
 """
 
 from __future__ import annotations
@@ -100,8 +105,8 @@ __all__ = [
     "contact_plots",
     "error_plot",
     "error_plots",
-    "frame_plot",
     "frame_plots",
+    "gmr_plot",
     "landmarks",
     "layout",
     "lost",
@@ -116,7 +121,6 @@ __all__ = [
     "quantity_plots",
     "reference_frame",
     "region",
-    "region_mean",
     "region_means_3d",
     "region_plot",
     "region_plots",
@@ -146,6 +150,7 @@ PLOTS = "plots"
 SESSIONS = "sessions"
 QUANTITIES = ("x", "y", "angle")
 GMR_SERIES = ("gmr_mean", "gmr_upper", "gmr_lower")
+"""The scalars of a row of ``plots/<s>/<q>/gmr``, in order."""
 
 
 def part(name: str) -> str:
@@ -181,10 +186,6 @@ def lost(name: str) -> str:
 
 def region(name: str, region_name: str) -> str:
     return f"{video(name)}/regions/{part(region_name)}"
-
-
-def region_mean(name: str, region_name: str) -> str:
-    return f"{region(name, region_name)}/mean"
 
 
 def reference_frame(name: str) -> str:
@@ -248,22 +249,26 @@ def region_plots(name: str) -> str:
     return f"{plots(name)}/regions"
 
 
-def region_plot(name: str, region_name: str, series: str) -> str:
-    """``plots/<s>/regions/<r>/<series>``; series ``visible_points`` or ``reliable``."""
-    return f"{region_plots(name)}/{part(region_name)}/{series}"
+def region_plot(name: str, series: str) -> str:
+    """``plots/<s>/regions/<series>``; series ``visible_points`` or ``reliable``, one scalar
+    per region a row (the regions in their order)."""
+    return f"{region_plots(name)}/{series}"
 
 
 FRAME_SERIES = ("conditioning", "threshold", "residual")
+"""The scalars of a row of ``plots/<s>/frame``, in order (no residual without a layout)."""
 
 
 def frame_plots(name: str) -> str:
-    """``plots/<s>/frame``: how well the region layout defines the reference frame."""
+    """``plots/<s>/frame``: how well the region layout defines the reference frame, one entity
+    of the series :data:`FRAME_SERIES`."""
     return f"{plots(name)}/frame"
 
 
-def frame_plot(name: str, series: str) -> str:
-    """``plots/<s>/frame/<series>``; series ``conditioning``, ``threshold`` or ``residual``."""
-    return f"{frame_plots(name)}/{series}"
+def gmr_plot(name: str, quantity: str) -> str:
+    """``plots/<s>/<quantity>/gmr``: the GMR mean and ±2σ bands, three scalars a row
+    (:data:`GMR_SERIES`)."""
+    return f"{quantity_plots(name, quantity)}/gmr"
 
 
 def error_plot(name: str, kind: str, split: str) -> str:

@@ -83,6 +83,30 @@ def ellipse_polylines(
     return np.asarray(mean)[..., None, :] + n_sigma * np.swapaxes(L @ circle.T, -1, -2)
 
 
+def ellipse_axes(covariance: Array) -> tuple[Array, Array]:
+    """Principal axes of 2D Gaussians: the 1σ half sizes and the angle of the first axis.
+
+    Closed form for symmetric 2x2 matrices ``[[a, b], [b, d]]``: eigenvalues
+    ``(a + d) / 2 ± sqrt(((a - d) / 2)² + b²)``, the first axis at ``atan2(2b, a - d) / 2``. The
+    ``n_sigma`` contour is then ``mean + R(angle) diag(n_sigma * half_sizes) circle``, the same
+    curve as :func:`ellipse_polylines` (a semi-definite covariance gives a zero half size).
+
+    Parameters
+    ----------
+    covariance : shape (..., 2, 2), pixels^2.
+
+    Returns
+    -------
+    half_sizes : shape (..., 2), pixels: the square roots of the eigenvalues, largest first.
+    angle : shape (...,), radians: the direction of the first half size, in (-π/2, π/2].
+    """
+    c = np.asarray(covariance, dtype=np.float64)
+    a, b, d = c[..., 0, 0], 0.5 * (c[..., 0, 1] + c[..., 1, 0]), c[..., 1, 1]
+    centre, radius = 0.5 * (a + d), np.hypot(0.5 * (a - d), b)
+    half = np.sqrt(np.maximum(np.stack([centre + radius, centre - radius], axis=-1), 0.0))
+    return half, 0.5 * np.arctan2(2.0 * b, a - d)
+
+
 CONFIDENCE_STOPS = np.array([0.0, 0.5, 1.0])
 """Confidence values of the colormap's stops."""
 CONFIDENCE_COLORS = np.array([[230.0, 40.0, 40.0], [250.0, 210.0, 40.0], [40.0, 210.0, 90.0]])
@@ -155,6 +179,14 @@ def trails(xy: Array, length: int) -> Array:
     T = xy.shape[0]
     idx = np.clip(np.arange(T)[:, None] - length + np.arange(length + 1)[None, :], 0, None)
     return np.swapaxes(xy[idx], 1, 2)
+
+
+def steps(xy: Array) -> Array:
+    """Each point's step into each frame, shape (T, N, 2, 2): ``[xy[k - 1, n], xy[k, n]]`` (at
+    frame 0 the first position twice). The steps of frames ``k - length + 1 .. k`` together are
+    the polyline :func:`trails` gives at frame ``k``."""
+    xy = np.asarray(xy, dtype=np.float64)
+    return np.stack([np.concatenate([xy[:1], xy[:-1]]), xy], axis=2)
 
 
 def quaternions_about_z(angle: Array) -> Array:

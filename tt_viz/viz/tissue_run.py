@@ -13,6 +13,7 @@ import rerun.blueprint as rrb
 from tt_viz.tissue.frames import TissueFrames
 from tt_viz.tissue.regions import RegionGaussians, Regions
 from tt_viz.viz import log_tissue, paths
+from tt_viz.viz.blueprint import frame_view
 from tt_viz.viz.columns import FRAME
 from tt_viz.viz.observer import RecordingObserver
 
@@ -22,11 +23,11 @@ __all__ = [
 ]
 
 
-def tissue_blueprint(name: str) -> rrb.Blueprint:
+def tissue_blueprint(name: str, n_frames: int | None = None) -> rrb.Blueprint:
     """The frame view with its overlays and the regions' plots (left); the 3D tissue frame and
-    the summary (right)."""
+    the summary (right); ``n_frames`` the session's frame count (its trails on ``t``)."""
     left = rrb.Vertical(
-        rrb.Spatial2DView(origin=paths.video(name), name=f"{name}: frame"),
+        frame_view(name, n_frames),
         rrb.TimeSeriesView(
             origin=paths.region_plots(name),
             contents=["+ $origin/**", f"+ /{paths.frame_plots(name)}/**"],
@@ -76,5 +77,6 @@ def log_tissue_run(
     out.static(paths.SUMMARY, rr.TextDocument(summary_markdown, media_type="text/markdown"))
     out.static(paths.TISSUE, rr.TextDocument(summary_json, media_type="application/json"))
     observer.wait_for_video()
-    observer.rec.send_blueprint(tissue_blueprint(name), make_active=True, make_default=True)
+    blueprint = tissue_blueprint(name, gaussians.means.shape[0])
+    observer.rec.send_blueprint(blueprint, make_active=True, make_default=True)
     observer.rec.flush()

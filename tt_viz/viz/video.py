@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 __all__ = [
     "CRF",
-    "KEYFRAME_S",
+    "KEYFRAME_INTERVAL",
     "TUNE",
     "EncodedVideo",
     "EncodingError",
@@ -38,15 +38,19 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-CRF = 29
-"""x264 constant rate factor: with every frame a keyframe and ``fastdecode``, about 1.3 MB per
-156-frame 640x512 session (``benchmarks/bench_recording.py --seek``)."""
-KEYFRAME_S = 0.0
-"""Seconds between keyframes; 0: every frame is one. A viewer seeking to a frame decodes from
-the keyframe before it, so with every frame a keyframe a seek decodes one frame (at 25 fps, one
-keyframe a second made it decode 10.6 frames on average, and the video lag the overlays)."""
-TUNE: str | None = "fastdecode"
-"""x264's ``tune``: ``fastdecode`` (no CABAC, no deblocking) decodes faster, at more bytes."""
+CRF = 32
+"""x264 constant rate factor: with keyframes 10 frames apart, 30.5 dB PSNR on a demo session's
+frames (mean, 29.8 the lowest), where every frame a keyframe with ``fastdecode`` at crf 29 gave
+29.5 dB (29.1) at 4.8 times the bytes."""
+KEYFRAME_INTERVAL = 10
+"""Frames from one keyframe to the next (1: every frame is one; None: x264's default, up to 250
+frames). A viewer seeking to a frame decodes from the keyframe before it: 5.5 frames on average
+here, 10 at most, where every frame a keyframe made 2.3 times the bytes (the trade, measured in
+the web viewer: docs/benchmarks.md, "Recording")."""
+TUNE: str | None = None
+"""x264's ``tune``; None: none. ``fastdecode`` (no CABAC, no deblocking) decodes faster at more
+bytes: twice the bytes with frames between the keyframes, where the browser's decoder is not
+what a seek waits for."""
 
 
 class EncodingError(RuntimeError):
@@ -104,13 +108,19 @@ class VideoSample:
     keyframe: bool
 
 
-def _x264_options(fps: float, crf: int, keyframe_s: float | None, tune: str | None) -> dict:
+def _x264_options(crf: int, keyframe_interval: int | None, tune: str | None) -> dict:
     # One thread: x264's output depends on its thread count (by default 1.5 per core), so the
     # same frames give the same bytes on every machine, in `run` and in a batch's workers alike;
     # the encoder runs beside the tracker, which takes about three times as long per frame.
     options = {"crf": str(crf), "preset": "veryfast", "bf": "0", "threads": "1"}
-    if keyframe_s is not None:
-        options["g"] = str(max(1, round(fps * keyframe_s)))
+    # No lookahead: each frame's sample comes out as the next frame goes in (x264's default at
+    # this preset holds 10 frames back to plan its bits: 9% more bytes at 0.3 dB more).
+    params = ["rc-lookahead=0"]
+    if keyframe_interval is not None:
+        # No scene-cut keyframes in between: a keyframe every keyframe_interval frames exactly.
+        options["g"] = str(max(1, int(keyframe_interval)))
+        params.append("scenecut=0")
+    options["x264-params"] = ":".join(params)
     if tune:
         options["tune"] = tune
     return options
@@ -121,7 +131,7 @@ def h264_samples(
     fps: float = 25.0,
     *,
     crf: int = CRF,
-    keyframe_s: float | None = KEYFRAME_S,
+    keyframe_interval: int | None = KEYFRAME_INTERVAL,
     tune: str | None = TUNE,
 ) -> Iterator[VideoSample]:
     """Encode RGB frames (H, W, 3) uint8 to H.264 Annex B samples, yielding each as it is made.
@@ -170,7 +180,7 @@ def h264_samples(
                 codec.time_base = 1 / rate
                 codec.framerate = rate
                 codec.max_b_frames = 0
-                codec.options = _x264_options(fps, crf, keyframe_s, tune)
+                codec.options = _x264_options(crf, keyframe_interval, tune)
                 codec.open()
             except Exception as err:
                 raise EncodingError(f"H.264 encoding failed: {err}") from err
@@ -217,15 +227,15 @@ def encode_h264(
     fps: float = 25.0,
     *,
     crf: int = CRF,
-    keyframe_s: float | None = KEYFRAME_S,
+    keyframe_interval: int | None = KEYFRAME_INTERVAL,
     tune: str | None = TUNE,
     scale: int = 1,
 ) -> EncodedVideo:
     """Encode RGB frames (H, W, 3) uint8 to an in-memory H.264 MP4, one frame at a time.
 
     Frame ``k`` gets presentation time ``k / fps``; yuv420p, no B-frames (rerun decodes frames in
-    order), a keyframe every ``keyframe_s`` seconds (0: every frame; None: x264's default, at
-    most 250 frames apart), x264's ``tune`` (``fastdecode``: no CABAC, no deblocking; None:
+    order), a keyframe every ``keyframe_interval`` frames (1: every frame; None: x264's default,
+    at most 250 frames apart), x264's ``tune`` (``fastdecode``: no CABAC, no deblocking; None:
     none); ``scale`` > 1
     divides the size (for measurements only: the overlays are drawn in full-size pixels).
 
@@ -260,7 +270,7 @@ def encode_h264(
                     stream.width, stream.height = size
                     stream.pix_fmt = "yuv420p"
                     stream.codec_context.max_b_frames = 0
-                    stream.options = _x264_options(fps, crf, keyframe_s, tune)
+                    stream.options = _x264_options(crf, keyframe_interval, tune)
                 elif (rgb.shape[1], rgb.shape[0]) != size:
                     raise ValueError(f"frame {k} has size {rgb.shape[1::-1]}, frame 0 had {size}")
                 for packet in stream.encode(av.VideoFrame.from_ndarray(rgb, format="rgb24")):
