@@ -50,9 +50,10 @@ from typing import Any
 
 import rerun as rr
 
+from tt_viz.commands.progress import landmark_tracker
 from tt_viz.learn.estimator import ToolTissueModel
 from tt_viz.pipeline import run_pipeline
-from tt_viz.records import Observer, SessionInput
+from tt_viz.records import Observer, SessionInput, Settings
 from tt_viz.synthetic import make_demonstrations, scene_depth, session_input
 from tt_viz.viz import RecordingObserver, inspect_recording
 from tt_viz.viz.columns import Columns, log_rows, send
@@ -575,7 +576,13 @@ def main() -> None:
     sessions = demo_sessions(n_s, n_f, as_demo=True)
     tape = Tape()
     t0 = time.perf_counter()
-    run_pipeline(sessions, ToolTissueModel(n_components=8), observer=tape)
+    run_pipeline(
+        sessions,
+        ToolTissueModel(n_components=8),
+        Settings(seed=0),
+        observer=tape,
+        tracker=landmark_tracker(quiet=True),
+    )
     print(f"pipeline (not timed below): {time.perf_counter() - t0:.1f} s\n")
 
     with tempfile.TemporaryDirectory() as tmp:

@@ -145,7 +145,7 @@ def log_rows(rec: rr.RecordingStream, cols: Columns) -> None:
                 row = {name: v[a:b] for name, v in fields.items()}
             else:
                 row = {name: v[i] for name, v in fields.items()}
-            archetypes.append(archetype(**row))
+            archetypes.append(archetype.from_fields(**row))  # the fields ``columns`` takes
         rec.log(cols.entity, *archetypes)
     rec.reset_time()
 
