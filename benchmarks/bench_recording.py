@@ -213,7 +213,8 @@ SEEK_SETTINGS = (
     ("every 10 frames, fastdecode", 10, "fastdecode", 32, 1),
     ("every 10 frames, crf 29", 10, None, 29, 1),
     ("every 15 frames", 15, None, 32, 1),
-    ("every 25 frames", 25, None, 32, 1),
+    ("every 20 frames", 20, None, 32, 1),
+    ("every 30 frames", 30, None, 32, 1),
     ("x264 default (<= 250 frames)", None, None, 32, 1),
     ("every 10 frames, half size 320x256", 10, None, 32, 2),
 )
@@ -261,7 +262,7 @@ def bench_seek(n_frames: int, repeat: int) -> None:
         )
 
 
-BROWSER_INTERVALS = (1, 5, 10, 25)
+BROWSER_INTERVALS = (1, 5, 10, 20, 30)
 """The keyframe intervals seeking is measured with in the web viewer (crf 32, no tune)."""
 
 
