@@ -323,7 +323,7 @@ def bench_browser_seek(n_frames: int, n_seeks: int) -> None:
     print(f"  {n_seeks} clicks on the time bar at random frames per keyframe interval")
     print(
         f"  {'keyframes':<22}{'MB':>6}{'first s':>9}{'decoded':>12}{'seek s min/med/max':>22}"
-        f"{'draw s':>8}"
+        f"{'decode ms med/max':>19}{'draw s':>8}"
     )
     rng = np.random.default_rng(1)
     with tempfile.TemporaryDirectory() as tmp:
@@ -343,6 +343,8 @@ def bench_browser_seek(n_frames: int, n_seeks: int) -> None:
             found = [x.ms / 1e3 for x in seeks if x.ms is not None]
             decoded = [x.decoded for x in seeks if x.ms is not None]
             draws = [x.draw_ms / 1e3 for x in seeks if x.draw_ms is not None]
+            dms = [x.decode_ms for x in seeks if x.decode_ms is not None]
+            dtimes = f"{np.median(dms):.0f} / {max(dms):.0f}" if dms else "-"
             label = "every frame" if interval == 1 else f"every {interval} frames"
             times = (
                 f"{min(found):.1f} / {np.median(found):.1f} / {max(found):.1f}" if found else "-"
@@ -351,7 +353,7 @@ def bench_browser_seek(n_frames: int, n_seeks: int) -> None:
             missed = len(seeks) - len(found)
             print(
                 f"  {label:<22}{path.stat().st_size / 1e6:>6.2f}{first:>9.0f}{dec:>12}"
-                f"{times:>22}{np.median(draws) if draws else float('nan'):>8.2f}"
+                f"{times:>22}{dtimes:>19}{np.median(draws) if draws else float('nan'):>8.2f}"
                 + (f"  ({missed} not shown within 40 s)" if missed else "")
             )
     print("target: a seek under 0.25 s")

@@ -403,6 +403,9 @@ class Seek:
         included).
     ms : from the click to the first page frame drawn after the decoder gave back the target
         (None: not within the wait).
+    decode_ms : from the first sample the decoder was given after the click to the target
+        given back: the decoding alone, what the keyframe interval changes (None: not within
+        the wait).
     draw_ms : the median time between the page's frames meanwhile (the viewer draws one frame
         per decoded frame it takes: software GL makes each slow).
     """
@@ -411,6 +414,7 @@ class Seek:
     keyframe: int | None
     decoded: int
     ms: float | None
+    decode_ms: float | None
     draw_ms: float | None
 
 
@@ -448,11 +452,14 @@ def seek(page, target: int, n_frames: int, *, timeout_s: float = 40.0) -> Seek:
     outs = [e for e in log if e[0] == "out"]
     hit = next((i for i, e in enumerate(outs) if is_target(e)), None)
     key = next((e[2] for e in log if e[0] == "dec" and e[3] == "key"), None)
+    first_dec = next((e[1] for e in log if e[0] == "dec"), None)
+    out_at = outs[hit][1] if hit is not None else None
     frames = [e[1] for e in log if e[0] == "raf" and (shown is None or e[1] <= shown)]
     return Seek(
         target=target,
         keyframe=None if key is None else round(key / VIDEO_US_PER_FRAME),
         decoded=len(outs) if hit is None else hit + 1,
         ms=None if shown is None or click is None else shown - click,
+        decode_ms=None if out_at is None or first_dec is None else out_at - first_dec,
         draw_ms=float(np.median(np.diff(frames))) if len(frames) > 2 else None,
     )

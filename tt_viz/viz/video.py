@@ -39,18 +39,20 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 CRF = 32
-"""x264 constant rate factor: with keyframes 10 frames apart, 30.5 dB PSNR on a demo session's
-frames (mean, 29.8 the lowest), where every frame a keyframe with ``fastdecode`` at crf 29 gave
-29.5 dB (29.1) at 4.8 times the bytes."""
+"""x264 constant rate factor: with keyframes 10 frames apart, 30.6 dB mean PSNR on demo
+sessions 0 and 4, where every frame a keyframe with ``fastdecode`` at crf 29 (the previous
+default) gave 29.6 dB at 4.9 times the bytes (docs/benchmarks.md, "Recording")."""
 KEYFRAME_INTERVAL = 10
 """Frames from one keyframe to the next (1: every frame is one; None: x264's default, up to 250
-frames). A viewer seeking to a frame decodes from the keyframe before it: 5.5 frames on average
-here, 10 at most, where every frame a keyframe made 2.3 times the bytes (the trade, measured in
-the web viewer: docs/benchmarks.md, "Recording")."""
+frames). A viewer seeking to a frame decodes from the keyframe before it: 5.3 frames on average
+here, 10 at most, where every frame a keyframe made 2.6 times the bytes. In rerun's web viewer
+a seek's time grows with the frames it decodes; with 10 the seeks were no slower than with 5,
+and faster than with 20 or 30 (the trade, measured in the web viewer: docs/benchmarks.md,
+"Recording")."""
 TUNE: str | None = None
 """x264's ``tune``; None: none. ``fastdecode`` (no CABAC, no deblocking) decodes faster at more
-bytes: twice the bytes with frames between the keyframes, where the browser's decoder is not
-what a seek waits for."""
+bytes: 1.4 to 1.6 times the bytes at 1.1 dB less with keyframes 10 frames apart, where the
+browser's decoder is not what a seek waits for (its drawing is)."""
 
 
 class EncodingError(RuntimeError):
