@@ -10,6 +10,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
+from doubles import Source
 
 from tt_viz.batch.video import FramesTee
 from tt_viz.io.tee import QUEUE_FRAMES
@@ -18,27 +19,22 @@ from tt_viz.viz.video import encode_h264
 N = 40
 
 
-class Source:
-    """Frames (48, 64, 3) uint8, a different pattern each; counts the frames read."""
+def _pattern(k: int) -> np.ndarray:
+    """Frame ``k``: (48, 64, 3) uint8, a different pattern each."""
+    return np.random.default_rng(k).integers(0, 256, (48, 64, 3), dtype=np.uint8)
 
-    def __init__(self, n: int = N, bad_at: int | None = None) -> None:
-        self.n, self.bad_at, self.read = n, bad_at, 0
 
-    def __call__(self):
-        for k in range(self.n):
-            if k == self.bad_at:
-                raise ValueError(f"frame {k}: unreadable")
-            self.read += 1
-            yield np.random.default_rng(k).integers(0, 256, (48, 64, 3), dtype=np.uint8)
+def _source(n: int = N, bad_at: int | None = None) -> Source:
+    return Source(n, bad_at, frame=_pattern)
 
 
 @pytest.fixture(scope="module")
 def direct() -> bytes:
-    return encode_h264(Source()(), fps=25.0).data
+    return encode_h264(_source()(), fps=25.0).data
 
 
 def test_a_tracker_pass_feeds_the_encoder(direct):
-    src = Source()
+    src = _source()
     with ThreadPoolExecutor(1) as pool:
         tee = FramesTee(src, 25.0, pool)
         seen = [f.sum() for f in tee.frames()]  # the tracker's pass
@@ -53,7 +49,7 @@ def test_a_tracker_pass_feeds_the_encoder(direct):
 def test_frames_the_tracker_did_not_read_the_encoder_reads(direct, read):
     """No tracking (``--use-tracks``), or a first pass stopped early: the video still holds
     every frame, in order."""
-    src = Source()
+    src = _source()
     with ThreadPoolExecutor(1) as pool:
         tee = FramesTee(src, 25.0, pool)
         if read:
@@ -77,7 +73,7 @@ def test_a_tracker_far_ahead_waits_and_a_failed_preparation_stops_the_encoder(mo
 
     monkeypatch.setattr(video, "encode_h264", held)
     n = 3 * QUEUE_FRAMES
-    src = Source(n=n)
+    src = _source(n=n)
     seen: list[int] = []
     with ThreadPoolExecutor(1) as pool:
         tee = FramesTee(src, 25.0, pool)
@@ -93,16 +89,16 @@ def test_a_tracker_far_ahead_waits_and_a_failed_preparation_stops_the_encoder(mo
         tracker.join(30)
         assert len(seen) == n and not tracker.is_alive()
         mp4 = tee.result()
-    assert mp4 == encode(Source(n=n)(), fps=25.0).data
+    assert mp4 == encode(_source(n=n)(), fps=25.0).data
     assert src.read == n  # and the encoder read nothing itself
     monkeypatch.setattr(video, "encode_h264", encode)
-    src = Source(n=n)
+    src = _source(n=n)
     with ThreadPoolExecutor(1) as pool:
         tee = FramesTee(src, 25.0, pool)
         assert sum(1 for _ in tee.frames()) == n
         tee.finish(ok=False)
         assert tee.result() is None
-    src = Source(bad_at=5)
+    src = _source(bad_at=5)
     with ThreadPoolExecutor(1) as pool:
         tee = FramesTee(src, 25.0, pool)
         with pytest.raises(ValueError, match="frame 5: unreadable"):

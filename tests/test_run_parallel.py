@@ -15,26 +15,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from doubles import Source, region_demo
 from sklearn.exceptions import ConvergenceWarning
 
 from tt_viz.commands.parallel import fit_pool, usable_cores
 from tt_viz.io.tee import AHEAD_FRAMES, QUEUE_FRAMES, FrameTee, TeeStopped, read_ahead
 
 N = 40
-
-
-class Source:
-    """Frames (8, 8, 3) uint8, frame k all k; counts the frames read."""
-
-    def __init__(self, n: int = N, bad_at: int | None = None) -> None:
-        self.n, self.bad_at, self.read = n, bad_at, 0
-
-    def __call__(self):
-        for k in range(self.n):
-            if k == self.bad_at:
-                raise ValueError(f"frame {k}: unreadable")
-            self.read += 1
-            yield np.full((8, 8, 3), k, np.uint8)
 
 
 def _numbers(frames) -> list[int]:
@@ -151,30 +138,13 @@ def test_the_fit_pool_maps_in_order_and_raises_the_workers_warnings():
         assert list(mapper(_square, [4])) == [16]  # one job: here
 
 
-def _demo(rng: np.random.Generator, name: str, T: int = 40):
-    """Two regions, one drifting; the tool moving linearly in the drifting one's frame."""
-    from tt_viz.learn.estimator import Demonstration
-    from tt_viz.tissue.frames import tissue_frames
-
-    k = np.arange(T)
-    t = k / (T - 1)
-    drift = rng.uniform(-40, 40, 2) * np.sin(np.pi * t * rng.uniform(0.5, 2.0))[:, None]
-    r0 = np.array([150.0, 200.0]) + rng.uniform(-20, 20, 2) + 0 * t[:, None]
-    r1 = np.array([350.0, 220.0]) + rng.uniform(-20, 20, 2) + drift
-    means = np.stack([r0, r1], axis=1)
-    frames = tissue_frames(means)
-    offset = np.column_stack([-30 + 60 * t, 20 - 10 * t])
-    tool = r1 + np.einsum("tij,tj->ti", frames.axes, offset) + rng.normal(0, 1, (T, 2))
-    return Demonstration(name, k, t, tool, frames.angle + 0.4, frames, region_means=means)
-
-
 def test_model_selection_on_the_pool_is_the_serial_one():
     from tt_viz.learn.estimator import ToolTissueModel
     from tt_viz.learn.selection import ModelSelection
 
     rng = np.random.default_rng(3)
-    demos = [_demo(rng, f"d{i}") for i in range(3)]
-    new = _demo(rng, "new")
+    demos = [region_demo(rng, f"d{i}", T=40, noise_px=1.0) for i in range(3)]
+    new = region_demo(rng, "new", T=40, noise_px=1.0)
     grid = {"n_components": (2, 3), "reg_covar": (1e-3,)}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)

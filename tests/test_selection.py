@@ -9,6 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from benchmark_modules import load_benchmark
+from doubles import region_demo
 from scipy.stats import wilcoxon
 from sklearn.exceptions import ConvergenceWarning, NotFittedError
 
@@ -320,26 +321,10 @@ def test_extrapolation_rules_beyond_the_training_range():
         m.predict(t, A, b, extrapolation="linear")
 
 
-def _region_demo(rng: np.random.Generator, name: str, T: int = 60) -> Demonstration:
-    """Two regions; region 1 drifts on its own; the tool is fixed relative to region 1 (in the
-    tissue frame's axes), moving linearly in time there."""
-    k = np.arange(T)
-    t = k / (T - 1)
-    drift = rng.uniform(-40, 40, 2) * np.sin(np.pi * t * rng.uniform(0.5, 2.0))[:, None]
-    r0 = np.array([150.0, 200.0]) + rng.uniform(-20, 20, 2) + 0 * t[:, None]
-    r1 = np.array([350.0, 220.0]) + rng.uniform(-20, 20, 2) + drift
-    means = np.stack([r0, r1], axis=1)
-    frames = tissue_frames(means)
-    offset = np.column_stack([-30 + 60 * t, 20 - 10 * t])
-    tool = r1 + np.einsum("tij,tj->ti", frames.axes, offset)
-    angle = frames.angle + 0.4
-    return Demonstration(name, k, t, tool, angle, frames, region_means=means)
-
-
 def test_a_tool_fixed_to_one_region_is_predicted_exactly_in_that_region_frame():
     rng = np.random.default_rng(1)
-    demos = [_region_demo(rng, f"d{i}") for i in range(4)]
-    new = _region_demo(rng, "new")
+    demos = [region_demo(rng, f"d{i}") for i in range(4)]
+    new = region_demo(rng, "new")
 
     def error(frames):
         with warnings.catch_warnings():
@@ -359,7 +344,7 @@ def test_a_tool_fixed_to_one_region_is_predicted_exactly_in_that_region_frame():
 @pytest.mark.slow
 def test_plain_reference_on_a_small_case():
     rng = np.random.default_rng(2)
-    demos = [_region_demo(rng, f"d{i}") for i in range(3)]
+    demos = [region_demo(rng, f"d{i}") for i in range(3)]
     ref = PlainReferenceModel(3).fit(demos)
     assert ref.n_training_frames_ == 180 and ref.gmm_.means_.shape == (3, 5)
     p = ref.predict(demos[0])
@@ -417,7 +402,7 @@ def test_paired_comparison_against_direct_computation():
 
 def test_an_averaged_model_predicts_the_mixture_of_its_members():
     rng = np.random.default_rng(3)
-    demos = [_region_demo(rng, f"d{i}") for i in range(3)]
+    demos = [region_demo(rng, f"d{i}") for i in range(3)]
     sets = [(("region:1",), True), (("tissue", "region:0"), True)]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
@@ -464,7 +449,7 @@ def test_an_averaged_model_predicts_the_mixture_of_its_members():
 
 def test_selection_averages_the_frame_sets_within_its_window():
     rng = np.random.default_rng(3)
-    demos = [_region_demo(rng, f"d{i}") for i in range(3)]
+    demos = [region_demo(rng, f"d{i}") for i in range(3)]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         single = ModelSelection(reg_covar=(1e-3,), average=None).fit(demos)
