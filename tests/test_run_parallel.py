@@ -18,7 +18,8 @@ from click.testing import CliRunner
 from doubles import Source, region_demo
 from sklearn.exceptions import ConvergenceWarning
 
-from tt_viz.commands.parallel import fit_pool, usable_cores
+from tt_viz.batch.cluster import usable_cores
+from tt_viz.commands.parallel import fit_pool
 from tt_viz.io.tee import AHEAD_FRAMES, QUEUE_FRAMES, FrameTee, TeeStopped, read_ahead
 
 N = 40

@@ -10,10 +10,13 @@ and the session folders and ``--out`` at the same paths.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import logging
+import math
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Iterator, Sequence
@@ -86,11 +89,36 @@ PRELOAD = ("tt_viz.batch.tasks", "tt_viz.viz.log_batch")
 
 def usable_cores() -> int:
     """The cores this process may run on: the machine's, fewer where its CPU affinity
-    (``taskset``, a batch scheduler's allocation) or a cgroup quota (a container) limits it,
-    as Dask counts them (:func:`dask.system.cpu_count`)."""
-    from dask.system import cpu_count
+    (``taskset``, a batch scheduler's allocation) or a cgroup quota (a container) limits it, as
+    Dask counts them (:func:`dask.system.cpu_count`), without importing Dask (``tt-viz run``
+    sizes its fit pool by it too)."""
+    count = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    count = count or 1
+    quota = _cgroup_quota()
+    return max(1, min(count, quota)) if quota else count
 
-    return cpu_count()
+
+def _cgroup_quota() -> int | None:
+    """The cgroup's CPU quota in cores (rounded up), None where none is set (or not Linux)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    files = [
+        (f"/sys/fs/cgroup/{d}/cpu.cfs_quota_us", f"/sys/fs/cgroup/{d}/cpu.cfs_period_us")
+        for d in ("cpuacct,cpu", "cpu,cpuacct")
+    ]
+    for quota_file, period_file in files:  # cgroup v1
+        with contextlib.suppress(OSError, ValueError):
+            with open(quota_file) as q, open(period_file) as p:
+                quota, period = int(q.read()), int(p.read())
+            return math.ceil(quota / period) if quota > 0 and period > 0 else None
+    with contextlib.suppress(OSError, ValueError):  # cgroup v2
+        with open("/proc/self/cgroup") as f:
+            group = f.read().strip().split(":")[-1].rstrip("/")
+        with open(f"/sys/fs/cgroup{group}/cpu.max") as f:
+            quota_text, period_text = f.read().split()
+        if quota_text != "max" and int(period_text) > 0:
+            return math.ceil(int(quota_text) / int(period_text))
+    return None
 
 
 def worker_settings(n_workers: int, cores: int | None = None) -> dict[str, object]:

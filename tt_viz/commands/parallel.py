@@ -8,10 +8,7 @@ and the fits are the same jobs, their results in the order of the serial ``map``
 from __future__ import annotations
 
 import contextlib
-import math
 import multiprocessing
-import os
-import sys
 import threading
 import warnings
 from collections.abc import Callable, Iterable, Iterator
@@ -24,43 +21,10 @@ from tt_viz.io.tee import FrameTee, read_ahead
 from tt_viz.io.tracks import Tracks
 from tt_viz.records import Observer, SessionInput
 
-__all__ = ["SharedFrames", "fit_pool", "usable_cores"]
+__all__ = ["SharedFrames", "fit_pool"]
 
 WORKER_MODULES = ("tt_viz.learn.selection", "tt_viz.commands.parallel")
 """What the workers import before their first fit (once, in the fork server they fork from)."""
-
-
-def usable_cores() -> int:
-    """The cores this process may run on: the machine's, fewer where its CPU affinity
-    (``taskset``, a batch scheduler's allocation) or a cgroup quota (a container) limits it, as
-    ``tt-viz batch`` counts them (Dask's ``cpu_count``)."""
-    count = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    count = count or 1
-    quota = _cgroup_quota()
-    return max(1, min(count, quota)) if quota else count
-
-
-def _cgroup_quota() -> int | None:
-    """The cgroup's CPU quota in cores (rounded up), None where none is set (or not Linux)."""
-    if not sys.platform.startswith("linux"):
-        return None
-    files = [
-        (f"/sys/fs/cgroup/{d}/cpu.cfs_quota_us", f"/sys/fs/cgroup/{d}/cpu.cfs_period_us")
-        for d in ("cpuacct,cpu", "cpu,cpuacct")
-    ]
-    for quota_file, period_file in files:  # cgroup v1
-        with contextlib.suppress(OSError, ValueError):
-            with open(quota_file) as q, open(period_file) as p:
-                quota, period = int(q.read()), int(p.read())
-            return math.ceil(quota / period) if quota > 0 and period > 0 else None
-    with contextlib.suppress(OSError, ValueError):  # cgroup v2
-        with open("/proc/self/cgroup") as f:
-            group = f.read().strip().split(":")[-1].rstrip("/")
-        with open(f"/sys/fs/cgroup{group}/cpu.max") as f:
-            quota_text, period_text = f.read().split()
-        if quota_text != "max" and int(period_text) > 0:
-            return math.ceil(int(quota_text) / int(period_text))
-    return None
 
 
 class SharedFrames:

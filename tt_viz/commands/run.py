@@ -15,7 +15,8 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from tt_viz.commands.parallel import SharedFrames, fit_pool, usable_cores
+from tt_viz.batch.cluster import usable_cores
+from tt_viz.commands.parallel import SharedFrames, fit_pool
 from tt_viz.commands.progress import CountedSelection, StageLines, landmark_tracker, progress_bars
 from tt_viz.io.atomic import RunFolder, atomic_copy
 from tt_viz.io.errors import InputError

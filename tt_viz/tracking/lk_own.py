@@ -60,23 +60,27 @@ class OwnEvidence:
         settings = self.settings
         n = len(query_xy)
         self.rigid: list[tuple[NDArray[np.intp], RigidGroup]] = []
-        rigid_levels = settings.group_levels + 1
-        first_pyramid = None
-        for g in np.unique(groups[self.small]):
-            members = np.flatnonzero(groups == g)
-            if members.size < 2:
-                continue
-            if first_pyramid is None:
-                first_pyramid = pyramid(first.plain, rigid_levels)
-            group = RigidGroup(
+        first_pyramid: list[NDArray[np.float32]] = []  # made once, where a group needs it
+
+        def rigid_group(
+            members: NDArray[np.intp], support: NDArray[np.bool_] | None = None
+        ) -> RigidGroup:
+            if not first_pyramid:
+                first_pyramid.extend(pyramid(first.plain, settings.group_levels + 1))
+            return RigidGroup(
                 first_pyramid,
                 query_xy[members],
                 half=settings.group_half,
                 levels=settings.group_levels,
+                support=support,
                 min_ncc=settings.group_ncc,
                 search_px=settings.group_search_px,
             )
-            self.rigid.append((members, group))
+
+        for g in np.unique(groups[self.small]):
+            members = np.flatnonzero(groups == g)
+            if members.size >= 2:
+                self.rigid.append((members, rigid_group(members)))
         self.plain_lk = self.small.copy()
         for members, _ in self.rigid:
             self.plain_lk[members] = False
@@ -95,17 +99,7 @@ class OwnEvidence:
                 if members.size < 2:
                     continue
                 members = along_axis(members, query_xy[members])
-                if first_pyramid is None:
-                    first_pyramid = pyramid(first.plain, rigid_levels)
-                group = RigidGroup(
-                    first_pyramid,
-                    query_xy[members],
-                    half=settings.group_half,
-                    levels=settings.group_levels,
-                    support=labels == piece,
-                    min_ncc=settings.group_ncc,
-                    search_px=settings.group_search_px,
-                )
+                group = rigid_group(members, support=labels == piece)
                 if group.n_samples < 16:
                     continue
                 self.rigid.append((members, group))
